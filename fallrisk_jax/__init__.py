@@ -1,0 +1,1 @@
+"""fallrisk_jax."""
