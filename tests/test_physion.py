@@ -1,0 +1,90 @@
+"""Physion towers import: 150 stimuli, stacks on object supports, heights consistent with the raw rows."""
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fallrisk_jax.physion import default_dir, load_physion, stack_gaps, tdw_to_ours
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human" / "physion_towers"
+pytestmark = pytest.mark.skipif(not (DATA / "human_by_stim.csv").exists(),
+                                reason="needs ../shared/data/human/physion_towers (shared data not present)")
+
+# measured on the 150 stimuli: every raw base equals the top of the block below to float precision (max 0.0)
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def stims():
+    return load_physion(DATA)
+
+
+@pytest.fixture(scope="module")
+def raw():
+    by = {}
+    with (DATA / "geometry_objects.csv").open() as fh:
+        for r in csv.DictReader(fh):
+            if r["role"] != "placeholder_destroyed":
+                by.setdefault(r["stim_name"], []).append(r)
+    return by
+
+
+def test_default_dir_is_shared():
+    assert default_dir().resolve() == DATA.resolve()
+
+
+def test_150_stimuli_with_labels(stims):
+    assert len(stims) == 150
+    assert len({s.name for s in stims}) == 150
+    with (DATA / "human_by_stim.csv").open() as fh:
+        rows = {r["stim_name"]: r for r in csv.DictReader(fh)}
+    for s in stims:
+        r = rows[s.name]
+        assert s.c == 86
+        assert s.human_p_yes == pytest.approx(float(r["human_p_yes"]))
+        # human_p_yes = correct if the outcome is True else 1 - correct
+        assert s.human_p_yes == pytest.approx(s.correct if s.target_hit_zone_label else 1 - s.correct)
+        assert s.push.frame == int(r["push_frame"])
+        assert s.push.force == pytest.approx((float(r["push_force_x"]), float(r["push_force_z"]),
+                                              float(r["push_force_y"])))
+
+
+def test_stack_structure(stims):
+    for s in stims:
+        objs = s.spec.objects
+        names = [o.name for o in objs]
+        assert names[-1] == "target"
+        assert objs[0].support == "zone"
+        for below, above in zip(objs, objs[1:]):
+            assert above.support == below.name  # object-on-object support
+        assert all(o.mass and o.mass > 0 for o in objs)
+
+
+def test_heights_consistent(stims, raw):
+    worst = 0.0
+    for s in stims:
+        gaps = stack_gaps(raw[s.name])
+        worst = max(worst, float(np.abs(gaps).max()))
+        # parsed stack: each base at the top of the one below, and the raw base heights are reproduced
+        objs = s.spec.objects
+        zone = s.spec.surface("zone")
+        assert objs[0].center[2] - objs[0].size[2] / 2 == pytest.approx(zone.z, abs=TOL)
+        for below, above in zip(objs, objs[1:]):
+            assert above.center[2] - above.size[2] / 2 == pytest.approx(below.center[2] + below.size[2] / 2,
+                                                                         abs=TOL)
+        for o, r in zip(objs, s.blocks):
+            p = tdw_to_ours([r["pos_x"], r["pos_y"], r["pos_z"]])
+            assert o.center[0] == pytest.approx(p[0], abs=TOL) and o.center[1] == pytest.approx(p[1], abs=TOL)
+            assert o.center[2] - o.size[2] / 2 == pytest.approx(p[2], abs=TOL)
+            assert math.degrees(o.yaw) == pytest.approx(-float(r["rot_y_deg"]), abs=1e-6)
+    assert worst <= TOL
+
+
+def test_friction_choice(stims):
+    dyn = load_physion(DATA, friction="dynamic")
+    b0, d0 = stims[0].spec.objects[0], dyn[0].spec.objects[0]
+    r = stims[0].blocks[0]
+    assert b0.friction == pytest.approx(float(r["static_friction"]))
+    assert d0.friction == pytest.approx(float(r["dynamic_friction"]))
