@@ -1,0 +1,638 @@
+"""MuJoCo Monte-Carlo validator: simulate a ``SceneSpec`` under a disturbance field and count falls.
+
+Optional extra ``sim`` (``pip install 'fallrisk_jax[sim]'``); ``mujoco`` is imported lazily.
+
+It reproduces the oracle of ``../shared/data/oracle_dev`` (see its SUMMARY.md):
+
+* MuJoCo, dt 0.002, implicitfast, elliptic cones, impratio 3, solref (0.004, 1), solimp (0.95, 0.99, 0.001),
+  50 iterations, multiccd. Objects' geoms have priority 1 so their own friction applies.
+* Floor = a thick static box (an upright cylinder on a *plane* is launched upward in MuJoCo 4.0.1);
+  furniture solids = static boxes; objects = free bodies (box / upright cylinder) with their mass & friction.
+* The scene settles 0.5 s once (deterministic), every trial starts from that state, runs its disturbance, then
+  at most 1.5 s more (stops early when everything is at rest).
+* fell = COM ends >= 0.2 m lower than after settling, or ends outside its support's footprint (a furniture
+  surface polygon; for a stack, the supporting object's final top face; never for the floor);
+  topple = tilt > 45 deg and not fell. Wilson 95 % intervals.
+
+Fields (``field`` string, extra keyword parameters override the defaults):
+
+* ``earthquake_<a>g``: Kanai-Tajimi filtered noise (ground frequency U(1.5, 5) Hz per trial, damping 0.6),
+  band 0.2-25 Hz, independent x / y, envelope: linear ramp 0-0.4 s, strong to 2 s, linear decay to 3 s, scaled
+  so that the peak horizontal magnitude is a*g. Furniture is anchored, so it is applied in the ground frame as a
+  time-varying gravity vector (exact). Params: ``pga_g``, ``f_lo``, ``f_hi``, ``zeta``.
+* ``wind_<U>``: drag 0.5 rho Cd A |v_rel| v_rel at the COM, A the area normal to the wind at the current pose,
+  times an exposure factor = share of 5 upwind rays (``mj_ray``, from the COM and +-40 % across / up) not
+  blocked by other geometry (updated every 20 ms); speed U (12) with Ornstein-Uhlenbeck gusts (std 12.5 %,
+  clipped +-25 %, tau 0.4 s) for 3 s; direction uniform per trial with OU jitter (std 7.5 deg, clipped +-15 deg).
+  rho = 1.2 kg/m^3. Params: ``speed``, ``duration``, ``gust``, ``tau``, ``jitter_deg``.
+* ``human``: per trial one passer-by at every piece of furniture with an open side: a random point on a random
+  open edge of its footprint, offset outward U(0.1, 0.3) m; a hand (vertical capsule r 4 cm, half-length
+  5 cm, 0.5 kg, U(1, 2) m/s, centre at U(0.7, 1.1) m) and a foot (horizontal capsule r 4.5 cm, half-length 10 cm
+  along its motion, 1 kg, U(1, 3) m/s, at U(0.05, 0.15) m), each moving along the edge (random sense) turned
+  inward by U(0, 45) deg, for 0.5 s, then removed. Limbs are gravity-compensated bodies on slide joints driven by
+  velocity servos limited to +-300 N; they collide with objects only. A trial in which no limb's swept
+  capsule comes within reach of any object's bounding sphere is not simulated: its outcome is exactly the
+  undisturbed outcome (computed once). Params: ``hand_speed``, ``foot_speed`` ((lo, hi) m/s).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import multiprocessing as mp
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .spec import FLOOR, ObjectSpec, SceneSpec, circle_polygon, load_scene_json, rect_polygon
+
+G = 9.81
+DT = 0.002
+SETTLE_S = 0.5
+POST_S = 1.5
+RHO_AIR = 1.2
+FALL_DROP = 0.2
+TOPPLE_DEG = 45.0
+
+
+def _mujoco():
+    try:
+        import mujoco  # noqa: PLC0415
+    except ImportError:  # pragma: no cover - depends on the install
+        raise InputError("the validator needs MuJoCo: pip install 'fallrisk_jax[sim]' (or pip install mujoco)") \
+            from None
+    return mujoco
+
+
+# ----------------------------------------------------------------------------------------------------------
+# fields
+# ----------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FieldConfig:
+    kind: str  # earthquake | wind | human
+    params: dict
+
+
+def parse_field(field: str, **overrides) -> FieldConfig:
+    m = re.fullmatch(r"earthquake(?:_([0-9.]+)g)?", field)
+    if m:
+        p = {"pga_g": float(m.group(1)) if m.group(1) else 0.5, "f_lo": 1.5, "f_hi": 5.0, "zeta": 0.6,
+             "ramp": 0.4, "strong": 2.0, "duration": 3.0}
+        p.update(overrides)
+        return FieldConfig("earthquake", p)
+    m = re.fullmatch(r"wind(?:_([0-9.]+))?", field)
+    if m:
+        p = {"speed": float(m.group(1)) if m.group(1) else 12.0, "duration": 3.0, "gust": 0.25, "tau": 0.4,
+             "jitter_deg": 15.0, "rho": RHO_AIR}
+        p.update(overrides)
+        return FieldConfig("wind", p)
+    m = re.fullmatch(r"human(?:_x\d+_derived)?", field)
+    if m:
+        if field != "human":
+            raise InputError(f"field {field!r} is derived (1-(1-p)^N), not simulated; validate 'human' instead")
+        p = {"hand_speed": (1.0, 2.0), "foot_speed": (1.0, 3.0), "hand_z": (0.7, 1.1), "foot_z": (0.05, 0.15),
+             "offset": (0.1, 0.3), "swing_deg": (0.0, 45.0), "duration": 0.5, "force": 300.0}
+        p.update(overrides)
+        return FieldConfig("human", p)
+    raise InputError(f"unknown field {field!r}; use earthquake_<a>g (e.g. earthquake_0.5g), wind_<speed> "
+                     f"(e.g. wind_12) or human")
+
+
+def quake_accel(rng: np.random.Generator, pga_g: float, dt: float = DT, duration: float = 3.0,
+                f_lo: float = 1.5, f_hi: float = 5.0, zeta: float = 0.6, ramp: float = 0.4,
+                strong: float = 2.0) -> np.ndarray:
+    """Horizontal ground acceleration ``[n, 2]`` (m/s^2): Kanai-Tajimi filtered band-limited noise."""
+    n = int(round(duration / dt))
+    t = np.arange(n) * dt
+    fg = rng.uniform(f_lo, f_hi)
+    wg = 2 * np.pi * fg
+    spec = np.fft.rfft(rng.standard_normal((2, n)), axis=1)
+    f = np.fft.rfftfreq(n, dt)
+    w = 2 * np.pi * f
+    H = (wg ** 2 + 2j * zeta * wg * w) / (wg ** 2 - w ** 2 + 2j * zeta * wg * w)
+    band = (f >= 0.2) & (f <= 25.0)
+    a = np.fft.irfft(spec * H * band, n, axis=1)
+    env = np.clip(t / ramp, 0, 1) * np.where(t <= strong, 1.0, np.clip((duration - t) / (duration - strong), 0, 1))
+    a = a * env
+    peak = np.hypot(a[0], a[1]).max()
+    return (a * (pga_g * G / peak)).T
+
+
+def _ou(rng: np.random.Generator, n: int, dt: float, tau: float, std: float) -> np.ndarray:
+    phi = math.exp(-dt / tau)
+    s = std * math.sqrt(1 - phi * phi)
+    x = np.empty(n)
+    x[0] = rng.normal(0, std)
+    e = rng.standard_normal(n)
+    for k in range(1, n):
+        x[k] = phi * x[k - 1] + s * e[k]
+    return x
+
+
+# ----------------------------------------------------------------------------------------------------------
+# MJCF
+# ----------------------------------------------------------------------------------------------------------
+HAND_R, HAND_HALF, HAND_MASS = 0.04, 0.05, 0.5
+FOOT_R, FOOT_HALF, FOOT_MASS = 0.045, 0.10, 1.0
+PARK = 1000.0  # limbs wait far away
+
+
+def _quat_yaw(yaw: float) -> str:
+    return f"{math.cos(yaw / 2):.9g} 0 0 {math.sin(yaw / 2):.9g}"
+
+
+def passer_furniture(spec: SceneSpec) -> list:
+    return [f for f in spec.furniture if f.open_sides]
+
+
+def build_mjcf(spec: SceneSpec, limbs: bool = False) -> str:
+    """MJCF text for ``spec`` (objects are bodies ``obj_<i>``; limbs ``hand_<k>``/``foot_<k>`` if asked)."""
+    lo, hi = spec.bounds()
+    if spec.room_size is not None:
+        hx, hy = spec.room_size[0] / 2 + 2.0, spec.room_size[1] / 2 + 2.0
+    else:
+        hx = hy = max(abs(lo[0]), abs(hi[0]), abs(lo[1]), abs(hi[1]), 3.0) + 5.0
+    out = ['<mujoco model="fallrisk_sim">',
+           f'  <option timestep="{DT}" integrator="implicitfast" cone="elliptic" impratio="3" iterations="50">',
+           '    <flag multiccd="enable"/>', '  </option>',
+           '  <default><geom solref="0.004 1" solimp="0.95 0.99 0.001" condim="3"/></default>',
+           '  <worldbody>',
+           f'    <geom name="floor" type="box" pos="0 0 -0.05" size="{hx:.6g} {hy:.6g} 0.05" '
+           f'friction="{spec.floor_friction:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>']
+    for fi, f in enumerate(spec.furniture):
+        sf = [spec.surface(s).friction for s in f.surfaces]
+        fr = next((x for x in sf if x is not None), 0.6)
+        for si, s in enumerate(f.solids):
+            c, sz = s.center, s.size
+            out.append(f'    <geom name="f{fi}_{si}" type="box" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" '
+                       f'quat="{_quat_yaw(s.yaw)}" size="{sz[0] / 2:.9g} {sz[1] / 2:.9g} {sz[2] / 2:.9g}" '
+                       f'friction="{fr:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>')
+    for i, o in enumerate(spec.objects):
+        mass = o.mass if o.mass is not None else o.density * o.volume
+        if o.shape == "box":
+            geom = f'type="box" size="{o.size[0] / 2:.9g} {o.size[1] / 2:.9g} {o.size[2] / 2:.9g}"'
+        else:
+            geom = f'type="cylinder" size="{o.size[0] / 2:.9g} {o.size[2] / 2:.9g}"'
+        c = o.center
+        out.append(f'    <body name="obj_{i}" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" quat="{_quat_yaw(o.yaw)}">')
+        out.append('      <freejoint/>')
+        out.append(f'      <geom name="og_{i}" {geom} mass="{mass:.9g}" friction="{o.friction:.6g} 0.005 0.0001" '
+                   f'priority="1" contype="3" conaffinity="3"/>')
+        out.append('    </body>')
+    acts = []
+    if limbs:
+        for k, _ in enumerate(passer_furniture(spec)):
+            for limb, r, half, mass in (("hand", HAND_R, HAND_HALF, HAND_MASS), ("foot", FOOT_R, FOOT_HALF, FOOT_MASS)):
+                nm = f"{limb}_{k}"
+                quat = "1 0 0 0" if limb == "hand" else "0.70710678 0 0.70710678 0"  # foot along x
+                out.append(f'    <body name="{nm}" pos="0 0 0" gravcomp="1">')
+                for ax, v in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")):
+                    out.append(f'      <joint name="{nm}_{ax}" type="slide" axis="{v}" damping="0"/>')
+                out.append(f'      <geom name="{nm}_g" type="capsule" size="{r} {half}" quat="{quat}" '
+                           f'mass="{mass}" contype="2" conaffinity="0"/>')
+                out.append('    </body>')
+                for ax in "xyz":
+                    acts.append(f'    <velocity name="{nm}_{ax}_v" joint="{nm}_{ax}" kv="{400 * mass:.6g}" '
+                                f'forcelimited="true" forcerange="-300 300"/>')
+    out.append('  </worldbody>')
+    if acts:
+        out += ['  <actuator>'] + acts + ['  </actuator>']
+    out.append('</mujoco>')
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# a simulator for one scene (one per worker process)
+# ----------------------------------------------------------------------------------------------------------
+def _in_convex(poly: np.ndarray, p: np.ndarray) -> bool:
+    e = np.roll(poly, -1, axis=0) - poly
+    q = p[None, :] - poly
+    return bool(np.all(e[:, 0] * q[:, 1] - e[:, 1] * q[:, 0] >= 0.0))
+
+
+class SceneSim:
+    def __init__(self, spec: SceneSpec, field: FieldConfig):
+        mj = _mujoco()
+        self.mj = mj
+        self.spec = spec
+        self.field = field
+        self.limbs = field.kind == "human"
+        self.m = mj.MjModel.from_xml_string(build_mjcf(spec, limbs=self.limbs))
+        self.d = mj.MjData(self.m)
+        m = self.m
+        n = len(spec.objects)
+        self.n = n
+        self.bid = np.array([mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, f"obj_{i}") for i in range(n)], int)
+        self.qadr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.bid], int)
+        self.dadr = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.bid], int)
+        self.lin_idx = (self.dadr[:, None] + np.arange(3)[None, :]).reshape(-1, 3)
+        self.ang_idx = self.lin_idx + 3
+        self.names = [o.name for o in spec.objects]
+        self.index = {o.name: i for i, o in enumerate(spec.objects)}
+        if self.limbs:
+            self.limb_q = []  # (qposadr of x, dofadr of x, actuator id of x, geom id)
+            for k, _ in enumerate(passer_furniture(spec)):
+                for limb in ("hand", "foot"):
+                    j = mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, f"{limb}_{k}_x")
+                    a = mj.mj_name2id(m, mj.mjtObj.mjOBJ_ACTUATOR, f"{limb}_{k}_x_v")
+                    g = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, f"{limb}_{k}_g")
+                    self.limb_q.append((m.jnt_qposadr[j], m.jnt_dofadr[j], a, g))
+            self._park()
+        self.gravity0 = np.array([0.0, 0.0, -G])
+        # settle once
+        mj.mj_forward(m, self.d)
+        self._steps(int(round(SETTLE_S / DT)))
+        self.d.time = 0.0
+        self.q0 = self.d.qpos.copy()
+        self.v0 = np.zeros_like(self.d.qvel)
+        mj.mj_forward(m, self.d)
+        self.com0 = self.d.xipos[self.bid].copy()
+        self.baseline = None
+
+    # -- helpers ------------------------------------------------------------------------------------------
+    def _park(self):
+        for li, (qa, _, _, _) in enumerate(self.limb_q):
+            self.d.qpos[qa:qa + 3] = (PARK + 5.0 * li, PARK, 5.0)
+        for li, (_, da, aid, _) in enumerate(self.limb_q):
+            self.d.qvel[da:da + 3] = 0.0
+            self.d.ctrl[aid:aid + 3] = 0.0
+
+    def _steps(self, k: int):
+        for _ in range(k):
+            self.mj.mj_step(self.m, self.d)
+
+    def _reset(self):
+        self.d.qpos[:] = self.q0
+        self.d.qvel[:] = 0.0
+        self.d.qacc_warmstart[:] = 0.0
+        self.d.xfrc_applied[:] = 0.0
+        if self.d.ctrl.size:
+            self.d.ctrl[:] = 0.0
+        self.d.time = 0.0
+        self.m.opt.gravity[:] = self.gravity0
+        self.mj.mj_forward(self.m, self.d)
+
+    def _at_rest(self) -> bool:
+        v = self.d.qvel
+        lin, ang = v[self.lin_idx], v[self.ang_idx]
+        return bool(np.abs(lin).max() < 0.005 and np.abs(ang).max() < 0.05)
+
+    def _post(self):
+        self.m.opt.gravity[:] = self.gravity0
+        self.d.xfrc_applied[:] = 0.0
+        for _ in range(int(round(POST_S / DT)) // 25):
+            self._steps(25)
+            if self.n == 0 or self._at_rest():
+                break
+
+    def _outcome(self) -> tuple[np.ndarray, np.ndarray]:
+        d, spec = self.d, self.spec
+        com = d.xipos[self.bid]
+        fell = np.zeros(self.n, bool)
+        topple = np.zeros(self.n, bool)
+        for i, o in enumerate(spec.objects):
+            drop = self.com0[i, 2] - com[i, 2]
+            off = False
+            s = spec.surface(o.support)
+            if not s.unbounded:
+                if s.on_object:
+                    j = self.index[s.owner]
+                    so = spec.objects[j]
+                    xm = d.xmat[self.bid[j]].reshape(3, 3)
+                    yaw = math.atan2(xm[1, 0], xm[0, 0])
+                    cx, cy = d.xipos[self.bid[j], :2]
+                    poly = rect_polygon(cx, cy, so.size[0], so.size[1], yaw) if so.shape == "box" \
+                        else circle_polygon(cx, cy, so.size[0] / 2)
+                else:
+                    poly = s.polygon
+                off = not _in_convex(poly, com[i, :2])
+            fell[i] = drop >= FALL_DROP or off
+            cz = float(np.clip(d.xmat[self.bid[i]][8], -1, 1))
+            topple[i] = (not fell[i]) and math.degrees(math.acos(cz)) > TOPPLE_DEG
+        return fell, topple
+
+    # -- fields -------------------------------------------------------------------------------------------
+    def trial(self, seed) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(seed)
+        kind = self.field.kind
+        if kind == "human":
+            plan = self._human_plan(rng)
+            if plan is None:
+                return self.undisturbed()
+        self._reset()
+        if kind == "earthquake":
+            self._earthquake(rng)
+        elif kind == "wind":
+            self._wind(rng)
+        else:
+            self._human(plan)
+        self._post()
+        return self._outcome()
+
+    def undisturbed(self):
+        if self.baseline is None:
+            self._reset()
+            self._post()
+            self.baseline = self._outcome()
+        return self.baseline[0].copy(), self.baseline[1].copy()
+
+    def _earthquake(self, rng):
+        p = self.field.params
+        acc = quake_accel(rng, p["pga_g"], DT, p["duration"], p["f_lo"], p["f_hi"], p["zeta"], p["ramp"],
+                          p["strong"])
+        grav = self.m.opt.gravity
+        for k in range(len(acc)):
+            grav[0] = -acc[k, 0]
+            grav[1] = -acc[k, 1]
+            self.mj.mj_step(self.m, self.d)
+        grav[:] = self.gravity0
+
+    def _wind(self, rng):
+        p = self.field.params
+        mj, m, d = self.mj, self.m, self.d
+        n = int(round(p["duration"] / DT))
+        theta0 = rng.uniform(0, 2 * np.pi)
+        gust = np.clip(_ou(rng, n, DT, p["tau"], p["gust"] / 2), -p["gust"], p["gust"])
+        jit = np.radians(np.clip(_ou(rng, n, DT, p["tau"], p["jitter_deg"] / 2), -p["jitter_deg"],
+                                 p["jitter_deg"]))
+        objs = self.spec.objects
+        cd = np.array([o.cd for o in objs])
+        is_box = np.array([o.shape == "box" for o in objs])
+        sz = np.array([o.size for o in objs], float).reshape(-1, 3)
+        face = np.stack([sz[:, 1] * sz[:, 2], sz[:, 0] * sz[:, 2], sz[:, 0] * sz[:, 1]], axis=1)
+        r = sz[:, 0] / 2
+        h = sz[:, 2]
+        lat = 0.4 * 0.5 * np.maximum(sz[:, 0], sz[:, 1])
+        vert = 0.4 * 0.5 * sz[:, 2]
+        expo = np.ones(self.n)
+        gid = np.zeros(1, np.int32)
+        every = 10
+        for k in range(n):
+            th = theta0 + jit[k]
+            dvec = np.array([math.cos(th), math.sin(th), 0.0])
+            U = p["speed"] * (1 + gust[k])
+            com = d.xipos[self.bid]
+            if k % every == 0:
+                up = -dvec
+                side = np.array([-dvec[1], dvec[0], 0.0])
+                for i in range(self.n):
+                    clear = 0
+                    for off in ((0, 0), (lat[i], 0), (-lat[i], 0), (0, vert[i]), (0, -vert[i])):
+                        pnt = com[i] + off[0] * side + np.array([0, 0, off[1]])
+                        dist = mj.mj_ray(m, d, pnt, up, None, 1, int(self.bid[i]), gid)
+                        clear += dist < 0
+                    expo[i] = clear / 5.0
+            R = d.xmat[self.bid].reshape(-1, 3, 3)
+            c = np.abs(np.einsum("nij,i->nj", R, dvec))  # |d . axis_j|
+            A_box = (c * face).sum(axis=1)
+            cz = np.clip(c[:, 2], 0, 1)
+            A_cyl = 2 * r * h * np.sqrt(1 - cz * cz) + np.pi * r * r * cz
+            A = np.where(is_box, A_box, A_cyl)
+            v = d.qvel[self.lin_idx]
+            vrel = U * dvec[None, :] - v
+            F = (0.5 * p["rho"]) * (cd * A * expo)[:, None] * np.sqrt((vrel * vrel).sum(axis=1))[:, None] * vrel
+            d.xfrc_applied[self.bid, :3] = F
+            mj.mj_step(m, d)
+        d.xfrc_applied[:] = 0.0
+
+    def _human_plan(self, rng):
+        """Random pass-bys; None when no limb can touch any object (the trial is then exactly undisturbed)."""
+        p = self.field.params
+        plan = []
+        objs = self.spec.objects
+        c = np.array([o.center for o in objs], float).reshape(-1, 3)
+        rb = np.array([0.5 * math.sqrt(o.size[0] ** 2 + o.size[1] ** 2 + o.size[2] ** 2) for o in objs])
+        touch = False
+        for k, f in enumerate(passer_furniture(self.spec)):
+            from .spec import SIDES  # noqa: PLC0415
+            side = f.open_sides[rng.integers(len(f.open_sides))]
+            ei = SIDES.index(side)
+            a, b = f.footprint[ei], f.footprint[(ei + 1) % 4]
+            e = b - a
+            L = float(np.linalg.norm(e))
+            along = e / L
+            n_out = np.array([along[1], -along[0]])  # CCW polygon: outward normal
+            base = a + rng.uniform(0, 1) * e + rng.uniform(*p["offset"]) * n_out
+            sense = 1.0 if rng.uniform() < 0.5 else -1.0
+            for limb in ("hand", "foot"):
+                if limb == "hand":
+                    speed, z, radius, half = rng.uniform(*p["hand_speed"]), rng.uniform(*p["hand_z"]), HAND_R, HAND_HALF
+                else:
+                    speed, z, radius, half = rng.uniform(*p["foot_speed"]), rng.uniform(*p["foot_z"]), FOOT_R, FOOT_HALF
+                sw = math.radians(rng.uniform(*p["swing_deg"]))
+                dirv = math.cos(sw) * sense * along - math.sin(sw) * n_out
+                start = np.array([base[0], base[1], z])
+                vel = np.array([dirv[0] * speed, dirv[1] * speed, 0.0])
+                end = start + vel * p["duration"]
+                plan.append((limb, start, vel))
+                # conservative reach test: segment start-end vs object bounding spheres
+                if len(objs):
+                    seg = end - start
+                    t = np.clip(((c - start) @ seg) / max(seg @ seg, 1e-12), 0, 1)
+                    dist = np.linalg.norm(c - (start + t[:, None] * seg), axis=1)
+                    if np.any(dist <= rb + radius + half + 0.02):
+                        touch = True
+        return plan if touch else None
+
+    def _human(self, plan):
+        p = self.field.params
+        mj, m, d = self.mj, self.m, self.d
+        for (limb, start, vel), (qa, da, aid, g) in zip(plan, self.limb_q):
+            d.qpos[qa:qa + 3] = start
+            d.qvel[da:da + 3] = vel
+            d.ctrl[aid:aid + 3] = vel
+            if limb == "foot":
+                yaw = math.atan2(vel[1], vel[0])
+                # capsule axis (local z) -> horizontal along the motion: rotate about y by 90 deg then yaw
+                qy = np.array([math.cos(math.pi / 4), 0, math.sin(math.pi / 4), 0])
+                qz = np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+                q = np.zeros(4)
+                mj.mju_mulQuat(q, qz, qy)
+                m.geom_quat[g] = q
+        mj.mj_forward(m, d)
+        self._steps(int(round(p["duration"] / DT)))
+        self._park()
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Monte Carlo driver
+# ----------------------------------------------------------------------------------------------------------
+_W: SceneSim | None = None
+
+
+def _init_worker(spec, field):
+    global _W
+    _W = SceneSim(spec, field)
+
+
+def _run_trial(seed):
+    f, t = _W.trial(seed)
+    return f, t
+
+
+def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    lo = 0.0 if k == 0 else max(0.0, c - h)
+    hi = 1.0 if k == n else min(1.0, c + h)
+    return lo, hi
+
+
+def simulate(spec: SceneSpec, field: str, trials: int, seed: int = 0, workers: int = 2,
+             progress: bool = True, **field_params) -> dict:
+    """Monte-Carlo P(fall): ``{object name: (p_fall, ci95_lo, ci95_hi, p_topple)}``.
+
+    Trial ``i`` uses ``SeedSequence(seed).spawn(trials)[i]``, so results do not depend on ``workers``.
+    """
+    if trials < 1:
+        raise InputError(f"--trials must be >= 1, got {trials}")
+    cfg = parse_field(field, **field_params)
+    seeds = np.random.SeedSequence(seed).spawn(trials)
+    try:
+        from tqdm import tqdm  # noqa: PLC0415
+    except ImportError:  # pragma: no cover
+        def tqdm(x, **k):
+            return x
+    bar = dict(total=trials, desc=f"{spec.name} {field}", disable=not progress, unit="trial")
+    if workers <= 1:
+        sim = SceneSim(spec, cfg)
+        res = [sim.trial(s) for s in tqdm(seeds, **bar)]
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(spec, cfg)) as pool:
+            res = list(tqdm(pool.imap(_run_trial, seeds, chunksize=max(1, trials // (workers * 8))), **bar))
+    fell = np.array([r[0] for r in res]).reshape(trials, -1)
+    top = np.array([r[1] for r in res]).reshape(trials, -1)
+    out = {}
+    for i, o in enumerate(spec.objects):
+        k = int(fell[:, i].sum())
+        lo, hi = wilson(k, trials)
+        out[o.name] = (k / trials, lo, hi, float(top[:, i].mean()))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# comparison, calib export, CLI
+# ----------------------------------------------------------------------------------------------------------
+def agreement(sim: dict, truth: dict) -> dict:
+    """Share of objects whose stored p_fall lies in the simulated CI or vice versa (CIs overlap)."""
+    rows = []
+    for name, (p, lo, hi, _) in sim.items():
+        if name not in truth:
+            continue
+        t = truth[name]
+        tlo, thi = t["ci95"]
+        rows.append((name, p, t["p_fall"], lo <= t["p_fall"] <= hi, not (hi < tlo or thi < lo)))
+    n = len(rows)
+    return {"n": n, "truth_in_sim_ci": sum(r[3] for r in rows) / max(n, 1),
+            "ci_overlap": sum(r[4] for r in rows) / max(n, 1), "rows": rows}
+
+
+def write_calib(sim: dict, scene: str, field: str, trials: int, out: Path) -> list[Path]:
+    """A simulated panel in the calib formats (calib/README.md): judgments and pairwise choices."""
+    out.mkdir(parents=True, exist_ok=True)
+    jp = out / f"judgments_{field}.csv"
+    with jp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["scene", "object", "p_yes", "n_raters"])
+        for name, (p, *_r) in sim.items():
+            w.writerow([scene, name, f"{p:.6g}", trials])
+    pp = out / f"pairs_{field}.csv"
+    names = list(sim)
+    with pp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["participant", "scene", "a", "b", "winner"])
+        for i in range(len(names)):
+            for j in range(i + 1, len(names)):
+                a, b = names[i], names[j]
+                pa, pb = sim[a][0], sim[b][0]
+                if pa != pb:  # a tie is no choice
+                    w.writerow([f"sim_{field}", scene, a, b, a if pa > pb else b])
+    return [jp, pp]
+
+
+def validate_main(argv=None, model_p: dict | None = None) -> int:
+    """``fallrisk validate SCENE --field F --trials N [--seed S] [--out DIR] [--workers W] [--truth FILE]``.
+
+    ``model_p`` (object name -> model P(fall)) is printed beside the simulation, with Spearman and AUC
+    (label: simulated p_fall >= 0.2) when given.
+    """
+    ap = argparse.ArgumentParser(prog="fallrisk validate", description="Monte-Carlo MuJoCo P(fall) of a scene")
+    ap.add_argument("scene")
+    ap.add_argument("--field", required=True)
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--truth", default=None, help="stored truth JSON to compare with (oracle format)")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    try:
+        spec = load_scene_json(a.scene)
+        res = simulate(spec, a.field, a.trials, a.seed, workers=a.workers, progress=not a.no_progress)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    truth = None
+    if a.truth:
+        t = json.loads(Path(a.truth).read_text())
+        truth = t["fields"].get(a.field)
+        if truth is None:
+            print(f"error: {a.truth} has no field {a.field!r}", file=sys.stderr)
+            return 2
+    hdr = f"{'object':<16} {'p_fall':>7} {'ci95':>15} {'p_topple':>8}"
+    if model_p is not None:
+        hdr += f" {'model':>7}"
+    if truth is not None:
+        hdr += f" {'stored':>7} {'in CI':>5}"
+    print(f"{spec.name}  field={a.field}  trials={a.trials}  seed={a.seed}")
+    print(hdr)
+    for name, (p, lo, hi, pt) in res.items():
+        line = f"{name:<16} {p:7.3f} [{lo:6.3f},{hi:6.3f}] {pt:8.3f}"
+        if model_p is not None:
+            line += f" {model_p.get(name, float('nan')):7.3f}"
+        if truth is not None and name in truth:
+            tp = truth[name]["p_fall"]
+            line += f" {tp:7.3f} {'yes' if lo <= tp <= hi else 'NO':>5}"
+        print(line)
+    summary = {}
+    if model_p is not None:
+        from . import metrics  # noqa: PLC0415
+        names = [n for n in res if n in model_p]
+        sp = np.array([res[n][0] for n in names])
+        mp_ = np.array([model_p[n] for n in names])
+        summary["spearman"] = metrics.spearman(mp_, sp) if len(names) > 2 else float("nan")
+        lab = sp >= 0.2
+        summary["auc"] = metrics.auc(lab, mp_) if 0 < lab.sum() < len(lab) else float("nan")
+        print(f"model vs simulation: Spearman {summary['spearman']:.3f}  AUC(p>=0.2) {summary['auc']:.3f}")
+    if truth is not None:
+        ag = agreement(res, truth)
+        summary["agreement"] = {k: v for k, v in ag.items() if k != "rows"}
+        print(f"stored p_fall inside simulated CI: {ag['truth_in_sim_ci']:.0%} of {ag['n']}; "
+              f"CIs overlap: {ag['ci_overlap']:.0%}")
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        doc = {"scene": spec.name, "field": a.field, "trials": a.trials, "seed": a.seed,
+               "objects": {n: {"p_fall": v[0], "ci95": [v[1], v[2]], "p_topple": v[3]} for n, v in res.items()},
+               **summary}
+        if model_p is not None:
+            for n in doc["objects"]:
+                doc["objects"][n]["model_p_fall"] = model_p.get(n)
+        (out / f"sim_{a.field}.json").write_text(json.dumps(doc, indent=1))
+        write_calib(res, spec.name, a.field, a.trials, out)
+        print(f"wrote {out}/sim_{a.field}.json, judgments_{a.field}.csv, pairs_{a.field}.csv")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(validate_main())
