@@ -1,0 +1,187 @@
+"""Disturbance fields (the seed's section III): what pushes each object, how often, how hard.
+
+A field is a pure function ``field(scene, geom, params, cfg) -> Load``.  ``Load`` holds, for every object,
+a discrete distribution over (push direction ``u_d``, intensity sample ``s``): its probability ``weight`` and
+the work available against each barrier (sliding, tipping) in joules.  The risk stage (``risk.py``) turns a
+``Load`` into ``p_fall`` / ``risk_J`` without knowing which field made it, so new fields (the human field)
+plug in by registering a function in ``FIELDS``.
+
+* ``earthquake``: horizontal ground shaking through the contact surface; per quake a dominant frequency
+  f ~ U[lo, hi] and ``N = 2 f T_strong`` half-cycle pulses whose amplitudes follow the Rayleigh law of a
+  narrow-band Gaussian process scaled so the largest is the peak ground acceleration.  Each pulse pumps
+  ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and ``(m h)^2 dv_tip^2 / 2 I_pivot`` into rocking
+  about the pivot edge (``dv_tip = integral (a - g d / h)^+``, Housner's rocking block); pulses of random phase
+  add their energies.
+* ``wind``: a uniform directional field; drag ``1/2 rho C_d A v^2`` on the object's area normal to the wind,
+  times its exposure (share of upwind rays marched through the occupancy grid that meet nothing), at the peak
+  gust; a quasi-static force beats a barrier exactly when it beats the restoring force/moment, so its work is
+  expressed as ``(load / resistance) x barrier``.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.special import ndtri
+
+from .config import Config
+from .params import Params
+from .physics import Geometry, barriers, directions, pulse_excess_velocity
+from .scene import EMPTY, Scene
+
+Array = jax.Array
+
+
+class Load(NamedTuple):
+    """Disturbance samples at each object, ``[K, D, S]`` (object, push direction, intensity sample).
+
+    weight:  probability of the sample (sums to 1 over D, S for a per-event field; the human field documents
+             its own rate).
+    w_slide: work available against the sliding barrier (J).
+    w_tip:   work available against the tipping barrier toward ``u_d`` (J).
+    """
+
+    weight: Array
+    w_slide: Array
+    w_tip: Array
+
+
+# ------------------------------------------------------------------------------------------------ earthquake
+def _quantile_midpoints(n: int) -> np.ndarray:
+    return (np.arange(n) + 0.5) / n
+
+
+def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
+    q = cfg.earthquake
+    g = cfg.physics.gravity
+    D = cfg.physics.n_directions
+    dtype = geom.mass.dtype
+    freqs = jnp.asarray(q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * _quantile_midpoints(q.n_freq), dtype)
+    a_peak = params.pga_g * g
+    # pulses per quake for each frequency (static upper bound, masked)
+    n_max = int(np.ceil(2 * q.freq_hi_hz * q.strong_s))
+    n_f = np.maximum(np.round(2 * np.asarray(q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz)
+                                             * _quantile_midpoints(q.n_freq)) * q.strong_s), 1).astype(int)
+    # Rayleigh quantiles of N pulse amplitudes, the largest mapped to the peak
+    amp = np.zeros((q.n_freq, n_max))
+    for i, n in enumerate(n_f):
+        qq = (np.arange(n) + 0.5) / n
+        r = np.sqrt(-2 * np.log1p(-qq))
+        amp[i, :n] = r / r[-1]
+    amp = jnp.asarray(amp, dtype)  # [F, N] share of the peak (0 = no pulse)
+    half_period = 0.5 / freqs  # [F]
+    a = a_peak * amp  # [F, N]
+
+    mu_g = (geom.friction * g)[:, None, None, None]  # [K,1,1,1]
+    dv_slide = pulse_excess_velocity(a[None, None], mu_g, half_period[None, None, :, None])  # [K,1,F,N]
+    w_slide = 0.5 * geom.mass[:, None, None] * jnp.sum(dv_slide ** 2, axis=-1)  # [K,1,F]
+    w_slide = jnp.broadcast_to(w_slide, (geom.mass.shape[0], D, q.n_freq))
+
+    h = geom.h[:, None]
+    a_tip = g * geom.d_tip / h  # [K, D]
+    dv_tip = pulse_excess_velocity(a[None, None], a_tip[:, :, None, None], half_period[None, None, :, None])
+    i_pivot = geom.inertia[:, None] + geom.mass[:, None] * (geom.d_tip ** 2 + h * h)  # [K, D]
+    w_tip = (0.5 * (geom.mass[:, None] * h) ** 2 / i_pivot)[..., None] * jnp.sum(dv_tip ** 2, axis=-1)
+    weight = jnp.full(w_tip.shape, 1.0 / (D * q.n_freq), dtype)
+    return Load(weight, w_slide, w_tip)
+
+
+# ------------------------------------------------------------------------------------------------ wind
+def direction_weights(n: int, direction_deg: float | None, jitter_deg: float) -> np.ndarray:
+    """``[n]`` probability of each direction bin: uniform, or a +-jitter window around a direction."""
+    if direction_deg is None:
+        return np.full(n, 1.0 / n)
+    width = 360.0 / n
+    centers = np.arange(n) * width
+    fine = direction_deg + np.linspace(-jitter_deg, jitter_deg, 721)
+    idx = np.round(np.mod(fine, 360.0) / width).astype(int) % n
+    w = np.bincount(idx, minlength=n).astype(float)
+    del centers
+    return w / w.sum()
+
+
+def gust_peak_factors(cfg: Config) -> np.ndarray:
+    """``[S]`` peak speed / mean speed: quantile midpoints of the largest of ``duration / gust_time``
+    independent Gaussian gusts."""
+    w = cfg.wind
+    n = max(int(round(w.duration_s / w.gust_time_s)), 1)
+    q = _quantile_midpoints(w.n_speed)
+    z = ndtri(q ** (1.0 / n))
+    return np.maximum(1.0 + w.gust_frac * z, 0.0)
+
+
+def exposure(scene: Scene, geom: Geometry, cfg: Config) -> Array:
+    """``[K, D]`` share of upwind rays from the object's face that leave the grid region unblocked.
+
+    For wind blowing toward ``u_d``, rays start on the object's upwind face (an ``n x n`` lattice across its
+    width and height) and march upwind (``-u_d``) through the label grid; a ray is blocked by any voxel that
+    belongs to something else (furniture or another object), except the support's own top layer.
+    """
+    obj = scene.objects
+    grid = scene.grid
+    D = cfg.physics.n_directions
+    u = directions(D, obj.com.dtype)
+    vs = grid.voxel_size
+    n = cfg.wind.n_rays
+    steps = int(np.ceil(cfg.wind.ray_length_m / (0.5 * cfg.grid.voxel_size_m)))
+    frac = jnp.asarray((np.arange(n) + 0.5) / n, obj.com.dtype)  # across the face
+    dims = jnp.asarray(grid.labels.shape)
+    K = obj.com.shape[0]
+    own_labels = jnp.arange(K)
+
+    def one(com, half_w_d, h_obj, base_z, label, sup_label, sup_z, d_self):
+        # d_self [D]: distance from COM to the upwind face along -u (support function toward -u)
+        def per_dir(ud, hw, ds):
+            perp = jnp.stack([-ud[1], ud[0]])
+            lateral = (2 * frac - 1) * hw * 0.9
+            heights = base_z + jnp.maximum(frac * h_obj, 0.0)
+            start = (com[:2] - (ds + 0.5 * vs) * ud)[None, None] + lateral[:, None, None] * perp
+            t = (jnp.arange(steps, dtype=com.dtype) * 0.5 * vs)
+            xy = start[:, :, None, :] - t[None, None, :, None] * ud  # [n,1,steps,2]
+            xy = jnp.broadcast_to(xy, (n, n, steps, 2))
+            z = jnp.broadcast_to(heights[None, :, None], (n, n, steps))
+            p = jnp.concatenate([xy, z[..., None]], axis=-1)
+            ijk = jnp.floor((p - grid.origin) / vs).astype(jnp.int32)
+            inside = jnp.all((ijk >= 0) & (ijk < dims), axis=-1)
+            ijk = jnp.clip(ijk, 0, dims - 1)
+            lab = grid.labels[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
+            near_support = (lab == sup_label) & (p[..., 2] < sup_z + vs)
+            blocked = inside & (lab != EMPTY) & (lab != label) & ~near_support
+            return jnp.mean(1.0 - jnp.any(blocked, axis=-1).astype(com.dtype))
+
+        return jax.vmap(per_dir)(u, half_w_d, d_self)
+
+    sup_z = scene.surfaces.z[obj.support]
+    # distance from the COM to the object's upwind face: support function toward -u = d_tip of -u
+    d_up = jnp.roll(geom.d_tip, D // 2, axis=1)
+    return jax.vmap(one)(obj.com, 0.5 * geom.width, geom.height, obj.base_z, own_labels, obj.support_label,
+                         sup_z, d_up)
+
+
+def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
+    w = cfg.wind
+    g = cfg.physics.gravity
+    dtype = geom.mass.dtype
+    peak = jnp.asarray(gust_peak_factors(cfg), dtype)  # [S]
+    dirw = jnp.asarray(direction_weights(cfg.physics.n_directions, w.direction_deg, w.jitter_deg), dtype)
+    v = params.wind_speed * peak  # [S]
+    area = geom.width * geom.height[:, None]  # [K, D]
+    expo = jax.lax.stop_gradient(exposure(scene, geom, cfg))  # [K, D]
+    force = 0.5 * w.air_density * scene.objects.cd[:, None, None] * (area * expo)[..., None] * v ** 2
+    b = barriers(geom, g)
+    mg = (geom.mass * g)[:, None, None]
+    slide_ratio = force / (geom.friction[:, None, None] * mg)
+    tip_ratio = force * geom.h[:, None, None] / (mg * geom.d_tip[..., None])
+    weight = dirw[None, :, None] * jnp.full(force.shape, 1.0 / w.n_speed, dtype)
+    return Load(weight, slide_ratio * b.slide[..., None], tip_ratio * b.tip[..., None])
+
+
+FieldFn = Callable[[Scene, Geometry, Params, Config], Load]
+FIELDS: dict[str, FieldFn] = {"earthquake": earthquake, "wind": wind}
+
+
+def register_field(name: str, fn: FieldFn) -> None:
+    """Plug a disturbance field into the pipeline (``--field name``)."""
+    FIELDS[name] = fn

@@ -1,0 +1,197 @@
+"""Intuitive physics (the seed's section IV): impact work, energy barriers and released energy.
+
+All functions are pure jnp, per object and per horizontal direction ``u_d`` (``directions(D)``), and are
+vmapped over objects by their callers.  Units: kg, m, s, J.
+
+* ``impact_work``: eq. 5-6 generalised with restitution ``e`` and split into translation and rotation by where
+  the blow lands relative to the centre of mass (horizontal impulse; vertical components ignored).
+* ``object_geometry``: the per-direction quantities the barriers need (tip lever ``d``, COM height ``h``,
+  distance ``s`` the COM must slide to leave its support, whether that edge is a wall, what it falls onto).
+* ``barriers``: tipping ``m g (sqrt(d^2 + h^2) - h)`` and sliding ``mu m g s``.
+* ``release``: ``m g x`` the drop when it leaves its support; ``m g (h - d)^+`` when it only topples.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .params import Params
+from .scene import BOX, FAR, Objects, Scene, Surfaces
+
+Array = jax.Array
+EPS = 1e-9
+
+
+def safe_sqrt(x: Array) -> Array:
+    """sqrt with a finite gradient at 0 (double-where, jax-md style)."""
+    pos = x > EPS
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
+def smooth_abs(x: Array, eps: float = 1e-4) -> Array:
+    return jnp.sqrt(x * x + eps * eps) - eps
+
+
+def directions(n: int, dtype=jnp.float32) -> Array:
+    """``[n, 2]`` unit vectors at angles ``2 pi d / n`` from +x toward +y."""
+    t = jnp.arange(n, dtype=dtype) * (2 * jnp.pi / n)
+    return jnp.stack([jnp.cos(t), jnp.sin(t)], axis=-1)
+
+
+# ------------------------------------------------------------------------------------------------ impacts
+def impact_work(m_limb: Array, speed: Array, m_obj: Array, lever: Array, inertia: Array,
+                restitution: Array) -> tuple[Array, Array]:
+    """Work a horizontal blow delivers to a free rigid object: ``(W_trans, W_rot)`` in J.
+
+    A limb of mass ``m_limb`` at ``speed`` hits the object ``lever`` metres above (> 0) or below (< 0) its
+    centre of mass; the object's horizontal inertia there is ``1/m_eff = 1/m + lever^2 / I`` (``inertia``:
+    moment of inertia about a horizontal axis through the COM).  The impulse is
+    ``J = (1 + e) speed / (1/m_limb + 1/m_eff)``; the object gets ``J^2 / 2m`` of translation and
+    ``(J lever)^2 / 2I`` of rotation.  With ``lever = 0`` and ``e = 1`` this is the paper's eq. 6,
+    ``W = 2 m1^2 m2 u^2 / (m1 + m2)^2`` (``1/2 m u^2`` for equal masses).  A blow above the COM tips the object
+    away from the limb, one below tips it toward the limb.
+    """
+    inv_eff = 1.0 / m_obj + lever * lever / inertia
+    j = (1.0 + restitution) * speed / (1.0 / m_limb + inv_eff)
+    return j * j / (2.0 * m_obj), (j * lever) ** 2 / (2.0 * inertia)
+
+
+def pulse_excess_velocity(a: Array, a_crit: Array, half_period: Array) -> Array:
+    """``integral (a sin(pi t / T) - a_crit)^+ dt`` over one half-sine pulse of duration ``T`` (m/s).
+
+    Closed form ``(2T/pi) (sqrt(a^2 - a_c^2) - a_c acos(a_c / a))`` for ``a > a_c``, else 0; smooth, with
+    NaN-free gradients at the threshold.
+    """
+    r = jnp.clip(a_crit / jnp.maximum(a, EPS), 0.0, 1.0)
+    root = safe_sqrt(1.0 - r * r)
+    acos = jnp.arctan2(root, r)
+    return (2.0 * half_period / jnp.pi) * a * jnp.maximum(root - r * acos, 0.0)
+
+
+# ------------------------------------------------------------------------------------------------ geometry
+class Geometry(NamedTuple):
+    """Per object (``[K]``) and per direction (``[K, D]``) mechanics inputs."""
+
+    mass: Array  # [K] kg
+    friction: Array  # [K]
+    h: Array  # [K] COM height above the resting face
+    inertia: Array  # [K] moment of inertia about a horizontal axis through the COM (kg m^2)
+    z_com: Array  # [K]
+    rest_h: Array  # [K] COM height of the object lying on the floor after a fall (its smallest half extent)
+    d_tip: Array  # [K, D] horizontal COM-to-pivot distance when tipping toward u_d
+    s_exit: Array  # [K, D] distance the COM travels along u_d before it is over the support's edge
+    wall: Array  # [K, D] bool: that edge is a wall (cannot leave this way)
+    drop_z: Array  # [K, D] height of the surface it lands on when it leaves toward u_d
+    width: Array  # [K, D] object width seen along u_d (for drag area)
+    height: Array  # [K] object height
+
+
+def footprint_support(shape: Array, half: Array, yaw: Array, u: Array) -> Array:
+    """Support function of the object's base about its centre, ``[D]`` for one object: ``max_p p . u``."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    ux = c * u[:, 0] + s * u[:, 1]  # u in the object's frame
+    uy = -s * u[:, 0] + c * u[:, 1]
+    box = half[0] * smooth_abs(ux) + half[1] * smooth_abs(uy)
+    return jnp.where(shape == BOX, box, half[0] * jnp.ones_like(ux))
+
+
+def exit_distance(normal: Array, offset: Array, blocked: Array, p: Array, u: Array) -> tuple[Array, Array]:
+    """Ray from ``p`` [2] along each ``u`` [D, 2] to the boundary of ``{x : n . x <= b}`` ([P] half-planes).
+
+    Returns ``(s [D], wall [D])``: the distance and whether the edge crossed is a wall.
+    """
+    nu = u @ normal.T  # [D, P]
+    gap = offset - normal @ p  # [P]
+    ok = nu > 1e-6
+    t = jnp.where(ok, jnp.maximum(gap, 0.0)[None, :] / jnp.where(ok, nu, 1.0), FAR)
+    i = jnp.argmin(t, axis=1)
+    s = jnp.min(t, axis=1)
+    wall = jnp.take_along_axis(blocked[None, :].repeat(u.shape[0], 0), i[:, None], axis=1)[:, 0]
+    return jnp.minimum(s, FAR), wall
+
+
+def _contains(normal, offset, valid, pts):
+    """``[M, Ns]``: which surfaces' polygons contain each point ``pts [M, 2]``."""
+    inside = jnp.einsum("mc,spc->msp", pts, normal) <= offset[None] + 1e-6
+    return jnp.all(inside, axis=-1) & valid[None]
+
+
+def landing_height(surfaces: Surfaces, own: Array, below: Array, pts: Array) -> Array:
+    """Height of the highest landing surface under each point ``pts [D, 2]`` lower than ``below``.
+
+    ``own`` is the index of the support being left (excluded). The floor (z = 0) always catches.
+    """
+    hit = _contains(surfaces.normal, surfaces.offset, surfaces.valid & surfaces.landing, pts)
+    idx = jnp.arange(surfaces.z.shape[0])
+    ok = hit & (surfaces.z[None] < below - 1e-3) & (idx[None] != own)
+    return jnp.max(jnp.where(ok, surfaces.z[None], 0.0), axis=1)
+
+
+def object_mass(obj: Objects, params: Params) -> Array:
+    base = jnp.where(obj.has_mass, obj.mass_given, obj.density * obj.volume)
+    return base * params.mass_scale
+
+
+def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, friction: Array) -> Geometry:
+    k = obj.support
+    normal, offset, blocked = surfaces.normal[k], surfaces.offset[k], surfaces.blocked[k]
+    com_xy = obj.com[:2]
+    s, wall = exit_distance(normal, offset, blocked, com_xy, u)
+    # pivot: the object's own base edge, or the support's edge where the object overhangs it
+    own = footprint_support(obj.shape, obj.half, obj.yaw, u) + (obj.center[:2] - com_xy) @ u.T
+    d = jnp.clip(jnp.minimum(own, s), 1e-4, None)
+    h = jnp.maximum(obj.com[2] - obj.base_z, 1e-4)
+    H = 2.0 * obj.half[2]
+    r = obj.half[0]
+    box_w = 2.0 * footprint_support(obj.shape, obj.half, obj.yaw, jnp.stack([-u[:, 1], u[:, 0]], -1))
+    width = jnp.where(obj.shape == BOX, box_w, 2.0 * r * jnp.ones_like(s))
+    inertia_box = mass * ((2 * obj.half[0]) ** 2 + (2 * obj.half[1]) ** 2 + 2 * H * H) / 24.0
+    inertia_cyl = mass * (3 * r * r + H * H) / 12.0
+    inertia = jnp.where(obj.shape == BOX, inertia_box, inertia_cyl)
+    rest_h = jnp.min(obj.half)
+    land_pts = com_xy[None] + (s + rest_h)[:, None] * u
+    drop_z = landing_height(surfaces, k, surfaces.z[k], land_pts)
+    return Geometry(mass, friction, h, inertia, obj.com[2], rest_h, d, s, wall,
+                    jax.lax.stop_gradient(drop_z), width, H)
+
+
+def object_geometry(scene: Scene, params: Params, n_directions: int) -> Geometry:
+    """``Geometry`` of every object (vmapped over the padded object table)."""
+    obj = scene.objects
+    u = directions(n_directions, obj.com.dtype)
+    mass = object_mass(obj, params)
+    friction = obj.friction * params.friction_scale
+    return jax.vmap(_one_object, in_axes=(0, None, None, 0, 0))(obj, scene.surfaces, u, mass, friction)
+
+
+# ------------------------------------------------------------------------------------------------ barriers
+class Barriers(NamedTuple):
+    tip: Array  # [K, D] J to tip the COM over the pivot edge toward u_d
+    slide: Array  # [K, D] J to slide the COM past the support's edge (FAR-large through a wall)
+
+
+class Release(NamedTuple):
+    fall: Array  # [K, D] J released when it leaves its support toward u_d
+    topple: Array  # [K, D] J released when it tips over but stays on its support
+    off_after_tip: Array  # [K, D] in [0, 1]: a toppled object lands with its COM off the support
+
+
+def barriers(geom: Geometry, gravity: float) -> Barriers:
+    mg = (geom.mass * gravity)[:, None]
+    h = geom.h[:, None]
+    tip = mg * (safe_sqrt(geom.d_tip ** 2 + h * h) - h)
+    slide = jnp.where(geom.wall, FAR * mg, geom.friction[:, None] * mg * geom.s_exit)
+    return Barriers(tip, slide)
+
+
+def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
+    mg = (geom.mass * gravity)[:, None]
+    h = geom.h[:, None]
+    fall_height = jnp.maximum(geom.z_com[:, None] - geom.drop_z - geom.rest_h[:, None], 0.0)
+    # toppled about the pivot, the COM ends ~ (d + h) beyond where it started, at height ~ d
+    reach = geom.d_tip + h - geom.s_exit
+    off = jax.nn.sigmoid(reach / length_softness) * (1.0 - geom.wall.astype(reach.dtype))
+    topple = mg * jnp.maximum(h - geom.d_tip, 0.0)
+    return Release(mg * fall_height, topple, off)

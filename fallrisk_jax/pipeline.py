@@ -1,0 +1,56 @@
+"""The jitted entry points: one scene or a padded batch of scenes -> per-field ``FieldRisk``.
+
+``score(scene, params, cfg, fields)`` is a pure function of device data; ``cfg`` and ``fields`` are static.
+``score_jit`` / ``score_batch`` are the compiled forms (``score_batch`` vmaps over a leading scene axis).
+``total_risk`` is a scalar convenience for gradients ("what if" questions).
+"""
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from .config import Config
+from .fields import FIELDS
+from .params import Params
+from .physics import barriers, object_geometry, release
+from .risk import FieldRisk, evaluate
+from .scene import Scene
+
+
+def score(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
+          ) -> dict[str, FieldRisk]:
+    """Risk of every (padded) object under each named field. Pure; jit/vmap it freely."""
+    geom = object_geometry(scene, params, cfg.physics.n_directions)
+    bar = barriers(geom, cfg.physics.gravity)
+    rel = release(geom, cfg.physics.gravity, cfg.risk.length_softness_m)
+    out = {}
+    for name in fields:
+        if name not in FIELDS:
+            raise KeyError(f"unknown field {name!r}; known: {sorted(FIELDS)}")
+        load = FIELDS[name](scene, geom, params, cfg)
+        out[name] = evaluate(load, bar, rel, geom.wall, params.tau, cfg.risk.indicator, scene.objects.valid)
+    return out
+
+
+score_jit = jax.jit(score, static_argnames=("cfg", "fields"))
+
+
+@partial(jax.jit, static_argnames=("cfg", "fields"))
+def score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
+                ) -> dict[str, FieldRisk]:
+    """``scenes`` stacked along a leading axis (same padded shapes) -> ``FieldRisk`` with ``[B, K]`` leaves."""
+    return jax.vmap(lambda s: score(s, params, cfg, fields))(scenes)
+
+
+def total_risk(params: Params, scene: Scene, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind"),
+               key: str = "risk_J") -> jax.Array:
+    """Sum over objects and fields of ``risk_J`` (or ``p_fall``): a scalar to differentiate."""
+    out = score(scene, params, cfg, fields)
+    return sum(jnp.sum(getattr(r, key)) for r in out.values())
+
+
+def stack_scenes(scenes: list[Scene]) -> Scene:
+    """Stack equally padded scenes along a new leading axis (for ``score_batch``)."""
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *scenes)

@@ -1,0 +1,271 @@
+"""``SceneSpec`` (host) -> ``Scene`` (device pytree): object table, support surfaces, voxel occupancy.
+
+The one explicit host -> device step.  Objects are padded to a static ``K`` with a ``valid`` mask, surfaces to
+``Ns`` with ``P`` half-planes each; the occupancy grid is computed by a jitted JAX rasteriser
+(``occupancy_from_solids``) so batches of scenes share one compile when padded to common shapes.
+
+Label grid convention: ``-1`` empty, ``0..K-1`` object index, ``K + f`` furniture ``f``.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import Config
+from .spec import SceneSpec
+
+Array = jax.Array
+BOX, CYLINDER = 0, 1
+EMPTY = -1
+FAR = 1.0e3  # metres: "no edge in this direction" (the floor, walls)
+
+
+class Objects(NamedTuple):
+    """Object table, padded to K. Lengths in metres, engine frame (z up, floor z = 0)."""
+
+    valid: Array  # [K] bool
+    shape: Array  # [K] int32: 0 box, 1 cylinder
+    half: Array  # [K, 3] half extents along the object's own x, y, z (cylinder: r, r, h/2)
+    yaw: Array  # [K] rad
+    center: Array  # [K, 3] primitive centre
+    com: Array  # [K, 3] centre of mass
+    base_z: Array  # [K] height of the resting face
+    volume: Array  # [K] m^3
+    density: Array  # [K] kg/m^3
+    mass_given: Array  # [K] kg (used where has_mass)
+    has_mass: Array  # [K] bool
+    friction: Array  # [K]
+    cd: Array  # [K] drag coefficient
+    support: Array  # [K] int32 index into Surfaces
+    support_label: Array  # [K] int32 label of the support's owner in the label grid
+
+
+class Surfaces(NamedTuple):
+    """Support surfaces as convex polygons in half-plane form ``n . x <= b``, padded to Ns x P."""
+
+    valid: Array  # [Ns] bool
+    normal: Array  # [Ns, P, 2] outward unit normals
+    offset: Array  # [Ns, P] b
+    blocked: Array  # [Ns, P] bool: a wall on this edge
+    z: Array  # [Ns] top height
+    unbounded: Array  # [Ns] bool (the floor)
+    landing: Array  # [Ns] bool: may catch a falling object (furniture surfaces and the floor)
+
+
+class Grid(NamedTuple):
+    occupancy: Array  # [X, Y, Z] float32 in {0, 1}
+    labels: Array  # [X, Y, Z] int32
+    origin: Array  # [3] corner of voxel (0, 0, 0)
+    voxel_size: Array  # [] metres
+
+
+class Scene(NamedTuple):
+    objects: Objects
+    surfaces: Surfaces
+    grid: Grid
+
+
+class Solids(NamedTuple):
+    """Occupancy primitives, padded to Q (``valid``)."""
+
+    valid: Array  # [Q] bool
+    kind: Array  # [Q] int32 box / cylinder
+    center: Array  # [Q, 3]
+    half: Array  # [Q, 3]
+    yaw: Array  # [Q]
+    label: Array  # [Q] int32
+    priority: Array  # [Q] int32 (objects over furniture)
+
+
+class Shapes(NamedTuple):
+    """Static padded sizes of a scene (hashable: part of the jit cache key)."""
+
+    K: int
+    Ns: int
+    P: int
+    Q: int
+    grid: tuple[int, int, int]
+
+
+def _halfplanes(poly: np.ndarray, P: int) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(poly, float)
+    e = np.roll(v, -1, axis=0) - v
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    b = np.einsum("ij,ij->i", n, v)
+    if len(v) > P:
+        raise ValueError(f"support polygon has {len(v)} edges > P={P}")
+    pad = P - len(v)
+    return (np.concatenate([n, np.repeat(n[-1:], pad, 0)]), np.concatenate([b, np.repeat(b[-1:], pad)]))
+
+
+def needed_shapes(spec: SceneSpec, cfg: Config) -> Shapes:
+    """The smallest padded sizes for one scene (grid rounded up to ``grid.round_cells``)."""
+    lo, hi = grid_bounds(spec, cfg)
+    vs = cfg.grid.voxel_size_m
+    r = cfg.grid.round_cells
+    dims = tuple(int(math.ceil(math.ceil((hi[i] - lo[i]) / vs) / r) * r) for i in range(3))
+    return Shapes(
+        K=max(1, len(spec.objects)),
+        Ns=max(1, len(spec.surfaces)),
+        P=max(4, max(len(s.polygon) for s in spec.surfaces)),
+        Q=max(1, len(spec.solids())),
+        grid=dims,
+    )
+
+
+def common_shapes(shapes: list[Shapes]) -> Shapes:
+    return Shapes(*(max(getattr(s, f) for s in shapes) for f in ("K", "Ns", "P", "Q")),
+                  tuple(max(s.grid[i] for s in shapes) for i in range(3)))
+
+
+def grid_bounds(spec: SceneSpec, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = spec.bounds()
+    m = cfg.grid.margin_m
+    if spec.room_size is not None:
+        rx, ry = spec.room_size
+        lo = np.minimum(lo, [-rx / 2, -ry / 2, 0.0])
+        hi = np.maximum(hi, [rx / 2, ry / 2, 0.0])
+    lo = np.array([lo[0] - m, lo[1] - m, 0.0])
+    hi = np.array([hi[0] + m, hi[1] + m, max(hi[2] + m, cfg.grid.max_height_m)])
+    return lo, hi
+
+
+def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> Scene:
+    """Host -> device. ``shapes`` pads to common sizes for batching (default: this scene's own)."""
+    own = needed_shapes(spec, cfg)
+    shapes = own if shapes is None else shapes
+    if any(getattr(own, f) > getattr(shapes, f) for f in ("K", "Ns", "P", "Q")) or any(
+            a > b for a, b in zip(own.grid, shapes.grid)):
+        raise ValueError(f"scene {spec.name!r} needs {own}, more than the padding {shapes}")
+    K, Ns, P, Q = shapes.K, shapes.Ns, shapes.P, shapes.Q
+    sid = {s.id: i for i, s in enumerate(spec.surfaces)}
+    oid = {o.name: i for i, o in enumerate(spec.objects)}
+    fid = {f.name: i for i, f in enumerate(spec.furniture)}
+
+    def owner_label(owner: str) -> int:
+        if owner in oid:
+            return oid[owner]
+        if owner in fid:
+            return K + fid[owner]
+        return EMPTY - 1  # the floor: label -2 never appears in the grid
+
+    # objects
+    o = spec.objects
+    n = len(o)
+    pad = K - n
+
+    def arr(vals, fill, dt=np.float64):
+        a = np.asarray(vals, dt) if n else np.zeros((0,) + np.shape(fill), dt)
+        return np.concatenate([a, np.broadcast_to(np.asarray(fill, dt), (pad,) + np.shape(fill))]) if pad else a
+
+    objects = Objects(
+        valid=jnp.asarray(arr([True] * n, False, bool)),
+        shape=jnp.asarray(arr([BOX if x.shape == "box" else CYLINDER for x in o], 0, np.int32)),
+        half=jnp.asarray(arr([[s / 2 for s in x.size] for x in o], [0.05, 0.05, 0.05]), dtype),
+        yaw=jnp.asarray(arr([x.yaw for x in o], 0.0), dtype),
+        center=jnp.asarray(arr([x.center for x in o], [0.0, 0.0, 0.05]), dtype),
+        com=jnp.asarray(arr([x.com for x in o], [0.0, 0.0, 0.05]), dtype),
+        base_z=jnp.asarray(arr([x.center[2] - x.size[2] / 2 for x in o], 0.0), dtype),
+        volume=jnp.asarray(arr([x.volume for x in o], 1e-3), dtype),
+        density=jnp.asarray(arr([x.density for x in o], 700.0), dtype),
+        mass_given=jnp.asarray(arr([x.mass if x.mass is not None else 0.0 for x in o], 0.0), dtype),
+        has_mass=jnp.asarray(arr([x.mass is not None for x in o], False, bool)),
+        friction=jnp.asarray(arr([x.friction for x in o], 0.6), dtype),
+        cd=jnp.asarray(arr([x.cd for x in o], 1.0), dtype),
+        support=jnp.asarray(arr([sid[x.support] for x in o], 0, np.int32)),
+        support_label=jnp.asarray(arr([owner_label(spec.surface(x.support).owner) for x in o], -2, np.int32)),
+    )
+
+    # surfaces
+    normals, offsets, blocked = [], [], []
+    for s in spec.surfaces:
+        nrm, b = _halfplanes(s.polygon, P)
+        bl = np.concatenate([s.blocked, np.repeat(s.blocked[-1:], P - len(s.blocked))])
+        if s.unbounded:
+            b = b + FAR  # the floor is never left
+            bl = np.zeros(P, bool)
+        normals.append(nrm)
+        offsets.append(b)
+        blocked.append(bl)
+    ns = len(spec.surfaces)
+    spad = Ns - ns
+    surfaces = Surfaces(
+        valid=jnp.asarray(np.r_[np.ones(ns, bool), np.zeros(spad, bool)]),
+        normal=jnp.asarray(np.concatenate([np.array(normals), np.tile([[1.0, 0.0]], (spad, P, 1))]), dtype),
+        offset=jnp.asarray(np.concatenate([np.array(offsets), np.full((spad, P), -FAR)]), dtype),
+        blocked=jnp.asarray(np.concatenate([np.array(blocked), np.zeros((spad, P), bool)])),
+        z=jnp.asarray(np.r_[[s.z for s in spec.surfaces], np.zeros(spad)], dtype),
+        unbounded=jnp.asarray(np.r_[[s.unbounded for s in spec.surfaces], np.zeros(spad, bool)]),
+        landing=jnp.asarray(np.r_[[not s.on_object for s in spec.surfaces], np.zeros(spad, bool)]),
+    )
+
+    # occupancy
+    solids = spec.solids()
+    q = len(solids)
+    qpad = Q - q
+    sol = Solids(
+        valid=jnp.asarray(np.r_[np.ones(q, bool), np.zeros(qpad, bool)]),
+        kind=jnp.asarray(np.r_[[BOX if s.kind == "box" else CYLINDER for s in solids], np.zeros(qpad)]
+                         .astype(np.int32)),
+        center=jnp.asarray(np.concatenate([np.array([s.center for s in solids]).reshape(-1, 3),
+                                           np.zeros((qpad, 3))]), dtype),
+        half=jnp.asarray(np.concatenate([np.array([s.size for s in solids]).reshape(-1, 3) / 2,
+                                         np.zeros((qpad, 3))]), dtype),
+        yaw=jnp.asarray(np.r_[[s.yaw for s in solids], np.zeros(qpad)], dtype),
+        label=jnp.asarray(np.r_[[owner_label(s.owner) for s in solids], np.zeros(qpad)].astype(np.int32)),
+        priority=jnp.asarray(np.r_[[1 if s.owner in oid else 0 for s in solids], np.zeros(qpad)]
+                             .astype(np.int32)),
+    )
+    lo, _ = grid_bounds(spec, cfg)
+    origin = jnp.asarray(lo, dtype)
+    vs = jnp.asarray(cfg.grid.voxel_size_m, dtype)
+    occ, labels = occupancy_from_solids(sol, origin, vs, shapes.grid)
+    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+
+
+def voxel_centers(origin: Array, voxel_size: Array, dims: tuple[int, int, int]) -> Array:
+    """``[X, Y, Z, 3]`` world coordinates of voxel centres."""
+    axes = [origin[i] + (jnp.arange(dims[i], dtype=origin.dtype) + 0.5) * voxel_size for i in range(3)]
+    return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+
+
+def _inside(solid_center, solid_half, solid_yaw, kind, pts, pad):
+    """Does the voxel (centre ``pts``, half-size ``pad``) overlap the solid? Conservative (inflated) test."""
+    d = pts - solid_center
+    c, s = jnp.cos(solid_yaw), jnp.sin(solid_yaw)
+    lx = c * d[..., 0] + s * d[..., 1]
+    ly = -s * d[..., 0] + c * d[..., 1]
+    inz = jnp.abs(d[..., 2]) <= solid_half[2] + pad
+    box = (jnp.abs(lx) <= solid_half[0] + pad) & (jnp.abs(ly) <= solid_half[1] + pad)
+    cyl = lx * lx + ly * ly <= (solid_half[0] + pad) ** 2
+    return inz & jnp.where(kind == BOX, box, cyl)
+
+
+def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int, int, int]):
+    pts = voxel_centers(origin, voxel_size, dims)
+    pad = 0.5 * voxel_size * 0.999
+
+    def body(carry, q):
+        occ, lab, pri = carry
+        c, h, y, k, v, label, p = q
+        hit = _inside(c, h, y, k, pts, pad) & v
+        take = hit & (p >= pri)
+        return (occ | hit, jnp.where(take, label, lab), jnp.where(take, p, pri)), None
+
+    init = (jnp.zeros(dims, bool), jnp.full(dims, EMPTY, jnp.int32), jnp.full(dims, -1, jnp.int32))
+    (occ, lab, _), _ = jax.lax.scan(
+        body, init, (solids.center, solids.half, solids.yaw, solids.kind, solids.valid, solids.label,
+                     solids.priority))
+    return occ.astype(origin.dtype), lab
+
+
+occupancy_from_solids = jax.jit(_occupancy, static_argnames=("dims",))
+occupancy_from_solids.__doc__ = """Rasterise solids into ``(occupancy [X,Y,Z] float, labels [X,Y,Z] int32)``.
+
+A voxel is occupied when its cube overlaps a solid (conservative, so 2 cm shelf boards survive 5 cm voxels);
+objects win over furniture in the label grid. Jitted; ``dims`` is static."""
