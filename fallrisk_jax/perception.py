@@ -52,12 +52,19 @@ class PerceptionConfig:
     horizontal_deg: float = 15.0  # a point's normal within this of up: an upward-facing point
     plane_tol: float = 0.012  # m, half-thickness of a support's inlier band
     grid: float = 0.03  # m, xy grid of horizontal regions
-    min_support_area: float = 0.05  # m^2
-    min_support_extent: float = 0.25  # m, longest side of a support's box
+    min_support_area: float = 0.08  # m^2 (small side tables, chair seats, shelf boards)
+    min_support_extent: float = 0.3  # m, longest side of a support's box
+    min_support_height: float = 0.1  # m above the floor
+    obj_cell: float = 0.02  # m, height-map cell of the object search on a support
+    min_object_height: float = 0.008  # m, a raised cell is at least this far above its support
+    split_dz: float = 0.03  # m, neighbouring raised cells whose tops differ more belong to different objects
+    support_margin: float = 0.04  # m, objects may overhang a support's outline by this much
+    max_headroom: float = 2.5  # m
     min_floor_area: float = 0.3  # m^2
     floor_visible_area: float = 1.5  # m^2: a smaller lowest surface triggers the "no floor visible" warning
     cluster_radius: float = 0.022  # m, Euclidean clustering
-    min_object_points: int = 10  # downsampled points
+    min_object_points: int = 15  # downsampled points
+    min_object_extent: float = 0.04  # m, a smaller footprint is noise or a leg
     object_clearance: float = 0.004  # m above the support band
     max_object_extent: float = 0.65  # m, a larger cluster is furniture
     max_floor_object_height: float = 0.65  # m
@@ -288,44 +295,67 @@ class _Region:
     area: float
     hull: np.ndarray  # convex CCW xy
     extent: float
+    sigma: float = 0.003  # measured spread (1.4826 MAD) of its inlier heights
+    ref: np.ndarray | None = None  # the inliers of its own height band (before merging), for the noise map
 
 
 def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg: PerceptionConfig) -> list[_Region]:
-    """Large flat upward-facing regions (engine frame ``p``)."""
+    """Large flat upward-facing regions (engine frame ``p``).
+
+    Peaks of the height histogram of upward-facing points; each peak's band half-width follows the measured
+    spread of its inlier heights (robust MAD), not a range noise model; a band is split into xy-connected
+    regions (``cfg.grid`` raster, closed by one cell) and regions of at least ``cfg.min_support_area`` kept.
+    ``tol`` is unused (kept for the call signature).
+    """
+    from scipy import ndimage
+
     z = p[:, 2]
     cand = np.flatnonzero(up_mask)
     if len(cand) == 0:
         return []
     zc = z[cand]
-    bins = np.arange(zc.min() - 0.01, zc.max() + 0.015, 0.005)
-    min_pts = cfg.min_support_area / cfg.voxel ** 2 * 0.3
+    bw = 0.005
+    bins = np.arange(zc.min() - 0.01, zc.max() + 0.015, bw)
+    min_pts = max(30, cfg.min_support_area / cfg.voxel ** 2 * 0.2)
     out: list[_Region] = []
     cell_area = cfg.grid ** 2
-    for _ in range(40):
+    for _ in range(60):
         if len(cand) < min_pts:
             break
         hist, edges = np.histogram(zc, bins=bins)
-        if hist.max() < min_pts:
+        hist = ndimage.gaussian_filter1d(hist.astype(float), 1.0)
+        if hist.max() * 2.5 < min_pts:
             break
         k = int(np.argmax(hist))
         z0 = 0.5 * (edges[k] + edges[k + 1])
-        band = np.abs(zc - z0) < np.maximum(tol[cand], 0.5 * (edges[1] - edges[0]) + 1e-4)
-        for _it in range(3):
+        w = 0.02
+        for _it in range(4):
+            band = np.abs(zc - z0) < w
+            if not band.any():
+                break
             z0 = float(np.median(zc[band]))
-            band = np.abs(zc - z0) < tol[cand]
-        band |= np.abs(zc - 0.5 * (edges[k] + edges[k + 1])) < 0.0026
+            s = 1.4826 * float(np.median(np.abs(zc[band] - z0)))
+            w = float(np.clip(3.0 * s, 0.008, 0.035))
+        band = np.abs(zc - z0) < w
+        band |= np.abs(zc - 0.5 * (edges[k] + edges[k + 1])) < 0.6 * bw
         sel = cand[band]
         cand, zc = cand[~band], zc[~band]
-        if len(sel) < min_pts:
+        if len(sel) < 10:
             continue
-        lab, nlab = _regions(p[sel, :2], cfg.grid)
-        cells = np.floor(p[sel, :2] / cfg.grid).astype(np.int64)
+        q = np.floor(p[sel, :2] / cfg.grid).astype(np.int64)
+        q0 = q.min(axis=0)
+        q -= q0
+        img = np.zeros(tuple(q.max(axis=0) + 1), bool)
+        img[q[:, 0], q[:, 1]] = True
+        closed = ndimage.binary_closing(np.pad(img, 2), structure=np.ones((3, 3)))[2:-2, 2:-2] | img
+        lab_img, nlab = ndimage.label(closed, structure=np.ones((3, 3)))
+        lab = lab_img[q[:, 0], q[:, 1]] - 1
         for r in range(nlab):
-            ri = sel[lab == r]
-            if len(ri) < 10:
+            m = lab == r
+            if m.sum() < 10:
                 continue
-            ncell = len(np.unique(cells[lab == r], axis=0))
-            area = ncell * cell_area
+            ri = sel[m]
+            area = float((lab_img == r + 1).sum()) * cell_area
             if area < cfg.min_support_area:
                 continue
             try:
@@ -333,7 +363,32 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg
             except InputError:
                 continue
             _, _, sx, sy, _ = _min_area_rect(p[ri, :2])
-            out.append(_Region(float(np.median(z[ri])), ri, area, hull, max(sx, sy)))
+            zr = float(np.median(z[ri]))
+            sr = 1.4826 * float(np.median(np.abs(z[ri] - zr)))
+            reg = _Region(zr, ri, area, hull, max(sx, sy))
+            reg.sigma = max(sr, 0.002)
+            reg.ref = ri
+            out.append(reg)
+    return _merge_regions(p, out, cfg)
+
+
+def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
+    """A region lying over a larger one within a few noise widths of its height is the same surface (its noisy
+    tail, or thin objects on it): merge it into the larger one (which keeps its height)."""
+    regs = sorted(regs, key=lambda r: -len(r.idx))
+    out: list = []
+    for r in regs:
+        for b in out:
+            if abs(r.z - b.z) < max(0.035, 4.0 * b.sigma, 4.0 * r.sigma) and \
+                    _inside_convex(b.hull, p[r.idx[:: max(1, len(r.idx) // 300)], :2], margin=-0.03).mean() > 0.5:
+                b.idx = np.concatenate([b.idx, r.idx])
+                break
+        else:
+            out.append(r)
+    for b in out:
+        b.hull = _hull(p[b.idx, :2])
+        cells = np.unique(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64), axis=0)
+        b.area = max(b.area, len(cells) * cfg.grid ** 2)
     return out
 
 
@@ -395,6 +450,214 @@ def _complete(p_obj: np.ndarray, z_base: float, view_xy: np.ndarray | None, col:
     com = np.array([(cc[:, 0] * vol_c).sum() / vol, (cc[:, 1] * vol_c).sum() / vol,
                     z_base + float((0.5 * hgt * vol_c).sum() / vol)])
     return vol, com, cc, float(z_base + hgt.max())
+
+
+def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
+    """Per occupied ``cs`` cell: keys [C, 2], point->cell index [N], count, median z, 90th-percentile z."""
+    q = np.floor(xy / cs).astype(np.int64)
+    keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    order = np.lexsort((z, inv))
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    zs = z[order]
+    med = 0.5 * (zs[start + (cnt - 1) // 2] + zs[start + cnt // 2])
+    p90 = zs[start + np.floor(0.9 * (cnt - 1)).astype(np.int64)]
+    return keys, inv, cnt, med, p90
+
+
+def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: float, block: float,
+                 fallback: float) -> np.ndarray:
+    """Robust spread (1.4826 MAD) of the support's own inlier heights ``ref_z`` per ``block`` xy block, at each
+    point ``xy`` (blocks without inliers, e.g. under an object, take the nearest measured block)."""
+    if len(ref_z) < 8:
+        return np.full(len(xy), fallback)
+    q = np.floor(ref_xy / block).astype(np.int64)
+    keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    d = np.abs(ref_z - z0)
+    order = np.lexsort((d, inv))
+    st = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    md = d[order][st + (cnt - 1) // 2]
+    ok = cnt >= 8
+    if not ok.any():
+        return np.full(len(xy), fallback)
+    sig = np.maximum(1.4826 * md[ok], 0.5 * fallback)
+    cen = (keys[ok] + 0.5) * block
+    return sig[cKDTree(cen).query(xy)[1]]
+
+
+def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, ref: np.ndarray,
+                    cfg: PerceptionConfig):
+    """Objects on one support from a height map of the points ``idx`` above it.
+
+    A ``cfg.obj_cell`` cell is raised when its median height exceeds the support by more than the measured
+    noise of the support's own points (MAD per block, divided by sqrt(points in the cell)) and at least
+    ``cfg.min_object_height``. Raised cells are grouped 8-connected; neighbouring cells join only when their
+    tops (90th percentile) differ by less than ``cfg.split_dz`` (touching objects of different heights, stacks,
+    split). Returns a list of point-index arrays (one per component, all points of its cells).
+    """
+    from scipy import ndimage
+
+    if len(idx) == 0:
+        return []
+    xy, z = p[idx, :2], p[idx, 2]
+    sig = _local_sigma(xy, p[ref, :2], p[ref, 2], z0, 0.15, sigma0)
+    keys, inv, cnt, med, p90 = _cell_stats(xy, z, cfg.obj_cell)
+    sig_c = np.zeros(len(keys))
+    np.maximum.at(sig_c, inv, sig)
+    thr = np.maximum(cfg.min_object_height, 3.0 * 1.25 * sig_c / np.sqrt(cnt))
+    raised = (med - z0 > thr) & (cnt >= 2)
+    raised |= (p90 - z0 > np.maximum(0.05, 4 * sig_c)) & (cnt >= 3)
+    if not raised.any():
+        return []
+    rk = keys[raised]
+    top = p90[raised]
+    k0 = rk.min(axis=0)
+    g = rk - k0
+    img = -np.ones(tuple(g.max(axis=0) + 1), np.int64)
+    img[g[:, 0], g[:, 1]] = np.arange(len(rk))
+    rows, cols = [], []
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        nb = g + np.array([dx, dy])
+        ok = (nb[:, 0] >= 0) & (nb[:, 1] >= 0) & (nb[:, 0] < img.shape[0]) & (nb[:, 1] < img.shape[1])
+        j = np.full(len(g), -1)
+        j[ok] = img[nb[ok, 0], nb[ok, 1]]
+        ok = j >= 0
+        i = np.flatnonzero(ok)
+        j = j[ok]
+        dz = np.abs(top[i] - top[j])
+        tol = np.maximum(cfg.split_dz, 0.25 * np.minimum(top[i], top[j]) - 0.25 * z0)
+        keep = dz < tol
+        rows.append(i[keep])
+        cols.append(j[keep])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    gm = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(rk), len(rk)))
+    ncomp, comp = connected_components(gm, directed=False)
+    cell_comp = -np.ones(len(keys), np.int64)
+    cell_comp[np.flatnonzero(raised)] = comp
+    pc = cell_comp[inv]
+    out = []
+    order = np.argsort(pc, kind="stable")
+    splits = np.flatnonzero(np.diff(pc[order])) + 1
+    for members in np.split(order, splits):
+        if len(members) == 0 or pc[members[0]] < 0:
+            continue
+        c = idx[members]
+        q = p[c]
+        ext = np.ptp(q[:, :2], axis=0).max()
+        hgt = q[:, 2].max() - z0
+        if len(c) < cfg.min_object_points or ext < cfg.min_object_extent:
+            continue
+        # significance: the mean height above the support against the support's noise (sigma / sqrt(n))
+        s_m = float(np.median(sig[members]))
+        if (q[:, 2].mean() - z0) * math.sqrt(len(c)) < 8.0 * s_m or hgt < 1.5 * cfg.min_object_height:
+            continue
+        out.append(c)
+    # merge a component into a touching taller one when it is tiny (edge fragments of one object)
+    return out
+
+
+def _is_panel(q: np.ndarray, z0: float) -> bool:
+    e = np.sort(np.ptp(q[:, :2], axis=0))
+    return bool(e[0] < 0.07 and e[1] > 0.25 and q[:, 2].max() - z0 > 0.2)
+
+
+def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
+    """Edge i of ``poly`` is blocked when panel points lie along more than half of it (within 6 cm)."""
+    out = np.zeros(len(poly), bool)
+    if not panel_xy:
+        return out
+    xy = np.concatenate(panel_xy)
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        e = b - a
+        L = float(np.linalg.norm(e))
+        if L < 0.1:
+            continue
+        t = (xy - a) @ e / L
+        d = np.abs((xy - a) @ np.array([-e[1], e[0]]) / L)
+        m = (d < 0.06) & (t >= 0) & (t <= L)
+        if m.any():
+            cov = len(np.unique(np.floor(t[m] / 0.02))) * 0.02 / L
+            out[i] = cov > 0.5
+    return out
+
+
+def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
+    """Objects on every support (top down) and on the floor; returns (objects [(idx, si)], support mask,
+    floor mask, panel xy per support)."""
+    nv = len(p)
+    taken = np.zeros(nv, bool)
+    support_pt = np.zeros(nv, bool)
+    objects_pts: list = []
+    panels: list = [[] for _ in supports]
+    z = p[:, 2]
+    order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
+    head = []
+    for i, r in enumerate(supports):
+        hz = cfg.max_headroom
+        for s in supports:
+            if s.z > r.z + 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
+                                     or _inside_convex(r.hull, s.hull, margin=-0.02).any()
+                                     or _inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
+                                                       margin=0.02).any()):
+                hz = min(hz, s.z - r.z - 0.035)
+        head.append(hz)
+    for si in order:
+        r = supports[si]
+        band = max(cfg.plane_tol, 3.0 * r.sigma)
+        zl = z > r.z - band
+        cand = np.flatnonzero(zl & (z < r.z + head[si]) & ~taken)
+        cand = cand[_inside_convex(r.hull, p[cand, :2], margin=-cfg.support_margin)]
+        inside = _inside_convex(r.hull, p[cand, :2], margin=-0.02)
+        sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
+        comps = _height_objects(p, cand, r.z, r.sigma, r.ref, cfg)
+        in_obj = np.zeros(nv, bool)
+        for c in comps:
+            q = p[c]
+            ext = np.ptp(q[:, :2], axis=0).max()
+            if len(c) < cfg.min_object_points:
+                continue
+            if _is_panel(q, r.z) or ext > cfg.max_object_extent:
+                if _is_panel(q, r.z):
+                    panels[si].append(q[:, :2])
+                taken[c] = True
+                continue
+            # an object mostly outside the support is something else (a neighbouring piece of furniture)
+            if _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < 0.4:
+                continue
+            objects_pts.append((c, si))
+            taken[c] = True
+            in_obj[c] = True
+        sup = sup[~in_obj[sup]]
+        support_pt[sup] = True
+        taken[sup] = True
+    # the floor
+    floor_sigma = floor.sigma
+    band = max(cfg.plane_tol, 3.0 * floor_sigma)
+    cand = np.flatnonzero(~taken & (z > -band) & (z < cfg.max_headroom))
+    comps = _height_objects(p, cand, 0.0, floor_sigma, floor.ref, cfg)
+    in_obj = np.zeros(nv, bool)
+    for c in comps:
+        q = p[c]
+        if len(c) < cfg.min_object_points:
+            continue
+        ext = np.ptp(q[:, :2], axis=0).max()
+        zmax = q[:, 2].max()
+        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0):
+            in_obj[c] = True  # furniture
+            continue
+        under = False
+        for r in supports:
+            if zmax > r.z - 0.2 and _inside_convex(r.hull, q[:, :2], margin=-0.03).mean() > 0.2:
+                under = True
+                break
+        in_obj[c] = True
+        if not under:
+            objects_pts.append((c, -1))
+    is_floor = np.zeros(nv, bool)
+    is_floor[cand[~in_obj[cand] & (np.abs(z[cand]) < band)]] = True
+    return objects_pts, support_pt, is_floor, panels
 
 
 def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[SceneSpec, Segmentation]:
@@ -485,94 +748,13 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     timings["gravity_floor_s"] = time.perf_counter() - t1
 
     t1 = time.perf_counter()
-    zf_tol = np.clip(3.0 * sigma, 0.01, 0.08)
     supports = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
-                and r.z > max(0.025, float(np.median(zf_tol[r.idx])) + 0.01)
-                and not (r.z < 0.1 and _overlap(r, p, floor_cells, cfg.grid) > 0.3)]
+                and r.area >= cfg.min_support_area and r.z > cfg.min_support_height]
     supports.sort(key=lambda r: (r.z, -r.area))
     nv = len(p)
     lab_v = np.full(nv, FURNITURE_LABEL, np.int64)
-    zf_tol = np.clip(3.0 * sigma, 0.01, 0.08)
-    is_floor = p[:, 2] < zf_tol
+    objects_pts, support_pt, is_floor, panels = _segment(p, supports, floor_region, cfg)
     lab_v[is_floor] = FLOOR_LABEL
-    support_pt = np.zeros(nv, bool)
-    for r in supports:
-        near = np.abs(p[:, 2] - r.z) < tol
-        near &= _inside_convex(r.hull, p[:, :2], margin=-0.01) if near.any() else near
-        support_pt |= near
-    rest = np.flatnonzero(~is_floor & ~support_pt)
-    comp = _clusters(p[rest], cfg.cluster_radius)
-
-    # headroom of each support: the next support above it that overlaps it in xy
-    head = []
-    for i, r in enumerate(supports):
-        hz = 2.5
-        for s in supports[i + 1:]:
-            if s.z > r.z + 0.05 and _inside_convex(s.hull, r.hull, margin=-0.02).any() | \
-                    _inside_convex(r.hull, s.hull, margin=-0.02).any():
-                hz = min(hz, s.z - r.z - 0.03)
-        head.append(hz)
-
-    objects_pts: list[tuple[np.ndarray, int]] = []  # (indices into vox, support index or -1 = floor)
-    order = np.argsort(comp, kind="stable")
-    splits = np.flatnonzero(np.diff(comp[order])) + 1
-    for members in np.split(order, splits):
-        idx = rest[members]
-        if len(idx) < cfg.min_object_points:
-            continue
-        q = p[idx]
-        zmin, zmax = q[:, 2].min(), q[:, 2].max()
-        low = q[q[:, 2] < zmin + 0.03, :2]
-        ext_xy = np.ptp(q[:, :2], axis=0).max()
-        thin_panel = np.sort(np.ptp(q[:, :2], axis=0))[0] < 0.08 and ext_xy > 0.35 and zmax - zmin > 0.25
-        rest_on = -2
-        for si in range(len(supports) - 1, -1, -1):
-            r = supports[si]
-            if r.z - 0.03 <= zmin <= r.z + 0.06 and _inside_convex(r.hull, low, margin=-0.02).mean() > 0.5:
-                rest_on = si
-                break
-        if rest_on == -2 and zmin < zf_tol[idx].max() + 0.03 and zmax > zf_tol[idx].max() + 0.015:
-            under = any(_inside_convex(r.hull, q[:, :2], margin=-0.02).mean() > 0.3 and zmax > r.z - 0.08
-                        for r in supports)
-            if not under:
-                rest_on = -1
-        small = ext_xy <= cfg.max_object_extent and not thin_panel
-        base_z = supports[rest_on].z if rest_on >= 0 else 0.0
-        if rest_on >= -1 and zmax - base_z < max(0.012, 3.0 * float(np.median(sigma[idx]))):
-            rest_on = -3  # sensor noise above a surface, not an object
-        if rest_on >= 0 and small and zmax - zmin <= head[rest_on] + 0.05:
-            objects_pts.append((idx, rest_on))
-            continue
-        if rest_on == -1:
-            flat = np.mean(np.abs(nrm[idx] @ up) > 0.8) > 0.7
-            if flat and q[:, 2].mean() < 2.5 * np.median(sigma[idx]) + 0.01:
-                rest_on = -3  # a noisy patch of floor, not an object
-        if rest_on == -1 and small and zmax - zmin <= cfg.max_floor_object_height:
-            objects_pts.append((idx, -1))
-            continue
-        # furniture (or a wall): cut out what stands on a support inside its outline
-        taken = np.zeros(len(idx), bool)
-        for si, r in enumerate(supports):
-            m = (q[:, 2] > r.z + cfg.plane_tol) & (q[:, 2] < r.z + head[si]) & ~taken
-            if not m.any():
-                continue
-            m[m] = _inside_convex(r.hull, q[m, :2], margin=0.015)
-            if m.sum() < cfg.min_object_points:
-                continue
-            sub = np.flatnonzero(m)
-            sl = _clusters(q[sub], cfg.cluster_radius)
-            for k in np.unique(sl):
-                kk = sub[sl == k]
-                if len(kk) < cfg.min_object_points:
-                    continue
-                qk = q[kk]
-                e = np.ptp(qk[:, :2], axis=0)
-                if qk[:, 2].min() > r.z + 0.06 or e.max() > cfg.max_object_extent:
-                    continue
-                if np.sort(e)[0] < 0.08 and e.max() > 0.35 and np.ptp(qk[:, 2]) > 0.25:
-                    continue
-                taken[kk] = True
-                objects_pts.append((idx[kk], si))
     timings["segment_s"] = time.perf_counter() - t1
 
     # ---------------------------------------------------------------- completion and the SceneSpec
@@ -595,7 +777,7 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
         sup_ids.append(sid)
         poly = _simplify_convex(r.hull, cfg.max_support_vertices)
         cx, cy, _, _, yaw = _min_area_rect(p[r.idx, :2])
-        surfaces.append(Surface(sid, "", float(r.z), poly, np.zeros(len(poly), bool), (cx, cy, yaw), None))
+        surfaces.append(Surface(sid, "", float(r.z), poly, _edge_blocked(poly, panels[k]), (cx, cy, yaw), None))
         outl = _outline(p[r.idx, :2], cfg.grid)
         o3 = np.concatenate([outl, np.full((len(outl), 1), r.z)], axis=1)
         info_supports.append({"id": sid, "height_above_floor": round(float(r.z), 4),
