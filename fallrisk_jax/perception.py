@@ -54,7 +54,7 @@ class PerceptionConfig:
     grid: float = 0.03  # m, xy grid of horizontal regions
     min_support_area: float = 0.08  # m^2 (small side tables, chair seats, shelf boards)
     min_support_extent: float = 0.3  # m, longest side of a support's box
-    min_support_height: float = 0.1  # m above the floor
+    min_support_height: float = 0.05  # m above the floor (a shelf's bottom board)
     obj_cell: float = 0.02  # m, height-map cell of the object search on a support
     min_object_height: float = 0.008  # m, a raised cell is at least this far above its support
     split_dz: float = 0.03  # m, neighbouring raised cells whose tops differ more belong to different objects
@@ -316,7 +316,7 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg
     zc = z[cand]
     bw = 0.005
     bins = np.arange(zc.min() - 0.01, zc.max() + 0.015, bw)
-    min_pts = max(30, cfg.min_support_area / cfg.voxel ** 2 * 0.2)
+    min_pts = 40
     out: list[_Region] = []
     cell_area = cfg.grid ** 2
     for _ in range(60):
@@ -324,7 +324,7 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg
             break
         hist, edges = np.histogram(zc, bins=bins)
         hist = ndimage.gaussian_filter1d(hist.astype(float), 1.0)
-        if hist.max() * 2.5 < min_pts:
+        if hist.max() < 4:
             break
         k = int(np.argmax(hist))
         z0 = 0.5 * (edges[k] + edges[k + 1])
@@ -352,7 +352,7 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg
         lab = lab_img[q[:, 0], q[:, 1]] - 1
         for r in range(nlab):
             m = lab == r
-            if m.sum() < 10:
+            if m.sum() < min_pts:
                 continue
             ri = sel[m]
             area = float((lab_img == r + 1).sum()) * cell_area
@@ -526,7 +526,7 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         i = np.flatnonzero(ok)
         j = j[ok]
         dz = np.abs(top[i] - top[j])
-        tol = np.maximum(cfg.split_dz, 0.25 * np.minimum(top[i], top[j]) - 0.25 * z0)
+        tol = np.maximum(cfg.split_dz, 0.35 * (np.minimum(top[i], top[j]) - z0))
         keep = dz < tol
         rows.append(i[keep])
         cols.append(j[keep])
@@ -601,7 +601,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
                                      or _inside_convex(r.hull, s.hull, margin=-0.02).any()
                                      or _inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
                                                        margin=0.02).any()):
-                hz = min(hz, s.z - r.z - 0.035)
+                hz = min(hz, s.z - r.z - 0.06)  # below the board above (thickness + noise)
         head.append(hz)
     for si in order:
         r = supports[si]
@@ -618,7 +618,9 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
             ext = np.ptp(q[:, :2], axis=0).max()
             if len(c) < cfg.min_object_points:
                 continue
-            if _is_panel(q, r.z) or ext > cfg.max_object_extent:
+            foot = len(np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0)) * cfg.grid ** 2
+            big = foot > 0.5 * r.area or (ext > 0.3 and q[:, 2].max() > r.z + head[si] - 0.03)
+            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big:
                 if _is_panel(q, r.z):
                     panels[si].append(q[:, :2])
                 taken[c] = True
