@@ -14,8 +14,9 @@ plug in by registering a function in ``FIELDS``.
   add their energies.
 * ``wind``: a uniform directional field; drag ``1/2 rho C_d A v^2`` on the object's area normal to the wind,
   times its exposure (share of upwind rays marched through the occupancy grid that meet nothing), at the peak
-  gust; a quasi-static force beats a barrier exactly when it beats the restoring force/moment, so its work is
-  expressed as ``(load / resistance) x barrier``.
+  gust. A quasi-static force that beats the restoring moment overturns the block, so its tipping work is
+  ``(F h / m g d) x B_tip``; beyond the friction limit it slides ``1/2 (F/m - mu g) T^2`` in the gust's
+  duration ``T``, worth ``mu m g`` per metre against the sliding barrier.
 """
 from __future__ import annotations
 
@@ -172,10 +173,16 @@ def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     force = 0.5 * w.air_density * scene.objects.cd[:, None, None] * (area * expo)[..., None] * v ** 2
     b = barriers(geom, g)
     mg = (geom.mass * g)[:, None, None]
-    slide_ratio = force / (geom.friction[:, None, None] * mg)
+    # sliding: beyond the friction limit the object accelerates for the gust's duration and travels
+    # x = 1/2 (F/m - mu g)^+ T^2; expressed as work against friction, mu m g x, it meets B_slide = mu m g s
+    # exactly when x = s
+    mu_mg = geom.friction[:, None, None] * mg
+    travel = 0.5 * jax.nn.relu(force - mu_mg) / mg * g * w.duration_s ** 2
+    w_slide = mu_mg * travel
+    # tipping: a step load that beats the restoring moment (F h >= m g d) always overturns the block
     tip_ratio = force * geom.h[:, None, None] / (mg * geom.d_tip[..., None])
     weight = dirw[None, :, None] * jnp.full(force.shape, 1.0 / w.n_speed, dtype)
-    return Load(weight, slide_ratio * b.slide[..., None], tip_ratio * b.tip[..., None])
+    return Load(weight, w_slide, tip_ratio * b.tip[..., None])
 
 
 FieldFn = Callable[[Scene, Geometry, Params, Config], Load]

@@ -97,6 +97,25 @@ def footprint_support(shape: Array, half: Array, yaw: Array, u: Array) -> Array:
     return jnp.where(shape == BOX, box, half[0] * jnp.ones_like(ux))
 
 
+def footprint_exit(shape: Array, half: Array, yaw: Array, offset: Array, u: Array) -> Array:
+    """``[D]`` distance from a point ``offset`` (relative to the base's centre, inside it) along each ``u``
+    to the boundary of the object's base (rectangle ``2 half[0] x 2 half[1]`` turned by ``yaw``, or a disc)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    ux = c * u[:, 0] + s * u[:, 1]
+    uy = -s * u[:, 0] + c * u[:, 1]
+    px = c * offset[0] + s * offset[1]
+    py = -s * offset[0] + c * offset[1]
+
+    def axis(h, p, ui):
+        big = jnp.abs(ui) < 1e-6
+        return jnp.where(big, FAR, (h - jnp.sign(ui) * p) / jnp.where(big, 1.0, jnp.abs(ui)))
+
+    box = jnp.minimum(axis(half[0], px, ux), axis(half[1], py, uy))
+    pu = px * ux + py * uy
+    disc = -pu + safe_sqrt(pu * pu - (px * px + py * py) + half[0] ** 2)
+    return jnp.maximum(jnp.where(shape == BOX, box, disc), 0.0)
+
+
 def exit_distance(normal: Array, offset: Array, blocked: Array, p: Array, u: Array) -> tuple[Array, Array]:
     """Ray from ``p`` [2] along each ``u`` [D, 2] to the boundary of ``{x : n . x <= b}`` ([P] half-planes).
 
@@ -139,8 +158,9 @@ def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, frictio
     normal, offset, blocked = surfaces.normal[k], surfaces.offset[k], surfaces.blocked[k]
     com_xy = obj.com[:2]
     s, wall = exit_distance(normal, offset, blocked, com_xy, u)
-    # pivot: the object's own base edge, or the support's edge where the object overhangs it
-    own = footprint_support(obj.shape, obj.half, obj.yaw, u) + (obj.center[:2] - com_xy) @ u.T
+    # pivot: the base edge the ray from the COM along u crosses (the support's edge where it overhangs);
+    # a push along u tips the block about that edge exactly when a_u h >= g d (d = this ray length)
+    own = footprint_exit(obj.shape, obj.half, obj.yaw, com_xy - obj.center[:2], u)
     d = jnp.clip(jnp.minimum(own, s), 1e-4, None)
     h = jnp.maximum(obj.com[2] - obj.base_z, 1e-4)
     H = 2.0 * obj.half[2]

@@ -234,34 +234,38 @@ def voxel_centers(origin: Array, voxel_size: Array, dims: tuple[int, int, int]) 
     return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
 
 
-def _inside(solid_center, solid_half, solid_yaw, kind, pts, pad):
-    """Does the voxel (centre ``pts``, half-size ``pad``) overlap the solid? Conservative (inflated) test."""
-    d = pts - solid_center
+def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
+    """``[X, Y]``: does the voxel column's square (half-size ``pad``) overlap the solid's footprint?"""
+    dx = xs[:, None] - solid_center[0]
+    dy = ys[None, :] - solid_center[1]
     c, s = jnp.cos(solid_yaw), jnp.sin(solid_yaw)
-    lx = c * d[..., 0] + s * d[..., 1]
-    ly = -s * d[..., 0] + c * d[..., 1]
-    inz = jnp.abs(d[..., 2]) <= solid_half[2] + pad
+    lx = c * dx + s * dy
+    ly = -s * dx + c * dy
     box = (jnp.abs(lx) <= solid_half[0] + pad) & (jnp.abs(ly) <= solid_half[1] + pad)
     cyl = lx * lx + ly * ly <= (solid_half[0] + pad) ** 2
-    return inz & jnp.where(kind == BOX, box, cyl)
+    return jnp.where(kind == BOX, box, cyl)
 
 
 def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int, int, int]):
-    pts = voxel_centers(origin, voxel_size, dims)
+    axes = [origin[i] + (jnp.arange(dims[i], dtype=origin.dtype) + 0.5) * voxel_size for i in range(3)]
+    xs, ys, zs = axes
     pad = 0.5 * voxel_size * 0.999
+    code_base = jnp.int32(1 << 20)
 
-    def body(carry, q):
-        occ, lab, pri = carry
+    def body(code, q):
         c, h, y, k, v, label, p = q
-        hit = _inside(c, h, y, k, pts, pad) & v
-        take = hit & (p >= pri)
-        return (occ | hit, jnp.where(take, label, lab), jnp.where(take, p, pri)), None
+        in_xy = _inside_xy(c, h, y, k, xs, ys, pad) & v  # [X, Y]
+        in_z = jnp.abs(zs - c[2]) <= h[2] + pad  # [Z]
+        value = p * code_base + label + 2  # > 0; objects (p = 1) win over furniture
+        hit = in_xy[:, :, None] & in_z[None, None, :]
+        return jnp.maximum(code, jnp.where(hit, value, 0)), None
 
-    init = (jnp.zeros(dims, bool), jnp.full(dims, EMPTY, jnp.int32), jnp.full(dims, -1, jnp.int32))
-    (occ, lab, _), _ = jax.lax.scan(
-        body, init, (solids.center, solids.half, solids.yaw, solids.kind, solids.valid, solids.label,
-                     solids.priority))
-    return occ.astype(origin.dtype), lab
+    code, _ = jax.lax.scan(body, jnp.zeros(dims, jnp.int32),
+                           (solids.center, solids.half, solids.yaw, solids.kind, solids.valid, solids.label,
+                            solids.priority))
+    occ = code > 0
+    labels = jnp.where(occ, code % code_base - 2, EMPTY)
+    return occ.astype(origin.dtype), labels
 
 
 occupancy_from_solids = jax.jit(_occupancy, static_argnames=("dims",))

@@ -1,0 +1,101 @@
+"""Host-side reports: ``risk.json`` (the CLI contract), the ranked table, atomic writes."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config
+from .params import Params, to_physical
+from .risk import FieldRisk
+from .spec import SceneSpec
+
+
+def _scene_block(spec: SceneSpec) -> dict:
+    block = {"name": spec.name, "source": spec.source, "n_objects": len(spec.objects),
+             "furniture": [{"name": f.name, "type": f.type, "kind": f.kind, "height": round(f.height, 4)}
+                           for f in spec.furniture]}
+    if spec.room_size is not None:
+        block["room_size"] = list(spec.room_size)
+    block.update(spec.info)  # perception: "up", "floor", "supports"
+    if "supports" not in block:
+        block["supports"] = [
+            {"id": s.id, "height_above_floor": round(s.z, 4), "area_m2": None if s.unbounded else
+             round(float(_area(s.polygon)), 4), "outline": None if s.unbounded else
+             np.round(spec.to_input(np.c_[s.polygon, np.full(len(s.polygon), s.z)]), 4).tolist()}
+            for s in spec.surfaces if not s.on_object]
+    return block
+
+
+def _area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params, cfg: Config) -> dict:
+    """The ``risk.json`` document for one scene (``results`` leaves ``[K_padded]``)."""
+    objs = []
+    host = {f: {k: np.asarray(getattr(r, k)) for k in FieldRisk._fields} for f, r in results.items()}
+    scale = float(np.exp(params.log_mass_scale))
+    for i, o in enumerate(spec.objects):
+        mass = (o.mass if o.mass is not None else o.density * o.volume) * scale
+        entry = {
+            "id": o.name,
+            "kind": o.kind,
+            "shape": o.shape,
+            "centroid": np.round(spec.to_input(np.asarray(o.com))[0], 4).tolist(),
+            "extent": [round(float(s), 4) for s in o.size],
+            "support": o.support,
+            "mass_kg": round(float(mass), 4),
+            "p_fall": {f: round(float(h["p_fall"][i]), 6) for f, h in host.items()},
+            "risk_J": {f: round(float(h["risk_J"][i]), 6) for f, h in host.items()},
+            "p_topple": {f: round(float(h["p_topple"][i]), 6) for f, h in host.items()},
+            "flagged": {f: bool(h["p_fall"][i] >= cfg.risk.flag_p_fall) for f, h in host.items()},
+        }
+        objs.append(entry)
+    return {
+        "scene": _scene_block(spec),
+        "params": to_physical(params),
+        "config": {"fields": list(results), "voxel_size_m": cfg.grid.voxel_size_m,
+                   "earthquake": {"pga_g": float(np.exp(params.log_pga_g)), "strong_s": cfg.earthquake.strong_s},
+                   "wind": {"speed_ms": float(np.exp(params.log_wind_speed)),
+                            "direction_deg": cfg.wind.direction_deg},
+                   "risk": {"indicator": cfg.risk.indicator, "flag_p_fall": cfg.risk.flag_p_fall}},
+        "objects": objs,
+    }
+
+
+def ranked_table(report: dict, fields: list[str]) -> str:
+    """Objects ranked by their largest risk_J over the fields, one line each."""
+    objs = sorted(report["objects"], key=lambda o: -max(o["risk_J"].values(), default=0.0))
+    name_w = max([len(o["id"]) for o in objs] + [6])
+    sup_w = max([len(o["support"]) for o in objs] + [7])
+    head = f"{'rank':>4}  {'object':<{name_w}}  {'support':<{sup_w}}  {'mass_kg':>7}"
+    for f in fields:
+        head += f"  {f[:10] + ' p':>12}  {'risk_J':>8}"
+    lines = [f"scene {report['scene']['name']}: {len(objs)} objects", head]
+    for r, o in enumerate(objs, 1):
+        line = f"{r:>4}  {o['id']:<{name_w}}  {o['support']:<{sup_w}}  {o['mass_kg']:>7.3f}"
+        for f in fields:
+            flag = "*" if o["flagged"][f] else " "
+            line += f"  {o['p_fall'][f]:>11.3f}{flag}  {o['risk_J'][f]:>8.3f}"
+        lines.append(line)
+    lines.append("(* flagged: p_fall >= %.2f)" % report["config"]["risk"]["flag_p_fall"])
+    return "\n".join(lines)
+
+
+def write_json_atomic(path: Path, data: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
