@@ -1,0 +1,72 @@
+"""Figures like the seed's Fig. 12: ROC curve, model vs human scatter, split-half scatter (matplotlib, Agg)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def scatter_model_human(p_model, p_human, path: str | Path, title: str = "model vs human") -> Path:
+    plt = _plt()
+    x, y = np.asarray(p_model, float), np.asarray(p_human, float)
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.scatter(x, y, s=12, alpha=0.7)
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+    r = metrics.pearson(x, y) if x.size > 1 else float("nan")
+    ax.set_xlabel("model p")
+    ax.set_ylabel("human share yes")
+    ax.set_title(f"{title}\nPearson r = {r:.3f}", fontsize=9)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def roc_figure(labels, curves: dict, path: str | Path) -> Path:
+    """``curves``: {legend name: scores}; one ROC per entry against the same binary labels."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4, 4))
+    for name, s in curves.items():
+        fpr, tpr, _ = metrics.roc_curve(labels, s)
+        ax.plot(fpr, tpr, label=f"{name} (AUC {metrics.auc(labels, s):.3f})")
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def split_half_figure(p_yes, n_raters, path: str | Path, seed: int = 0) -> Path:
+    """One random split of each item's raters into halves (binomial reconstruction): half A vs half B."""
+    plt = _plt()
+    rng = np.random.default_rng(seed)
+    p = np.asarray(p_yes, float)
+    n = np.asarray(n_raters, int)
+    k = np.rint(p * n).astype(int)
+    h = n // 2
+    ka = rng.hypergeometric(k, n - k, h)
+    pa, pb = ka / h, (k - ka) / (n - h)
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.scatter(pa, pb, s=12, alpha=0.7)
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+    ax.set_xlabel("share yes, half A")
+    ax.set_ylabel("share yes, half B")
+    ax.set_title(f"split-half r = {metrics.pearson(pa, pb):.3f}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

@@ -1,0 +1,180 @@
+"""Calibration: recovery of known Params from generated data, one trace per setting, params.json errors."""
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from fallrisk_jax import calibrate
+from fallrisk_jax.config import load_config
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.params import from_physical, init_params, to_physical
+from fallrisk_jax.rankings import Judgment, Pair, scenes_index
+from fallrisk_jax.spec import parse_scene
+
+FIELDS = ("wind",)
+
+
+def synthetic_scene(i: int):
+    return parse_scene(_scene_dict(i))
+
+
+def _scene_dict(i: int) -> dict:
+    """A table with five objects of different shapes, densities, frictions and places (deterministic)."""
+    objs = []
+    for j in range(5):
+        o = {"name": f"o{j}", "support": "table", "at": [-0.45 + 0.2 * j + 0.03 * i, 0.3 - ((0.05 * (j + i)) % 0.35)],
+             "yaw_deg": 0, "density": 300 + 100 * j, "friction": (0.15, 1.5, 0.3, 1.2, 0.5)[(i + j) % 5]}
+        if j % 2:
+            o.update(shape="box", size=[0.1, 0.1, 0.2 + 0.05 * j])
+        else:
+            o.update(shape="cylinder", radius=0.04 + 0.01 * j, height=0.15 + 0.06 * ((i + j) % 4))
+        objs.append(o)
+    return {"name": f"syn{i}", "furniture": [
+        {"name": "table", "type": "box", "pos": [0, 0], "yaw_deg": 0, "size": [1.2, 0.8, 0.75],
+         "open_sides": ["-y", "+x", "+y", "-x"]}], "objects": objs}
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = load_config(None)
+    specs = [synthetic_scene(i) for i in range(4)]
+    scenes = calibrate.batch_scenes(specs, cfg)
+    truth = from_physical({"friction_scale": 0.7, "mass_scale": 1.5}, base=init_params(cfg))
+    p = np.asarray(calibrate.model_p_jit(truth, scenes, cfg, FIELDS))
+    return cfg, specs, scenes, truth, p
+
+
+def generated_data(specs, p, T=1.0, n=500):
+    """Expected panel data from the true model: judgments (share = p) and Bradley-Terry pair counts."""
+    juds, pairs = [], []
+    pc = np.clip(p, calibrate.EPS, 1 - calibrate.EPS)
+    s = np.log(pc) - np.log1p(-pc)
+    for b, spec in enumerate(specs):
+        names = [o.name for o in spec.objects]
+        for k, nm in enumerate(names):
+            juds.append(Judgment(spec.name, nm, float(p[b, k]), n))
+        for a in range(len(names)):
+            for c in range(a + 1, len(names)):
+                wa = int(round(1000 / (1 + math.exp(-(s[b, a] - s[b, c]) / T))))  # of 1000 participants
+                pairs += [Pair("p", spec.name, names[a], names[c])] * wa
+                pairs += [Pair("p", spec.name, names[c], names[a])] * (1000 - wa)
+    return pairs, juds
+
+
+def test_generated_probabilities_are_informative(setup):
+    # the synthetic panel must not be degenerate: objects spread over (0.05, 0.95)
+    _, _, _, _, p = setup
+    assert p.min() < 0.2 and p.max() > 0.6
+
+
+def test_recovers_friction_and_mass_within_10_percent(setup):
+    cfg, specs, scenes, truth, p = setup
+    pairs, juds = generated_data(specs, p)
+    data = calibrate.encode(pairs, juds, [s.name for s in specs], scenes_index(specs))
+    start = init_params(cfg)  # friction 1, mass 1
+    before = calibrate.TRACE_COUNT
+    fitted, losses = calibrate.fit(start, scenes, data, cfg, FIELDS, ["friction_scale", "mass_scale"], steps=30)
+    assert calibrate.TRACE_COUNT - before == 1  # the step was traced once for 30 steps
+    phys = to_physical(fitted)
+    assert abs(phys["friction_scale"] - 0.7) / 0.7 < 0.10, phys
+    assert abs(phys["mass_scale"] - 1.5) / 1.5 < 0.10, phys
+    assert losses[-1] < losses[0]
+    # frozen leaves did not move
+    for name in ("tau", "wind_speed_ms", "restitution", "pga_g"):
+        assert phys[name] == pytest.approx(to_physical(start)[name], rel=1e-6)
+
+    # pairs alone (rankings only: judgments weighted 0) also identify them
+    data_p = calibrate.with_weights(data, np.ones(data.pair_w.shape[0]), np.zeros(data.jud_w.shape[0]))
+    fp, _ = calibrate.fit(start, scenes, data_p, cfg, FIELDS, ["friction_scale", "mass_scale"], steps=30)
+    php = to_physical(fp)
+    assert abs(php["friction_scale"] - 0.7) / 0.7 < 0.10, php
+    assert abs(php["mass_scale"] - 1.5) / 1.5 < 0.10, php
+    # same shapes, same setting: no retrace for a second data set
+    assert calibrate.TRACE_COUNT - before == 1
+
+
+def test_bounds_are_enforced(setup):
+    cfg, specs, scenes, _, p = setup
+    # data that wants an absurdly slippery world: every object always falls (same shapes as above: no retrace)
+    pairs, _ = generated_data(specs, p)
+    juds = [Judgment(s.name, o.name, 1.0, 100) for s in specs for o in s.objects]
+    data = calibrate.encode(pairs, juds, [s.name for s in specs], scenes_index(specs))
+    data = calibrate.with_weights(data, np.zeros(data.pair_w.shape[0]), np.ones(data.jud_w.shape[0]))
+    fitted, _ = calibrate.fit(init_params(cfg), scenes, data, cfg, FIELDS, ["friction_scale"], steps=20)
+    f = to_physical(fitted)["friction_scale"]
+    assert f >= 0.1 * (1 - 1e-5)  # BOUNDS lower edge
+    assert f < 0.5
+
+
+def test_unknown_names_in_data(setup):
+    cfg, specs, _, _, _ = setup
+    idx = scenes_index(specs)
+    with pytest.raises(InputError, match="nope"):
+        calibrate.encode([Pair("p", "syn0", "o0", "nope")], [], [s.name for s in specs], idx)
+    with pytest.raises(InputError, match="other_scene"):
+        calibrate.encode([], [Judgment("other_scene", None, 0.5, 3)], [s.name for s in specs], idx)
+    with pytest.raises(InputError, match="unknown parameter"):
+        calibrate.fit_mask(["friction"])
+
+
+@pytest.mark.parametrize("content,match", [
+    ({"params": {"friction_scale": 0.7, "gravity": 9.8}}, "unknown parameter 'gravity'"),
+    ({"params": {"friction_scale": 50.0}}, "outside its bounds"),
+    ({"params": {"tau": "soft"}}, "must be a number"),
+    ({"friction_scale": 0.7}, "expected a JSON object"),
+])
+def test_bad_params_json(tmp_path, content, match):
+    f = tmp_path / "params.json"
+    f.write_text(json.dumps(content))
+    with pytest.raises(InputError, match=match) as e:
+        calibrate.load_params_json(f, load_config(None))
+    assert "\n" not in str(e.value)
+
+
+def test_params_json_round_trip(tmp_path):
+    cfg = load_config(None)
+    p = from_physical({"friction_scale": 0.7, "motion_scale": 2.0}, base=init_params(cfg))
+    calibrate.write_params_json(tmp_path / "p.json", p, ["friction_scale"])
+    q = calibrate.load_params_json(tmp_path / "p.json", cfg)
+    assert to_physical(q)["friction_scale"] == pytest.approx(0.7, rel=1e-5)
+    assert to_physical(q)["motion_scale"] == pytest.approx(2.0, rel=1e-5)
+    with pytest.raises(InputError, match="not valid JSON"):
+        (tmp_path / "e.json").write_text("")
+        calibrate.load_params_json(tmp_path / "e.json", cfg)
+
+
+def test_fit_main_cli(tmp_path, setup):
+    cfg, specs, _, _, p = setup
+    sd = tmp_path / "scenes"
+    sd.mkdir()
+    rows = ["scene,object,p_yes,n_raters"]
+    for b, s in enumerate(specs):
+        for k, o in enumerate(s.objects):
+            rows.append(f"{s.name},{o.name},{p[b, k]:.4f},200")
+    (tmp_path / "j.csv").write_text("\n".join(rows) + "\n")
+    for i in range(4):
+        (sd / f"syn{i}.json").write_text(json.dumps(_scene_dict(i)))
+    rc = calibrate.fit_main([str(tmp_path / "j.csv"), "--scenes", str(sd), "--out", str(tmp_path / "o" / "params.json"),
+                             "--fit", "friction_scale", "--field", "wind", "--folds", "2", "--steps", "15",
+                             "--method", "adam", "--lr", "0.1"])
+    assert rc == 0
+    d = json.loads((tmp_path / "o" / "params.json").read_text())
+    assert set(d["params"]) >= {"friction_scale", "mass_scale"}
+    cv = json.loads((tmp_path / "o" / "cv.json").read_text())
+    assert len(cv["folds"]) == 2 and "pearson" in cv["pooled"]
+    assert (tmp_path / "o" / "fit_heldout_scatter.png").stat().st_size > 1000
+    # bad inputs through the CLI: empty file, a tie in a ranking
+    (tmp_path / "empty.csv").write_text("")
+    with pytest.raises(InputError, match="empty"):
+        calibrate.fit_main([str(tmp_path / "empty.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
+    (tmp_path / "tie.csv").write_text("participant,scene,order\np1,syn0,o0=o1>o2\n")
+    with pytest.raises(InputError, match="tie"):
+        calibrate.fit_main([str(tmp_path / "tie.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
+    (tmp_path / "one.csv").write_text("participant,scene,order\np1,syn0,o0\n")
+    with pytest.raises(InputError, match="only 1 object"):
+        calibrate.fit_main([str(tmp_path / "one.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
+    (tmp_path / "unk.csv").write_text("participant,scene,order\np1,syn9,o0>o1\n")
+    with pytest.raises(InputError, match="unknown scene"):
+        calibrate.fit_main([str(tmp_path / "unk.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
