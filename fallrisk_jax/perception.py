@@ -552,6 +552,11 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         s_m = float(np.median(sig[members]))
         if (q[:, 2].mean() - z0) * math.sqrt(len(c)) < 8.0 * s_m or hgt < 1.5 * cfg.min_object_height:
             continue
+        # points at the support's own height in the border cells belong to the support (not for thin objects,
+        # whose points reach down into the support's noise band)
+        low = q[:, 2] - z0 < np.maximum(cfg.min_object_height, 2.0 * sig[members])
+        if hgt > 4.0 * max(cfg.min_object_height, 2.0 * s_m) and (~low).sum() >= cfg.min_object_points:
+            c = c[~low]
         out.append(c)
     # merge a component into a touching taller one when it is tiny (edge fragments of one object)
     return out
@@ -726,8 +731,11 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
         _, _, vt = np.linalg.svd(fp - c, full_matrices=False)
         nz = vt[2] if vt[2][2] > 0 else -vt[2]
         up_new = R.T @ nz
+        up_new /= np.linalg.norm(up_new)
         if _pass == 0:
-            up = up_new / np.linalg.norm(up_new)
+            if float(up_new @ up) > math.cos(math.radians(0.3)):
+                break  # the floor fit agrees with the normals: the regions of this pass stand
+            up = up_new
     z_floor = floor_region.z
     zt = np.clip(3.0 * sigma, 0.01, 0.06)
     in_floor = np.zeros(len(p), bool)
@@ -835,6 +843,9 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
                                   yaw, sid, vol, cfg.density, None, cfg.friction, cfg.cd, "scan"))
         lab_v[idx] = k
     objects, surfaces = _stacks(objects, surfaces, p, objects_pts, lab_v, cfg)
+    if not objects and not supports and np.mean(lab_v == FLOOR_LABEL) > 0.95:
+        raise InputError(f"{src}: the scan is a single flat plane with nothing on it; scan the furniture and the "
+                         f"objects to assess, not only the floor")
     timings["complete_s"] = time.perf_counter() - t1
 
     # ---------------------------------------------------------------- report fields (input frame)

@@ -54,7 +54,24 @@ def evaluate(name: str, cfg=None) -> dict:
         com_in = spec.to_input(np.array(spec.objects[pi].com))[0]
         errs.append(float(np.linalg.norm(com_in - np.array(truth.objects[gi].com))))
     n_gt = len(truth.objects)
-    return {"scene": name, "gt": n_gt, "pred": npred, "matched": len(pairs),
+    # earthquake 0.5 g p_fall from the scan's SceneSpec (the engine) against the simulated P(fall), matched objects
+    p_scan, p_sim = [], []
+    if pairs:
+        import json
+
+        from fallrisk_jax.config import load_config
+        from fallrisk_jax.params import init_params
+        from fallrisk_jax.pipeline import score_jit
+        from fallrisk_jax.scene import build_scene
+
+        cfg_e = load_config(None, {"earthquake.pga_g": 0.5})
+        r = score_jit(build_scene(spec, cfg_e), init_params(cfg_e), cfg_e, ("earthquake",))
+        pf = np.asarray(r["earthquake"].p_fall)
+        sim = json.loads((SHARED / "truth" / f"{name}.json").read_text())["fields"]["earthquake_0.5g"]
+        for gi, pi, _ in pairs:
+            p_scan.append(float(pf[pi]))
+            p_sim.append(float(sim[truth.objects[gi].name]["p_fall"]))
+    return {"p_fall_scan": p_scan, "p_fall_sim": p_sim,"scene": name, "gt": n_gt, "pred": npred, "matched": len(pairs),
             "recall": len(pairs) / max(n_gt, 1), "precision": len(pairs) / max(npred, 1),
             "com_err_median_m": float(np.median(errs)) if errs else None, "com_errs": errs, "time_s": dt,
             "missed": [truth.objects[i].name for i in range(n_gt) if i not in {a for a, _, _ in pairs}]}
@@ -76,7 +93,12 @@ def main(argv=None) -> int:
     p = sum(r["pred"] for r in rows)
     m = sum(r["matched"] for r in rows)
     errs = [e for r in rows for e in r["com_errs"]]
-    print(json.dumps({"recall": m / g, "precision": m / max(p, 1), "gt": g, "pred": p, "matched": m,
+    from scipy.stats import spearmanr
+
+    ps = [v for r in rows for v in r["p_fall_scan"]]
+    pt = [v for r in rows for v in r["p_fall_sim"]]
+    rho = float(spearmanr(ps, pt).statistic) if len(ps) > 2 and np.ptp(ps) > 0 and np.ptp(pt) > 0 else None
+    print(json.dumps({"spearman_eq05_scan_vs_sim": rho, "spearman_n": len(ps),"recall": m / g, "precision": m / max(p, 1), "gt": g, "pred": p, "matched": m,
                       "com_err_median_m": float(np.median(errs)) if errs else None,
                       "com_err_p90_m": float(np.percentile(errs, 90)) if errs else None}))
     return 0

@@ -105,10 +105,9 @@ def test_bad_inputs():
         perceive(PointCloud(_synthetic()[0] / 1000.0, frame_hint="z_up"))
 
 
-def test_single_plane_is_an_empty_scene():
-    spec, seg = perceive(PointCloud(_plane(-2, 2, -2, 2, 0.3), frame_hint="z_up"))
-    assert spec.objects == [] and spec.info["supports"] == []
-    assert (seg.labels == -2).mean() > 0.95
+def test_single_plane_is_an_input_error():
+    with pytest.raises(InputError, match="single flat plane"):
+        perceive(PointCloud(_plane(-2, 2, -2, 2, 0.3), frame_hint="z_up"))
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +148,7 @@ def test_pcl_lms400_table(real):
 
 
 @needs_dev
-@pytest.mark.xfail(strict=True, reason="issue 4 acceptance not met yet: dev recall/precision ~0.35/0.2 (see report)")
+@pytest.mark.xfail(strict=True, reason="issue 4 acceptance not met yet: dev recall 0.64, precision 0.43, median COM err 2.4 cm")
 def test_dev_benchmark():
     sys.path.insert(0, str(ROOT / "scripts"))
     from bench_segmentation import evaluate
