@@ -36,7 +36,7 @@ def match(gt: np.ndarray, pred: np.ndarray, thr: float = 0.5):
     return out, len(gs), len(ps)
 
 
-def evaluate(name: str, cfg=None) -> dict:
+def evaluate(name: str, cfg=None, score: bool = True) -> dict:
     from fallrisk_jax.io import load_input
     from fallrisk_jax.perception import perceive
     from fallrisk_jax.spec import load_scene_json
@@ -56,7 +56,7 @@ def evaluate(name: str, cfg=None) -> dict:
     n_gt = len(truth.objects)
     # earthquake 0.5 g p_fall from the scan's SceneSpec (the engine) against the simulated P(fall), matched objects
     p_scan, p_sim = [], []
-    if pairs:
+    if pairs and score:
         import json
 
         from fallrisk_jax.config import load_config

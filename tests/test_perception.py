@@ -153,7 +153,7 @@ def test_dev_benchmark():
     sys.path.insert(0, str(ROOT / "scripts"))
     from bench_segmentation import evaluate
 
-    rows = [evaluate(f"scene_0{i}") for i in range(6)]
+    rows = [evaluate(f"scene_0{i}", score=False) for i in range(6)]
     g = sum(r["gt"] for r in rows)
     m = sum(r["matched"] for r in rows)
     p = sum(r["pred"] for r in rows)
