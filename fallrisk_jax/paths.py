@@ -321,19 +321,19 @@ def _transpose_weights(P):
     return jnp.stack([_shift(P[OPPOSITE[j]], -OFFSETS[OPPOSITE[j]], 0.0) for j in range(8)])
 
 
-@jax.custom_vjp
-def _lin_solve(P, h):
-    return _lin_iterate(P, h)
+@partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _lin_solve(P, h, rtol=2e-6):
+    return _lin_iterate(P, h, rtol)
 
 
-def _lin_solve_fwd(P, h):
-    mu = _lin_iterate(P, h)
+def _lin_solve_fwd(P, h, rtol=2e-6):
+    mu = _lin_iterate(P, h, rtol)
     return mu, (P, mu)
 
 
-def _lin_solve_bwd(res, mubar):
+def _lin_solve_bwd(rtol, res, mubar):
     P, mu = res
-    nu = _lin_iterate(_transpose_weights(P), mubar)
+    nu = _lin_iterate(_transpose_weights(P), mubar, rtol)
     sh = _shifted_all(mu, 0.0)
     Pbar = jnp.stack([nu * sh[k] for k in range(8)])
     return Pbar, nu
@@ -342,9 +342,9 @@ def _lin_solve_bwd(res, mubar):
 _lin_solve.defvjp(_lin_solve_fwd, _lin_solve_bwd)
 
 
-def _lin_solve_T(P, g):
+def _lin_solve_T(P, g, rtol=2e-6):
     """lam = g + P^T lam (reverse flow from targets toward the source)."""
-    return _lin_solve(_transpose_weights(P), g)
+    return _lin_solve(_transpose_weights(P), g, rtol)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -378,8 +378,8 @@ def soft_distances(grid: FloorGrid, sources, T, tol=1e-4, max_rounds=100):
     return soft_distances_from_costs(direction_costs(grid.walk, grid.cost), sources, T, tol, max_rounds)
 
 
-@partial(jax.jit, static_argnames=("tol",))
-def edge_flows(c, sources, T, targets=None, tol=1e-4):
+@partial(jax.jit, static_argnames=("tol", "lin_rtol"))
+def edge_flows(c, sources, T, targets=None, tol=1e-4, lin_rtol=2e-6):
     """Expected traversals of each step, summed over the trips from each source to its targets.
 
     c: [8, X, Y]; sources: [S, 2]; targets: [S, X, Y] weights of the targets (default: every reachable cell).
@@ -395,7 +395,7 @@ def edge_flows(c, sources, T, targets=None, tol=1e-4):
     reach = V < BIG / 2
     g = reach.astype(c.dtype) if targets is None else jnp.where(reach, targets, 0.0).astype(c.dtype)
     P = _pred_weights(V, c, T, srcc)
-    lam = _lin_solve_T(P, g)
+    lam = _lin_solve_T(P, g, float(lin_rtol))
     return lam, jnp.moveaxis(P * lam[None], 0, 1), V, g
 
 
@@ -445,14 +445,16 @@ def _field_from_flows(visits_sum, inflow_sum, n_trips):
     return VisitField(visits, jnp.moveaxis(dirs, 0, -1), n_trips)
 
 
-@partial(jax.jit, static_argnames=("n_sources", "estimator", "n_pairs", "chunk", "tol"))
+@partial(jax.jit, static_argnames=("n_sources", "estimator", "n_pairs", "chunk", "tol", "lin_rtol"))
 def primary_field(grid: FloorGrid, key, T=0.1, n_sources=64, estimator="sources", n_pairs=500,
-                  chunk=64, tol=1e-4):
+                  chunk=64, tol=1e-3, lin_rtol=1e-4):
     """Primary motion field (expected visits and walking directions per cell).
 
     estimator='sources': ~n_sources stratified random sources x all reachable targets, each source weighted
         by its block's walkable cells (one solve per source serves all its targets; 64 sources beat the
         paper's 500 pairs). estimator='pairs': the paper's n_pairs random pairs (one solve per pair).
+    tol / lin_rtol: convergence of the soft distances (absolute, cell-cost units) and of the flow solves
+    (relative); the defaults are ample for a sampled estimate (edge_flows defaults are tighter).
     Sources are processed in chunks of ``chunk`` (lax.map). Differentiable in T and grid.cost; jittable
     with ``estimator``, ``n_sources``, ``n_pairs``, ``chunk`` static.
     Returns VisitField (see its docstring for normalisation).
@@ -482,7 +484,7 @@ def primary_field(grid: FloorGrid, key, T=0.1, n_sources=64, estimator="sources"
 
     def one(args):
         s, w, tt = args
-        lam, inflow, _, g = edge_flows(c, s, T, None if tgt is None else tt, tol)
+        lam, inflow, _, g = edge_flows(c, s, T, None if tgt is None else tt, tol, lin_rtol)
         return (jnp.einsum("s,sxy->xy", w, lam), jnp.einsum("s,skxy->kxy", w, inflow),
                 jnp.sum(w * jnp.sum(g, axis=(1, 2))))
 
