@@ -66,7 +66,7 @@ class WindConfig:
     n_speed: int = 5  # samples of the peak gust (quantiles of the maximum over the duration)
     air_density: float = 1.2
     ray_length_m: float = 1.5  # how far upwind the exposure rays march
-    n_rays: int = 3  # rays per side (n_rays x n_rays over the object's upwind face)
+    n_rays: int = 5  # rays per side (n_rays x n_rays over the object's upwind face)
 
 
 @dataclass(frozen=True)

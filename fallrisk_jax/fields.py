@@ -42,11 +42,15 @@ class Load(NamedTuple):
              its own rate).
     w_slide: work available against the sliding barrier (J).
     w_tip:   work available against the tipping barrier toward ``u_d`` (J).
+    agitation: [] or [K]: does the disturbance go on shaking an object after it toppled, in every horizontal
+             direction (1: an earthquake; 0: a gust along the axis of a fallen bottle, a single blow)? A
+             toppled cylinder that is still shaken rolls off its support unless walls stop it.
     """
 
     weight: Array
     w_slide: Array
     w_tip: Array
+    agitation: Array | float = 0.0
 
 
 # ------------------------------------------------------------------------------------------------ earthquake
@@ -86,7 +90,7 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     i_pivot = geom.inertia[:, None] + geom.mass[:, None] * (geom.d_tip ** 2 + h * h)  # [K, D]
     w_tip = (0.5 * (geom.mass[:, None] * h) ** 2 / i_pivot)[..., None] * jnp.sum(dv_tip ** 2, axis=-1)
     weight = jnp.full(w_tip.shape, 1.0 / (D * q.n_freq), dtype)
-    return Load(weight, w_slide, w_tip)
+    return Load(weight, w_slide, w_tip, jnp.asarray(1.0, dtype))
 
 
 # ------------------------------------------------------------------------------------------------ wind

@@ -8,7 +8,8 @@ vmapped over objects by their callers.  Units: kg, m, s, J.
 * ``object_geometry``: the per-direction quantities the barriers need (tip lever ``d``, COM height ``h``,
   distance ``s`` the COM must slide to leave its support, whether that edge is a wall, what it falls onto).
 * ``barriers``: tipping ``m g (sqrt(d^2 + h^2) - h)`` and sliding ``mu m g s``.
-* ``release``: ``m g x`` the drop when it leaves its support; ``m g (h - d)^+`` when it only topples.
+* ``release``: ``m g x`` the drop when it leaves its support; ``m g (h - d)^+`` when it only topples; whether a
+  toppled object lands off its support, or (a cylinder on its side) can roll off it.
 """
 from __future__ import annotations
 
@@ -86,6 +87,7 @@ class Geometry(NamedTuple):
     drop_z: Array  # [K, D] height of the surface it lands on when it leaves toward u_d
     width: Array  # [K, D] object width seen along u_d (for drag area)
     height: Array  # [K] object height
+    rolls: Array  # [K] bool: an upright cylinder, which rolls freely once it lies on its side
 
 
 def footprint_support(shape: Array, half: Array, yaw: Array, u: Array) -> Array:
@@ -174,7 +176,7 @@ def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, frictio
     land_pts = com_xy[None] + (s + rest_h)[:, None] * u
     drop_z = landing_height(surfaces, k, surfaces.z[k], land_pts)
     return Geometry(mass, friction, h, inertia, obj.com[2], rest_h, d, s, wall,
-                    jax.lax.stop_gradient(drop_z), width, H)
+                    jax.lax.stop_gradient(drop_z), width, H, obj.shape != BOX)
 
 
 def object_geometry(scene: Scene, params: Params, n_directions: int) -> Geometry:
@@ -196,6 +198,7 @@ class Release(NamedTuple):
     fall: Array  # [K, D] J released when it leaves its support toward u_d
     topple: Array  # [K, D] J released when it tips over but stays on its support
     off_after_tip: Array  # [K, D] in [0, 1]: a toppled object lands with its COM off the support
+    roll_off: Array  # [K, D] in [0, 1]: a toppled cylinder can roll off sideways (no wall there)
 
 
 def barriers(geom: Geometry, gravity: float) -> Barriers:
@@ -212,6 +215,12 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     fall_height = jnp.maximum(geom.z_com[:, None] - geom.drop_z - geom.rest_h[:, None], 0.0)
     # toppled about the pivot, the COM ends ~ (d + h) beyond where it started, at height ~ d
     reach = geom.d_tip + h - geom.s_exit
-    off = jax.nn.sigmoid(reach / length_softness) * (1.0 - geom.wall.astype(reach.dtype))
+    open_ = 1.0 - geom.wall.astype(reach.dtype)
+    off = jax.nn.sigmoid(reach / length_softness) * open_
+    # a cylinder toppled onto its side (h > d) lies with its axis along u_d and rolls freely (no rolling
+    # resistance) toward +-90 deg if the disturbance keeps shaking it: it leaves unless walls stand there
+    n = geom.wall.shape[1]
+    roll_open = 0.5 * (jnp.roll(open_, -(n // 4), axis=1) + jnp.roll(open_, n // 4, axis=1))
+    lies = (geom.rolls[:, None] & (h > geom.d_tip)).astype(reach.dtype)
     topple = mg * jnp.maximum(h - geom.d_tip, 0.0)
-    return Release(mg * fall_height, topple, off)
+    return Release(mg * fall_height, topple, off, lies * roll_open)

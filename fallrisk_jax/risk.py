@@ -3,7 +3,8 @@
 For each object, push direction ``d`` and intensity sample ``s`` of a ``Load``:
 
 * slide off:  ``I_s = ind(W_slide, B_slide)`` (zero through a wall);
-* tip:        ``I_t = ind(W_tip, B_tip)``; a toppled object leaves its support with probability ``off``;
+* tip:        ``I_t = ind(W_tip, B_tip)``; a toppled object leaves its support with probability ``off``
+              (it lands off it, or, while the disturbance goes on shaking it, a cylinder rolls off);
 * leaves the support: ``1 - (1 - I_s)(1 - I_t off)``, releasing ``m g x drop``;
 * topples in place: ``I_t (1 - off)(1 - I_s)``, releasing the smaller ``m g (h - d)^+``.
 
@@ -49,7 +50,9 @@ def evaluate(load: Load, bar: Barriers, rel: Release, wall: Array, tau: Array, m
     i_s = soft_indicator(load.w_slide, bar.slide[..., None], tau, mode)
     i_s = i_s * (1.0 - wall.astype(i_s.dtype))[..., None]
     i_t = soft_indicator(load.w_tip, bar.tip[..., None], tau, mode)
-    off = rel.off_after_tip[..., None]
+    agitation = jnp.asarray(load.agitation)
+    agitation = agitation[:, None] if agitation.ndim == 1 else agitation
+    off = (1.0 - (1.0 - rel.off_after_tip) * (1.0 - agitation * rel.roll_off))[..., None]
     leaves = 1.0 - (1.0 - i_s) * (1.0 - i_t * off)
     topples = i_t * (1.0 - off) * (1.0 - i_s)
     energy = leaves * rel.fall[..., None] + topples * rel.topple[..., None]

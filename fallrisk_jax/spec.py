@@ -417,7 +417,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = 700.0,
                              f"(e.g. 'table' or 'shelf/2'), 'floor' or another object")
         at = _vec(d.get("at", [0.0, 0.0]), 2, f"object {n!r} at")
         x, y = _local_to_world(s.frame, *at) if not s.unbounded else at
-        yaw = math.radians(_num(d.get("yaw_deg", 0.0), f"object {n!r} yaw_deg")) + (s.frame[2] if s.on_object else 0.0)
+        # yaw, like "at", is in the support's frame (checked against the oracle's settled poses)
+        yaw = math.radians(_num(d.get("yaw_deg", 0.0), f"object {n!r} yaw_deg")) + s.frame[2]
         z = s.z + size[2] / 2
         dens = _num(d.get("density", dens0), f"object {n!r} density", positive=True)
         mass = d.get("mass")

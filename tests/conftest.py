@@ -1,0 +1,22 @@
+"""Shared fixtures: the shared data folder (skip with a reason when absent) and scene builders."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+DATA = SHARED / "data"
+
+
+def need_shared(sub: str = "") -> Path:
+    p = DATA / sub
+    if not p.exists():
+        pytest.skip(f"{p} is absent: the shared data folder (../shared/data beside the repo) is needed")
+    return p
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    return need_shared()

@@ -1,0 +1,91 @@
+"""Fields and risk: the seed's qualitative observations, the tau -> 0 limit, exposure, quake/wind physics."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fallrisk_jax import fields as F
+from fallrisk_jax.config import load_config
+from fallrisk_jax.risk import soft_indicator
+
+from .helpers import TABLE, box, cup, run, scene_dict
+
+
+@pytest.mark.parametrize("mode,scale", [("ratio", 1.0), ("difference", 0.01)])
+def test_soft_indicator_tends_to_the_hard_indicator(mode, scale):
+    w = jnp.array([0.0, 0.5, 0.9, 1.1, 2.0, 10.0]) * scale
+    b = jnp.full_like(w, 1.0 * scale)
+    hard = (w >= b).astype(jnp.float32)
+    errs = [float(jnp.max(jnp.abs(soft_indicator(w, b, jnp.float32(t) * scale if mode == "difference"
+                                                 else jnp.float32(t), mode) - hard)))
+            for t in (0.3, 0.1, 0.01, 0.001)]
+    assert errs[-1] < 1e-6 and all(a >= b_ for a, b_ in zip(errs, errs[1:]))
+    assert float(soft_indicator(b, b, jnp.float32(0.01), mode)[0]) == pytest.approx(0.5)
+
+
+def test_cup_centre_edge_corner():
+    d = scene_dict([cup("centre", (0, 0)), cup("edge", (0.57, 0)), cup("corner", (0.57, 0.37))])
+    for field, sets in (("earthquake", {"earthquake.pga_g": 1.0}), ("wind", {})):
+        r, *_ = run(d, (field,), sets)
+        p = {k: v[field][0] for k, v in r.items()}
+        assert p["corner"] > p["edge"] > p["centre"], (field, p)
+        assert p["centre"] < 1e-3
+
+
+def test_objects_on_the_floor_release_almost_nothing():
+    d = scene_dict([cup("floor_bottle", (2, 2), "floor", r=0.03, h=0.3), cup("table_bottle", (0.57, 0), r=0.03, h=0.3)])
+    r, *_ = run(d, ("earthquake", "wind"), {"earthquake.pga_g": 0.7})
+    for f in ("earthquake", "wind"):
+        assert r["floor_bottle"][f][0] == 0.0
+        assert r["floor_bottle"][f][1] < 0.3 * r["table_bottle"][f][1]
+
+
+def test_quake_tall_thin_bottle_beats_flat_book():
+    d = scene_dict([cup("bottle", (0.5, 0.0), r=0.03, h=0.3), box("book", [0.17, 0.24, 0.03], at=(0.45, 0.2))])
+    for pga in (0.5, 0.7):
+        r, *_ = run(d, ("earthquake",), {"earthquake.pga_g": pga})
+        assert r["bottle"]["earthquake"][1] > 10 * r["book"]["earthquake"][1] + 1e-6
+        assert r["bottle"]["earthquake"][0] > r["book"]["earthquake"][0]
+
+
+def test_quake_strength_orders_risk():
+    d = scene_dict([cup("bottle", (0.5, 0.0), r=0.03, h=0.3)])
+    ps = [run(d, ("earthquake",), {"earthquake.pga_g": a})[0]["bottle"]["earthquake"][0] for a in (0.3, 0.5, 0.7, 1.0)]
+    assert all(a < b for a, b in zip(ps, ps[1:])), ps
+
+
+def test_wind_leeward_edge_beats_windward_edge():
+    d = scene_dict([cup("leeward", (0.55, 0), r=0.03, h=0.25), cup("windward", (-0.55, 0), r=0.03, h=0.25)])
+    r, *_ = run(d, ("wind",), {"wind.direction_deg": 0})
+    assert r["leeward"]["wind"][0] > 0.05 and r["windward"]["wind"][0] < 1e-3
+    assert r["leeward"]["wind"][1] > r["windward"]["wind"][1]
+
+
+def test_wind_sheltered_object_scores_lower_and_exposure_marches_upwind():
+    objs = [cup("open", (0.3, 0.25), r=0.03, h=0.25), cup("sheltered", (0.3, -0.25), r=0.03, h=0.25),
+            box("screen", [0.1, 0.3, 0.4], at=(0.15, -0.25))]
+    r, spec, scene, cfg, params = run(scene_dict(objs), ("wind",), {"wind.direction_deg": 0})
+    assert r["sheltered"]["wind"][1] < 0.2 * r["open"]["wind"][1]
+    from fallrisk_jax.physics import object_geometry
+
+    geom = object_geometry(scene, params, cfg.physics.n_directions)
+    ex = np.asarray(F.exposure(scene, geom, cfg))
+    assert ex[0, 0] == pytest.approx(1.0) and ex[1, 0] < 0.4  # the screen is upwind (-x) of "sheltered"
+    assert ex[1, 8] == pytest.approx(1.0)  # wind from the other side: nothing upwind
+
+
+def test_direction_weights_and_gust_factors():
+    w = F.direction_weights(16, None, 15.0)
+    assert np.allclose(w, 1 / 16)
+    w = F.direction_weights(16, 90.0, 15.0)
+    assert w.sum() == pytest.approx(1.0) and w.argmax() == 4 and w[4] > 0.5
+    g = F.gust_peak_factors(load_config())
+    assert np.all(np.diff(g) > 0) and 1.0 < g.mean() < 1.6  # the peak of ~7 gusts of +-25 %
+
+
+def test_shelf_walls_keep_objects_in():
+    shelf = {"name": "shelf", "type": "shelf", "pos": [0, 0], "size": [0.8, 0.3, 1.6],
+             "boards": [0.05, 0.8, 1.6], "back": True}
+    # a tall bottle against the side panel (+x) and one at the open front edge
+    objs = [cup("side", (0.34, 0.0), "shelf/1", r=0.03, h=0.3), cup("front", (0.0, -0.12), "shelf/1", r=0.03, h=0.3)]
+    r, *_ = run(scene_dict(objs, [shelf]), ("earthquake",), {"earthquake.pga_g": 0.7})
+    assert r["front"]["earthquake"][0] > 2 * r["side"]["earthquake"][0]

@@ -1,0 +1,134 @@
+"""The jitted pipeline: jit == no-jit, vmap == loop, invariances, gradients vs finite differences."""
+import copy
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from fallrisk_jax.config import load_config
+from fallrisk_jax.params import Params, init_params
+from fallrisk_jax.pipeline import score, score_batch, score_jit, stack_scenes, total_risk
+from fallrisk_jax.scene import build_scene, common_shapes, needed_shapes
+from fallrisk_jax.spec import parse_scene
+
+from .helpers import box, cup, scene_dict
+
+SHELF = {"name": "shelf", "type": "shelf", "pos": [1.2, 0.9], "yaw_deg": 30, "size": [0.8, 0.3, 1.6],
+         "boards": [0.05, 0.8, 1.6], "back": True}
+TABLE = {"name": "table", "type": "table", "pos": [0.0, 0.0], "yaw_deg": 10, "size": [1.2, 0.8], "height": 0.75}
+OBJS = [cup("bottle", (0.5, 0.1), r=0.03, h=0.3), box("cereal", [0.07, 0.19, 0.28], at=(-0.5, 0.3), yaw_deg=20),
+        cup("vase", (0.1, -0.1), "shelf/2", r=0.05, h=0.35), box("book", [0.17, 0.24, 0.03], at=(0.0, 0.0)),
+        cup("mug", (0.0, 0.0), "book", h=0.09), cup("floor_bottle", (-1.0, -1.0), "floor", r=0.04, h=0.3)]
+SETS = {"earthquake.pga_g": 0.6}
+
+
+def _scene(d, cfg):
+    return build_scene(parse_scene(d), cfg)
+
+
+def _as_np(res):
+    return {f: {k: np.asarray(getattr(r, k)) for k in r._fields} for f, r in res.items()}
+
+
+def _close(a, b, rtol=1e-4, atol=1e-6):
+    for f in a:
+        for k in a[f]:
+            np.testing.assert_allclose(a[f][k], b[f][k], rtol=rtol, atol=atol, err_msg=f"{f}.{k}")
+
+
+def test_jit_equals_no_jit():
+    cfg = load_config(None, {"grid.voxel_size_m": 0.1, **SETS})
+    d = scene_dict(OBJS[:2] + OBJS[3:5], [TABLE])
+    scene = _scene(d, cfg)
+    p = init_params(cfg)
+    a = _as_np(score_jit(scene, p, cfg, ("earthquake", "wind")))
+    with jax.disable_jit():
+        b = _as_np(score(scene, p, cfg, ("earthquake", "wind")))
+    _close(a, b)
+    assert a["earthquake"]["p_fall"].dtype == np.float32
+
+
+def test_vmap_equals_a_loop():
+    cfg = load_config(None, SETS)
+    ds = [scene_dict(OBJS, [TABLE, SHELF]), scene_dict(OBJS[:2], [TABLE]),
+          scene_dict([cup("c", (0.55, 0.35))], [TABLE])]
+    specs = [parse_scene(d) for d in ds]
+    shapes = common_shapes([needed_shapes(s, cfg) for s in specs])
+    scenes = [build_scene(s, cfg, shapes) for s in specs]
+    p = init_params(cfg)
+    batch = _as_np(score_batch(stack_scenes(scenes), p, cfg, ("earthquake", "wind")))
+    for i, sc in enumerate(scenes):
+        one = _as_np(score_jit(sc, p, cfg, ("earthquake", "wind")))
+        _close({f: {k: v[i] for k, v in batch[f].items()} for f in batch}, one)
+        # padding does not change the answer
+        own = _as_np(score_jit(build_scene(specs[i], cfg), p, cfg, ("earthquake", "wind")))
+        n = len(specs[i].objects)
+        _close({f: {k: v[:n] for k, v in one[f].items()} for f in one},
+               {f: {k: v[:n] for k, v in own[f].items()} for f in own})
+
+
+def _transform(d, dx, dy, turn_deg):
+    d = copy.deepcopy(d)
+    t = math.radians(turn_deg)
+    c, s = math.cos(t), math.sin(t)
+    for f in d["furniture"]:
+        x, y = f["pos"]
+        f["pos"] = [c * x - s * y + dx, s * x + c * y + dy]
+        f["yaw_deg"] = f.get("yaw_deg", 0) + turn_deg
+    for o in d["objects"]:
+        if o["support"] == "floor":
+            x, y = o["at"]
+            o["at"] = [c * x - s * y + dx, s * x + c * y + dy]
+            o["yaw_deg"] = o.get("yaw_deg", 0) + turn_deg
+    return d
+
+
+@pytest.mark.parametrize("dx,dy,turn", [(0.37, -1.21, 0), (0.0, 0.0, 90), (-0.8, 0.45, 90)])
+def test_translating_or_turning_the_scene_leaves_risk_unchanged(dx, dy, turn):
+    cfg = load_config(None, SETS)
+    d = scene_dict(OBJS, [TABLE, SHELF])
+    p = init_params(cfg)
+    a = _as_np(score_jit(_scene(d, cfg), p, cfg, ("earthquake", "wind")))
+    b = _as_np(score_jit(_scene(_transform(d, dx, dy, turn), cfg), p, cfg, ("earthquake", "wind")))
+    # earthquake: exact; wind: the exposure rays march a re-voxelised grid (5 cm), so a ray grazing a thin
+    # bottle 1 m upwind may flip with the voxel phase; that moves one object's wind p_fall by < 10 %
+    _close({"earthquake": a["earthquake"]}, {"earthquake": b["earthquake"]}, rtol=1e-4, atol=1e-6)
+    _close({"wind": a["wind"]}, {"wind": b["wind"]}, rtol=0.1, atol=2e-3)
+    assert a["earthquake"]["p_fall"].max() > 0.01 and a["wind"]["p_fall"].max() > 0.01
+
+
+def test_gradients_match_finite_differences_float64():
+    with jax.enable_x64(True):
+        cfg = load_config(None, SETS)
+        d = scene_dict(OBJS[:3], [TABLE, SHELF])
+        scene = build_scene(parse_scene(d), cfg, dtype=jnp.float64)
+        p = init_params(cfg, dtype=jnp.float64)
+        for key in ("risk_J", "p_fall"):
+            f = lambda prm, key=key: total_risk(prm, scene, cfg, ("earthquake", "wind"), key)  # noqa: E731
+            g = jax.grad(f)(p)
+            leaves = jax.tree_util.tree_leaves(g)
+            assert all(np.isfinite(float(x)) for x in leaves)
+            # the physics leaves really move the risk
+            for name in ("log_mass_scale", "log_friction_scale", "log_tau", "log_pga_g", "log_wind_speed"):
+                assert abs(float(getattr(g, name))) > 0, name
+            check_grads(f, (p,), order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-3)
+
+
+def test_params_round_trip_and_bounds():
+    from fallrisk_jax.errors import InputError
+    from fallrisk_jax.params import from_physical, to_physical
+
+    cfg = load_config()
+    p = init_params(cfg)
+    phys = to_physical(p)
+    assert phys["pga_g"] == pytest.approx(0.3, rel=1e-5) and phys["wind_speed_ms"] == pytest.approx(12, rel=1e-5)
+    q = from_physical(phys)
+    assert all(np.allclose(a, b, rtol=1e-5) for a, b in zip(p, q))
+    with pytest.raises(InputError, match="unknown parameter"):
+        from_physical({"gravity": 3.0}, base=p)
+    with pytest.raises(InputError, match="outside its bounds"):
+        from_physical({"friction_scale": 100.0}, base=p)
+    assert isinstance(p, Params)
