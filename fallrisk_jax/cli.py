@@ -178,11 +178,52 @@ def _delegate(module: str, func: str, argv: list[str]) -> int:
     return int(getattr(mod, func)(argv) or 0)
 
 
+def model_p_fall(scene_path: str, sim_field: str, argv_sets: list[str] | None = None) -> dict[str, float]:
+    """The engine's p_fall per object for a validator field name (``earthquake_0.5g``, ``wind_12``, ``human``)."""
+    import re
+
+    from .config import load_config, parse_set
+    from .params import init_params
+    from .pipeline import score_jit
+    from .scene import build_scene
+
+    sets = parse_set(argv_sets)
+    m = re.fullmatch(r"earthquake(?:_([0-9.]+)g)?", sim_field)
+    w = re.fullmatch(r"wind(?:_([0-9.]+))?", sim_field)
+    if m:
+        field = "earthquake"
+        sets.setdefault("earthquake.pga_g", m.group(1) or "0.5")
+    elif w:
+        field = "wind"
+        sets.setdefault("wind.speed_ms", w.group(1) or "12")
+    else:
+        field = sim_field
+    cfg = load_config(None, sets)
+    (fld,) = _fields(field)
+    spec, _, _ = load_any(Path(scene_path), cfg)
+    out = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, (fld,))[fld]
+    return {o.name: float(out.p_fall[i]) for i, o in enumerate(spec.objects)}
+
+
+def cmd_validate(argv: list[str]) -> int:
+    """``fallrisk validate SCENE --field F --trials N ...``: MuJoCo Monte Carlo beside the model's p_fall."""
+    from .sim import validate_main
+
+    pos = [a for a in argv if not a.startswith("-")]
+    field = None
+    if "--field" in argv and argv.index("--field") + 1 < len(argv):
+        field = argv[argv.index("--field") + 1]
+    model = None
+    if pos and field and "-h" not in argv and "--help" not in argv:
+        model = model_p_fall(pos[0], field)
+    return int(validate_main(argv, model_p=model) or 0)
+
+
 SUBCOMMANDS = {
     "mocap": ("mocap", "mocap_main", "derive the body-part motion model from a motion-capture file"),
-    "validate": ("sim", "validate_main", "simulate a scene in MuJoCo and compare with the model"),
+    "validate": (None, cmd_validate, "simulate a scene in MuJoCo and compare with the model"),
     "fit": ("calibrate", "fit_main", "fit Params to human rankings or judgments"),
-    "physion": ("calibrate", "physion_main", "fit and predict the Physion towers human judgments"),
+    "physion": ("physion_fit", "physion_main", "fit and predict the Physion towers human judgments"),
     "sensitivity": ("sensitivity", "sensitivity_main", "gradients of risk and where to move flagged objects"),
 }
 
@@ -216,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if argv and argv[0] in SUBCOMMANDS:
             module, func, _ = SUBCOMMANDS[argv[0]]
+            if module is None:
+                return func(argv[1:])
             return _delegate(module, func, argv[1:])
         args = build_parser().parse_args(argv)
         if args.cmd == "score":
