@@ -78,6 +78,18 @@ class HumanConfig:
     n_sources: int = 64  # sampled path sources (each to all targets)
     seed: int = 0
     extra: tuple = ()  # (key, value) pairs owned by the human-field module
+    # walkable floor and path grid (fallrisk_jax/human.py)
+    cell_m: float = 0.1  # path-grid cell (occupancy columns max-pooled to it)
+    person_height_m: float = 1.8  # a column is walkable when free from floor_clearance up to this
+    body_radius_m: float = 0.2  # walkable cells keep this distance from obstacles and the room's walls
+    floor_clearance_m: float = 0.05  # voxels lower than this (floor noise, rugs) do not block walking
+    # secondary motion: reach and size of the limbs beyond the mocap body model
+    hand_reach_m: float = 0.2  # a swinging hand reaches this far beyond its lateral offset
+    foot_reach_m: float = 0.1
+    hand_radius_m: float = 0.04
+    foot_radius_m: float = 0.045
+    hand_band_pad_m: float = 0.1  # vertical half-extent of the hand around its height band
+    foot_band_pad_m: float = 0.04
 
 
 @dataclass(frozen=True)
