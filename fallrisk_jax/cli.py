@@ -137,11 +137,15 @@ def _figures(target: Path, spec, report, fields, cloud, seg, result, cfg, params
     from .viz import plot_top_view
 
     plot_top_view(target / "risk_top.png", spec, report, fields)
+    f0 = fields[0]
+    risks = {o["id"]: o["risk_J"][f0] for o in report["objects"]}
+    if cloud is None:
+        from .meshes import write_scene_mesh
+
+        write_scene_mesh(target / "risk_scene.glb", spec, risks)
     if cloud is not None and seg is not None:
         from .scanviz import plot_scan_risk, write_risk_cloud
 
-        f0 = fields[0]
-        risks = {o["id"]: o["risk_J"][f0] for o in report["objects"]}
         write_risk_cloud(target / "risk_cloud.ply", cloud, seg, risks)
         plot_scan_risk(target / "risk_scan.png", cloud, seg, spec, risks)
     if "human" in fields:

@@ -242,7 +242,7 @@ def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
     lx = c * dx + s * dy
     ly = -s * dx + c * dy
     box = (jnp.abs(lx) <= solid_half[0] + pad) & (jnp.abs(ly) <= solid_half[1] + pad)
-    cyl = lx * lx + ly * ly <= (solid_half[0] + pad) ** 2
+    cyl = lx * lx + ly * ly <= (solid_half[0] + pad * 1.4142135) ** 2  # the square column's half-diagonal
     return jnp.where(kind == BOX, box, cyl)
 
 
