@@ -217,6 +217,7 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     reach = geom.d_tip + h - geom.s_exit
     open_ = 1.0 - geom.wall.astype(reach.dtype)
     off = jax.nn.sigmoid(reach / length_softness) * open_
+    open_ = open_ * (geom.s_exit < 0.5 * FAR)  # the floor has no edge to roll off
     # a cylinder toppled onto its side (h > d) lies with its axis along u_d and rolls freely (no rolling
     # resistance) toward +-90 deg if the disturbance keeps shaking it: it leaves unless walls stand there
     n = geom.wall.shape[1]

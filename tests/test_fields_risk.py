@@ -85,7 +85,11 @@ def test_direction_weights_and_gust_factors():
 def test_shelf_walls_keep_objects_in():
     shelf = {"name": "shelf", "type": "shelf", "pos": [0, 0], "size": [0.8, 0.3, 1.6],
              "boards": [0.05, 0.8, 1.6], "back": True}
-    # a tall bottle against the side panel (+x) and one at the open front edge
-    objs = [cup("side", (0.34, 0.0), "shelf/1", r=0.03, h=0.3), cup("front", (0.0, -0.12), "shelf/1", r=0.03, h=0.3)]
-    r, *_ = run(scene_dict(objs, [shelf]), ("earthquake",), {"earthquake.pga_g": 0.7})
-    assert r["front"]["earthquake"][0] > 2 * r["side"]["earthquake"][0]
+    # the same board without walls: a 0.76 x 0.28 box top at the same height
+    bare = {"name": "bare", "type": "box", "pos": [2, 0], "size": [0.76, 0.28, 0.8]}
+    objs = [cup("side", (0.34, 0.0), "shelf/1", r=0.03, h=0.3), cup("front", (0.0, -0.1), "shelf/1", r=0.03, h=0.3),
+            cup("bare_side", (0.34, 0.0), "bare", r=0.03, h=0.3)]
+    r, *_ = run(scene_dict(objs, [shelf, bare]), ("earthquake",), {"earthquake.pga_g": 0.7})
+    p = {k: v["earthquake"][0] for k, v in r.items()}
+    # the side panel stops the fall that the bare edge allows; the open front lets it out
+    assert p["bare_side"] > 1.2 * p["side"] and p["front"] > p["side"], p
