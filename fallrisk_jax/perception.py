@@ -65,6 +65,7 @@ class PerceptionConfig:
     cluster_radius: float = 0.022  # m, Euclidean clustering
     min_object_points: int = 15  # downsampled points
     min_object_extent: float = 0.04  # m, a smaller footprint is noise or a leg
+    min_side_coverage: float = 0.15  # share of its side-view bounding box an object's points cover (_sparse)
     object_clearance: float = 0.004  # m above the support band
     max_object_extent: float = 0.65  # m, a larger cluster is furniture
     max_floor_object_height: float = 0.65  # m
@@ -562,6 +563,63 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     return out
 
 
+def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: float) -> np.ndarray:
+    """[len(cand)] bool: candidates in ``cs`` xy cells that a vertical structure runs through, i.e. cells with
+    points both just below the support's board (under its noise band) and just above it: side and back panels
+    pass the boards, an object standing on a board has only the board (and empty space) below it."""
+    z = p[:, 2]
+    lo = np.flatnonzero((z < z0 - band - 0.012) & (z > z0 - band - 0.06))
+    if len(lo) == 0 or len(cand) == 0:
+        return np.zeros(len(cand), bool)
+    zc = z[cand]
+    hi = cand[(zc > z0 + band + 0.012) & (zc < z0 + band + 0.06)]
+    if len(hi) == 0:
+        return np.zeros(len(cand), bool)
+    k_lo = set(map(tuple, np.floor(p[lo, :2] / cs).astype(np.int64).tolist()))
+    k_hi = set(map(tuple, np.floor(p[hi, :2] / cs).astype(np.int64).tolist())) & k_lo
+    if not k_hi:
+        return np.zeros(len(cand), bool)
+    # a panel is a line of such cells; a support's edge face under an object at the edge is as short as the object
+    from scipy import ndimage
+
+    kk = np.array(sorted(k_hi), np.int64)
+    g = kk - kk.min(axis=0)
+    img = np.zeros(tuple(g.max(axis=0) + 1), bool)
+    img[g[:, 0], g[:, 1]] = True
+    lab, n = ndimage.label(img, structure=np.ones((3, 3)))
+    lk = lab[g[:, 0], g[:, 1]]
+    long_ = [j for j in range(1, n + 1) if np.ptp(g[lk == j], axis=0).max() * cs + cs >= 0.15]
+    k_hi = set(map(tuple, kk[np.isin(lk, long_)].tolist()))
+    kc = np.floor(p[cand, :2] / cs).astype(np.int64)
+    return np.fromiter((tuple(k) in k_hi for k in kc.tolist()), bool, len(cand))
+
+
+def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:
+    """Share of the points ``q`` within ``d_max`` of the support outline ``hull`` (either side)."""
+    a, b = hull, np.roll(hull, -1, axis=0)
+    e = b - a
+    l2 = (e ** 2).sum(axis=1) + 1e-12
+    xy = q[:, None, :2]
+    t = np.clip(((xy - a[None]) * e[None]).sum(axis=2) / l2[None], 0.0, 1.0)
+    d = np.linalg.norm(xy - (a[None] + t[..., None] * e[None]), axis=2).min(axis=1)
+    return float(np.mean(d < d_max))
+
+
+def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
+    """Too few points for its extent: seen from the side (the vertical plane through its longest horizontal
+    axis), an object's surface covers most of its bounding box; fragments of panels, legs and backrests seen
+    through gaps between other things cover little of theirs."""
+    cs = cfg.voxel
+    xy = q[:, :2] - q[:, :2].mean(axis=0)
+    if len(q) < 3:
+        return True
+    _, vec = np.linalg.eigh(np.cov(xy.T))
+    u = xy @ vec[:, 1]
+    cells = np.unique(np.stack([np.floor(u / cs), np.floor(q[:, 2] / cs)], axis=1), axis=0)
+    box = (np.ptp(u) / cs + 1.0) * (np.ptp(q[:, 2]) / cs + 1.0)
+    return len(cells) / box < cfg.min_side_coverage
+
+
 def _is_panel(q: np.ndarray, z0: float) -> bool:
     e = np.sort(np.ptp(q[:, :2], axis=0))
     return bool(e[0] < 0.07 and e[1] > 0.25 and q[:, 2].max() - z0 > 0.2)
@@ -616,7 +674,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
         cand = cand[_inside_convex(r.hull, p[cand, :2], margin=-cfg.support_margin)]
         inside = _inside_convex(r.hull, p[cand, :2], margin=-0.02)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
-        comps = _height_objects(p, cand, r.z, r.sigma, r.ref, cfg)
+        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell)
+        comps = _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg)
         in_obj = np.zeros(nv, bool)
         for c in comps:
             q = p[c]
@@ -625,7 +684,10 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
                 continue
             foot = len(np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0)) * cfg.grid ** 2
             big = foot > 0.5 * r.area or (ext > 0.3 and q[:, 2].max() > r.z + head[si] - 0.03)
-            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big:
+            # a piece of a back or side panel: along the board's outline, reaching up to the board above
+            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - 0.015 and \
+                _edge_hugging(q, r.hull) > 0.8
+            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece:
                 if _is_panel(q, r.z):
                     panels[si].append(q[:, :2])
                 taken[c] = True
@@ -651,7 +713,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
             continue
         ext = np.ptp(q[:, :2], axis=0).max()
         zmax = q[:, 2].max()
-        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0):
+        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0) \
+                or _sparse(q, cfg):
             in_obj[c] = True  # furniture
             continue
         under = False
