@@ -513,12 +513,15 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         return []
     rk = keys[raised]
     top = p90[raised]
+    observed = set(map(tuple, keys.tolist()))
     k0 = rk.min(axis=0)
     g = rk - k0
     img = -np.ones(tuple(g.max(axis=0) + 1), np.int64)
     img[g[:, 0], g[:, 1]] = np.arange(len(rk))
     rows, cols = [], []
-    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+    near = ((1, 0), (0, 1), (1, 1), (1, -1))
+    gap = ((2, 0), (0, 2), (2, 1), (1, 2), (2, -1), (1, -2), (2, 2), (2, -2))
+    for dx, dy in near + gap:
         nb = g + np.array([dx, dy])
         ok = (nb[:, 0] >= 0) & (nb[:, 1] >= 0) & (nb[:, 0] < img.shape[0]) & (nb[:, 1] < img.shape[1])
         j = np.full(len(g), -1)
@@ -529,6 +532,11 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         dz = np.abs(top[i] - top[j])
         tol = np.maximum(cfg.split_dz, 0.35 * (np.minimum(top[i], top[j]) - z0))
         keep = dz < tol
+        if (dx, dy) in gap:  # across one unseen cell (a sparsely seen object): only at the same top height, and
+            # not where the support itself is seen between them (two objects side by side)
+            mid = rk[i] + np.array([dx // 2, dy // 2])
+            seen_mid = np.fromiter((tuple(m) in observed for m in mid.tolist()), bool, len(i))
+            keep = (dz < 0.5 * cfg.split_dz) & ~seen_mid
         rows.append(i[keep])
         cols.append(j[keep])
     rows, cols = np.concatenate(rows), np.concatenate(cols)

@@ -148,7 +148,7 @@ def test_pcl_lms400_table(real):
 
 
 @needs_dev
-@pytest.mark.xfail(strict=True, reason="issue 4 acceptance not met yet: dev recall 0.66, precision 0.57, median COM err 2.4 cm")
+@pytest.mark.xfail(strict=True, reason="issue 4 acceptance not met yet: dev recall 0.66, precision 0.59, median COM err 2.4 cm")
 def test_dev_benchmark():
     sys.path.insert(0, str(ROOT / "scripts"))
     from bench_segmentation import evaluate
