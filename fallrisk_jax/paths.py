@@ -18,9 +18,11 @@ Grid conventions
 
 Numerics
 --------
-Soft distances are solved in log space by alternating line sweeps (+x, -x, +y, -y): each sweep is a
-``lax.scan`` over lines in which the three steps coming from the previous line use *fresh* values (a
-Gauss-Seidel / fast-sweeping splitting), so a few rounds converge where Jacobi needs ~hop-diameter sweeps.
+Soft distances are solved in log space by Gauss-Seidel passes in the exact (hard) distance order from each
+source (scipy Dijkstra on the host via ``pure_callback``, no gradient; cells of one distance bucket are updated
+together, vectorised over all sources), repeated until the max change drops below ``tol``; the flow solves use
+the same schedule (reverse order for the flow toward the source). The order only sets the speed, not the fixed
+point of the full all-paths recursion.
 Gradients never go through the iterations: ``soft_distances`` has a custom VJP at the fixed point (one
 linear adjoint solve with the soft-min policy), and the expected-visit flow is a linear solve with its own
 custom VJP, so ``primary_field`` is itself differentiable in ``T`` and ``grid.cost``.
@@ -125,8 +127,6 @@ def _shifted_all(a, fill, ks=range(8)):
     return [ap[..., 1 - OFFSETS[k][0]:1 - OFFSETS[k][0] + X, 1 - OFFSETS[k][1]:1 - OFFSETS[k][1] + Y] for k in ks]
 
 
-_FRESH = (0, 1, 7)          # in the canonical (+x) orientation: steps coming from column x-1
-_STALE = (2, 3, 4, 5, 6)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -166,66 +166,166 @@ def _jacobi(V, c, T, srcc):
     return _softmin_list(_terms(V, c, srcc), T)
 
 
-def _soft_sweep_px(V, c, srcc, T):
-    """One +x line sweep. V, srcc: [S, X, Y]; c: [8, X, Y] (canonical orientation)."""
-    sh = _shifted_all(V, BIG, _STALE)
-    R = _softmin_list([srcc] + [s + c[k] for s, k in zip(sh, _STALE)], T)      # [S, X, Y]
-    cf = jnp.moveaxis(c[np.array(_FRESH)], 1, 0)[:, :, None, :]                 # [X, 3, 1, Y]
+# ----------------------------------------------------------------------------------------------------------
+# ordered Gauss-Seidel schedule (exact hard-distance order, from scipy on the host)
+# ----------------------------------------------------------------------------------------------------------
+# Layout: V for S sources lives in one flat vector over the *padded* grid [S, X + 2, Y + 2] (a blocked border,
+# so every neighbour index is in range) followed by W dummy slots. Entry e = s * Np + (x + 1) * Yp + (y + 1).
+# The schedule lists the reachable (source, cell) entries sorted by floor(D / delta), D the exact (hard)
+# distance, delta just below the smallest step cost: a tight step u -> v has D(v) - D(u) = c >= delta, so it
+# always goes from an earlier bucket to a later one. A pass updates the buckets in order, in windows of W
+# entries (a window may run into the next bucket: harmless, those entries are recomputed in their own
+# window). One pass is then exact up to the non-tight steps between cells of one bucket and the "backward"
+# steps, whose weights are ~exp(-slack / T); the following passes pick those up (Gauss-Seidel in a good order),
+# so 2-4 passes reach the fixed point of the full all-paths recursion. The order only affects speed, never the
+# fixed point, so it is computed without gradient.
 
-    def step(prev, xs):
-        r, cc = xs                                                               # r [S, Y], cc [3, 1, Y]
-        pp = jnp.pad(prev, ((0, 0), (1, 1)), constant_values=BIG)
-        new = _softmin_list([r, prev + cc[0], pp[:, :-2] + cc[1], pp[:, 2:] + cc[2]], T)
-        return new, new
-
-    init = jnp.full(V.shape[:1] + V.shape[2:], BIG, V.dtype)
-    _, cols = lax.scan(step, init, (jnp.moveaxis(R, 1, 0), cf))
-    return jnp.moveaxis(cols, 0, 1)
-
-
-def _rot_frames(a, chan_axis=None):
-    """Stack the 4 rotated frames of a (square) [..., N, N] array: frame r = rot90(a, r) with the direction
-    channels (axis chan_axis) permuted so that channel j of frame r is direction j in that frame."""
-    out = []
-    for r in range(4):
-        b = a
-        if chan_axis is not None:
-            b = jnp.take(b, (np.arange(8) - 2 * r) % 8, axis=chan_axis)
-        out.append(jnp.rot90(b, r, axes=(-2, -1)))
-    return jnp.stack(out)
+def _window(n_entries):
+    """Static window width (entries updated per sequential step)."""
+    return int(min(4096, max(128, 1 << int(np.ceil(np.log2(max(1, n_entries // 256)))))))
 
 
-def _soft_round(V, cs, ss, T):
-    """One round of 4 line sweeps (+x, +y, -x, -y): sweep, then rotate the frame by 90 degrees."""
-    def body(r, V):
-        return jnp.rot90(_soft_sweep_px(V, cs[r], ss[r], T), 1, axes=(-2, -1))
-    return lax.fori_loop(0, 4, body, V)
+def _schedule_host(c, sources, W):
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+    c = np.asarray(c, np.float64)
+    sources = np.asarray(sources).reshape(-1, 2).astype(np.int64)
+    _, X, Y = c.shape
+    S, N = sources.shape[0], X * Y
+    Yp = Y + 2
+    Np = (X + 2) * Yp
+    rows, cols, w = [], [], []
+    for k, (dx, dy) in enumerate(OFFSETS):
+        vx, vy = np.nonzero(c[k] < BIG / 2)
+        rows.append((vx - dx) * Y + vy - dy)
+        cols.append(vx * Y + vy)
+        w.append(c[k][vx, vy])
+    w = np.concatenate(w)
+    G = csr_matrix((w, (np.concatenate(rows), np.concatenate(cols))), shape=(N, N))
+    sx = np.clip(sources[:, 0], 0, X - 1)
+    sy = np.clip(sources[:, 1], 0, Y - 1)
+    D = dijkstra(G, indices=sx * Y + sy, min_only=False).reshape(S, N)
+    delta = 0.999 * (w.min() if w.size else 1.0)
+    reach = np.isfinite(D)
+    si, cell = np.nonzero(reach)
+    b = np.floor(D[si, cell] / delta)
+    b = b.astype(np.uint16 if b.size and b.max() < 65535 else np.int64)
+    order = np.argsort(b, kind="stable")                        # radix sort for uint16
+    b = b[order]
+    e = si[order] * Np + (cell[order] // Y + 1) * Yp + cell[order] % Y + 1
+    L = e.size
+    idx = S * Np + (np.arange(S * N + W) % W)
+    idx[:L] = e
+    # window starts: every bucket starts a window, buckets larger than W are split
+    first = np.flatnonzero(np.r_[True, b[1:] != b[:-1]]) if L else np.zeros(0, np.int64)
+    sizes = np.diff(np.r_[first, L])
+    nw = -(-sizes // W)
+    starts = np.repeat(first, nw) + W * (np.arange(nw.sum()) - np.repeat(np.cumsum(nw) - nw, nw))
+    st = np.zeros(S * N + 1, np.int32)
+    st[:starts.size] = starts
+    return idx.astype(np.int32), st, np.int32(starts.size)
 
 
-def _square(a, fill):
-    X, Y = a.shape[-2:]
-    N = max(X, Y)
-    return jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(0, N - X), (0, N - Y)], constant_values=fill)
+def _schedule(c, sources):
+    """(idx, starts, n_windows) for the ordered passes (window width = len(idx) - S X Y); no gradient."""
+    c = lax.stop_gradient(c)
+    S = sources.shape[0]
+    _, X, Y = c.shape
+    W = _window(S * X * Y)
+    shapes = (jax.ShapeDtypeStruct((S * X * Y + W,), jnp.int32), jax.ShapeDtypeStruct((S * X * Y + 1,), jnp.int32),
+              jax.ShapeDtypeStruct((), jnp.int32))
+    idx, st, K = jax.pure_callback(partial(_schedule_host, W=W), shapes, c, sources, vmap_method="sequential")
+    return idx, st, K
 
 
-def _soft_fixed_point(c, T, srcc, tol, max_rounds):
-    X, Y = c.shape[-2:]
-    cs = _rot_frames(_square(c, BIG), chan_axis=0)
-    ss = _rot_frames(_square(srcc, BIG))
-    V0 = jnp.where(ss[0] < BIG / 2, ss[0], BIG).astype(c.dtype)
+def _flat_pad(a, fill, W):
+    """[..., S, X, Y] -> [..., S * (X + 2) * (Y + 2) + W] (padded border and W dummy slots hold fill)."""
+    ap = jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(1, 1), (1, 1)], constant_values=fill)
+    ap = ap.reshape(a.shape[:-3] + (-1,))
+    return jnp.pad(ap, [(0, 0)] * (ap.ndim - 1) + [(0, W)], constant_values=fill)
 
-    def cond(st):
-        it, _, err = st
+
+def _unflat(v, S, X, Y):
+    return v[..., :S * (X + 2) * (Y + 2)].reshape(v.shape[:-1] + (S, X + 2, Y + 2))[..., 1:-1, 1:-1]
+
+
+def _offsets_flat(Y):
+    return jnp.asarray(OFFSETS[:, 0] * (Y + 2) + OFFSETS[:, 1], jnp.int32)
+
+
+def _ordered_iterate(update, x0, sched, tol, max_rounds, reverse, relative):
+    """Passes of update(x, e) over the schedule windows until the max change (relative to max |x| if
+    relative) drops below tol."""
+    idx, st, K = sched
+    W = idx.shape[0] - (st.shape[0] - 1)
+
+    def one_pass(x):
+        def body(i, x):
+            k = K - 1 - i if reverse else i
+            e = lax.dynamic_slice(idx, (st[k],), (W,))
+            return x.at[e].set(update(x, e, st[k]), unique_indices=True)
+        return lax.fori_loop(0, K, body, x)
+
+    def cond(s):
+        it, _, err = s
         return (it < max_rounds) & (err > tol)
 
-    def body(st):
-        it, V, _ = st
-        Vn = _soft_round(V, cs, ss, T)
-        err = jnp.max(jnp.where(Vn < BIG / 2, jnp.abs(Vn - V), 0.0))
-        return it + 1, Vn, err
+    def body(s):
+        it, x, _ = s
+        xn = one_pass(x)
+        a, b = xn[:-W], x[:-W]                              # dummy slots excluded
+        if relative:
+            err = jnp.max(jnp.abs(a - b)) / jnp.maximum(jnp.max(jnp.abs(a)), 1e-30)
+        else:
+            err = jnp.max(jnp.where(a < BIG / 2, jnp.abs(a - b), 0.0))
+        return it + 1, xn, err
 
-    it, V, err = lax.while_loop(cond, body, (jnp.int32(0), V0, jnp.asarray(jnp.inf, c.dtype)))
-    return V[..., :X, :Y], it
+    it, x, err = lax.while_loop(cond, body, (jnp.int32(0), x0, jnp.asarray(jnp.inf, x0.dtype)))
+    return x
+
+
+def _soft_fixed_point(c, T, srcc, sched, tol, max_rounds):
+    S, X, Y = srcc.shape
+    W = sched[0].shape[0] - S * X * Y
+    Np = (X + 2) * (Y + 2)
+    cp = _flat_pad(c[:, None], BIG, 0)                       # [8, Np]
+    sp_ = _flat_pad(srcc, BIG, W)
+    off = _offsets_flat(Y)
+
+    idx = sched[0]
+    cs = jnp.take(cp, idx % Np, axis=1)                        # step costs in schedule order [8, S X Y + W]
+    ss = jnp.take(sp_, idx)
+
+    def update(V, e, s0):
+        nb = jnp.take(V, e[None, :] - off[:, None], mode="clip") + lax.dynamic_slice(cs, (jnp.int32(0), s0), (8, W))
+        return _softmin_list([lax.dynamic_slice(ss, (s0,), (W,))] + [nb[k] for k in range(8)], T)
+
+    V = _ordered_iterate(update, sp_, sched, tol, max_rounds, False, False)
+    return jnp.minimum(_unflat(V, S, X, Y), BIG)
+
+
+def _lin_iterate(Pw, h, sched, reverse, rtol=2e-6, max_rounds=200):
+    """mu = h + Pw mu, (Pw mu)(v) = sum_k Pw_k(v) mu(v - d_k); Pw: [8, S, X, Y]. Forward (predecessor) weights
+    are solved in schedule order, transposed (successor) weights in reverse order."""
+    S, X, Y = h.shape
+    W = sched[0].shape[0] - S * X * Y
+    Pp = _flat_pad(Pw, 0.0, W)                                # [8, L]
+    hp = _flat_pad(h, 0.0, W)
+    off = _offsets_flat(Y)
+
+    idx = sched[0]
+    Ps = jnp.take(Pp, idx, axis=1)                             # weights in schedule order [8, S X Y + W]
+    hs = jnp.take(hp, idx)
+
+    def update(mu, e, s0):
+        nb = jnp.take(mu, e[None, :] - off[:, None], mode="clip") * lax.dynamic_slice(Ps, (jnp.int32(0), s0), (8, W))
+        out = lax.dynamic_slice(hs, (s0,), (W,))
+        for k in range(8):
+            out = out + nb[k]
+        return out
+
+    mu = _ordered_iterate(update, hp, sched, rtol, max_rounds, reverse, True)
+    return _unflat(mu, S, X, Y)
 
 
 def _pred_weights(V, c, T, srcc):
@@ -247,24 +347,24 @@ def _pred_weights(V, c, T, srcc):
     return jnp.stack([x * inv for x in e[1:]])
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def _soft_solve(c, T, srcc, tol, max_rounds):
-    return _soft_fixed_point(c, T, srcc, tol, max_rounds)[0]
+@partial(jax.custom_vjp, nondiff_argnums=(4, 5))
+def _soft_solve(c, T, srcc, sched, tol, max_rounds):
+    return _soft_fixed_point(c, T, srcc, sched, tol, max_rounds)
 
 
-def _soft_solve_fwd(c, T, srcc, tol, max_rounds):
-    V = _soft_fixed_point(c, T, srcc, tol, max_rounds)[0]
-    return V, (V, c, T, srcc)
+def _soft_solve_fwd(c, T, srcc, sched, tol, max_rounds):
+    V = _soft_fixed_point(c, T, srcc, sched, tol, max_rounds)
+    return V, (V, c, T, srcc, sched)
 
 
 def _soft_solve_bwd(tol, max_rounds, res, Vbar):
-    V, c, T, srcc = res
+    V, c, T, srcc, sched = res
     P = _pred_weights(V, c, T, srcc)
     Vbar = jnp.where(V < BIG / 2, Vbar, 0.0)
-    lam = _lin_solve_T(P, Vbar)
+    lam = _lin_solve_T(P, Vbar, sched)
     _, vjp = jax.vjp(lambda c_, T_: _jacobi(V, c_, T_, srcc), c, T)
     cbar, Tbar = vjp(lam)
-    return cbar, Tbar, jnp.zeros_like(srcc)
+    return cbar, Tbar, jnp.zeros_like(srcc), None
 
 
 _soft_solve.defvjp(_soft_solve_fwd, _soft_solve_bwd)
@@ -273,78 +373,35 @@ _soft_solve.defvjp(_soft_solve_fwd, _soft_solve_bwd)
 # ----------------------------------------------------------------------------------------------------------
 # linear solves mu = h + P mu, (P mu)(v) = sum_k P_k(v) mu(v - d_k);  P: [8, S, X, Y]
 # ----------------------------------------------------------------------------------------------------------
-def _lin_sweep_px(mu, P, h):
-    sh = _shifted_all(mu, 0.0, _STALE)
-    stale = h
-    for s, k in zip(sh, _STALE):
-        stale = stale + P[k] * s
-    Pf = jnp.moveaxis(P[np.array(_FRESH)], 2, 0)                 # [X, 3, S, Y]
-
-    def step(prev, xs):
-        r, pp = xs
-        pd = jnp.pad(prev, ((0, 0), (1, 1)))
-        new = r + pp[0] * prev + pp[1] * pd[:, :-2] + pp[2] * pd[:, 2:]
-        return new, new
-
-    init = jnp.zeros(mu.shape[:1] + mu.shape[2:], mu.dtype)
-    _, cols = lax.scan(step, init, (jnp.moveaxis(stale, 1, 0), Pf))
-    return jnp.moveaxis(cols, 0, 1)
-
-
-def _lin_iterate(P, h, rtol=2e-6, max_rounds=200):
-    X, Y = h.shape[-2:]
-    Ps = _rot_frames(_square(P, 0.0), chan_axis=0)
-    hs = _rot_frames(_square(h, 0.0))
-
-    def rnd(mu):
-        def body(r, mu):
-            return jnp.rot90(_lin_sweep_px(mu, Ps[r], hs[r]), 1, axes=(-2, -1))
-        return lax.fori_loop(0, 4, body, mu)
-
-    def cond(st):
-        it, _, err = st
-        return (it < max_rounds) & (err > rtol)
-
-    def body(st):
-        it, mu, _ = st
-        mn = rnd(mu)
-        scale = jnp.maximum(jnp.max(jnp.abs(mn)), 1e-30)
-        err = jnp.max(jnp.abs(mn - mu)) / scale
-        return it + 1, mn, err
-
-    _, mu, _ = lax.while_loop(cond, body, (jnp.int32(0), jnp.zeros_like(hs[0]), jnp.asarray(jnp.inf, h.dtype)))
-    return mu[..., :X, :Y]
-
-
 def _transpose_weights(P):
     """Q with (Q mu)(u) = (P^T mu)(u): Q_j(u) = P_k(u + d_k), j = opposite(k)."""
     return jnp.stack([_shift(P[OPPOSITE[j]], -OFFSETS[OPPOSITE[j]], 0.0) for j in range(8)])
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _lin_solve(P, h, rtol=2e-6):
-    return _lin_iterate(P, h, rtol)
+@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _lin_solve(P, h, sched, reverse, rtol=2e-6):
+    return _lin_iterate(P, h, sched, reverse, rtol)
 
 
-def _lin_solve_fwd(P, h, rtol=2e-6):
-    mu = _lin_iterate(P, h, rtol)
-    return mu, (P, mu)
+def _lin_solve_fwd(P, h, sched, reverse, rtol=2e-6):
+    mu = _lin_iterate(P, h, sched, reverse, rtol)
+    return mu, (P, mu, sched)
 
 
-def _lin_solve_bwd(rtol, res, mubar):
-    P, mu = res
-    nu = _lin_iterate(_transpose_weights(P), mubar, rtol)
+def _lin_solve_bwd(reverse, rtol, res, mubar):
+    P, mu, sched = res
+    nu = _lin_iterate(_transpose_weights(P), mubar, sched, not reverse, rtol)
     sh = _shifted_all(mu, 0.0)
     Pbar = jnp.stack([nu * sh[k] for k in range(8)])
-    return Pbar, nu
+    return Pbar, nu, None
 
 
 _lin_solve.defvjp(_lin_solve_fwd, _lin_solve_bwd)
 
 
-def _lin_solve_T(P, g, rtol=2e-6):
-    """lam = g + P^T lam (reverse flow from targets toward the source)."""
-    return _lin_solve(_transpose_weights(P), g, rtol)
+def _lin_solve_T(P, g, sched, rtol=2e-6):
+    """lam = g + P^T lam (reverse flow from targets toward the source; reverse schedule order)."""
+    return _lin_solve(_transpose_weights(P), g, sched, True, rtol)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -369,8 +426,9 @@ def soft_distances_from_costs(c, sources, T, tol=1e-4, max_rounds=100):
     """
     c = jnp.asarray(c)
     T = jnp.asarray(T, c.dtype)
+    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
     srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    return _soft_solve(c, T, srcc, float(tol), int(max_rounds))
+    return _soft_solve(c, T, srcc, _schedule(c, sources), float(tol), int(max_rounds))
 
 
 def soft_distances(grid: FloorGrid, sources, T, tol=1e-4, max_rounds=100):
@@ -390,12 +448,14 @@ def edge_flows(c, sources, T, targets=None, tol=1e-4, lin_rtol=2e-6):
     """
     c = jnp.asarray(c)
     T = jnp.asarray(T, c.dtype)
+    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
     srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    V = _soft_solve(c, T, srcc, float(tol), 100)
+    sched = _schedule(c, sources)
+    V = _soft_solve(c, T, srcc, sched, float(tol), 100)
     reach = V < BIG / 2
     g = reach.astype(c.dtype) if targets is None else jnp.where(reach, targets, 0.0).astype(c.dtype)
     P = _pred_weights(V, c, T, srcc)
-    lam = _lin_solve_T(P, g, float(lin_rtol))
+    lam = _lin_solve_T(P, g, sched, float(lin_rtol))
     return lam, jnp.moveaxis(P * lam[None], 0, 1), V, g
 
 

@@ -90,7 +90,7 @@ def all_pairs_field(grid, T, chunk=256, n_ref=0):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=128)
-    ap.add_argument("--sources", type=int, default=64)
+    ap.add_argument("--sources", type=int, default=100)
     ap.add_argument("--T", type=float, default=0.1)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--ref-sources", type=int, default=0,
