@@ -14,6 +14,10 @@ from fallrisk_jax.rankings import Judgment, Pair, scenes_index
 from fallrisk_jax.spec import parse_scene
 
 FIELDS = ("wind",)
+# the recovery needs the wind field (its drag does not scale with mass, so mass is identifiable); 2 x 2 exposure
+# rays on 10 cm voxels keep its ray march cheap (the data are generated with the same config)
+FAST = {"wind.n_rays": 2, "grid.voxel_size_m": 0.1}
+FAST_TOML = "[wind]\nn_rays = 2\n[grid]\nvoxel_size_m = 0.1\n"
 
 
 def synthetic_scene(i: int):
@@ -38,7 +42,7 @@ def _scene_dict(i: int) -> dict:
 
 @pytest.fixture(scope="module")
 def setup():
-    cfg = load_config(None)
+    cfg = load_config(None, FAST)
     specs = [synthetic_scene(i) for i in range(4)]
     scenes = calibrate.batch_scenes(specs, cfg)
     truth = from_physical({"friction_scale": 0.7, "mass_scale": 1.5}, base=init_params(cfg))
@@ -156,7 +160,9 @@ def test_fit_main_cli(tmp_path, setup):
     (tmp_path / "j.csv").write_text("\n".join(rows) + "\n")
     for i in range(4):
         (sd / f"syn{i}.json").write_text(json.dumps(_scene_dict(i)))
+    (tmp_path / "fast.toml").write_text(FAST_TOML)
     rc = calibrate.fit_main([str(tmp_path / "j.csv"), "--scenes", str(sd), "--out", str(tmp_path / "o" / "params.json"),
+                             "--config", str(tmp_path / "fast.toml"),
                              "--fit", "friction_scale", "--field", "wind", "--folds", "2", "--steps", "15",
                              "--method", "adam", "--lr", "0.1"])
     assert rc == 0
