@@ -52,6 +52,7 @@ def test_advice_moves_edge_cup_inward(setup):
     assert [a["object"] for a in adv] == ["cup"]
     a = adv[0]
     assert a["resolved"] and a["p_fall_after"] < thr < a["p_fall"]
+    assert a["method"] == "gradient"  # the projected descent found it (the lattice is only the fallback)
     dx, dy = a["move_xy"]
     assert dx < -0.02 and abs(dy) < 0.5 * abs(dx)  # inward, away from the near (+x) edge
     assert "move cup" in a["advice"] and "toward the table's centre" in a["advice"]
@@ -63,6 +64,16 @@ def test_advice_moves_edge_cup_inward(setup):
     assert new[0] + 0.03 <= 0.6 + 1e-6 and abs(new[1]) + 0.03 <= 0.4 + 1e-6
     # nearest: half-way there is still above the advice's target (0.9 x threshold)
     assert p_fresh(cfg, params, (0.565 + dx / 2, dy / 2)) >= sensitivity.ADVICE_MARGIN * thr
+
+
+def test_lattice_search_takes_over_when_descent_stalls(setup):
+    cfg, spec, scene, params = setup
+    thr = cfg.risk.flag_p_fall
+    (a,) = sensitivity.advise(spec, scene, params, cfg, FIELDS, lr=0.0)  # a stalled descent (traced lr: no recompile)
+    assert a["resolved"] and a["method"] == "grid"
+    dx, dy = a["move_xy"]
+    assert dx < -0.02
+    assert p_fresh(cfg, params, (0.565 + dx, dy)) < thr
 
 
 def test_advice_says_when_no_place_is_safe(setup):
