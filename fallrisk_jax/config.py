@@ -90,6 +90,8 @@ class HumanConfig:
     foot_radius_m: float = 0.045
     hand_band_pad_m: float = 0.1  # vertical half-extent of the hand around its height band
     foot_band_pad_m: float = 0.04
+    path_tol: float = 1e-3  # primary_field convergence: soft distances (cell-cost units)
+    path_lin_rtol: float = 1e-4  # and the flow solves (relative)
 
 
 @dataclass(frozen=True)

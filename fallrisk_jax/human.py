@@ -114,7 +114,8 @@ def human_primary(scene: Scene, params: Params, cfg: Config) -> tuple[WalkGrid, 
     dtype = scene.objects.com.dtype
     fg = FloorGrid(wg.walk, jnp.ones(wg.walk.shape, dtype), wg.cell)
     key = jax.random.PRNGKey(cfg.human.seed)
-    vf = primary_field(fg, key, params.path_temperature.astype(dtype), n_sources=cfg.human.n_sources)
+    vf = primary_field(fg, key, params.path_temperature.astype(dtype), n_sources=cfg.human.n_sources,
+                      tol=cfg.human.path_tol, lin_rtol=cfg.human.path_lin_rtol)
     anyw = jnp.any(wg.walk)
     vf = VisitField(jnp.where(anyw & wg.walk, vf.visits, 0.0), jnp.where(anyw, vf.directions, 0.0), vf.n_trips)
     return wg, vf
