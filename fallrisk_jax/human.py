@@ -354,13 +354,13 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
 
     h = cfg.human
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
-    for ax, (name, k, reach, rad) in zip(axes, [("hand", _BODY.hand, h.hand_reach_m, h.hand_radius_m),
-                                                ("foot", _BODY.foot, h.foot_reach_m, h.foot_radius_m)]):
+    for ax, (name, k, reach, rad) in zip(axes, [("hands", _BODY.hand, h.hand_reach_m, h.hand_radius_m),
+                                                ("feet", _BODY.foot, h.foot_reach_m, h.foot_radius_m)]):
         rmap = limb_rate_map(visits, dirs, cell, k, reach, rad)
         im = ax.imshow(rmap.T, origin="lower", extent=ext, cmap="magma")
         fig.colorbar(im, ax=ax, shrink=0.8, label="limb passes per pass")
         furniture(ax)
-        ax.set_title(f"{name}s at {float(k.height_lo):.2f}-{float(k.height_hi):.2f} m")
+        ax.set_title(f"{name} at {float(k.height_lo):.2f}-{float(k.height_hi):.2f} m")
         ax.set_xlabel("x (m)")
     p = target / "human_limbs.png"
     fig.savefig(p, dpi=120, bbox_inches="tight")
