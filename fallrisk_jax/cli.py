@@ -110,13 +110,20 @@ def cmd_score(args) -> int:
     loaded = [load_any(p, cfg) for p in tqdm(paths, desc="loading", disable=len(paths) < 2 or args.quiet,
                                                   file=sys.stderr)]
     specs = [x[0] for x in loaded]
+    shapes = None if len(specs) == 1 else common_shapes([needed_shapes(s, cfg) for s in specs])
+    scenes = [build_scene(s, cfg, shapes) for s in tqdm(specs, desc="voxelising", file=sys.stderr,
+                                                          disable=len(specs) < 2 or args.quiet)]
+    if "human" in fields:
+        from .human import check_walkable
+
+        for sc, spec in zip(scenes, specs):
+            try:
+                check_walkable(sc, cfg)
+            except InputError as e:
+                raise InputError(f"{spec.name}: {e}".replace(f"{spec.name}: the scene: ", f"{spec.name}: ")) from None
     if len(specs) == 1:
-        scene = build_scene(specs[0], cfg)
-        results = [score_jit(scene, params, cfg, fields)]
+        results = [score_jit(scenes[0], params, cfg, fields)]
     else:
-        shapes = common_shapes([needed_shapes(s, cfg) for s in specs])
-        scenes = [build_scene(s, cfg, shapes) for s in tqdm(specs, desc="voxelising", disable=args.quiet,
-                                                              file=sys.stderr)]
         batch = score_batch(stack_scenes(scenes), params, cfg, fields)
         results = [jax.tree_util.tree_map(lambda x, i=i: x[i], batch) for i in range(len(specs))]
     jax.block_until_ready(results)

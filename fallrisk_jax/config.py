@@ -77,7 +77,6 @@ class HumanConfig:
     path_temperature: float = 0.1  # initial Params.path_temperature (soft shortest paths, in step costs)
     n_sources: int = 64  # sampled path sources (each to all targets)
     seed: int = 0
-    extra: tuple = ()  # (key, value) pairs owned by the human-field module
     # walkable floor and path grid (fallrisk_jax/human.py)
     cell_m: float = 0.1  # path-grid cell (occupancy columns max-pooled to it)
     person_height_m: float = 1.8  # a column is walkable when free from floor_clearance up to this
