@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple, Sequence

@@ -31,8 +31,7 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .io import PointCloud, to_metres
-from .spec import (FLOOR, FLOOR_HALF_EXTENT, Furniture, ObjectSpec, SceneSpec, Solid, Surface, convex_hull,
-                   polygon_area, rect_polygon)
+from .spec import (FLOOR, FLOOR_HALF_EXTENT, Furniture, ObjectSpec, SceneSpec, Solid, Surface, rect_polygon)
 
 log = logging.getLogger(__name__)
 
@@ -497,7 +496,6 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     tops (90th percentile) differ by less than ``cfg.split_dz`` (touching objects of different heights, stacks,
     split). Returns a list of point-index arrays (one per component, all points of its cells).
     """
-    from scipy import ndimage
 
     if len(idx) == 0:
         return []
@@ -814,7 +812,6 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     for _it in range(3):  # re-centre the floor height on all points near it (noise is symmetric)
         m = (np.abs(p[:, 2] - z_floor) < zt) & (up_mask | in_floor)
         z_floor = float(np.median(p[m, 2]))
-    floor_cells = set(map(tuple, np.floor(p[floor_region.idx, :2] / cfg.grid).astype(np.int64).tolist()))
     below = float(np.mean(p[:, 2] < z_floor - 0.05))
     if floor_region.area < cfg.floor_visible_area or below > 0.03:
         floor_visible = False

@@ -207,7 +207,6 @@ def _search(scene, params, k, lattice, target, lr, cfg: Config, fields, steps: i
     cand = jnp.concatenate([cand, x_last[None]])
     cand_ok = jnp.concatenate([cand_ok, jnp.ones(1, bool)])
     ts = jnp.linspace(0.0, 1.0, M + 2, dtype=c0.dtype)[1:]  # M + 1 points along the segment, ending at it
-    n_t = traj.shape[0]
     # the nearest safe descent iterate (the Adam path, each iterate's p_fall known from the scan)
     ok_t = (traj_p < target) & feasible
     d_t = jnp.where(ok_t, jnp.sum((traj - c0) ** 2, axis=1), jnp.inf)

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .spec import FLOOR, ObjectSpec, SceneSpec, circle_polygon, load_scene_json, rect_polygon
+from .spec import SceneSpec, circle_polygon, load_scene_json, rect_polygon
 
 G = 9.81
 DT = 0.002

@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="*", default=[f"scene_0{i}" for i in range(6)])
     a = ap.parse_args(argv)
     if not SHARED.exists():
-        print(json.dumps({"error": f"no dev data at ../shared/data/oracle_dev"}))
+        print(json.dumps({"error": "no dev data at ../shared/data/oracle_dev"}))
         return 1
     rows = [evaluate(s) for s in a.scenes]
     for r in rows:

@@ -7,7 +7,7 @@ from fallrisk_jax import fields as F
 from fallrisk_jax.config import load_config
 from fallrisk_jax.risk import soft_indicator
 
-from .helpers import TABLE, box, cup, run, scene_dict
+from .helpers import box, cup, run, scene_dict
 
 
 @pytest.mark.parametrize("mode,scale", [("ratio", 1.0), ("difference", 0.01)])

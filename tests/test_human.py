@@ -16,7 +16,7 @@ from fallrisk_jax.errors import InputError
 from fallrisk_jax.metrics import auc, spearman
 from fallrisk_jax.params import init_params
 from fallrisk_jax.physics import object_geometry
-from fallrisk_jax.pipeline import score, score_jit
+from fallrisk_jax.pipeline import score_jit
 from fallrisk_jax.scene import Shapes, build_scene
 from fallrisk_jax.spec import load_scene_json, parse_scene
 

@@ -1,6 +1,5 @@
 import numpy as np
 import jax
-import jax.numpy as jnp
 from scipy import ndimage
 
 from fallrisk_jax.walkable import connected_components, erode_disk, sittable_mask, walkable_mask
