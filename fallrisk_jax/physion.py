@@ -51,6 +51,9 @@ class Push:
     force: tuple[float, float, float]  # N-ish (TDW impulse units), ours
     position: tuple[float, float, float]  # where the force acts, ours
     frame: int  # applied once at this frame
+    probe_friction: float = float("nan")  # probe's dynamic friction (TDW)
+    floor_friction: float = float("nan")  # dynamic friction of what the probe rolls on (the zone pad), NaN: none
+    probe_bounciness: float = 0.0  # TDW bounciness of the probe
 
 
 @dataclass
@@ -169,7 +172,9 @@ def _stimulus(name: str, h: dict, objs: list[dict], path: Path, friction: str) -
     push = Push(probe_mass=_f(pr, "mass", path), probe_radius=prad, probe_pos=tuple(float(v) for v in pc),
                 force=tuple(float(v) for v in tdw_to_ours([_f(h, f"push_force_{a}", path) for a in "xyz"])),
                 position=tuple(float(v) for v in tdw_to_ours([_f(h, f"push_fpos_{a}", path) for a in "xyz"])),
-                frame=int(_f(h, "push_frame", path)))
+                frame=int(_f(h, "push_frame", path)), probe_friction=_f(pr, "dynamic_friction", path),
+                probe_bounciness=_f(pr, "bounciness", path),
+                floor_friction=_f(zone[0], "dynamic_friction", path) if zone else float("nan"))
     spec.info.update({"physion": True, "distractors_or_occluders":
                       sum(r["role"] == "distractor_or_occluder" for r in objs), "friction_used": friction})
     lab = _bool(h.get("target_hit_zone_label", ""))

@@ -1,14 +1,19 @@
 """Physion towers: the probe ball's push as a disturbance field, fitted to human judgments (``fallrisk physion``).
 
-Field ``"push"`` (registered in ``fields.FIELDS``).  The ball (mass ``m_b``, speed ``v = |F| / m_b`` times
-``Params.motion_scale``: TDW applies the push as an impulse) hits block ``k``, the block whose height range holds
-the ball's centre.  For every interface ``i`` of the stack (the base of object ``i``) the part above it, ``U_i``
+Field ``"push"`` (registered in ``fields.FIELDS``).  The push is an impulse: TDW's force commands act at once
+(only ``add_constant_force`` accelerates gradually) and the Physion controller samples ``F = probe mass x
+force_scale``, so ``v0 = |F| / m_b`` is 0.6-15 m/s in the data; a force for one 0.01 s step would give
+0.006-0.15 m/s, too slow to reach the tower (~0.5 m away) in the 1.5 s clip, let alone topple the 40 % that fall.
+The ball starts ~1 m out on the zone pad and slides (friction: the mean of the two dynamic coefficients, PhysX's
+default combine), spinning up, until it rolls at ``5/7 v0``; its speed where it meets the near face of the block
+hit is ``impact_speed`` (times ``Params.motion_scale``).  It hits block ``k``, the block whose height range holds
+the ball's centre, at that height; the restitution is the mean of the ball's and block's bounciness.  For every interface ``i`` of the stack (the base of object ``i``) the part above it, ``U_i``
 (objects ``i..top``), is treated as one rigid body (mass ``M_i``, centre ``C_i``, inertia ``I_i``):
 
 * ``k`` in ``U_i`` (the blow lands on ``U_i``): sliding gets the free-body translation work ``J^2 / 2 M_i`` of
   ``physics.impact_work`` (lever 0); tipping about the far base edge gets ``(J_p a)^2 / 2 I_pivot`` where
   ``a`` is the blow's height above the interface and ``J_p`` the impulse against the pivot-constrained effective
-  mass ``I_pivot / a^2`` (restitution ``e`` = ``Params.restitution`` in both);
+  mass ``I_pivot / a^2`` (restitution ``e`` from the data in both);
 * ``k`` below ``U_i``: the part under it jumps to ``V = J_k / M_k`` (``U_k`` knocked as a whole), so ``U_i``
   slips with relative energy ``M_i V^2 / 2`` and rocks with ``(M_i h_i V)^2 / 2 I_pivot`` (the earthquake
   field's base-jerk rocking).
@@ -48,11 +53,12 @@ from .scene import Grid, Objects, Surfaces, build_scene, common_shapes, needed_s
 
 class PushInfo(NamedTuple):
     probe_mass: jax.Array  # []
-    speed: jax.Array  # [] m/s before motion_scale
+    speed: jax.Array  # [] m/s at impact, before motion_scale
     direction: jax.Array  # [2] unit horizontal
     hit_z: jax.Array  # [] height of the blow
     hit: jax.Array  # [K] one-hot: the block hit
     member: jax.Array  # [K, K] member[i, j]: object j is in U_i (j stands on i, directly or not, or j == i)
+    restitution: jax.Array  # [] of the ball on the block hit: PhysX's default combine, the mean bounciness
 
 
 class PushScene(NamedTuple):
@@ -62,7 +68,41 @@ class PushScene(NamedTuple):
     push: PushInfo
 
 
-def push_info(st: PhysionStimulus, K: int) -> PushInfo:
+def rolling_mu(p) -> float:
+    """Sliding friction between the probe and what it rolls on: PhysX's default combine, the average of the two
+    dynamic coefficients (0 where the stimulus has no floor pad: no loss)."""
+    if not math.isfinite(p.floor_friction):
+        return 0.0
+    return 0.5 * (p.probe_friction + p.floor_friction)
+
+
+def approach_distance(st: PhysionStimulus, k: int, u) -> float:
+    """How far the ball's centre travels along ``u`` before its surface meets the near face of object ``k``."""
+    o = st.spec.objects[k]
+    u = np.asarray(u, float)
+    if o.shape == "box":
+        c, s = math.cos(o.yaw), math.sin(o.yaw)
+        half = 0.5 * (abs(c * u[0] + s * u[1]) * o.size[0] + abs(-s * u[0] + c * u[1]) * o.size[1])
+    else:
+        half = 0.5 * o.size[0]
+    face = float(np.dot(np.asarray(o.center[:2]), u)) - half
+    return max(face - float(np.dot(np.asarray(st.push.probe_pos[:2]), u)) - st.push.probe_radius, 0.0)
+
+
+def impact_speed(v0: float, mu: float, dist: float, g: float = 9.81) -> float:
+    """Speed of a solid ball pushed through its centre (no spin) after ``dist`` m on a floor of friction ``mu``.
+
+    It first slides, decelerating at ``mu g`` while friction spins it up, until it rolls without slipping at
+    ``5/7 v0`` (after ``12 v0^2 / 49 mu g`` m); it then rolls on at constant speed (no rolling resistance in
+    PhysX; the probe's drag is 0 in the Physion controllers)."""
+    if mu <= 0.0 or dist <= 0.0:
+        return v0
+    if dist >= 12.0 * v0 * v0 / (49.0 * mu * g):
+        return 5.0 * v0 / 7.0
+    return math.sqrt(max(v0 * v0 - 2.0 * mu * g * dist, 0.0))
+
+
+def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     spec = st.spec
     n = len(spec.objects)
     names = [o.name for o in spec.objects]
@@ -75,19 +115,21 @@ def push_info(st: PhysionStimulus, K: int) -> PushInfo:
             sup = spec.objects[cur].support
             cur = names.index(sup) if sup in names else None
     F = np.asarray(st.push.force[:2], float)
-    speed = float(np.linalg.norm(st.push.force)) / st.push.probe_mass
     u = F / max(np.linalg.norm(F), 1e-12)
-    hz = float(st.push.position[2])
+    hz = float(st.push.probe_pos[2])  # the ball's centre: the blow on a vertical face lands at its height
     lo = np.array([o.center[2] - o.size[2] / 2 for o in spec.objects])
     hi = np.array([o.center[2] + o.size[2] / 2 for o in spec.objects])
     inside = np.flatnonzero((lo <= hz) & (hz <= hi))
     k = int(inside[0]) if inside.size else int(np.argmin(np.minimum(abs(lo - hz), abs(hi - hz))))
+    v0 = float(np.linalg.norm(st.push.force)) / st.push.probe_mass  # impulse (N s) / mass
+    speed = impact_speed(v0, rolling_mu(st.push), approach_distance(st, k, u), gravity)
     hit = np.zeros(K, np.float32)
     hit[k] = 1.0
+    e = 0.5 * (st.push.probe_bounciness + float(st.blocks[k]["bounciness"])) if k < len(st.blocks) else 0.5
     del n
     return PushInfo(jnp.asarray(st.push.probe_mass, jnp.float32), jnp.asarray(speed, jnp.float32),
                     jnp.asarray(u, jnp.float32), jnp.asarray(hz, jnp.float32), jnp.asarray(hit),
-                    jnp.asarray(member))
+                    jnp.asarray(member), jnp.asarray(e, jnp.float32))
 
 
 def push(scene: PushScene, geom: Geometry, params, cfg: Config) -> Load:
@@ -112,7 +154,7 @@ def push(scene: PushScene, geom: Geometry, params, cfg: Config) -> Load:
     s = geom.s_exit
     i_piv = I + M[:, None] * (d ** 2 + h ** 2)
     v = pu.speed * params.motion_scale
-    e = params.restitution
+    e = pu.restitution
     mb = pu.probe_mass
     # blow on U_i (k in U_i)
     w_tr, _ = impact_work(mb, v, M, jnp.zeros_like(M), I[:, 0], e)  # [K]
@@ -152,7 +194,7 @@ def build_batch(stims: list[PhysionStimulus], cfg: Config) -> PushScene:
     out = []
     for st in stims:
         sc = build_scene(st.spec, cfg, sh)
-        out.append(PushScene(sc.objects, sc.surfaces, sc.grid, push_info(st, sh.K)))
+        out.append(PushScene(sc.objects, sc.surfaces, sc.grid, push_info(st, sh.K, cfg.physics.gravity)))
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *out)
 
 

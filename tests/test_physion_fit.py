@@ -49,3 +49,30 @@ def test_physion_main_small(tmp_path):
     assert 0.5 < s["accuracy_human"] <= 1.0
     for f in ("model_vs_human.png", "split_half.png"):
         assert (tmp_path / f).stat().st_size > 1000
+
+
+def test_impact_speed_sliding_then_rolling():
+    from fallrisk_jax.physion_fit import impact_speed
+    g = 9.81
+    assert impact_speed(4.0, 0.0, 1.0) == 4.0 and impact_speed(4.0, 0.3, 0.0) == 4.0
+    # sliding phase: v^2 = v0^2 - 2 mu g d
+    assert abs(impact_speed(4.0, 0.08, 0.5, g) - np.sqrt(16 - 2 * 0.08 * g * 0.5)) < 1e-9
+    # past the rolling point (12 v0^2 / 49 mu g) it rolls on at 5/7 v0, continuously
+    d_roll = 12 * 16 / (49 * 0.08 * g)
+    assert abs(impact_speed(4.0, 0.08, 10 * d_roll, g) - 20 / 7) < 1e-9
+    assert abs(impact_speed(4.0, 0.08, d_roll * (1 - 1e-9), g) - 20 / 7) < 1e-6
+    assert impact_speed(4.0, 0.08, 0.3) > impact_speed(4.0, 0.08, 0.6) > impact_speed(2.0, 0.08, 0.6)
+
+
+def test_push_info_from_data(small):
+    from fallrisk_jax.physion_fit import approach_distance, push_info, rolling_mu
+    stims, cfg, scenes = small
+    for st in stims:
+        pi = push_info(st, len(st.spec.objects))
+        v0 = np.linalg.norm(st.push.force) / st.push.probe_mass
+        k = int(np.argmax(np.asarray(pi.hit)))
+        assert 5 / 7 * v0 - 1e-5 <= float(pi.speed) <= v0 + 1e-5
+        assert 0.0 < approach_distance(st, k, np.asarray(pi.direction)) < 1.0  # the ball starts ~1 m out
+        assert 0.0 < rolling_mu(st.push) < 1.0
+        assert abs(float(pi.hit_z) - st.push.probe_pos[2]) < 1e-6  # blow at the ball's centre height
+        assert 0.0 <= float(pi.restitution) <= 1.0
