@@ -63,12 +63,12 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     g = cfg.physics.gravity
     D = cfg.physics.n_directions
     dtype = geom.mass.dtype
-    freqs = jnp.asarray(q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * _quantile_midpoints(q.n_freq), dtype)
+    f_np = q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * _quantile_midpoints(q.n_freq)
+    freqs = jnp.asarray(f_np, dtype)
     a_peak = params.pga_g * g
-    # pulses per quake for each frequency (static upper bound, masked)
+    # half-cycle pulses per quake at each frequency (padded to a static maximum with zero amplitude)
     n_max = int(np.ceil(2 * q.freq_hi_hz * q.strong_s))
-    n_f = np.maximum(np.round(2 * np.asarray(q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz)
-                                             * _quantile_midpoints(q.n_freq)) * q.strong_s), 1).astype(int)
+    n_f = np.maximum(np.round(2 * f_np * q.strong_s), 1).astype(int)
     # Rayleigh quantiles of N pulse amplitudes, the largest mapped to the peak
     amp = np.zeros((q.n_freq, n_max))
     for i, n in enumerate(n_f):
@@ -99,11 +99,9 @@ def direction_weights(n: int, direction_deg: float | None, jitter_deg: float) ->
     if direction_deg is None:
         return np.full(n, 1.0 / n)
     width = 360.0 / n
-    centers = np.arange(n) * width
-    fine = direction_deg + np.linspace(-jitter_deg, jitter_deg, 721)
+    fine = direction_deg + np.linspace(-jitter_deg, jitter_deg, 721)  # the jitter window, finely sampled
     idx = np.round(np.mod(fine, 360.0) / width).astype(int) % n
     w = np.bincount(idx, minlength=n).astype(float)
-    del centers
     return w / w.sum()
 
 

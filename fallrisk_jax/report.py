@@ -11,7 +11,7 @@ import numpy as np
 from .config import Config
 from .params import Params, to_physical
 from .risk import FieldRisk
-from .spec import SceneSpec
+from .spec import SceneSpec, polygon_area
 
 
 def _scene_block(spec: SceneSpec) -> dict:
@@ -24,15 +24,10 @@ def _scene_block(spec: SceneSpec) -> dict:
     if "supports" not in block:
         block["supports"] = [
             {"id": s.id, "height_above_floor": round(s.z, 4), "area_m2": None if s.unbounded else
-             round(float(_area(s.polygon)), 4), "outline": None if s.unbounded else
+             round(polygon_area(s.polygon), 4), "outline": None if s.unbounded else
              np.round(spec.to_input(np.c_[s.polygon, np.full(len(s.polygon), s.z)]), 4).tolist()}
             for s in spec.surfaces if not s.on_object]
     return block
-
-
-def _area(poly: np.ndarray) -> float:
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
 def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params, cfg: Config) -> dict:
