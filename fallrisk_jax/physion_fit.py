@@ -7,7 +7,9 @@ force_scale``, so ``v0 = |F| / m_b`` is 0.6-15 m/s in the data; a force for one 
 The ball starts ~1 m out on the zone pad and slides (friction: the mean of the two dynamic coefficients, PhysX's
 default combine), spinning up, until it rolls at ``5/7 v0``; its speed where it meets the near face of the block
 hit is ``impact_speed`` (times ``Params.motion_scale``).  It hits block ``k``, the block whose height range holds
-the ball's centre, at that height; the restitution is the mean of the ball's and block's bounciness.  For every interface ``i`` of the stack (the base of object ``i``) the part above it, ``U_i``
+the ball's centre, at that height; the restitution is the mean of the ball's and block's bounciness.
+
+For every interface ``i`` of the stack (the base of object ``i``) the part above it, ``U_i``
 (objects ``i..top``), is treated as one rigid body (mass ``M_i``, centre ``C_i``, inertia ``I_i``):
 
 * ``k`` in ``U_i`` (the blow lands on ``U_i``): sliding gets the free-body translation work ``J^2 / 2 M_i`` of
