@@ -2,7 +2,8 @@
 
 The defaults are read at import from ``fallrisk_jax/data/body_defaults.json``, written by
 ``scripts/derive_body_defaults.py`` from the shared walking trials (TRC, C3D, two CMU trials).
-All fields are jnp arrays, so a kernel is a pytree that can be differentiated / fitted.
+All fields are float32 arrays (numpy constants by default, safe to build while tracing), so a kernel is a
+pytree that can be differentiated / fitted.
 """
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ def _kernel(d) -> BodyKernel:
     e = np.asarray(d["speed_edges"], np.float32)
     w = np.asarray(d["speed_weights"], np.float32)
     sw = np.asarray(d["swing_weights"], np.float32)
-    f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    # numpy, not jnp: a kernel may be built while a function is being traced, and must not hold tracers
+    f = lambda x: np.asarray(x, np.float32)  # noqa: E731
     return BodyKernel(f(d["lateral_offset"]), f(d["height_band"][0]), f(d["height_band"][1]),
                       f(0.5 * (e[:-1] + e[1:])), f(w / w.sum()),
                       f(np.arange(N_SWING_BINS) * 2 * np.pi / N_SWING_BINS), f(sw / sw.sum()),
@@ -70,7 +72,7 @@ def kernel_from_stats(part_stats, mass, effective_mass=None) -> BodyKernel:
 
 def default_body_model(path=None) -> BodyModel:
     d = json.loads(Path(path or _DEFAULTS).read_text())
-    return BodyModel(jnp.asarray(d["walking_speed"], jnp.float32), _kernel(d["hand"]), _kernel(d["foot"]))
+    return BodyModel(np.asarray(d["walking_speed"], np.float32), _kernel(d["hand"]), _kernel(d["foot"]))
 
 
 DEFAULT = default_body_model()

@@ -17,22 +17,15 @@ SCENE_EXT = {".json"}
 
 
 def _fields(arg: str) -> tuple[str, ...]:
-    from .fields import FIELDS
+    from .fields import get_field
 
-    _ensure_human()
     if arg == "all":
-        return tuple(f for f in ("earthquake", "wind", "human") if f in FIELDS)
-    if arg not in FIELDS:
-        raise InputError(f"field {arg!r} is not available; use one of {sorted(FIELDS)} or all")
-    return (arg,)
-
-
-def _ensure_human() -> None:
-    """Register the human field when its module is installed (it plugs into fields.FIELDS)."""
+        return ("earthquake", "wind", "human")
     try:
-        from . import human  # noqa: F401
-    except ImportError:
-        pass
+        get_field(arg)
+    except KeyError as e:
+        raise InputError(f"field {arg!r} is not available ({e.args[0]}); use earthquake, wind, human or all") from None
+    return (arg,)
 
 
 def _expand_inputs(items: list[str]) -> list[Path]:
@@ -156,10 +149,8 @@ def _figures(target: Path, spec, report, fields, cloud, seg, result, cfg, params
         write_risk_cloud(target / "risk_cloud.ply", cloud, seg, risks)
         plot_scan_risk(target / "risk_scan.png", cloud, seg, spec, risks)
     if "human" in fields:
-        try:
-            from .human import write_figures
-        except ImportError:
-            return
+        from .human import write_figures
+
         write_figures(target, spec, cfg, params)
 
 

@@ -194,3 +194,17 @@ FIELDS: dict[str, FieldFn] = {"earthquake": earthquake, "wind": wind}
 def register_field(name: str, fn: FieldFn) -> None:
     """Plug a disturbance field into the pipeline (``--field name``)."""
     FIELDS[name] = fn
+
+
+PLUGINS = {"human": "fallrisk_jax.human", "push": "fallrisk_jax.physion_fit"}  # modules that register a field
+
+
+def get_field(name: str) -> FieldFn:
+    """The field function for ``name``, importing the module that registers it on first use."""
+    if name not in FIELDS and name in PLUGINS:
+        import importlib
+
+        importlib.import_module(PLUGINS[name])
+    if name not in FIELDS:
+        raise KeyError(f"unknown field {name!r}; known: {sorted(set(FIELDS) | set(PLUGINS))}")
+    return FIELDS[name]

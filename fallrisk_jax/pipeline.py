@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from .config import Config
-from .fields import FIELDS
+from .fields import get_field
 from .params import Params
 from .physics import barriers, object_geometry, release
 from .risk import FieldRisk, evaluate
@@ -27,21 +27,33 @@ def score(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = (
     rel = release(geom, cfg.physics.gravity, cfg.risk.length_softness_m)
     out = {}
     for name in fields:
-        if name not in FIELDS:
-            raise KeyError(f"unknown field {name!r}; known: {sorted(FIELDS)}")
-        load = FIELDS[name](scene, geom, params, cfg)
+        load = get_field(name)(scene, geom, params, cfg)
         out[name] = evaluate(load, bar, rel, geom.wall, params.tau, cfg.risk.indicator, scene.objects.valid)
     return out
 
 
-score_jit = jax.jit(score, static_argnames=("cfg", "fields"))
+_score_jit = jax.jit(score, static_argnames=("cfg", "fields"))
+
+
+def score_jit(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
+              ) -> dict[str, FieldRisk]:
+    """Compiled ``score`` (one compile per padded shape, config and field tuple)."""
+    for name in fields:  # import plugin fields (human, push) before tracing, never inside it
+        get_field(name)
+    return _score_jit(scene, params, cfg, fields)
 
 
 @partial(jax.jit, static_argnames=("cfg", "fields"))
+def _score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, ...]) -> dict[str, FieldRisk]:
+    return jax.vmap(lambda s: score(s, params, cfg, fields))(scenes)
+
+
 def score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
                 ) -> dict[str, FieldRisk]:
     """``scenes`` stacked along a leading axis (same padded shapes) -> ``FieldRisk`` with ``[B, K]`` leaves."""
-    return jax.vmap(lambda s: score(s, params, cfg, fields))(scenes)
+    for name in fields:
+        get_field(name)
+    return _score_batch(scenes, params, cfg, fields)
 
 
 def total_risk(params: Params, scene: Scene, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind"),
