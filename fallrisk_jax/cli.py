@@ -51,13 +51,10 @@ def _expand_inputs(items: list[str]) -> list[Path]:
 def load_any(path: Path, cfg):
     """Any input -> (SceneSpec, cloud or None, segmentation or None)."""
     from . import io as fio
-    from .spec import SceneSpec, load_scene_json
+    from .spec import SceneSpec
 
-    if path.suffix.lower() == ".json":
-        spec = load_scene_json(path, material_density=cfg.material.density_kg_m3,
-                               material_friction=cfg.material.friction)
-        return spec, None, None
-    obj = fio.load_input(path)
+    obj = fio.load_input(path, material_density=cfg.material.density_kg_m3,
+                         material_friction=cfg.material.friction)
     if isinstance(obj, SceneSpec):
         return obj, None, None
     from .perception import perceive

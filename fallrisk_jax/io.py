@@ -278,8 +278,9 @@ def _read_rgbd(d: Path) -> PointCloud:
     return PointCloud(pts, cols, str(d), "rgbd", "m", 1.0, "camera", np.zeros((1, 3)))
 
 
-def load_input(path: str | Path):
-    """Read any supported input. Returns ``SceneSpec`` for primitive ``.json``, else ``PointCloud``."""
+def load_input(path: str | Path, **scene_kw):
+    """Read any supported input. Returns ``SceneSpec`` for primitive ``.json`` (``scene_kw`` go to
+    ``spec.load_scene_json``, e.g. the material defaults), else ``PointCloud``."""
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file or folder; check the path")
@@ -291,7 +292,7 @@ def load_input(path: str | Path):
     if ext == ".json":
         from .spec import load_scene_json
 
-        return load_scene_json(p)
+        return load_scene_json(p, **scene_kw)
     if ext == ".pcd":
         return _read_pcd(p)
     if ext == ".ply":

@@ -185,8 +185,24 @@ def _window(n_entries):
     return int(min(4096, max(128, 1 << int(np.ceil(np.log2(max(1, n_entries // 256)))))))
 
 
-def _schedule_host(c, sources, W):
+def grid_graph(c):
+    """Host: direction costs ``c [8, X, Y]`` (``direction_costs``) -> scipy CSR graph over cells ``x * Y + y``
+    (blocked steps, cost >= BIG / 2, left out). Used for the exact ordering and by the benchmark's Dijkstra."""
     from scipy.sparse import csr_matrix
+
+    c = np.asarray(c, np.float64)
+    _, X, Y = c.shape
+    rows, cols, w = [], [], []
+    for k, (dx, dy) in enumerate(OFFSETS):
+        vx, vy = np.nonzero(c[k] < BIG / 2)
+        rows.append((vx - dx) * Y + vy - dy)
+        cols.append(vx * Y + vy)
+        w.append(c[k][vx, vy])
+    N = X * Y
+    return csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(N, N))
+
+
+def _schedule_host(c, sources, W):
     from scipy.sparse.csgraph import dijkstra
     c = np.asarray(c, np.float64)
     sources = np.asarray(sources).reshape(-1, 2).astype(np.int64)
@@ -194,14 +210,8 @@ def _schedule_host(c, sources, W):
     S, N = sources.shape[0], X * Y
     Yp = Y + 2
     Np = (X + 2) * Yp
-    rows, cols, w = [], [], []
-    for k, (dx, dy) in enumerate(OFFSETS):
-        vx, vy = np.nonzero(c[k] < BIG / 2)
-        rows.append((vx - dx) * Y + vy - dy)
-        cols.append(vx * Y + vy)
-        w.append(c[k][vx, vy])
-    w = np.concatenate(w)
-    G = csr_matrix((w, (np.concatenate(rows), np.concatenate(cols))), shape=(N, N))
+    G = grid_graph(c)
+    w = G.data
     sx = np.clip(sources[:, 0], 0, X - 1)
     sy = np.clip(sources[:, 1], 0, Y - 1)
     D = dijkstra(G, indices=sx * Y + sy, min_only=False).reshape(S, N)

@@ -15,7 +15,6 @@ import tempfile
 import time
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 import jax
@@ -33,14 +32,7 @@ def make_grid(n=128):
 
 def scipy_pairs(walk, c, rng, n_pairs=500):
     X, Y = walk.shape
-    cc = np.asarray(c, np.float64)
-    rows, cols, w = [], [], []
-    for k, (dx, dy) in enumerate(P.OFFSETS):
-        vx, vy = np.nonzero(cc[k] < P.BIG / 2)
-        rows.append((vx - dx) * Y + vy - dy)
-        cols.append(vx * Y + vy)
-        w.append(cc[k][vx, vy])
-    G = sp.csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(X * Y,) * 2)
+    G = P.grid_graph(c)
     cells = np.flatnonzero(walk.reshape(-1))
     s = rng.choice(cells, n_pairs)
     t = rng.choice(cells, n_pairs)

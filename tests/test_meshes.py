@@ -28,12 +28,9 @@ def test_scene_mesh_agrees_with_the_voxel_occupancy():
     scene = build_scene(spec, cfg)
     occ = np.asarray(scene.grid.occupancy) > 0
     vs = float(scene.grid.voxel_size)
-    idx = np.argwhere(occ)
-    centres = np.asarray(scene.grid.origin) + (idx + 0.5) * vs
     # points just inside every face of the mesh lie in occupied voxels
     pts = mesh.triangles_center - 1e-3 * mesh.face_normals
     ijk = np.floor((pts - np.asarray(scene.grid.origin)) / vs).astype(int)
     ijk = np.clip(ijk, 0, np.array(occ.shape) - 1)
     assert occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]].all()
     assert mesh.bounds[1][2] == pytest.approx(0.75 + 0.2)
-    assert len(centres) > 0
