@@ -37,6 +37,10 @@ class Params(NamedTuple):
     log_path_temperature: log temperature of the soft shortest paths (units of one step's cost).
     log_pga_g:           log peak ground acceleration of the earthquake field, in g.
     log_wind_speed:      log mean wind speed, m/s.
+    log_speed_noise:     log of the s.d. of the log of a seen speed (an observer's noisy perception of how fast
+                         something moves; the Physion push field's intuitive-physics expectation).
+    log_position_noise:  log s.d. (m) of a seen horizontal offset (where a centre of mass sits relative to an
+                         edge; the same expectation).
     """
 
     log_mass_scale: Array
@@ -49,6 +53,8 @@ class Params(NamedTuple):
     log_path_temperature: Array
     log_pga_g: Array
     log_wind_speed: Array
+    log_speed_noise: Array
+    log_position_noise: Array
 
     @property
     def mass_scale(self):
@@ -90,6 +96,14 @@ class Params(NamedTuple):
     def wind_speed(self):
         return jnp.exp(self.log_wind_speed)
 
+    @property
+    def speed_noise(self):
+        return jnp.exp(self.log_speed_noise)
+
+    @property
+    def position_noise(self):
+        return jnp.exp(self.log_position_noise)
+
 
 # physical name -> (leaf, to unconstrained, from unconstrained)
 PHYSICAL = {
@@ -103,6 +117,8 @@ PHYSICAL = {
     "path_temperature": ("log_path_temperature", math.log, math.exp),
     "pga_g": ("log_pga_g", math.log, math.exp),
     "wind_speed_ms": ("log_wind_speed", math.log, math.exp),
+    "speed_noise": ("log_speed_noise", math.log, math.exp),
+    "position_noise_m": ("log_position_noise", math.log, math.exp),
 }
 # bounds on the physical values (fitting clips to these; params.json outside them is refused)
 BOUNDS = {
@@ -116,11 +132,17 @@ BOUNDS = {
     "path_temperature": (1e-3, 0.5),
     "pga_g": (0.01, 3.0),
     "wind_speed_ms": (0.1, 60.0),
+    "speed_noise": (0.01, 1.5),
+    "position_noise_m": (0.001, 0.2),
 }
+# starting values of the perception-noise leaves (no config key: only the Physion push field reads them; Weber
+# fractions for seen speed are ~0.1-0.3 in log units, seen positions of a tower's parts a few cm)
+PERCEPTION_DEFAULTS = {"speed_noise": 0.25, "position_noise_m": 0.02}
 
 
 def init_params(cfg: Config, dtype=jnp.float32) -> Params:
-    """Starting parameters from the config: scales 1, restitution, limb masses, tau, quake, wind."""
+    """Starting parameters from the config: scales 1, restitution, limb masses, tau, quake, wind (and the
+    perception noises, ``PERCEPTION_DEFAULTS``)."""
     phys = {
         "mass_scale": 1.0,
         "friction_scale": 1.0,
@@ -132,6 +154,7 @@ def init_params(cfg: Config, dtype=jnp.float32) -> Params:
         "path_temperature": cfg.human.path_temperature,
         "pga_g": cfg.earthquake.pga_g,
         "wind_speed_ms": cfg.wind.speed_ms,
+        **PERCEPTION_DEFAULTS,
     }
     return from_physical(phys, dtype=dtype)
 

@@ -41,26 +41,43 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.special import ndtri
 
 from . import calibrate, metrics
 from .config import Config, load_config
 from .errors import InputError
 from .fields import Load, register_field
 from .params import init_params, to_physical
-from .physics import Geometry, barriers, directions, impact_work, safe_sqrt
+from .physics import Geometry, barriers, safe_sqrt
 from .physion import PhysionStimulus, load_physion
 from .rankings import Judgment
 from .scene import Grid, Objects, Surfaces, build_scene, common_shapes, needed_shapes
 
 
 class PushInfo(NamedTuple):
+    """Per stimulus, host-computed from the import (geometry only: a uniform mass scale leaves it unchanged).
+
+    Index ``i`` of a ``[K]`` array is interface ``i``, the base of object ``i``; ``U_i`` is object ``i`` and all
+    it carries. Horizontal distances are along the push (``+``: the way the ball goes, ``-``: back toward it).
+    """
+
     probe_mass: jax.Array  # []
     speed: jax.Array  # [] m/s at impact, before motion_scale
     direction: jax.Array  # [2] unit horizontal
     hit_z: jax.Array  # [] height of the blow
-    hit: jax.Array  # [K] one-hot: the block hit
+    hit: jax.Array  # [K] one-hot: the block hit (k)
     member: jax.Array  # [K, K] member[i, j]: object j is in U_i (j stands on i, directly or not, or j == i)
     restitution: jax.Array  # [] of the ball on the block hit: PhysX's default combine, the mean bounciness
+    above: jax.Array  # [K] 1 where U_i stands on the block hit (i > k)
+    mu_dyn: jax.Array  # [K] dynamic friction at interface i (mean of the two objects'; i = 0: with the pad)
+    mu_chain: jax.Array  # [K] least static friction of the interfaces k+2..i (large for i <= k+1)
+    h: jax.Array  # [K] height of U_i's centre of mass above interface i
+    d_back: jax.Array  # [K] U_i's COM to the trailing pivot edge of interface i (its own base and the support's)
+    d_fwd: jax.Array  # [K] ... to the leading pivot edge
+    rho2_back: jax.Array  # [K] U_i's squared radius of gyration about the trailing pivot edge (m^2)
+    rho2_fwd: jax.Array  # [K] ... about the leading pivot edge
+    s_back: jax.Array  # [K] how far the support under U_i moves forward before U_i's COM is past its back edge
+    rolls: jax.Array  # [K] 1 for a sphere (it rolls on its support instead of being dragged along)
 
 
 class PushScene(NamedTuple):
@@ -76,6 +93,23 @@ def rolling_mu(p) -> float:
     if not math.isfinite(p.floor_friction):
         return 0.0
     return 0.5 * (p.probe_friction + p.floor_friction)
+
+
+def footprint_exit_np(o, p, u) -> float:
+    """Distance from the point ``p`` (world xy) along unit ``u`` to the edge of object ``o``'s footprint (box
+    or disc); 0 when ``p`` lies outside it on that side."""
+    off = np.asarray(p, float)[:2] - np.asarray(o.center[:2], float)
+    u = np.asarray(u, float)
+    if o.shape == "box":
+        c, s = math.cos(o.yaw), math.sin(o.yaw)
+        uo = np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1]])
+        po = np.array([c * off[0] + s * off[1], -s * off[0] + c * off[1]])
+        t = [(0.5 * o.size[a] - math.copysign(1.0, uo[a]) * po[a]) / abs(uo[a]) if abs(uo[a]) > 1e-9 else math.inf
+             for a in (0, 1)]
+        return max(min(t), 0.0)
+    r = 0.5 * o.size[0]
+    pu = float(off @ u)
+    return max(-pu + math.sqrt(max(pu * pu - float(off @ off) + r * r, 0.0)), 0.0)
 
 
 def approach_distance(st: PhysionStimulus, k: int, u) -> float:
@@ -104,23 +138,34 @@ def impact_speed(v0: float, mu: float, dist: float, g: float = 9.81) -> float:
     return math.sqrt(max(v0 * v0 - 2.0 * mu * g * dist, 0.0))
 
 
+def _gyration_per_mass(o) -> float:
+    """Squared radius of gyration about a horizontal axis through the COM (the mean of the two axes, as
+    ``physics._one_object``)."""
+    H = o.size[2]
+    if o.shape == "box":
+        return (o.size[0] ** 2 + o.size[1] ** 2 + 2 * H * H) / 24.0
+    r = 0.5 * o.size[0]
+    return (3 * r * r + H * H) / 12.0
+
+
 def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     spec = st.spec
-    n = len(spec.objects)
-    names = [o.name for o in spec.objects]
+    objs = spec.objects
+    n = len(objs)
+    names = [o.name for o in objs]
     member = np.zeros((K, K), np.float32)
-    for j, o in enumerate(spec.objects):  # walk j's support chain down: j is in U_i for every i on it
+    for j, o in enumerate(objs):  # walk j's support chain down: j is in U_i for every i on it
         cur, seen = j, set()
         while cur is not None and cur not in seen:
             seen.add(cur)
             member[cur, j] = 1.0
-            sup = spec.objects[cur].support
+            sup = objs[cur].support
             cur = names.index(sup) if sup in names else None
     F = np.asarray(st.push.force[:2], float)
     u = F / max(np.linalg.norm(F), 1e-12)
     hz = float(st.push.probe_pos[2])  # the ball's centre: the blow on a vertical face lands at its height
-    lo = np.array([o.center[2] - o.size[2] / 2 for o in spec.objects])
-    hi = np.array([o.center[2] + o.size[2] / 2 for o in spec.objects])
+    lo = np.array([o.center[2] - o.size[2] / 2 for o in objs])
+    hi = np.array([o.center[2] + o.size[2] / 2 for o in objs])
     inside = np.flatnonzero((lo <= hz) & (hz <= hi))
     k = int(inside[0]) if inside.size else int(np.argmin(np.minimum(abs(lo - hz), abs(hi - hz))))
     v0 = float(np.linalg.norm(st.push.force)) / st.push.probe_mass  # impulse (N s) / mass
@@ -128,58 +173,162 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     hit = np.zeros(K, np.float32)
     hit[k] = 1.0
     e = 0.5 * (st.push.probe_bounciness + float(st.blocks[k]["bounciness"])) if k < len(st.blocks) else 0.5
-    del n
-    return PushInfo(jnp.asarray(st.push.probe_mass, jnp.float32), jnp.asarray(speed, jnp.float32),
-                    jnp.asarray(u, jnp.float32), jnp.asarray(hz, jnp.float32), jnp.asarray(hit),
-                    jnp.asarray(member), jnp.asarray(e, jnp.float32))
+
+    m = np.array([o.mass for o in objs], float)
+    com = np.array([o.com for o in objs], float)
+    dyn = np.array([float(r["dynamic_friction"]) for r in st.blocks], float)
+    sta = np.array([float(r["static_friction"]) for r in st.blocks], float)
+    floor = st.push.floor_friction if math.isfinite(st.push.floor_friction) else spec.floor_friction
+    def f():
+        return np.zeros(K, np.float32)
+
+    above, mu_dyn, mu_chain, h, d_back, d_fwd, rb, rf, s_back, rolls = (f() for _ in range(10))
+    big = 10.0
+    mu_chain[:] = big
+    h[:], d_back[:], d_fwd[:], s_back[:] = 1.0, 1.0, 1.0, big  # padding: finite, harmless (and NaN-free grads)
+    for i in range(n):
+        js = np.flatnonzero(member[i, :n] > 0)
+        M = m[js].sum()
+        C = (m[js, None] * com[js]).sum(0) / M
+        h[i] = max(C[2] - lo[i], 1e-4)
+        sup = names.index(objs[i].support) if objs[i].support in names else None
+        mu_dyn[i] = 0.5 * (dyn[i] + (dyn[sup] if sup is not None else floor))
+        above[i] = float(i > k)
+        if i >= k + 2:
+            mu_chain[i] = min(mu_chain[i - 1], 0.5 * (sta[i] + sta[sup])) if sup is not None else mu_chain[i - 1]
+        elif i > 0:
+            mu_chain[i] = mu_chain[i - 1]
+        # pivot edges: where the contact patch ends, i.e. the nearer of the object's own base edge and the
+        # support's edge
+        db = footprint_exit_np(objs[i], C, -u)
+        dfw = footprint_exit_np(objs[i], C, u)
+        if sup is not None:
+            db = min(db, footprint_exit_np(objs[sup], C, -u))
+            dfw = min(dfw, footprint_exit_np(objs[sup], C, u))
+            s_back[i] = footprint_exit_np(objs[sup], C, -u)
+        else:
+            s_back[i] = big
+        d_back[i], d_fwd[i] = db, dfw
+        for piv, out in ((-db, rb), (dfw, rf)):
+            xu = (com[js, :2] - C[:2]) @ u - piv
+            zz = com[js, 2] - lo[i]
+            g2 = np.array([_gyration_per_mass(objs[j]) for j in js])
+            out[i] = float((m[js] * (g2 + xu ** 2 + zz ** 2)).sum() / M)
+        rolls[i] = float(st.blocks[i].get("shape") == "sphere")
+    del gravity
+    a = jnp.asarray
+    return PushInfo(a(st.push.probe_mass, jnp.float32), a(speed, jnp.float32), a(u, jnp.float32),
+                    a(hz, jnp.float32), a(hit), a(member), a(e, jnp.float32), a(above), a(mu_dyn), a(mu_chain),
+                    a(h), a(d_back), a(d_fwd), a(np.maximum(rb, 1e-6)), a(np.maximum(rf, 1e-6)), a(s_back),
+                    a(rolls))
+
+
+def _quantile_nodes(n: int) -> np.ndarray:
+    """Standard normal quantiles at the midpoints of ``n`` equal-probability bins (fixed quadrature nodes)."""
+    return ndtri((np.arange(n) + 0.5) / n)
+
+
+N_SPEED, N_POS = 6, 4
+_ZV, _ZP = np.meshgrid(_quantile_nodes(N_SPEED), _quantile_nodes(N_POS), indexing="ij")
+Z_SPEED, Z_POS = _ZV.ravel(), _ZP.ravel()  # [S] joint nodes, equal weights
+TINY = 1e-30
+
+
+def _log(x):
+    return jnp.log(jnp.maximum(x, TINY))
+
+
+def _rock_ratio(acc, d, h, rho2, T, g):
+    """Housner rocking of a block of height ``h`` (COM), pivot lever ``d``, dragged at ``acc`` for ``T`` s:
+    excess velocity ``(acc - g d / h)^+ T``, rocking work ``(M h dv)^2 / 2 I_pivot`` over the barrier
+    ``M g (sqrt(d^2 + h^2) - h)`` (the mass cancels)."""
+    dv = jnp.maximum(acc - g * d / h, 0.0) * T
+    work = (h * dv) ** 2 / (2.0 * rho2)
+    return work / jnp.maximum(g * (safe_sqrt(d * d + h * h) - h), 1e-9)
+
+
+def mechanism_ratios(pu: PushInfo, mass: jax.Array, valid: jax.Array, base_z: jax.Array, params, g: float
+                     ) -> jax.Array:
+    """``[M, K, S]`` work / barrier of every mechanism at every interface for every perception sample."""
+    z_v = jnp.asarray(Z_SPEED, mass.dtype)
+    z_p = jnp.asarray(Z_POS, mass.dtype)
+    m = mass * valid
+    fs = params.friction_scale
+    v = pu.speed * params.motion_scale * jnp.exp(params.speed_noise * z_v)  # [S] seen impact speed
+    eps = params.position_noise * z_p  # [S] seen shift of each COM back toward the ball (m)
+    e = pu.restitution
+    mb = pu.probe_mass
+    k_next = jnp.roll(pu.hit, 1)  # interface k+1
+    m_k = jnp.maximum(jnp.sum(pu.hit * m), 1e-9)
+    M_up = jnp.maximum(jnp.sum(pu.above * m), 1e-9)
+    mu1 = fs * jnp.sum(k_next * pu.mu_dyn)
+    mu_fl = fs * jnp.sum(pu.hit * pu.mu_dyn)
+    # the blow: the block hit takes the impulse alone (what stands on it is held by friction only, which
+    # transmits no impulse in a collision this short)
+    V = (1.0 + e) * v / (1.0 / mb + 1.0 / m_k) / m_k  # [S]
+    # phase 1: the block hit slides out under the part above (slowed by both frictions), which is dragged
+    # forward at mu1 g until they move together
+    a_blk = g * (mu1 * M_up + mu_fl * (m_k + M_up)) / m_k
+    a_up = mu1 * g
+    t1 = V / (a_blk + a_up)
+    x1 = 0.5 * V * t1  # relative slip
+    Vc = a_up * t1
+    # phase 2: together they slide to rest on the floor friction
+    a2 = jnp.maximum(mu_fl * g, 1e-6)
+    t2 = Vc / a2
+    X = 0.5 * a_up * t1 ** 2 + Vc ** 2 / (2.0 * a2)  # how far the part above travels
+    def col(x):  # [K] -> [K, 1]
+        return x[:, None]
+
+    s_back = jnp.maximum(col(pu.s_back) - eps[None, :], 1e-3)
+    d_back = jnp.maximum(col(pu.d_back) - eps[None, :], 1e-3)
+    d_fwd = jnp.maximum(col(pu.d_fwd) + eps[None, :], 1e-3)
+    h = col(pu.h)
+    knock = col(k_next) * x1[None, :] / s_back  # the support is pulled out from under U_{k+1}
+    acc_i = jnp.minimum(a_up, fs * col(pu.mu_chain) * g)
+    above = col(pu.above)
+    higher = above * (1.0 - col(k_next))  # interfaces k+2.. slip when the drag beats their friction
+    slip = higher * 0.5 * jnp.maximum(a_up - fs * col(pu.mu_dyn) * g, 0.0) * t1[None, :] ** 2 / s_back
+    rock_b = above * _rock_ratio(acc_i, d_back, h, col(pu.rho2_back), t1[None, :], g)  # dragged: tips back
+    rock_f = above * _rock_ratio(a2, d_fwd, h, col(pu.rho2_fwd), t2[None, :], g)  # braked: tips forward
+    # a sphere on a support that travels X rolls back 5/7 X relative to it (rolling on an accelerated
+    # support: a = 2/7 a_support)
+    roll = col(pu.rolls) * above * (5.0 / 7.0) * X[None, :] / s_back
+    # U_i carrying the block hit (i <= k) takes the blow at ``arm`` above its base and tips over its leading
+    # edge; pivot-constrained effective mass I_pivot / arm^2
+    arm = jnp.maximum(pu.hit_z - col(base_z), 1e-4)
+    M_i = col(jnp.maximum(pu.member @ m, 1e-9))
+    i_piv = M_i * col(pu.rho2_fwd)
+    j_p = (1.0 + e) * v[None, :] / (1.0 / mb + arm ** 2 / i_piv)
+    w_blow = (j_p * arm) ** 2 / (2.0 * i_piv)
+    b_blow = M_i * g * (safe_sqrt(d_fwd ** 2 + h ** 2) - h)
+    blow = (1.0 - above) * w_blow / jnp.maximum(b_blow, 1e-9)
+    return jnp.stack([knock, slip, rock_b, rock_f, roll, blow])
+
+
+MECHANISMS = ("knock_out", "slip", "rock_back", "rock_forward", "roll_off", "blow_tip")
 
 
 def push(scene: PushScene, geom: Geometry, params, cfg: Config) -> Load:
     obj, pu = scene.objects, scene.push
     g = cfg.physics.gravity
     D = cfg.physics.n_directions
-    u = directions(D, obj.com.dtype)  # [D, 2]
-    m = geom.mass * obj.valid
-    W = pu.member * m[None, :]  # [K(i), K(j)]
-    M = jnp.maximum(W.sum(1), 1e-9)  # [K]
-    C = (W @ obj.com) / M[:, None]  # [K, 3]
-    x = obj.com[:, :2] @ u.T  # [K(j), D] along each direction
-    X = C[:, :2] @ u.T  # [K(i), D]
-    dz = obj.com[None, :, 2] - C[:, None, 2]  # [i, j]
-    dx = x[None, :, :] - X[:, None, :]  # [i, j, D]
-    I = jnp.sum(W[..., None] / jnp.maximum(m, 1e-9)[None, :, None]
-                * (geom.inertia[None, :, None] + m[None, :, None] * (dx ** 2 + dz[..., None] ** 2)), axis=1)
-    I = jnp.maximum(I, 1e-9)  # [K, D]
-    h = jnp.maximum(C[:, 2] - obj.base_z, 1e-4)[:, None]  # [K, 1]
-    shift = (obj.com[:, :2] - C[:, :2]) @ u.T  # [K, D]
-    d = jnp.clip(geom.d_tip + shift, 1e-4, None)
-    s = geom.s_exit
-    i_piv = I + M[:, None] * (d ** 2 + h ** 2)
-    v = pu.speed * params.motion_scale
-    e = pu.restitution
-    mb = pu.probe_mass
-    # blow on U_i (k in U_i)
-    w_tr, _ = impact_work(mb, v, M, jnp.zeros_like(M), I[:, 0], e)  # [K]
-    arm = jnp.maximum(pu.hit_z - obj.base_z, 1e-4)[:, None]
-    j_p = (1.0 + e) * v / (1.0 / mb + arm ** 2 / i_piv)
-    w_tip_a = (j_p * arm) ** 2 / (2.0 * i_piv)
-    # base jerk from below (k below U_i)
-    Mk = jnp.sum(pu.hit * M)
-    Vk = (1.0 + e) * v / (1.0 / mb + 1.0 / Mk) / Mk
-    w_sl_b = 0.5 * M * Vk ** 2
-    w_tip_b = (M[:, None] * h * Vk) ** 2 / (2.0 * i_piv)
-    on = (pu.member @ pu.hit) > 0  # [K]: k in U_i
-    w_slide = jnp.where(on, w_tr, w_sl_b)[:, None]
-    w_tip = jnp.where(on[:, None], w_tip_a, w_tip_b)
-    b_slide = geom.friction[:, None] * M[:, None] * g * s
-    b_tip = M[:, None] * g * (safe_sqrt(d ** 2 + h ** 2) - h)
-    own = barriers(geom, g)
-    ws = w_slide / jnp.maximum(b_slide, 1e-12) * own.slide
-    wt = w_tip / jnp.maximum(b_tip, 1e-12) * own.tip
-    # the push acts along one direction: all weight on the nearest direction bin
-    wd = jax.nn.one_hot(jnp.argmax(u @ pu.direction), D, dtype=ws.dtype)
-    weight = jnp.broadcast_to(wd[None, :, None], ws.shape + (1,))
-    return Load(weight, ws[..., None], wt[..., None])
+    r = mechanism_ratios(pu, geom.mass, obj.valid, obj.base_z, params, g)  # [M, K, S]
+    # any mechanism unseats U_i: a soft maximum at the indicator's own temperature, so that
+    # sigma(log R / tau) = sum_m odds_m / (1 + sum_m odds_m) (odds_m = r_m^(1/tau)), -> 1[max_m r_m >= 1]
+    tau = params.tau
+    log_r = tau * jax.scipy.special.logsumexp(_log(r) / tau, axis=0)  # [K, S]
+    # ``risk.evaluate`` compares a Load with the object's own barriers; the mechanisms above already hold the
+    # push's direction, so the composite ratio R is carried in the direction bin where the object's own sliding
+    # barrier is largest (never zero, never a wall: a COM overhanging its support's edge has a zero barrier
+    # toward it), as R x that barrier
+    own = barriers(geom, g).slide * (1.0 - geom.wall.astype(log_r.dtype))  # [K, D]
+    wd = jax.nn.one_hot(jnp.argmax(own, axis=1), D, dtype=log_r.dtype)  # [K, D]
+    own_slide = jnp.maximum(jnp.sum(own * wd, axis=1), 1e-12)  # [K]
+    S = log_r.shape[1]
+    w_slide = own_slide[:, None, None] * (wd[:, :, None] * jnp.exp(log_r)[:, None, :] + (1.0 - wd)[:, :, None])
+    weight = jnp.broadcast_to(wd[:, :, None] / S, w_slide.shape)
+    return Load(weight, w_slide, jnp.zeros_like(w_slide))
 
 
 register_field("push", push)
@@ -204,7 +353,10 @@ def physion_judgments(stims) -> list[Judgment]:
     return [Judgment(s.name, None, s.human_p_yes, s.c) for s in stims]
 
 
-def run_cv(stims, cfg: Config, folds: int = 5, fit_names=("motion_scale", "friction_scale", "tau"),
+DEFAULT_FIT = ("motion_scale", "friction_scale", "tau", "speed_noise", "position_noise_m")
+
+
+def run_cv(stims, cfg: Config, folds: int = 5, fit_names=DEFAULT_FIT,
            steps: int = 40, seed: int = 0, progress: bool = False, method: str = "lbfgs") -> dict:
     """Fit on k-1 folds, predict the held-out fold; returns predictions, folds and per-fold params."""
     fields = ("push",)
@@ -253,7 +405,7 @@ def physion_main(argv=None) -> int:
     ap.add_argument("dir", nargs="?", default=None, help="physion_towers folder (default: the shared data)")
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--fit", default="motion_scale,friction_scale,tau")
+    ap.add_argument("--fit", default=",".join(DEFAULT_FIT))
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N stimuli (quick runs)")
