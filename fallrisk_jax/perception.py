@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .io import PointCloud, to_metres
-from .spec import (FLOOR, FLOOR_HALF_EXTENT, Furniture, ObjectSpec, SceneSpec, Solid, Surface, rect_polygon)
+from .spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, ObjectSpec, SceneSpec, Solid, Surface, rect_polygon
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +58,8 @@ class PerceptionConfig:
     min_object_height: float = 0.008  # m, a raised cell is at least this far above its support
     split_dz: float = 0.03  # m, neighbouring raised cells whose tops differ more belong to different objects
     support_margin: float = 0.04  # m, objects may overhang a support's outline by this much
+    grow_rings: int = 2  # cells a thin object's footprint may grow past its raised cells (_grow_thin)
+    support_search: float = 0.12  # m, objects hiding a support's edge may reach this far past its seen outline
     max_headroom: float = 2.5  # m
     min_floor_area: float = 0.3  # m^2
     floor_visible_area: float = 1.5  # m^2: a smaller lowest surface triggers the "no floor visible" warning
@@ -398,27 +400,34 @@ def _overlap(r, p, cells: set, grid: float) -> float:
     return len(own & cells) / max(len(own), 1)
 
 
-def _complete(p_obj: np.ndarray, z_base: float, view_xy: np.ndarray | None, col: float):
+def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col: float,
+              top_radius: float = 0.02):
     """Fill an object's footprint in columns from ``z_base`` to its observed top.
+
+    ``view_dir``: the horizontal direction the sensor(s) that saw the object looked along (unit xy), or None;
+    the far side is hidden: the seen footprint is extruded along it until it is as deep as it is wide
+    (round/boxy objects). A column's top is the highest point within ``top_radius`` of it (a wall seen from the
+    side leaves a few points per column at random heights, whose maximum underestimates the top).
 
     Returns (volume m^3, com [3], footprint xy points [M, 2], top z).
     """
+    from scipy import ndimage
+
     xy = p_obj[:, :2]
     foot = xy
-    if view_xy is not None:
-        # one sensor: the far side is hidden; extrude the seen footprint away from the sensor until it is as
-        # deep as it is wide (round/boxy objects)
-        c = xy.mean(axis=0)
-        d = c - view_xy
-        nd = np.linalg.norm(d)
-        if nd > 1e-6:
-            d /= nd
-            perp = np.array([-d[1], d[0]])
-            depth = np.ptp(xy @ d)
-            width = np.ptp(xy @ perp)
-            if depth < 0.9 * width:
-                steps = np.linspace(0.0, width - depth, 6)
-                foot = np.concatenate([xy + s * d for s in steps])
+    if view_dir is not None:
+        d = np.asarray(view_dir[:2], float)
+        top_seen = bool(view_dir[2])
+        perp = np.array([-d[1], d[0]])
+        lo_d, hi_d = np.percentile(xy @ d, [2, 98])
+        lo_w, hi_w = np.percentile(xy @ perp, [2, 98])
+        depth, width = hi_d - lo_d, hi_w - lo_w
+        # seen from above, the top face shows the depth; seen only from the side, the points lie on the near
+        # half (their mean ~0.4 widths in front of the centre for round and boxy things)
+        ext = width - depth if top_seen else 0.8 * width
+        if ext > 0.1 * width:
+            steps = np.linspace(0.0, ext, 6)
+            foot = np.concatenate([xy + s * d for s in steps])
     try:
         hull = _hull(foot)
     except InputError:
@@ -430,12 +439,19 @@ def _complete(p_obj: np.ndarray, z_base: float, view_xy: np.ndarray | None, col:
     cx, cy = np.meshgrid(gx + col / 2, gy + col / 2, indexing="ij")
     cells = np.stack([cx.ravel(), cy.ravel()], axis=1)
     inside = _inside_convex(hull, cells, margin=0.0) if hull is not None else np.zeros(len(cells), bool)
-    # observed tops per column
+    # observed tops per column, then the highest within top_radius
     q = np.floor((xy - lo) / col).astype(np.int64)
-    key = q[:, 0] * len(gy) + q[:, 1]
+    key = np.clip(q[:, 0], 0, len(gx) - 1) * len(gy) + np.clip(q[:, 1], 0, len(gy) - 1)
     tops = np.full(len(cells), -np.inf)
-    np.maximum.at(tops, np.clip(key, 0, len(cells) - 1), p_obj[:, 2])
+    np.maximum.at(tops, key, p_obj[:, 2])
     seen = np.isfinite(tops)
+    rr = round(top_radius / col)
+    if rr > 0:
+        yy, xx = np.mgrid[-rr:rr + 1, -rr:rr + 1]
+        disk = xx ** 2 + yy ** 2 <= rr ** 2
+        img = np.where(seen, tops, -1e9).reshape(len(gx), len(gy))
+        dil = ndimage.maximum_filter(img, footprint=disk, mode="constant", cval=-1e9).ravel()
+        tops = np.where(seen, dil, tops)
     inside |= seen
     if not inside.any():
         inside = seen
@@ -450,6 +466,42 @@ def _complete(p_obj: np.ndarray, z_base: float, view_xy: np.ndarray | None, col:
     com = np.array([(cc[:, 0] * vol_c).sum() / vol, (cc[:, 1] * vol_c).sum() / vol,
                     z_base + float((0.5 * hgt * vol_c).sum() / vol)])
     return vol, com, cc, float(z_base + hgt.max())
+
+
+def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None,
+                    noise_k: float = 0.0) -> np.ndarray | None:
+    """(dx, dy, top seen) or None: the unit horizontal direction along which the sensors that saw the points
+    ``q`` looked at them, and 1.0 when one of them was above the object's top (it saw the top face).
+
+    An eye saw the object when the segment from it to the object's centroid passes no other scan point
+    (stopping short of the object); views from opposite sides cancel (then nothing is hidden behind)."""
+    if eyes is None or len(eyes) == 0:
+        return None
+    c = q.mean(axis=0)
+    r = 0.5 * float(np.ptp(q[:, :2], axis=0).max()) + 0.04
+    dirs, top_z = [], []
+    for e in eyes:
+        v = c - e
+        L = float(np.linalg.norm(v))
+        h = np.linalg.norm(v[:2])
+        if L < 1e-6 or h < 1e-6:
+            continue
+        stop = r + 3.0 * noise_k * L ** 2  # the object's own points scatter along the ray by the depth noise
+        if len(eyes) > 1 and tree is not None and L > stop + 0.05:
+            t = np.arange(0.3, L - stop, 0.015)
+            if len(t):
+                d, _ = tree.query(e + t[:, None] * (v / L), distance_upper_bound=0.012)
+                if np.isfinite(d).any():
+                    continue
+        dirs.append(v[:2] / h)
+        top_z.append(e[2])
+    if not dirs:
+        return None
+    s = np.sum(dirs, axis=0)
+    n = float(np.linalg.norm(s))
+    if n < 0.5 * len(dirs):
+        return None
+    return np.array([s[0] / n, s[1] / n, float(any(ez > q[:, 2].max() + 0.01 for ez in top_z))])
 
 
 def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
@@ -542,6 +594,7 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     ncomp, comp = connected_components(gm, directed=False)
     cell_comp = -np.ones(len(keys), np.int64)
     cell_comp[np.flatnonzero(raised)] = comp
+    _grow_thin(keys, med - z0, thr, cell_comp, ncomp, cfg.grow_rings, p90 - z0)
     pc = cell_comp[inv]
     out = []
     order = np.argsort(pc, kind="stable")
@@ -569,10 +622,80 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     return out
 
 
-def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: float) -> np.ndarray:
+def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.ndarray, ncomp: int,
+               rings: int, top: np.ndarray, thin: float = 0.06) -> None:
+    """Grow the components (``cell_comp`` >= 0, in place) into neighbouring unraised cells whose median height
+    ``h`` above the support is nearer the component's level than the support's: a thin object (plate, book,
+    laptop) is sparsely seen and noisy, and its border cells or cells with one point miss the noise threshold
+    ``thr``; only components whose mean cell height is under ``thin`` (and top ``top``, per cell, under twice
+    that) grow (taller objects have all their cells
+    raised already, and a grown backrest would swallow what stands beside it)."""
+    if ncomp == 0 or rings <= 0:
+        return
+    m = cell_comp >= 0
+    lvl = np.zeros(ncomp)
+    cnt = np.bincount(cell_comp[m], minlength=ncomp)
+    np.add.at(lvl, cell_comp[m], h[m])
+    lvl = lvl / np.maximum(cnt, 1)
+    hi = np.zeros(ncomp)
+    np.maximum.at(hi, cell_comp[m], top[m])
+    lvl = np.where(hi < 2.0 * thin, lvl, np.inf)  # anything reaching higher is not thin
+    k0 = keys.min(axis=0)
+    g = keys - k0
+    img = -np.ones(tuple(g.max(axis=0) + 3), np.int64)  # one cell of padding on each side
+    img[g[:, 0] + 1, g[:, 1] + 1] = np.arange(len(keys))
+    nb8 = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
+    for _ in range(rings):
+        free = np.flatnonzero(cell_comp < 0)
+        if len(free) == 0:
+            break
+        gf = g[free] + 1
+        prop = -np.ones(len(free), np.int64)
+        for dx, dy in nb8:
+            j = img[gf[:, 0] + dx, gf[:, 1] + dy]
+            lab = np.where(j >= 0, cell_comp[np.maximum(j, 0)], -1)
+            prop = np.where((prop < 0) & (lab >= 0), lab, prop)
+        ok = prop >= 0
+        hf, lv = h[free[ok]], lvl[prop[ok]]
+        ok[ok] = (hf > np.minimum(0.5 * lv, thr[free[ok]])) & (hf > 0.004) & (hf < 1.5 * lv + 0.01) & (lv < thin)
+        if not ok.any():
+            break
+        cell_comp[free[ok]] = prop[ok]
+    # thin components that now touch at the same level are one object (a noisy book or plate seen in pieces)
+    parent = np.arange(ncomp)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    a_idx = np.flatnonzero(cell_comp >= 0)
+    ga = g[a_idx] + 1
+    for dx, dy in nb8[:1] + nb8[2:3] + nb8[4:6]:
+        j = img[ga[:, 0] + dx, ga[:, 1] + dy]
+        ok = j >= 0
+        la, lb = cell_comp[a_idx[ok]], cell_comp[np.maximum(j[ok], 0)]
+        sel = (lb >= 0) & (la != lb)
+        for x, y in set(zip(la[sel].tolist(), lb[sel].tolist())):
+            if lvl[x] < thin and lvl[y] < thin and abs(lvl[x] - lvl[y]) < 0.5 * max(lvl[x], lvl[y]):
+                parent[find(x)] = find(y)
+    roots = np.array([find(i) for i in range(ncomp)])
+    m = cell_comp >= 0
+    cell_comp[m] = roots[cell_comp[m]]
+
+
+def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: float,
+                head: float | None = None) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` xy cells that a vertical structure runs through, i.e. cells with
     points both just below the support's board (under its noise band) and just above it: side and back panels
-    pass the boards, an object standing on a board has only the board (and empty space) below it."""
+    pass the boards, an object standing on a board has only the board (and empty space) below it.
+
+    ``head``: the clearance to the board above (None: nothing above). A panel runs on up to that board; the
+    front face of a counter or table under an object standing at its edge stops at the top, so without a board
+    above nothing is a wall, and a line of such cells is one only where the structure reaches the board above."""
+    if head is None:
+        return np.zeros(len(cand), bool)
     z = p[:, 2]
     lo = np.flatnonzero((z < z0 - band - 0.012) & (z > z0 - band - 0.06))
     if len(lo) == 0 or len(cand) == 0:
@@ -594,10 +717,35 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
     img[g[:, 0], g[:, 1]] = True
     lab, n = ndimage.label(img, structure=np.ones((3, 3)))
     lk = lab[g[:, 0], g[:, 1]]
-    long_ = [j for j in range(1, n + 1) if np.ptp(g[lk == j], axis=0).max() * cs + cs >= 0.15]
-    k_hi = set(map(tuple, kk[np.isin(lk, long_)].tolist()))
     kc = np.floor(p[cand, :2] / cs).astype(np.int64)
-    return np.fromiter((tuple(k) in k_hi for k in kc.tolist()), bool, len(cand))
+    # the highest candidate per line cell: a panel reaches the board above
+    cell_of = {tuple(k): lk[i] for i, k in enumerate(kk.tolist())}
+    ln = np.fromiter((cell_of.get(tuple(k), 0) for k in kc.tolist()), np.int64, len(cand))
+    ztop = np.full(n + 1, -np.inf)
+    np.maximum.at(ztop, ln, zc)
+    long_ = [j for j in range(1, n + 1) if np.ptp(g[lk == j], axis=0).max() * cs + cs >= 0.15
+             and ztop[j] > z0 + head - 0.05]
+    return np.isin(ln, long_) & (ln > 0)
+
+
+def _poly_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float, depth: float = 0.2) -> float:
+    """Share of the ``cs`` xy cells of the points ``q`` under which scan points continue below the support's
+    board (between ``band`` + 1.5 cm and ``depth`` under its height): a structure passing the board level."""
+    kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
+    lo_q, hi_q = kq.min(axis=0), kq.max(axis=0)
+    z = p[:, 2]
+    m = (z < z0 - band - 0.015) & (z > z0 - depth)
+    m &= (p[:, 0] >= lo_q[0] * cs) & (p[:, 0] < (hi_q[0] + 1) * cs) & (p[:, 1] >= lo_q[1] * cs) & \
+        (p[:, 1] < (hi_q[1] + 1) * cs)
+    if not m.any():
+        return 0.0
+    kb = set(map(tuple, np.floor(p[m, :2] / cs).astype(np.int64).tolist()))
+    return float(np.mean([tuple(k) in kb for k in kq.tolist()]))
 
 
 def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:
@@ -627,8 +775,15 @@ def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
 
 
 def _is_panel(q: np.ndarray, z0: float) -> bool:
-    e = np.sort(np.ptp(q[:, :2], axis=0))
-    return bool(e[0] < 0.07 and e[1] > 0.25 and q[:, 2].max() - z0 > 0.2)
+    """A thin vertical slab: a panel, or a backrest (wide, thin for its width, tall)."""
+    xy = q[:, :2] - q[:, :2].mean(axis=0)
+    if len(q) >= 3:
+        _, vec = np.linalg.eigh(np.cov(xy.T))
+        e = np.sort(np.ptp(xy @ vec, axis=0))
+    else:
+        e = np.sort(np.ptp(q[:, :2], axis=0))
+    h = q[:, 2].max() - z0
+    return bool((e[0] < 0.07 and e[1] > 0.25 and h > 0.2) or (e[0] < 0.25 * e[1] and e[1] > 0.3 and h > 0.3))
 
 
 def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
@@ -677,10 +832,13 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
         band = max(cfg.plane_tol, 3.0 * r.sigma)
         zl = z > r.z - band
         cand = np.flatnonzero(zl & (z < r.z + head[si]) & ~taken)
-        cand = cand[_inside_convex(r.hull, p[cand, :2], margin=-cfg.support_margin)]
+        # the support's seen outline misses what objects hide (an object at a corner cuts the corner off the
+        # hull): look a little wider, and accept a component outside the outline only when nothing of the
+        # furniture continues below it (a neighbouring chair back or panel does)
+        cand = cand[_inside_convex(r.hull, p[cand, :2], margin=-cfg.support_search)]
         inside = _inside_convex(r.hull, p[cand, :2], margin=-0.02)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
-        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell)
+        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None)
         comps = _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg)
         in_obj = np.zeros(nv, bool)
         for c in comps:
@@ -689,17 +847,31 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
             if len(c) < cfg.min_object_points:
                 continue
             foot = len(np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0)) * cfg.grid ** 2
-            big = foot > 0.5 * r.area or (ext > 0.3 and q[:, 2].max() > r.z + head[si] - 0.03)
-            # a piece of a back or side panel: along the board's outline, reaching up to the board above
-            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - 0.015 and \
-                _edge_hugging(q, r.hull) > 0.8
-            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece:
+            big = foot > 0.5 * max(r.area, _poly_area(r.hull)) or (ext > 0.3 and q[:, 2].max() > r.z + head[si] - 0.03)
+            # a piece of a back or side panel: reaching up to the board above, along the board's outline or
+            # outside it
+            hug = _edge_hugging(q, r.hull)
+            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - 0.02 and \
+                (hug > 0.6 or _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < 0.5)
+            # the board's own front edge (a board seen from below and above at once reads a little low)
+            edge = q[:, 2].max() - r.z < 0.03 and hug > 0.7
+            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge:
+                if log.isEnabledFor(logging.DEBUG):
+                    log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s sparse %s "
+                              "wall %s edge %s", si, len(c), np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(),
+                              q[:, 2].max(), _is_panel(q, r.z), ext, big, _sparse(q, cfg), wallpiece, edge)
                 if _is_panel(q, r.z):
                     panels[si].append(q[:, :2])
                 taken[c] = True
                 continue
-            # an object mostly outside the support is something else (a neighbouring piece of furniture)
-            if _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < 0.4:
+            # an object mostly outside the support is something else (a neighbouring piece of furniture), unless
+            # it reaches over the outline and nothing continues below it
+            near_m = _inside_convex(r.hull, q[:, :2], margin=-cfg.support_margin)
+            near = float(near_m.mean())
+            ins = _inside_convex(r.hull, q[near_m, :2], margin=0.0).mean() if near_m.any() else 0.0
+            if ins < 0.4 and (near < 0.05 or _below_share(p, q, r.z, band, cfg.obj_cell) > 0.25):
+                log.debug("reject on support %d: n %d xy %s mostly outside", si, len(c),
+                          np.round(q[:, :2].mean(axis=0), 2))
                 continue
             objects_pts.append((c, si))
             taken[c] = True
@@ -724,8 +896,9 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
             in_obj[c] = True  # furniture
             continue
         under = False
-        for r in supports:
-            if zmax > r.z - 0.2 and _inside_convex(r.hull, q[:, :2], margin=-0.03).mean() > 0.2:
+        for r in supports:  # under a table or in a shelf: a leg or furniture part (a narrow one, further down)
+            reach = 0.3 if ext < 0.15 else 0.2
+            if zmax > r.z - reach and _inside_convex(r.hull, q[:, :2], margin=-0.03).mean() > 0.2:
                 under = True
                 break
         in_obj[c] = True
@@ -841,9 +1014,10 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     to_input = np.eye(4)
     to_input[:3, :3] = R.T / scale
     to_input[:3, 3] = R.T @ t_vec / scale
-    views = None
-    if c2.viewpoints is not None and len(c2.viewpoints) == 1:
-        views = ((R @ (c2.viewpoints[0] * scale)) - t_vec)[:2]
+    eyes = None
+    if c2.viewpoints is not None and len(c2.viewpoints):
+        eyes = (np.asarray(c2.viewpoints, float) * scale) @ R.T - t_vec
+    tree_all = cKDTree(p) if eyes is not None and len(eyes) > 1 else None
 
     surfaces: list[Surface] = [Surface(FLOOR, FLOOR, 0.0, rect_polygon(0, 0, 2 * FLOOR_HALF_EXTENT,
                                                                        2 * FLOOR_HALF_EXTENT, 0.0),
@@ -903,7 +1077,7 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
         z_base = 0.0 if si < 0 else supports[si].z
         sid = FLOOR if si < 0 else sup_ids[si]
         q = p[idx]
-        vol, com, foot, top = _complete(q, z_base, views, cfg.column)
+        vol, com, foot, top = _complete(q, z_base, _view_direction(q, eyes, tree_all, cfg.noise_k), cfg.column)
         cx, cy, sx, sy, yaw = _min_area_rect(foot)
         hz = top - z_base
         name = f"object_{k}"
