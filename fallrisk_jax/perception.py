@@ -59,6 +59,7 @@ class PerceptionConfig:
     split_dz: float = 0.03  # m, neighbouring raised cells whose tops differ more belong to different objects
     support_margin: float = 0.04  # m, objects may overhang a support's outline by this much
     grow_rings: int = 2  # cells a thin object's footprint may grow past its raised cells (_grow_thin)
+    min_height_seen_from_below: float = 0.035  # m, on a board every sensor saw from below (its top unseen)
     support_search: float = 0.12  # m, objects hiding a support's edge may reach this far past its seen outline
     max_headroom: float = 2.5  # m
     min_floor_area: float = 0.3  # m^2
@@ -739,6 +740,7 @@ def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float
     kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
     lo_q, hi_q = kq.min(axis=0), kq.max(axis=0)
     z = p[:, 2]
+    depth = min(depth, z0 - 0.03)  # not the floor under a bottom board
     m = (z < z0 - band - 0.015) & (z > z0 - depth)
     m &= (p[:, 0] >= lo_q[0] * cs) & (p[:, 0] < (hi_q[0] + 1) * cs) & (p[:, 1] >= lo_q[1] * cs) & \
         (p[:, 1] < (hi_q[1] + 1) * cs)
@@ -807,9 +809,9 @@ def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
     return out
 
 
-def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
+def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: np.ndarray | None = None):
     """Objects on every support (top down) and on the floor; returns (objects [(idx, si)], support mask,
-    floor mask, panel xy per support)."""
+    floor mask, panel xy per support). ``eyes``: sensor positions (engine frame) when known."""
     nv = len(p)
     taken = np.zeros(nv, bool)
     support_pt = np.zeros(nv, bool)
@@ -830,6 +832,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
     for si in order:
         r = supports[si]
         band = max(cfg.plane_tol, 3.0 * r.sigma)
+        below_only = eyes is not None and len(eyes) > 0 and bool((eyes[:, 2] < r.z).all())
         zl = z > r.z - band
         cand = np.flatnonzero(zl & (z < r.z + head[si]) & ~taken)
         # the support's seen outline misses what objects hide (an object at a corner cuts the corner off the
@@ -846,20 +849,29 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig):
             ext = np.ptp(q[:, :2], axis=0).max()
             if len(c) < cfg.min_object_points:
                 continue
-            foot = len(np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0)) * cfg.grid ** 2
-            big = foot > 0.5 * max(r.area, _poly_area(r.hull)) or (ext > 0.3 and q[:, 2].max() > r.z + head[si] - 0.03)
+            # footprint: cells holding a few points (depth noise scatters single points far along the rays)
+            _, fc = np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0, return_counts=True)
+            foot = int((fc >= 3).sum()) * cfg.grid ** 2
+            big = foot > 0.5 * max(r.area, _poly_area(r.hull)) or (ext > 0.45 and q[:, 2].max() > r.z + head[si] - 0.03)
             # a piece of a back or side panel: reaching up to the board above, along the board's outline or
             # outside it
             hug = _edge_hugging(q, r.hull)
-            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - 0.02 and \
+            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - 0.04 and \
                 (hug > 0.6 or _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < 0.5)
-            # the board's own front edge (a board seen from below and above at once reads a little low)
-            edge = q[:, 2].max() - r.z < 0.03 and hug > 0.7
-            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge:
+            # the board's own front edge (a board seen from below and above at once reads a little low), or on
+            # a board that every sensor saw from below, its underside's noise reaching into the board
+            edge = q[:, 2].max() - r.z < 0.03 and hug > 0.7 or \
+                (below_only and q[:, 2].max() - r.z < cfg.min_height_seen_from_below)
+            # in a shelf (a board above), something the scan shows continuing under the board (a panel, a post)
+            # passes the board level
+            through = head[si] < cfg.max_headroom and _below_share(p, q, r.z, band + 0.015, cfg.obj_cell) > 0.5
+            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge \
+                    or through:
                 if log.isEnabledFor(logging.DEBUG):
                     log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s sparse %s "
-                              "wall %s edge %s", si, len(c), np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(),
-                              q[:, 2].max(), _is_panel(q, r.z), ext, big, _sparse(q, cfg), wallpiece, edge)
+                              "wall %s edge %s through %s foot %.3f area %.3f", si, len(c), np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(),
+                              q[:, 2].max(), _is_panel(q, r.z), ext, big, _sparse(q, cfg), wallpiece, edge, through, foot,
+                              max(r.area, _poly_area(r.hull)))
                 if _is_panel(q, r.z):
                     panels[si].append(q[:, :2])
                 taken[c] = True
@@ -1004,7 +1016,10 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     supports.sort(key=lambda r: (r.z, -r.area))
     nv = len(p)
     lab_v = np.full(nv, FURNITURE_LABEL, np.int64)
-    objects_pts, support_pt, is_floor, panels = _segment(p, supports, floor_region, cfg)
+    eyes = None
+    if c2.viewpoints is not None and len(c2.viewpoints):
+        eyes = (np.asarray(c2.viewpoints, float) * scale) @ R.T - t_vec
+    objects_pts, support_pt, is_floor, panels = _segment(p, supports, floor_region, cfg, eyes)
     lab_v[is_floor] = FLOOR_LABEL
     timings["segment_s"] = time.perf_counter() - t1
 
@@ -1014,9 +1029,6 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     to_input = np.eye(4)
     to_input[:3, :3] = R.T / scale
     to_input[:3, 3] = R.T @ t_vec / scale
-    eyes = None
-    if c2.viewpoints is not None and len(c2.viewpoints):
-        eyes = (np.asarray(c2.viewpoints, float) * scale) @ R.T - t_vec
     tree_all = cKDTree(p) if eyes is not None and len(eyes) > 1 else None
 
     surfaces: list[Surface] = [Surface(FLOOR, FLOOR, 0.0, rect_polygon(0, 0, 2 * FLOOR_HALF_EXTENT,
