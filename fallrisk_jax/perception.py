@@ -60,6 +60,7 @@ class PerceptionConfig:
     support_margin: float = 0.04  # m, objects may overhang a support's outline by this much
     grow_rings: int = 2  # cells a thin object's footprint may grow past its raised cells (_grow_thin)
     min_height_seen_from_below: float = 0.035  # m, on a board every sensor saw from below (its top unseen)
+    max_object_range: float = 6.0  # m from the nearest sensor; farther clusters are not assessed (depth noise)
     support_search: float = 0.12  # m, objects hiding a support's edge may reach this far past its seen outline
     max_headroom: float = 2.5  # m
     min_floor_area: float = 0.3  # m^2
@@ -897,14 +898,21 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     cand = np.flatnonzero(~taken & (z > -band) & (z < cfg.max_headroom))
     comps = _height_objects(p, cand, 0.0, floor_sigma, floor.ref, cfg)
     in_obj = np.zeros(nv, bool)
+    struct_top = _structure_tops(p, band, cfg) if comps else None
     for c in comps:
         q = p[c]
         if len(c) < cfg.min_object_points:
             continue
         ext = np.ptp(q[:, :2], axis=0).max()
         zmax = q[:, 2].max()
+        # a part of something taller or much larger it is joined to: a table's feet, a chair's star base and
+        # casters
+        lab, cnt = np.unique(struct_top[2][c], return_counts=True)
+        main = lab[np.argmax(np.where(lab >= 0, cnt, 0))]
+        tall = bool(struct_top[0][main] > zmax + 0.15 or
+                    (struct_top[1][main] > 0.45 and ext < 0.5 * struct_top[1][main]))
         if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0) \
-                or _sparse(q, cfg):
+                or _sparse(q, cfg) or tall:
             in_obj[c] = True  # furniture
             continue
         under = False
@@ -918,7 +926,32 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             objects_pts.append((c, -1))
     is_floor = np.zeros(nv, bool)
     is_floor[cand[~in_obj[cand] & (np.abs(z[cand]) < band)]] = True
+    if eyes is not None and len(eyes):  # beyond the sensor's useful range the depth noise makes shapes up
+        objects_pts = [(c, si) for c, si in objects_pts
+                       if np.linalg.norm(eyes - p[c].mean(axis=0), axis=1).min() <= cfg.max_object_range]
     return objects_pts, support_pt, is_floor, panels
+
+
+def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
+    """Connected structures above the floor band on a 3 cm grid (gaps under 4.5 cm bridged): the top height and
+    the xy extent of each, and each point's structure (-1: in the floor band or above ``cfg.max_headroom``)."""
+    m = np.flatnonzero((p[:, 2] > band) & (p[:, 2] < cfg.max_headroom))
+    lab = -np.ones(len(p), np.int64)
+    if len(m) == 0:
+        return np.zeros(1), lab
+    cen, inv = voxel_downsample(p[m], 0.03)
+    cl = _clusters(cen, 0.045)
+    k = cl.max() + 1
+    top = np.full(k + 1, -np.inf)  # index -1 (no structure) -> -inf, extent 0
+    np.maximum.at(top, cl, cen[:, 2])
+    lo = np.full((k + 1, 2), np.inf)
+    hi = np.full((k + 1, 2), -np.inf)
+    for a in range(2):
+        np.minimum.at(lo[:, a], cl, cen[:, a])
+        np.maximum.at(hi[:, a], cl, cen[:, a])
+    ext = np.where(np.isfinite(lo).all(axis=1), (hi - lo).max(axis=1), 0.0)
+    lab[m] = cl[inv]
+    return top, ext, lab
 
 
 def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[SceneSpec, Segmentation]:
