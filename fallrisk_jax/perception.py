@@ -61,6 +61,8 @@ class PerceptionConfig:
     grow_rings: int = 2  # cells a thin object's footprint may grow past its raised cells (_grow_thin)
     min_height_seen_from_below: float = 0.035  # m, on a board every sensor saw from below (its top unseen)
     max_object_range: float = 6.0  # m from the nearest sensor; farther clusters are not assessed (depth noise)
+    fragment_gap: float = 0.025  # m, height-map components closer than this in 3-D may be one object ...
+    max_fragment_union: float = 0.3  # m, ... when the union is no wider than this
     support_search: float = 0.12  # m, objects hiding a support's edge may reach this far past its seen outline
     max_headroom: float = 2.5  # m
     min_floor_area: float = 0.3  # m^2
@@ -624,6 +626,58 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     return out
 
 
+def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfig) -> list:
+    """Join components whose points touch in 3-D (closer than ``cfg.fragment_gap``) when their tops agree (within
+    ``cfg.split_dz`` or a third of the lower one's height) and the union stays object-sized: a sparsely seen
+    object falls apart in the height map where noise leaves its cells empty or uneven."""
+    if len(comps) < 2:
+        return comps
+    lab = np.concatenate([np.full(len(c), i) for i, c in enumerate(comps)])
+    pts = p[np.concatenate(comps)]
+    pairs = cKDTree(pts).query_pairs(cfg.fragment_gap, output_type="ndarray")
+    if len(pairs) == 0:
+        return comps
+    a, b = lab[pairs[:, 0]], lab[pairs[:, 1]]
+    cand = {(min(x, y), max(x, y)) for x, y in zip(a[a != b].tolist(), b[a != b].tolist())}
+    top = [float(np.percentile(p[c, 2], 95)) - z0 for c in comps]
+    parent = list(range(len(comps)))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    members = {i: [i] for i in range(len(comps))}
+    for x, y in sorted(cand):
+        rx, ry = find(x), find(y)
+        if rx == ry:
+            continue
+        if abs(top[x] - top[y]) > max(cfg.split_dz, 0.35 * min(top[x], top[y])):
+            continue
+        xy = p[np.concatenate([comps[k] for k in members[rx] + members[ry]]), :2]
+        if np.ptp(xy, axis=0).max() > cfg.max_fragment_union:
+            continue
+        parent[rx] = ry
+        members[ry] += members.pop(rx)
+    return [np.concatenate([comps[k] for k in ms]) for ms in members.values()]
+
+
+def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> np.ndarray:
+    """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
+    shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
+    rising to the next board, seen only from the front (the board hides it below)."""
+    if len(cand) == 0:
+        return np.zeros(0, bool)
+    kc = np.floor(p[cand, :2] / cs).astype(np.int64)
+    keys, inv = np.unique(kc, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    top = np.full(len(keys), -np.inf)
+    np.maximum.at(top, inv, p[cand, 2])
+    rim = ~_inside_convex(r.hull, (keys + 0.5) * cs, margin=0.03)
+    return (rim & (top > z_high))[inv]
+
+
 def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.ndarray, ncomp: int,
                rings: int, top: np.ndarray, thin: float = 0.06) -> None:
     """Grow the components (``cell_comp`` >= 0, in place) into neighbouring unraised cells whose median height
@@ -843,7 +897,9 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         inside = _inside_convex(r.hull, p[cand, :2], margin=-0.02)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
         wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None)
-        comps = _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg)
+        if head[si] < cfg.max_headroom:
+            wall |= _high_rim(p, cand, r, r.z + head[si] - 0.02, cfg.obj_cell)
+        comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
         in_obj = np.zeros(nv, bool)
         for c in comps:
             q = p[c]
