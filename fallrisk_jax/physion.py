@@ -8,7 +8,8 @@ Each stimulus becomes one primitive scene:
   resting on the one below (``"support": <name of the block below>``), with its own ``mass`` and friction;
 * shapes: ``cube`` and ``pyramid`` -> box of extents (scale_x, scale_z, scale_y); ``cylinder``, ``pentagon``,
   ``cone``, ``sphere``, ``torus``, ``pipe``, ``bowl`` -> upright cylinder of height scale_y and radius
-  0.5 sqrt(scale_x scale_z) (equal area for a non-uniform scale); the original shape is kept in ``kind``.
+  0.5 sqrt(scale_x scale_z) (equal area for a non-uniform scale); the original shape is kept in ``kind``; a cone
+  or pyramid has its centre of mass at a quarter of its height (solid, tapering to a point).
 * frames: TDW/Unity is left-handed, y up; ours is right-handed, z up: (x, y, z)_tdw -> (x, z, y)_ours, and a TDW
   rotation of ``rot_y_deg`` about y up is a yaw of ``-rot_y_deg`` about our z. TDW positions are the pivot at the
   bottom centre of each object. (All tower blocks have rot_x = rot_z = 0.)
@@ -19,6 +20,8 @@ occluders (named mesh models) are not modelled; their number is in ``info``.
 from __future__ import annotations
 
 import csv
+import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +34,7 @@ from .spec import SceneSpec, parse_scene
 BOX_SHAPES = {"cube", "pyramid"}
 CYL_SHAPES = {"cylinder", "pentagon", "cone", "sphere", "torus", "pipe", "bowl"}
 STACK_ROLES = ("tower_block", "target_cap")
+QUARTER_COM = {"cone", "pyramid"}  # solid, tapering to a point: COM at h/4
 
 
 def default_dir() -> Path:
@@ -108,7 +112,7 @@ def stack_gaps(objs: list[dict]) -> np.ndarray:
     zone = [r for r in objs if r["role"] == "zone"]
     top0 = float(zone[0]["pos_y"]) + float(zone[0]["scale_y"]) if zone else 0.0
     gaps = [float(st[0]["pos_y"]) - top0]
-    for a, b in zip(st, st[1:]):
+    for a, b in itertools.pairwise(st):
         gaps.append(float(b["pos_y"]) - (float(a["pos_y"]) + float(a["scale_y"])))
     return np.array(gaps)
 
@@ -162,6 +166,9 @@ def _stimulus(name: str, h: dict, objs: list[dict], path: Path, friction: str) -
         sup_frame = (float(p[0]), float(p[1]), yaw)
     scene = {"name": name, "furniture": furniture, "objects": objects}
     spec = parse_scene(scene, source=str(path))
+    # a solid cone or pyramid keeps its centre of mass a quarter of its height above its base
+    spec.objects = [dataclasses.replace(o, com=(o.com[0], o.com[1], o.center[2] - 0.25 * o.size[2]))
+                    if o.kind in QUARTER_COM else o for o in spec.objects]
     probe = [r for r in objs if r["role"] == "probe"]
     if not probe:
         raise InputError(f"{path}: stimulus {name!r} has no probe row")

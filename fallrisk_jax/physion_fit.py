@@ -9,22 +9,39 @@ default combine), spinning up, until it rolls at ``5/7 v0``; its speed where it 
 hit is ``impact_speed`` (times ``Params.motion_scale``).  It hits block ``k``, the block whose height range holds
 the ball's centre, at that height; the restitution is the mean of the ball's and block's bounciness.
 
-For every interface ``i`` of the stack (the base of object ``i``) the part above it, ``U_i``
-(objects ``i..top``), is treated as one rigid body (mass ``M_i``, centre ``C_i``, inertia ``I_i``):
+The ball always meets the bottom block (``k = 0`` in all 150 stimuli: its centre height, 0.15-0.2 m, lies in
+the bottom block and its path crosses the block's footprint).  For every interface ``i`` (the base of object
+``i``), ``U_i`` is object ``i`` and all it carries (mass ``M_i``, COM ``C_i`` at ``h_i`` above the interface);
+``mechanism_ratios`` gives work / barrier of each way ``U_i`` can be unseated (``MECHANISMS``):
 
-* ``k`` in ``U_i`` (the blow lands on ``U_i``): sliding gets the free-body translation work ``J^2 / 2 M_i`` of
-  ``physics.impact_work`` (lever 0); tipping about the far base edge gets ``(J_p a)^2 / 2 I_pivot`` where
-  ``a`` is the blow's height above the interface and ``J_p`` the impulse against the pivot-constrained effective
-  mass ``I_pivot / a^2`` (restitution ``e`` from the data in both);
-* ``k`` below ``U_i``: the part under it jumps to ``V = J_k / M_k`` (``U_k`` knocked as a whole), so ``U_i``
-  slips with relative energy ``M_i V^2 / 2`` and rocks with ``(M_i h_i V)^2 / 2 I_pivot`` (the earthquake
-  field's base-jerk rocking).
+* **the blow**: the block hit takes the impulse alone, ``V = (1 + e) v / (1/m_b + 1/m_k) / m_k`` (what stands
+  on it is held by friction only, and friction transmits no impulse in a collision this short);
+* **knock-out** (interface ``k+1``): the block slides out under ``U_{k+1}``, slowed by both frictions
+  (``a_blk = g (mu_{k+1} M + mu_k (m_k + M)) / m_k``) while ``U_{k+1}`` is dragged forward at ``mu_{k+1} g``;
+  their relative slip ``x_1 = V^2 / 2 (a_blk + a_up)`` against the distance ``s`` from ``C_{k+1}`` back to the
+  block's trailing edge (past it, ``U_{k+1}`` loses its support and topples off): ratio ``x_1 / s``;
+* **slip** (interfaces above): the drag ``mu_{k+1} g`` beats an interface's own friction for the slip time;
+* **rocking back** while dragged (base acceleration ``min(mu_{k+1}, static mu up the chain) g`` for the slip
+  time ``t_1``) and **forward** while the whole stack is braked by the floor (``mu_k g`` for ``t_2``): Housner's
+  rocking block, excess velocity ``(a - g d / h)^+ t``, work ``(M h dv)^2 / 2 I_pivot`` against
+  ``M g (sqrt(d^2 + h^2) - h)``, pivots at the trailing / leading edge of the contact patch;
+* **roll-off**: a sphere on a support that travels ``X`` (slip phase plus braking) rolls back ``5/7 X``
+  relative to it (rolling on an accelerated support: ``a = 2/7 a_support``), against its distance to the edge;
+* **blow tip** (``U_i`` carrying the block hit): the blow at ``a`` above the base against the pivot-constrained
+  effective mass ``I_pivot / a^2``, tipping over the leading edge.
 
-Barriers of ``U_i``: sliding ``mu_i M_i g s_i`` (``s_i``: the exit distance of object ``i``), tipping
-``M_i g (sqrt(d^2 + h^2) - h)`` with the pivot lever ``d`` measured from ``C_i``.  The Load is expressed as
-``(work / composite barrier) x object i's own barrier`` (as the wind field does), so ``risk.evaluate`` gives
-``p_fall_i = P(U_i leaves at interface i)``.  The cap lands off its support (into the zone) when any interface
-fails: ``p_cap = 1 - prod_i (1 - p_fall_i)`` (``calibrate.stimulus_p``).
+Frictions are PhysX's default combine (the mean of the two objects' coefficients: dynamic for slipping and
+braking, static for holding), times ``Params.friction_scale``; masses times ``Params.mass_scale`` (the ball's
+mass is not scaled: an observer sees block sizes, not the ball's density).  Mechanisms combine at one interface
+as a soft maximum at the indicator's temperature (``sigma(log R / tau) = sum odds / (1 + sum odds)``).
+
+**Perception** (an intuitive-physics expectation): the ratios are evaluated on ``S = 6 x 4`` quadrature nodes
+of a seen impact speed ``v exp(speed_noise z_v)`` and a seen shift ``position_noise z_p`` of every COM back
+toward the ball (shortening ``s`` and the trailing lever, lengthening the leading one); ``p_fall_i`` is the mean
+over the nodes of ``sigma(log R / tau)``.  The Load carries ``R`` against the object's own sliding barrier in
+its best-conditioned direction bin (the mechanisms already hold the push's direction), so ``risk.evaluate``
+returns ``p_fall_i = P(U_i is unseated)``; the cap reaches the floor pad (5 m x 5 m: anywhere it can land)
+when any interface fails: ``p_cap = 1 - prod_i (1 - p_fall_i)`` (``calibrate.stimulus_p``).
 
 The push data ride beside the device scene in ``PushScene`` (``Scene``'s three fields plus ``push``): the core
 ``Scene`` has no slot for per-scene field inputs (see the report to the lead).
@@ -353,7 +370,7 @@ def physion_judgments(stims) -> list[Judgment]:
     return [Judgment(s.name, None, s.human_p_yes, s.c) for s in stims]
 
 
-DEFAULT_FIT = ("motion_scale", "friction_scale", "tau", "speed_noise", "position_noise_m")
+DEFAULT_FIT = ("motion_scale", "friction_scale", "mass_scale", "tau", "speed_noise", "position_noise_m")
 
 
 def run_cv(stims, cfg: Config, folds: int = 5, fit_names=DEFAULT_FIT,

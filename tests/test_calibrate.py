@@ -126,6 +126,8 @@ def test_unknown_names_in_data(setup):
     ({"params": {"friction_scale": 0.7, "gravity": 9.8}}, "unknown parameter 'gravity'"),
     ({"params": {"friction_scale": 50.0}}, "outside its bounds"),
     ({"params": {"tau": "soft"}}, "must be a number"),
+    ({"params": {"position_noise_m": 0.5}}, "outside its bounds"),
+    ({"params": {"speed_noise": 0.0}}, "outside its bounds"),
     ({"friction_scale": 0.7}, "expected a JSON object"),
 ])
 def test_bad_params_json(tmp_path, content, match):
@@ -138,11 +140,14 @@ def test_bad_params_json(tmp_path, content, match):
 
 def test_params_json_round_trip(tmp_path):
     cfg = load_config(None)
-    p = from_physical({"friction_scale": 0.7, "motion_scale": 2.0}, base=init_params(cfg))
+    p = from_physical({"friction_scale": 0.7, "motion_scale": 2.0, "speed_noise": 0.3, "position_noise_m": 0.04},
+                      base=init_params(cfg))
     calibrate.write_params_json(tmp_path / "p.json", p, ["friction_scale"])
     q = calibrate.load_params_json(tmp_path / "p.json", cfg)
-    assert to_physical(q)["friction_scale"] == pytest.approx(0.7, rel=1e-5)
-    assert to_physical(q)["motion_scale"] == pytest.approx(2.0, rel=1e-5)
+    for k, v in {"friction_scale": 0.7, "motion_scale": 2.0, "speed_noise": 0.3, "position_noise_m": 0.04}.items():
+        assert to_physical(q)[k] == pytest.approx(v, rel=1e-5)
+    assert float(q.speed_noise) == pytest.approx(0.3, rel=1e-5)
+    assert float(q.position_noise) == pytest.approx(0.04, rel=1e-5)
     with pytest.raises(InputError, match="not valid JSON"):
         (tmp_path / "e.json").write_text("")
         calibrate.load_params_json(tmp_path / "e.json", cfg)

@@ -1,5 +1,6 @@
 """Physion towers import: 150 stimuli, stacks on object supports, heights consistent with the raw rows."""
 import csv
+import itertools
 import math
 from pathlib import Path
 
@@ -57,7 +58,7 @@ def test_stack_structure(stims):
         names = [o.name for o in objs]
         assert names[-1] == "target"
         assert objs[0].support == "zone"
-        for below, above in zip(objs, objs[1:]):
+        for below, above in itertools.pairwise(objs):
             assert above.support == below.name  # object-on-object support
         assert all(o.mass and o.mass > 0 for o in objs)
 
@@ -71,7 +72,7 @@ def test_heights_consistent(stims, raw):
         objs = s.spec.objects
         zone = s.spec.surface("zone")
         assert objs[0].center[2] - objs[0].size[2] / 2 == pytest.approx(zone.z, abs=TOL)
-        for below, above in zip(objs, objs[1:]):
+        for below, above in itertools.pairwise(objs):
             assert above.center[2] - above.size[2] / 2 == pytest.approx(below.center[2] + below.size[2] / 2,
                                                                          abs=TOL)
         for o, r in zip(objs, s.blocks):
@@ -88,3 +89,17 @@ def test_friction_choice(stims):
     r = stims[0].blocks[0]
     assert b0.friction == pytest.approx(float(r["static_friction"]))
     assert d0.friction == pytest.approx(float(r["dynamic_friction"]))
+
+
+def test_cone_and_pyramid_com_at_quarter_height(stims):
+    n = 0
+    for s in stims:
+        for o in s.spec.objects:
+            base = o.center[2] - o.size[2] / 2
+            frac = (o.com[2] - base) / o.size[2]
+            if o.kind in ("cone", "pyramid"):
+                assert frac == pytest.approx(0.25, abs=1e-9)
+                n += 1
+            else:
+                assert frac == pytest.approx(0.5, abs=1e-9)
+    assert n == 44  # 39 cone and 5 pyramid caps

@@ -24,7 +24,7 @@ def small():
 
 
 def test_push_harder_topples_more(small):
-    stims, cfg, scenes = small
+    _stims, cfg, scenes = small
     p = []
     for ms in (0.3, 1.0, 3.0):
         prm = from_physical({"motion_scale": ms}, base=init_params(cfg))
@@ -66,7 +66,7 @@ def test_impact_speed_sliding_then_rolling():
 
 def test_push_info_from_data(small):
     from fallrisk_jax.physion_fit import approach_distance, push_info, rolling_mu
-    stims, cfg, scenes = small
+    stims, _cfg, _scenes = small
     for st in stims:
         pi = push_info(st, len(st.spec.objects))
         v0 = np.linalg.norm(st.push.force) / st.push.probe_mass
@@ -76,3 +76,87 @@ def test_push_info_from_data(small):
         assert 0.0 < rolling_mu(st.push) < 1.0
         assert abs(float(pi.hit_z) - st.push.probe_pos[2]) < 1e-6  # blow at the ball's centre height
         assert 0.0 <= float(pi.restitution) <= 1.0
+
+
+def _quiet(params):
+    """Perception noise off (leaves below their fitting bounds: tests only), so one node is the physics."""
+    return params._replace(log_speed_noise=params.log_speed_noise * 0 - 30.0,
+                           log_position_noise=params.log_position_noise * 0 - 30.0)
+
+
+def _slip_ode(V, m_k, M, mu1, mu_fl, g=9.81, dt=1e-5):
+    """Explicit integration of the block hit (speed V) sliding out under the part above (mass M), float64."""
+    V, m_k, M, mu1, mu_fl = (float(x) for x in (V, m_k, M, mu1, mu_fl))
+    vb, vu, x_rel, x_u = V, 0.0, 0.0, 0.0
+    while vb - vu > 0.0:
+        ab = -(mu1 * M + mu_fl * (m_k + M)) * g / m_k
+        au = mu1 * g
+        x_rel += (vb - vu) * dt
+        x_u += vu * dt
+        vb += ab * dt
+        vu += au * dt
+    v = 0.5 * (vb + vu)  # together, braked by the floor
+    while v > 0.0:
+        x_u += v * dt
+        v -= mu_fl * g * dt
+    return x_rel, x_u
+
+
+def test_knock_out_and_roll_off_match_integrated_slip(small):
+    """The closed-form slip of the knock-out and the travel behind the sphere's roll-off equal an explicit
+    integration of the two bodies' friction-driven motion."""
+    import jax
+    import jax.numpy as jnp
+
+    from fallrisk_jax.physics import object_geometry
+    from fallrisk_jax.physion_fit import MECHANISMS, mechanism_ratios
+    _stims, cfg, scenes = small
+    prm = _quiet(init_params(cfg))
+    b = 0
+    sc = jax.tree_util.tree_map(lambda x: x[b], scenes)
+    geom = jax.jit(object_geometry, static_argnums=2)(sc, prm, cfg.physics.n_directions)
+    pu = sc.push._replace(rolls=sc.push.rolls.at[2].set(1.0))  # treat the cap (object 2) as a sphere
+    ratios = jax.jit(mechanism_ratios, static_argnums=5)
+    r = np.asarray(ratios(pu, geom.mass, sc.objects.valid, sc.objects.base_z, prm, 9.81))[..., 0]
+    m = np.asarray(geom.mass)
+    e, v, mb = float(pu.restitution), float(pu.speed), float(pu.probe_mass)
+    V = (1 + e) * v / (1 / mb + 1 / m[0]) / m[0]
+    mu = np.asarray(pu.mu_dyn)
+    x_rel, x_u = _slip_ode(V, m[0], m[1:3].sum(), mu[1], mu[0])
+    s = np.asarray(pu.s_back)
+    knock, roll = MECHANISMS.index("knock_out"), MECHANISMS.index("roll_off")
+    assert r[knock, 1] * max(s[1], 1e-3) == pytest.approx(x_rel, rel=1e-3)
+    assert r[roll, 2] * max(s[2], 1e-3) == pytest.approx(5 / 7 * x_u, rel=1e-3)
+    assert np.all(r[knock, [0, 2]] == 0) and r[roll, 1] == 0  # only at their own interfaces
+    # a heavier block hit is knocked out less far
+    r2 = np.asarray(ratios(pu, geom.mass * jnp.asarray([2.0] + [1.0] * (m.size - 1)), sc.objects.valid,
+                           sc.objects.base_z, prm, 9.81))[..., 0]
+    assert r2[knock, 1] < r[knock, 1]
+
+
+def test_sphere_cap_on_a_moving_support_is_likelier_to_fall(small):
+    stims, cfg, scenes = small
+    prm = init_params(cfg)
+    as_sphere = scenes._replace(push=scenes.push._replace(
+        rolls=scenes.push.rolls.at[:, 2].set(1.0)))  # 12 stimuli of 3 objects: the cap is object 2
+    assert all(len(s.spec.objects) == 3 for s in stims)
+    p_cyl = np.asarray(calibrate.model_p_jit(prm, scenes._replace(push=scenes.push._replace(
+        rolls=scenes.push.rolls * 0)), cfg, ("push",)))
+    p_sph = np.asarray(calibrate.model_p_jit(prm, as_sphere, cfg, ("push",)))
+    assert np.all(p_sph[:, 2] >= p_cyl[:, 2] - 1e-6) and (p_sph[:, 2] - p_cyl[:, 2]).max() > 0.01
+
+
+def test_fitted_leaves_have_finite_gradients(small):
+    """Every leaf the CLI fits by default moves the loss, with finite gradients (padding included)."""
+    import jax
+
+    from fallrisk_jax.params import PHYSICAL
+    from fallrisk_jax.physion_fit import DEFAULT_FIT, physion_judgments
+    stims, cfg, scenes = small
+    names = [s.name for s in stims]
+    data = calibrate.encode([], physion_judgments(stims), names, {s.name: [o.name for o in s.spec.objects]
+                                                                  for s in stims})
+    g = jax.jit(jax.grad(lambda p: calibrate.loss_fn(p, scenes, data, cfg, ("push",))))(init_params(cfg))
+    for n in DEFAULT_FIT:
+        v = float(getattr(g, PHYSICAL[n][0]))
+        assert np.isfinite(v) and abs(v) > 1e-6, n
