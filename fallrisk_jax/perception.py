@@ -1185,6 +1185,17 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
         objects.append(ObjectSpec(name, "box", (sx, sy, hz), (cx, cy, z_base + hz / 2), tuple(map(float, com)),
                                   yaw, sid, vol, cfg.density, None, cfg.friction, cfg.cd, "scan"))
         lab_v[idx] = k
+        # an object at rest has its centre of mass over its support: where the seen outline misses it (the
+        # object hides the board's corner or back), the support reaches under it
+        if si >= 0:
+            poly = np.asarray(surfaces[1 + si].polygon)
+            if not _inside_convex(poly, com[None, :2], margin=0.0)[0]:
+                rad = 0.5 * min(sx, sy)
+                under = foot[np.linalg.norm(foot - com[:2], axis=1) <= rad]
+                grown = _simplify_convex(_hull(np.concatenate([poly, under, com[None, :2]])),
+                                         cfg.max_support_vertices)
+                surfaces[1 + si] = _replace(surfaces[1 + si], polygon=grown,
+                                            blocked=_edge_blocked(grown, panels[si]))
     objects, surfaces = _stacks(objects, surfaces, p, objects_pts, lab_v, cfg)
     if not objects and not supports and np.mean(lab_v == FLOOR_LABEL) > 0.95:
         raise InputError(f"{src}: the scan is a single flat plane with nothing on it; scan the furniture and the "
