@@ -22,9 +22,12 @@ the bottom block and its path crosses the block's footprint).  For every interfa
   block's trailing edge (past it, ``U_{k+1}`` loses its support and topples off): ratio ``x_1 / s``;
 * **slip** (interfaces above): the drag ``mu_{k+1} g`` beats an interface's own friction for the slip time;
 * **rocking back** while dragged (base acceleration ``min(mu_{k+1}, static mu up the chain) g`` for the slip
-  time ``t_1``) and **forward** while the whole stack is braked by the floor (``mu_k g`` for ``t_2``): Housner's
-  rocking block, excess velocity ``(a - g d / h)^+ t``, work ``(M h dv)^2 / 2 I_pivot`` against
-  ``M g (sqrt(d^2 + h^2) - h)``, pivots at the trailing / leading edge of the contact patch;
+  time ``t_1``): Housner's rocking block, excess velocity ``(a - g d / h)^+ t``, work ``(M h dv)^2 / 2 I_pivot``
+  against ``M g (sqrt(d^2 + h^2) - h)``, pivot at the trailing edge of the contact patch.  Forward rocking while
+  the stack is braked by the floor (``mu_k g`` for ``V_c / mu_k g``) is left out: its excess velocity is bounded
+  by the small common speed ``V_c`` after the slip, and with it in, the held-out fit to the human judgments was
+  worse (Pearson 0.816 vs 0.839 at fold seed 0, 0.810 vs 0.834 and 0.809 vs 0.819 at seeds 1 and 2; the fit
+  then pins ``friction_scale`` near its lower bound, which silences the drag and the rocking altogether);
 * **roll-off**: a sphere on a support that travels ``X`` (slip phase plus braking) rolls back ``5/7 X``
   relative to it (rolling on an accelerated support: ``a = 2/7 a_support``), against its distance to the edge;
 * **blow tip** (``U_i`` carrying the block hit): the blow at ``a`` above the base against the pivot-constrained
@@ -292,7 +295,6 @@ def mechanism_ratios(pu: PushInfo, mass: jax.Array, valid: jax.Array, base_z: ja
     Vc = a_up * t1
     # phase 2: together they slide to rest on the floor friction
     a2 = jnp.maximum(mu_fl * g, 1e-6)
-    t2 = Vc / a2
     X = 0.5 * a_up * t1 ** 2 + Vc ** 2 / (2.0 * a2)  # how far the part above travels
     def col(x):  # [K] -> [K, 1]
         return x[:, None]
@@ -307,7 +309,6 @@ def mechanism_ratios(pu: PushInfo, mass: jax.Array, valid: jax.Array, base_z: ja
     higher = above * (1.0 - col(k_next))  # interfaces k+2.. slip when the drag beats their friction
     slip = higher * 0.5 * jnp.maximum(a_up - fs * col(pu.mu_dyn) * g, 0.0) * t1[None, :] ** 2 / s_back
     rock_b = above * _rock_ratio(acc_i, d_back, h, col(pu.rho2_back), t1[None, :], g)  # dragged: tips back
-    rock_f = above * _rock_ratio(a2, d_fwd, h, col(pu.rho2_fwd), t2[None, :], g)  # braked: tips forward
     # a sphere on a support that travels X rolls back 5/7 X relative to it (rolling on an accelerated
     # support: a = 2/7 a_support)
     roll = col(pu.rolls) * above * (5.0 / 7.0) * X[None, :] / s_back
@@ -320,10 +321,10 @@ def mechanism_ratios(pu: PushInfo, mass: jax.Array, valid: jax.Array, base_z: ja
     w_blow = (j_p * arm) ** 2 / (2.0 * i_piv)
     b_blow = M_i * g * (safe_sqrt(d_fwd ** 2 + h ** 2) - h)
     blow = (1.0 - above) * w_blow / jnp.maximum(b_blow, 1e-9)
-    return jnp.stack([knock, slip, rock_b, rock_f, roll, blow])
+    return jnp.stack([knock, slip, rock_b, roll, blow])
 
 
-MECHANISMS = ("knock_out", "slip", "rock_back", "rock_forward", "roll_off", "blow_tip")
+MECHANISMS = ("knock_out", "slip", "rock_back", "roll_off", "blow_tip")
 
 
 def push(scene: PushScene, geom: Geometry, params, cfg: Config) -> Load:
