@@ -427,8 +427,8 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
         lo_w, hi_w = np.percentile(xy @ perp, [2, 98])
         depth, width = hi_d - lo_d, hi_w - lo_w
         # seen from above, the top face shows the depth; seen only from the side, the points lie on the near
-        # half (their mean ~0.4 widths in front of the centre for round and boxy things)
-        ext = width - depth if top_seen else 0.8 * width
+        # half (at least half a width is hidden behind them; depth noise along the rays inflates the seen depth)
+        ext = width - depth if top_seen else max(width - depth, 0.5 * width)
         if ext > 0.1 * width:
             steps = np.linspace(0.0, ext, 6)
             foot = np.concatenate([xy + s * d for s in steps])

@@ -74,13 +74,13 @@ def test_synthetic_z_up(synthetic):
 
 
 def test_synthetic_camera_frame_pitched_and_in_mm():
-    pts, boxes = _synthetic()
+    pts, _ = _synthetic()
     # a camera 1.5 m up, pitched 35 deg down: x right, y down, z forward; and in millimetres
     a = np.radians(35.0)
     world_to_cam = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)  # z up -> y down, y fwd -> z fwd
     pitch = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
     cam = ((pts - np.array([0, -2.5, 1.5])) @ world_to_cam.T) @ pitch.T
-    spec, seg = perceive(PointCloud(cam * 1000.0, frame_hint="camera"))
+    spec, _ = perceive(PointCloud(cam * 1000.0, frame_hint="camera"))
     assert spec.info["units"] == "mm" and any("millimetres" in w for w in spec.info["warnings"])
     heights = [s["height_above_floor"] for s in spec.info["supports"]]
     assert any(abs(h - 0.72) < 0.015 for h in heights), heights
@@ -108,6 +108,59 @@ def test_bad_inputs():
 def test_single_plane_is_an_input_error():
     with pytest.raises(InputError, match="single flat plane"):
         perceive(PointCloud(_plane(-2, 2, -2, 2, 0.3), frame_hint="z_up"))
+
+
+def test_completion_of_a_cylinder_seen_from_one_side():
+    """The front half of a vertical cylinder's wall, seen from -y, a few points per column at random heights: the
+    completed volume reaches the top and extends behind the seen half (COM at the axis, half way up)."""
+    from fallrisk_jax.perception import _complete
+
+    rng = np.random.default_rng(1)
+    r, h, n = 0.05, 0.30, 150  # ~5 points per 5 mm column
+    th = rng.uniform(np.pi, 2 * np.pi, n)  # the half facing -y
+    pts = np.stack([0.4 + r * np.cos(th), 1.0 + r * np.sin(th), 0.72 + rng.uniform(0, h, n)], axis=1)
+    vol, com, _, top = _complete(pts, 0.72, np.array([0.0, 1.0, 0.0]), 0.005)
+    assert abs(com[2] - (0.72 + h / 2)) < 0.012, com
+    assert np.hypot(com[0] - 0.4, com[1] - 1.0) < 0.012, com
+    assert abs(top - (0.72 + h)) < 0.01
+    np.testing.assert_allclose(vol, np.pi * r * r * h, rtol=0.3)
+
+
+def _chair_with_star_base():
+    """A swivel chair: seat 0.45x0.45 at 0.46 m, a column, five 0.3 m legs at 4 cm height on the floor."""
+    parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)), _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
+    for k in range(5):
+        a = 2 * np.pi * k / 5
+        c = (1.0 + 0.15 * np.cos(a), 1.0 + 0.15 * np.sin(a), 0.04)
+        leg = _box_surface((0, 0, 0), (0.30, 0.04, 0.04))
+        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        parts.append(leg @ rot.T + np.asarray(c))
+        parts.append(_box_surface((1.0 + 0.3 * np.cos(a), 1.0 + 0.3 * np.sin(a), 0.03), (0.05, 0.05, 0.06)))
+    pts = np.concatenate(parts)
+    return pts[pts[:, 2] > 1e-3]
+
+
+def test_chair_star_base_is_furniture_and_bottle_is_an_object():
+    floor = _plane(-2, 2, -2, 2, 0.0)
+    bottle = _box_surface((-1.0, -0.8, 0.15), (0.07, 0.07, 0.30))
+    bottle = bottle[bottle[:, 2] > 1e-3]
+    spec, _ = perceive(PointCloud(np.concatenate([floor, _chair_with_star_base(), bottle]), frame_hint="z_up"))
+    on_floor = [o for o in spec.objects if o.support == "floor"]
+    assert len(on_floor) == 1, [(o.center, o.size) for o in on_floor]
+    np.testing.assert_allclose(on_floor[0].com[:2], (-1.0, -0.8), atol=0.02)
+
+
+def test_clusters_beyond_sensor_range_are_not_assessed():
+    pts, _ = _synthetic()
+    far = _box_surface((1.2, 7.5, 0.15), (0.2, 0.2, 0.3))
+    far = far[far[:, 2] > 1e-3]
+    floor_far = _plane(-1, 3, 2, 9, 0.0, step=0.03)
+    cloud = PointCloud(np.concatenate([pts, floor_far, far]), frame_hint="z_up")
+    cloud.viewpoints = np.array([[0.0, -1.5, 1.5]])
+    spec, _ = perceive(cloud)
+    coms = np.array([o.com for o in spec.objects])
+    assert len(spec.objects) == 3, coms  # the three near boxes, not the one 9 m from the sensor
+    assert (np.linalg.norm(coms[:, :2] - np.array([1.2, 7.5]), axis=1) > 0.5).all()
 
 
 @pytest.fixture(scope="module")
@@ -140,6 +193,36 @@ def test_tum_desk(real):
 
 
 @needs_scans
+def test_tum_desk_floor(real):
+    """The chairs' star bases and casters, and the office far behind (beyond the sensor's range), are not objects
+    on the floor (there used to be 19; the waste bin and a few caster pieces remain)."""
+    spec, _ = real["tum_desk"]
+    on_floor = [o for o in spec.objects if o.support == "floor"]
+    assert len(on_floor) <= 6, [(o.center, o.size) for o in on_floor]
+    for o in spec.objects:  # input (camera) frame: the sensor is at the origin
+        assert np.linalg.norm(spec.to_input(np.array(o.com))[0]) <= 6.0, o.name
+
+
+@needs_scans
+def test_bottles_standing_on_the_floor_low_risk(real):
+    """Bottles (and a milk carton) standing on the floor cannot fall off anything: p_fall 0 and a small risk_J
+    under earthquake (a 1 kg object falling off a 0.75 m desk is ~7 J)."""
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.params import init_params
+    from fallrisk_jax.pipeline import score_jit
+    from fallrisk_jax.scene import build_scene
+
+    cfg = load_config(None, {})
+    for name in ("pcl_floor_bottles_chair.pcd", "pcl_milk_carton_bottles_on_carpet.pcd"):
+        spec, _ = real[name]
+        floor = [i for i, o in enumerate(spec.objects) if o.support == "floor"]
+        assert len(floor) >= 2, name
+        r = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("earthquake",))["earthquake"]
+        assert float(np.max(np.asarray(r.p_fall)[floor])) < 0.01, name
+        assert float(np.max(np.asarray(r.risk_J)[floor])) < 0.5, name
+
+
+@needs_scans
 def test_pcl_lms400_table(real):
     spec, _ = real["pcl_table_scene_lms400_1cm.pcd"]
     tables = [s for s in spec.info["supports"] if abs(s["height_above_floor"] - 0.68) < 0.04]
@@ -148,7 +231,8 @@ def test_pcl_lms400_table(real):
 
 
 @needs_dev
-@pytest.mark.xfail(strict=True, reason="issue 4 acceptance not met yet: dev recall 0.66, precision 0.59, median COM err 2.4 cm")
+@pytest.mark.xfail(strict=True, reason="issue 4 acceptance not met yet: dev recall 0.78, precision 0.86, median COM err "
+                                      "1.8 cm (recall and precision short of 0.9)")
 def test_dev_benchmark():
     sys.path.insert(0, str(ROOT / "scripts"))
     from bench_segmentation import evaluate
