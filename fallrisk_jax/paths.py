@@ -18,12 +18,15 @@ Grid conventions
 
 Numerics
 --------
-Soft distances are solved in log space by Gauss-Seidel passes in the exact (hard) distance order from each
-source (scipy Dijkstra on the host via ``pure_callback``, no gradient; cells of one distance bucket are updated
-together, vectorised over all sources), repeated until the max change drops below ``tol``; the flow solves use
-the same schedule (reverse order for the flow toward the source). The order only sets the speed, not the fixed
-point of the full all-paths recursion.
-Gradients never go through the iterations: ``soft_distances`` has a custom VJP at the fixed point (one
+Soft distances are solved by Gauss-Seidel passes over the cells sorted by distance from each source (buckets of
+width <= half a step cost, all sources vectorised per window; the sort runs on the host via ``pure_callback``,
+no gradient). The first pass follows the exact (hard) distances from scipy's Dijkstra, which are also the
+starting upper bound; the next passes are re-sorted by the current soft estimate (the hard order misplaces
+cells where the path entropy jumps), and each pass is linear (E = exp(-(V - r) / T) relative to the previous
+estimate r, so no exp inside the sequential loop). About 4 passes reach tol; the order only sets the speed,
+not the fixed point of the full all-paths recursion. The flow solves use the same schedule (reverse order for
+the flow toward the source).
+Gradients never go through the iterations: the soft distances carry a custom VJP at the fixed point (one
 linear adjoint solve with the soft-min policy), and the expected-visit flow is a linear solve with its own
 custom VJP, so ``primary_field`` is itself differentiable in ``T`` and ``grid.cost``.
 """
@@ -44,7 +47,7 @@ OPPOSITE = (np.arange(8) + 4) % 8
 
 __all__ = [
     "BIG", "OFFSETS", "FloorGrid", "VisitField", "direction_costs", "soft_distances", "soft_distances_from_costs",
-    "edge_flows", "primary_field", "stratified_sources", "random_pairs",
+    "edge_flows", "hard_distances", "primary_field", "stratified_sources", "random_pairs",
 ]
 
 
@@ -167,27 +170,28 @@ def _jacobi(V, c, T, srcc):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# ordered Gauss-Seidel schedule (exact hard-distance order, from scipy on the host)
+# ordered Gauss-Seidel schedule (cells sorted by distance from each source; order from the host, no gradient)
 # ----------------------------------------------------------------------------------------------------------
-# Layout: V for S sources lives in one flat vector over the *padded* grid [S, X + 2, Y + 2] (a blocked border,
-# so every neighbour index is in range) followed by W dummy slots. Entry e = s * Np + (x + 1) * Yp + (y + 1).
-# The schedule lists the reachable (source, cell) entries sorted by floor(D / delta), D the exact (hard)
-# distance, delta just below the smallest step cost: a tight step u -> v has D(v) - D(u) = c >= delta, so it
-# always goes from an earlier bucket to a later one. A pass updates the buckets in order, in windows of W
-# entries (a window may run into the next bucket: harmless, those entries are recomputed in their own
-# window). One pass is then exact up to the non-tight steps between cells of one bucket and the "backward"
-# steps, whose weights are ~exp(-slack / T); the following passes pick those up (Gauss-Seidel in a good order),
-# so 2-4 passes reach the fixed point of the full all-paths recursion. The order only affects speed, never the
-# fixed point, so it is computed without gradient.
-
-def _window(n_entries):
-    """Static window width (entries updated per sequential step)."""
-    return int(min(4096, max(128, 1 << int(np.ceil(np.log2(max(1, n_entries // 256)))))))
-
+# Layout: S sources on the *padded* grid [S, X + 2, Y + 2] (a blocked border, so every neighbour of a cell is a
+# slot) flattened, plus one "nowhere" slot at S * Np. A schedule lists the reachable (source, cell) slots sorted by
+# floor(key / delta), key = the current distance estimate, delta <= half the smallest step cost: a step with
+# weight above exp(-(c_min - delta) / T) always comes from an earlier bucket. Values live in *schedule order*
+# (positions 0 .. S X Y + W - 1, then a sentinel position that stays 0 or BIG), so a window of W consecutive
+# positions is read with one gather of its 8 neighbour positions and written with one dynamic_update_slice.
+# Every bucket starts a window (larger buckets are split); a window running into the next bucket is harmless
+# (those entries are recomputed in their own window).
+#
+# Soft distances are solved in the linear domain relative to a reference r (the previous estimate):
+# E(v) = exp(-(V(v) - r(v)) / T) obeys E = b + A E with A_k(v) = exp(-(r(v - d_k) + c_k(v) - r(v)) / T), a
+# linear Gauss-Seidel pass needs no exp, and E stays O(1). Each outer round re-sorts by the current estimate,
+# re-references and makes one pass. Starting from the hard distances (an upper bound; the soft-min operator is
+# monotone, so the rounds decrease monotonically to the fixed point), rounds 1-3 follow the soft order ever
+# more closely and the 4th typically changes nothing (tol): the hard order alone misorders cells near ridges
+# of the path entropy (a soft distance can be 4 step-costs lower than the hard order predicts).
 
 def grid_graph(c):
     """Host: direction costs ``c [8, X, Y]`` (``direction_costs``) -> scipy CSR graph over cells ``x * Y + y``
-    (blocked steps, cost >= BIG / 2, left out). Used for the exact ordering and by the benchmark's Dijkstra."""
+    (blocked steps, cost >= BIG / 2, left out). Used for the hard distances and by the benchmark's Dijkstra."""
     from scipy.sparse import csr_matrix
 
     c = np.asarray(c, np.float64)
@@ -202,140 +206,193 @@ def grid_graph(c):
     return csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(N, N))
 
 
-def _schedule_host(c, sources, W):
+def _dijkstra_host(c, sources):
     from scipy.sparse.csgraph import dijkstra
     c = np.asarray(c, np.float64)
-    sources = np.asarray(sources).reshape(-1, 2).astype(np.int64)
     _, X, Y = c.shape
-    S, N = sources.shape[0], X * Y
-    Yp = Y + 2
-    Np = (X + 2) * Yp
-    G = grid_graph(c)
-    w = G.data
+    sources = np.asarray(sources).reshape(-1, 2).astype(np.int64)
     sx = np.clip(sources[:, 0], 0, X - 1)
     sy = np.clip(sources[:, 1], 0, Y - 1)
-    D = dijkstra(G, indices=sx * Y + sy, min_only=False).reshape(S, N)
-    delta = 0.999 * (w.min() if w.size else 1.0)
-    reach = np.isfinite(D)
-    si, cell = np.nonzero(reach)
-    b = np.floor(D[si, cell] / delta)
+    D = dijkstra(grid_graph(c), indices=sx * Y + sy, min_only=False).reshape(-1, X, Y)
+    D = np.where(np.isfinite(D), D, BIG)
+    D32 = D.astype(np.float32)
+    return np.where(D32 < D, np.nextafter(D32, np.float32(np.inf)), D32)     # rounded up: still an upper bound
+
+
+def hard_distances(c, sources):
+    """Exact shortest-path distances [S, X, Y] from ``sources`` (scipy Dijkstra on the host; BIG where
+    unreachable), rounded up to float32 (the callback returns float32 in either precision mode). No gradient."""
+    c = lax.stop_gradient(jnp.asarray(c))
+    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
+    D = jax.pure_callback(_dijkstra_host, jax.ShapeDtypeStruct((sources.shape[0],) + c.shape[1:], jnp.float32),
+                          c, sources, vmap_method="sequential")
+    return D.astype(c.dtype)
+
+
+def _window(S, X, Y):
+    """Static window width: about the mean bucket size (S X Y entries over ~2 (X + Y) buckets)."""
+    n = S * X * Y / (2.0 * (X + Y))
+    return int(min(8192, max(128, 1 << int(np.round(np.log2(max(n, 1.0)))))))
+
+
+def _bucket_width(c_min, T):
+    """delta: in-bucket couplings weigh at most exp(-(c_min - delta) / T)."""
+    return float(np.clip(c_min - 5.0 * T, 0.25 * c_min, 0.5 * c_min))
+
+
+def _order_host(keys, c_min, T, W):
+    """Host: keys [S, X + 2, Y + 2] (padded; BIG = not scheduled) -> (idx [S X Y + W] padded slot per position,
+    the nowhere slot S * Np for dummies; starts [S X Y + 1] window starts; K number of windows)."""
+    keys = np.asarray(keys)
+    S, Xp, Yp = keys.shape
+    n = S * (Xp - 2) * (Yp - 2)
+    delta = _bucket_width(float(c_min), float(T))
+    kf = keys.reshape(-1)
+    ent = np.flatnonzero(kf < BIG / 2)
+    b = np.floor(kf[ent] * (1.0 / delta))
+    if b.size:
+        b -= b.min()
     b = b.astype(np.uint16 if b.size and b.max() < 65535 else np.int64)
-    order = np.argsort(b, kind="stable")                        # radix sort for uint16
-    b = b[order]
-    e = si[order] * Np + (cell[order] // Y + 1) * Yp + cell[order] % Y + 1
-    L = e.size
-    idx = S * Np + (np.arange(S * N + W) % W)
-    idx[:L] = e
-    # window starts: every bucket starts a window, buckets larger than W are split
+    o = np.argsort(b, kind="stable")                           # radix sort for uint16
+    b = b[o]
+    L = ent.size
+    idx = np.full(n + W, S * Xp * Yp, np.int32)
+    idx[:L] = ent[o]
     first = np.flatnonzero(np.r_[True, b[1:] != b[:-1]]) if L else np.zeros(0, np.int64)
     sizes = np.diff(np.r_[first, L])
     nw = -(-sizes // W)
     starts = np.repeat(first, nw) + W * (np.arange(nw.sum()) - np.repeat(np.cumsum(nw) - nw, nw))
-    st = np.zeros(S * N + 1, np.int32)
+    st = np.zeros(n + 1, np.int32)
     st[:starts.size] = starts
-    return idx.astype(np.int32), st, np.int32(starts.size)
+    return idx, st, np.int32(starts.size)
 
 
-def _schedule(c, sources):
-    """(idx, starts, n_windows) for the ordered passes (window width = len(idx) - S X Y); no gradient."""
-    c = lax.stop_gradient(c)
-    S = sources.shape[0]
-    _, X, Y = c.shape
-    W = _window(S * X * Y)
-    shapes = (jax.ShapeDtypeStruct((S * X * Y + W,), jnp.int32), jax.ShapeDtypeStruct((S * X * Y + 1,), jnp.int32),
+class _Sched(NamedTuple):
+    idx: jnp.ndarray      # [M - 1] padded slot of each position (S * Np = nowhere)
+    pos: jnp.ndarray      # [S * Np + 1] position of each padded slot (sentinel M - 1 if not scheduled)
+    nbr: jnp.ndarray      # [8, M - 1] position of the neighbour v - d_k (sentinel if none)
+    starts: jnp.ndarray   # [S X Y + 1] window starts
+    K: jnp.ndarray        # number of windows
+
+
+def _schedule(keys, c_min, T, W):
+    """Schedule sorted by ``keys`` [S, X, Y] (no gradient)."""
+    keys = lax.stop_gradient(keys)
+    S, X, Y = keys.shape
+    Np = (X + 2) * (Y + 2)
+    n = S * X * Y + W
+    shapes = (jax.ShapeDtypeStruct((n,), jnp.int32), jax.ShapeDtypeStruct((S * X * Y + 1,), jnp.int32),
               jax.ShapeDtypeStruct((), jnp.int32))
-    idx, st, K = jax.pure_callback(partial(_schedule_host, W=W), shapes, c, sources, vmap_method="sequential")
-    return idx, st, K
+    kp = jnp.pad(keys, ((0, 0), (1, 1), (1, 1)), constant_values=BIG)
+    idx, st, K = jax.pure_callback(partial(_order_host, W=W), shapes, kp, lax.stop_gradient(c_min),
+                                   lax.stop_gradient(T), vmap_method="sequential")
+    sent = jnp.int32(n)
+    pos = jnp.full((S * Np + 1,), sent, jnp.int32).at[idx].set(jnp.arange(n, dtype=jnp.int32))
+    pos = pos.at[S * Np].set(sent)
+    off = _offsets_flat(Y)
+    nb = jnp.clip(idx[None, :] - off[:, None], 0, S * Np)
+    nbr = jnp.where(idx[None, :] < S * Np, jnp.take(pos, nb, mode="clip"), sent)
+    return _Sched(idx, pos, nbr, st, K)
 
 
-def _flat_pad(a, fill, W):
-    """[..., S, X, Y] -> [..., S * (X + 2) * (Y + 2) + W] (padded border and W dummy slots hold fill)."""
+def _flat_pad(a, fill):
+    """[..., S, X, Y] -> [..., S * (X + 2) * (Y + 2) + 1] (padded border and the nowhere slot hold fill)."""
     ap = jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(1, 1), (1, 1)], constant_values=fill)
     ap = ap.reshape(a.shape[:-3] + (-1,))
-    return jnp.pad(ap, [(0, 0)] * (ap.ndim - 1) + [(0, W)], constant_values=fill)
+    return jnp.pad(ap, [(0, 0)] * (ap.ndim - 1) + [(0, 1)], constant_values=fill)
 
 
-def _unflat(v, S, X, Y):
-    return v[..., :S * (X + 2) * (Y + 2)].reshape(v.shape[:-1] + (S, X + 2, Y + 2))[..., 1:-1, 1:-1]
+def _to_sched(a, sched, fill):
+    """Natural [..., S, X, Y] -> schedule order [..., M] (the sentinel position holds fill)."""
+    v = jnp.take(_flat_pad(a, fill), sched.idx, axis=-1, mode="clip")
+    return jnp.concatenate([v, jnp.full(v.shape[:-1] + (1,), fill, v.dtype)], axis=-1)
+
+
+def _from_sched(v, sched, S, X, Y):
+    """Schedule order [..., M] -> natural [..., S, X, Y] (unscheduled slots get the sentinel's value)."""
+    a = jnp.take(v, sched.pos[:-1], axis=-1, mode="clip").reshape(v.shape[:-1] + (S, X + 2, Y + 2))
+    return a[..., 1:-1, 1:-1]
 
 
 def _offsets_flat(Y):
     return jnp.asarray(OFFSETS[:, 0] * (Y + 2) + OFFSETS[:, 1], jnp.int32)
 
 
-def _ordered_iterate(update, x0, sched, tol, max_rounds, reverse, relative):
-    """Passes of update(x, e) over the schedule windows until the max change (relative to max |x| if
-    relative) drops below tol."""
-    idx, st, K = sched
-    W = idx.shape[0] - (st.shape[0] - 1)
+def _linear_pass(x, A, b, sched, reverse, cap=None):
+    """One ordered Gauss-Seidel pass of x = b + A x, (A x)(p) = sum_k A[k, p] x[nbr[k, p]]; x, b: [M], A: [8, M]."""
+    W = sched.idx.shape[0] - (sched.starts.shape[0] - 1)
+    K = sched.K
 
-    def one_pass(x):
-        def body(i, x):
-            k = K - 1 - i if reverse else i
-            e = lax.dynamic_slice(idx, (st[k],), (W,))
-            return x.at[e].set(update(x, e, st[k]), unique_indices=True)
-        return lax.fori_loop(0, K, body, x)
+    def body(i, x):
+        s0 = sched.starts[K - 1 - i if reverse else i]
+        z = jnp.zeros((), s0.dtype)
+        nb = jnp.take(x, lax.dynamic_slice(sched.nbr, (z, s0), (8, W)), mode="clip")
+        new = lax.dynamic_slice(b, (s0,), (W,)) + jnp.sum(lax.dynamic_slice(A, (z, s0), (8, W)) * nb, axis=0)
+        if cap is not None:
+            new = jnp.minimum(new, cap)
+        return lax.dynamic_update_slice(x, new, (s0,))
+
+    return lax.fori_loop(0, K, body, x)
+
+
+def _soft_fixed_point(c, T, srcc, D, tol, max_rounds, n_resort=2):
+    """Soft distances [S, X, Y] from the hard distances D (an upper bound) by linear Gauss-Seidel passes, re-sorted
+    and re-referenced after each of the first ``n_resort`` passes (and whenever E grows large); returns them with
+    the schedule of the last pass for the flow solves. Stops when a pass changes no V by more than tol."""
+    S, X, Y = srcc.shape
+    W = _window(S, X, Y)
+    c_min = jnp.min(c)
+    cap = jnp.asarray(1e30 if c.dtype == jnp.float32 else 1e250, c.dtype)
+    reach = D < BIG / 2
+
+    def prep(V):
+        """Schedule sorted by V, reference r = V: A_k = exp(-(r(v - d_k) + c_k - r(v)) / T), b, E = 1."""
+        sched = _schedule(V, c_min, T, W)
+        sh = _shifted_all(V, BIG)
+        A = jnp.stack([jnp.exp(-jnp.minimum(sh[k] + c[k] - V, BIG) / T) for k in range(8)])   # [8, S, X, Y]
+        b = jnp.exp(-jnp.minimum(srcc - V, BIG) / T)
+        A, b = _to_sched(jnp.where(reach, A, 0.0), sched, 0.0), _to_sched(jnp.where(reach, b, 0.0), sched, 0.0)
+        return sched, A, b, _to_sched(reach.astype(c.dtype), sched, 0.0), V
 
     def cond(s):
-        it, _, err = s
+        it, err = s[0], s[-1]
         return (it < max_rounds) & (err > tol)
 
     def body(s):
-        it, x, _ = s
-        xn = one_pass(x)
-        a, b = xn[:-W], x[:-W]                              # dummy slots excluded
-        if relative:
-            err = jnp.max(jnp.abs(a - b)) / jnp.maximum(jnp.max(jnp.abs(a)), 1e-30)
-        else:
-            err = jnp.max(jnp.where(a < BIG / 2, jnp.abs(a - b), 0.0))
-        return it + 1, xn, err
+        it, V, sched, A, b, x, r, _ = s
+        xn = _linear_pass(x, A, b, sched, False, cap)
+        Vn = jnp.where(reach, r - T * jnp.log(jnp.maximum(_from_sched(xn, sched, S, X, Y), 1e-30)), BIG)
+        err = jnp.max(jnp.where(reach, jnp.abs(Vn - V), 0.0))
+        again = (it < n_resort) | (jnp.max(xn) > 1e-6 * cap)
+        sched, A, b, xn, r = lax.cond(again, lambda: prep(Vn), lambda: (sched, A, b, xn, r))
+        return it + 1, Vn, sched, A, b, xn, r, err
 
-    it, x, err = lax.while_loop(cond, body, (jnp.int32(0), x0, jnp.asarray(jnp.inf, x0.dtype)))
-    return x
-
-
-def _soft_fixed_point(c, T, srcc, sched, tol, max_rounds):
-    S, X, Y = srcc.shape
-    W = sched[0].shape[0] - S * X * Y
-    Np = (X + 2) * (Y + 2)
-    cp = _flat_pad(c[:, None], BIG, 0)                       # [8, Np]
-    sp_ = _flat_pad(srcc, BIG, W)
-    off = _offsets_flat(Y)
-
-    idx = sched[0]
-    cs = jnp.take(cp, idx % Np, axis=1)                        # step costs in schedule order [8, S X Y + W]
-    ss = jnp.take(sp_, idx)
-
-    def update(V, e, s0):
-        nb = jnp.take(V, e[None, :] - off[:, None], mode="clip") + lax.dynamic_slice(cs, (jnp.int32(0), s0), (8, W))
-        return _softmin_list([lax.dynamic_slice(ss, (s0,), (W,))] + [nb[k] for k in range(8)], T)
-
-    V = _ordered_iterate(update, sp_, sched, tol, max_rounds, False, False)
-    return jnp.minimum(_unflat(V, S, X, Y), BIG)
+    V0 = jnp.where(reach, D, BIG).astype(c.dtype)
+    s = (jnp.int32(0), V0) + prep(V0) + (jnp.asarray(jnp.inf, c.dtype),)
+    s = lax.while_loop(cond, body, s)
+    return s[1], s[2]
 
 
 def _lin_iterate(Pw, h, sched, reverse, rtol=2e-6, max_rounds=200):
-    """mu = h + Pw mu, (Pw mu)(v) = sum_k Pw_k(v) mu(v - d_k); Pw: [8, S, X, Y]. Forward (predecessor) weights
-    are solved in schedule order, transposed (successor) weights in reverse order."""
+    """mu = h + Pw mu, (Pw mu)(v) = sum_k Pw_k(v) mu(v - d_k); Pw: [8, S, X, Y]. Passes in schedule order
+    (predecessor weights) or reverse order (transposed, successor weights) until the max change relative to
+    max |mu| drops below rtol."""
     S, X, Y = h.shape
-    W = sched[0].shape[0] - S * X * Y
-    Pp = _flat_pad(Pw, 0.0, W)                                # [8, L]
-    hp = _flat_pad(h, 0.0, W)
-    off = _offsets_flat(Y)
+    A = _to_sched(Pw, sched, 0.0)
+    b = _to_sched(h, sched, 0.0)
 
-    idx = sched[0]
-    Ps = jnp.take(Pp, idx, axis=1)                             # weights in schedule order [8, S X Y + W]
-    hs = jnp.take(hp, idx)
+    def cond(s):
+        it, _, err = s
+        return (it < max_rounds) & (err > rtol)
 
-    def update(mu, e, s0):
-        nb = jnp.take(mu, e[None, :] - off[:, None], mode="clip") * lax.dynamic_slice(Ps, (jnp.int32(0), s0), (8, W))
-        out = lax.dynamic_slice(hs, (s0,), (W,))
-        for k in range(8):
-            out = out + nb[k]
-        return out
+    def body(s):
+        it, x, _ = s
+        xn = _linear_pass(x, A, b, sched, reverse)
+        err = jnp.max(jnp.abs(xn - x)) / jnp.maximum(jnp.max(jnp.abs(xn)), 1e-30)
+        return it + 1, xn, err
 
-    mu = _ordered_iterate(update, hp, sched, rtol, max_rounds, reverse, True)
-    return _unflat(mu, S, X, Y)
+    _, mu, _ = lax.while_loop(cond, body, (jnp.int32(0), b, jnp.asarray(jnp.inf, h.dtype)))
+    return _from_sched(mu, sched, S, X, Y)
 
 
 def _pred_weights(V, c, T, srcc):
@@ -357,27 +414,34 @@ def _pred_weights(V, c, T, srcc):
     return jnp.stack([x * inv for x in e[1:]])
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(4, 5))
-def _soft_solve(c, T, srcc, sched, tol, max_rounds):
-    return _soft_fixed_point(c, T, srcc, sched, tol, max_rounds)
+@jax.custom_vjp
+def _at_fixed_point(c, T, srcc, V, sched):
+    """Identity on the converged V with the implicit VJP of the fixed point V = F(V; c, T)."""
+    return V
 
 
-def _soft_solve_fwd(c, T, srcc, sched, tol, max_rounds):
-    V = _soft_fixed_point(c, T, srcc, sched, tol, max_rounds)
+def _at_fixed_point_fwd(c, T, srcc, V, sched):
     return V, (V, c, T, srcc, sched)
 
 
-def _soft_solve_bwd(tol, max_rounds, res, Vbar):
+def _at_fixed_point_bwd(res, Vbar):
     V, c, T, srcc, sched = res
     P = _pred_weights(V, c, T, srcc)
     Vbar = jnp.where(V < BIG / 2, Vbar, 0.0)
     lam = _lin_solve_T(P, Vbar, sched)
     _, vjp = jax.vjp(lambda c_, T_: _jacobi(V, c_, T_, srcc), c, T)
     cbar, Tbar = vjp(lam)
-    return cbar, Tbar, jnp.zeros_like(srcc), None
+    return cbar, Tbar, jnp.zeros_like(srcc), jnp.zeros_like(V), None
 
 
-_soft_solve.defvjp(_soft_solve_fwd, _soft_solve_bwd)
+_at_fixed_point.defvjp(_at_fixed_point_fwd, _at_fixed_point_bwd)
+
+
+def _soft_solve(c, T, srcc, D, tol, max_rounds):
+    """(V [S, X, Y], schedule): soft distances (differentiable in c and T at the fixed point) and the schedule
+    of the last pass (no gradient)."""
+    V, sched = _soft_fixed_point(lax.stop_gradient(c), lax.stop_gradient(T), srcc, D, tol, max_rounds)
+    return _at_fixed_point(c, T, srcc, V, sched), sched
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -438,12 +502,33 @@ def soft_distances_from_costs(c, sources, T, tol=1e-4, max_rounds=100):
     T = jnp.asarray(T, c.dtype)
     sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
     srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    return _soft_solve(c, T, srcc, _schedule(c, sources), float(tol), int(max_rounds))
+    return _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), int(max_rounds))[0]
 
 
 def soft_distances(grid: FloorGrid, sources, T, tol=1e-4, max_rounds=100):
     """Soft distances on ``grid`` from ``sources`` ([S, 2] int). Returns [S, X, Y] in cell-cost units."""
     return soft_distances_from_costs(direction_costs(grid.walk, grid.cost), sources, T, tol, max_rounds)
+
+
+def _flows(c, sources, T, targets, tol, lin_rtol, half=False):
+    """(visits, inflow, V, g) as in ``edge_flows``; half=True: targets weighted g_t = 1 / V_s(t) (t != s), for
+    the half-trip estimator of ``primary_field``."""
+    c = jnp.asarray(c)
+    T = jnp.asarray(T, c.dtype)
+    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
+    srcc = _source_costs(c.shape[1:], sources, c.dtype)
+    V, sched = _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), 100)
+    reach = V < BIG / 2
+    if half:
+        ok = reach & (srcc > 0) & (V > 0)
+        g = jnp.where(ok, 1.0 / jnp.where(ok, V, 1.0), 0.0)
+    elif targets is None:
+        g = reach.astype(c.dtype)
+    else:
+        g = jnp.where(reach, targets, 0.0).astype(c.dtype)
+    P = _pred_weights(V, c, T, srcc)
+    lam = _lin_solve_T(P, g, sched, float(lin_rtol))
+    return lam, jnp.moveaxis(P * lam[None], 0, 1), V, g
 
 
 @partial(jax.jit, static_argnames=("tol", "lin_rtol"))
@@ -456,17 +541,7 @@ def edge_flows(c, sources, T, targets=None, tol=1e-4, lin_rtol=2e-6):
     the flow through each cell). Equal to the gradient of sum_t g_t V_s(t) w.r.t. c (tested); fully
     differentiable in c and T.
     """
-    c = jnp.asarray(c)
-    T = jnp.asarray(T, c.dtype)
-    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
-    srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    sched = _schedule(c, sources)
-    V = _soft_solve(c, T, srcc, sched, float(tol), 100)
-    reach = V < BIG / 2
-    g = reach.astype(c.dtype) if targets is None else jnp.where(reach, targets, 0.0).astype(c.dtype)
-    P = _pred_weights(V, c, T, srcc)
-    lam = _lin_solve_T(P, g, sched, float(lin_rtol))
-    return lam, jnp.moveaxis(P * lam[None], 0, 1), V, g
+    return _flows(c, sources, T, targets, tol, lin_rtol)
 
 
 def stratified_sources(walk, key, n_sources):
@@ -515,14 +590,37 @@ def _field_from_flows(visits_sum, inflow_sum, n_trips):
     return VisitField(visits, jnp.moveaxis(dirs, 0, -1), n_trips)
 
 
+def _half_trip_sums(c, sources, w, T, tol, lin_rtol):
+    """Weighted sums (visits [X, Y], inflows [8, X, Y], trips) of the half-trip estimator over ``sources``.
+
+    A trip s -> t counts its visit of v with weight 2 h, h = V_s(v) / V_s(t) (the trip's progress at v; 0 at s,
+    1 at t): one flow solve per source with target weights 1 / V_s(t), times 2 V_s(v). Summed over all ordered
+    pairs this is the plain all-pairs field, because h(s, t, v) + h(t, s, v) = (V_s(v) + V_t(v)) / V_st = 1 on
+    the paths (up to -T log n_st(v) / V_st: a bias of 0.15% rms at T = 0.1 and 0.5% at T = 0.3 on a 48x48
+    grid, up to 0.7% on a 12x14 room's short trips; measured against all sources), and it drops the 1/r flow spike around each sampled source that dominates the variance of
+    the plain estimator (128x128 benchmark: corr 0.99 with the all-pairs field at 50 sources instead of 0.94).
+    The s -> s trips add one visit at s. Steps are weighted by the mean of V_s at their two ends.
+    """
+    X, Y = c.shape[1:]
+    lam, inflow, V, _ = _flows(c, sources, T, None, tol, lin_rtol, half=True)
+    reach = V < BIG / 2
+    Vr = jnp.where(reach, V, 0.0)
+    at_src = (_source_costs((X, Y), sources, c.dtype) == 0).astype(c.dtype)
+    visits = 2.0 * Vr * lam + at_src
+    inflow = inflow * (Vr[:, None] + jnp.stack(_shifted_all(Vr, 0.0), axis=1))
+    return (jnp.einsum("s,sxy->xy", w, visits), jnp.einsum("s,skxy->kxy", w, inflow),
+            jnp.sum(w * jnp.sum(reach, axis=(1, 2))))
+
+
 @partial(jax.jit, static_argnames=("n_sources", "estimator", "n_pairs", "chunk", "tol", "lin_rtol"))
 def primary_field(grid: FloorGrid, key, T=0.1, n_sources=64, estimator="sources", n_pairs=500,
                   chunk=64, tol=1e-3, lin_rtol=1e-4):
     """Primary motion field (expected visits and walking directions per cell).
 
     estimator='sources': ~n_sources stratified random sources x all reachable targets, each source weighted
-        by its block's walkable cells (one solve per source serves all its targets; 64 sources beat the
-        paper's 500 pairs). estimator='pairs': the paper's n_pairs random pairs (one solve per pair).
+        by its block's walkable cells, each trip's visits weighted by twice its progress (half-trip
+        estimator, ``_half_trip_sums``; one solve per source serves all its targets; 32 sources beat the
+        paper's 500 pairs by far). estimator='pairs': the paper's n_pairs random pairs (one solve per pair, plain counts).
     tol / lin_rtol: convergence of the soft distances (absolute, cell-cost units) and of the flow solves
     (relative); the defaults are ample for a sampled estimate (edge_flows defaults are tighter).
     Sources are processed in chunks of ``chunk`` (lax.map). Differentiable in T and grid.cost; jittable
@@ -554,7 +652,9 @@ def primary_field(grid: FloorGrid, key, T=0.1, n_sources=64, estimator="sources"
 
     def one(args):
         s, w, tt = args
-        lam, inflow, _, g = edge_flows(c, s, T, None if tgt is None else tt, tol, lin_rtol)
+        if tgt is None:
+            return _half_trip_sums(c, s, w, T, tol, lin_rtol)
+        lam, inflow, _, g = _flows(c, s, T, tt, tol, lin_rtol)
         return (jnp.einsum("s,sxy->xy", w, lam), jnp.einsum("s,skxy->kxy", w, inflow),
                 jnp.sum(w * jnp.sum(g, axis=(1, 2))))
 

@@ -1,8 +1,12 @@
 """Benchmark: soft primary field (forward + gradient) vs scipy exact Dijkstra for 500 pairs with backtracking.
 
 128x128 grid, 5 rectangular obstacles, 8-connected without corner cutting, T = 0.1 (step-cost units).
-Fidelity = correlation of our estimate with the all-pairs soft field (computed here in chunks, not timed;
-cached under a temporary directory). Last line: one JSON object.
+Ours: ``primary_field`` (soft distances from 32 stratified sources and the visit/direction field, which is the
+gradient of the summed soft distances, by the flow solve), timed in the same run as scipy.
+Fidelity = correlation of our estimate with the all-pairs soft field: every walkable cell a source, solved with
+the tight ``edge_flows`` defaults (computed here in chunks, not timed; cached under a temporary directory). Its
+convergence was checked against a float64 Jacobi solve without any ordering (max |dV| 1.2e-4, flows 2.5e-6
+relative, 8 sources) and against a 100x tighter tolerance (256 sources, no change). Last line: one JSON object.
 """
 from __future__ import annotations
 
@@ -82,7 +86,7 @@ def all_pairs_field(grid, T, chunk=256, n_ref=0):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=128)
-    ap.add_argument("--sources", type=int, default=100)
+    ap.add_argument("--sources", type=int, default=32)
     ap.add_argument("--T", type=float, default=0.1)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--ref-sources", type=int, default=0,

@@ -233,3 +233,23 @@ def test_estimators_agree_with_all_pairs():
     assert abs(float(fs.visits.sum()) - full.sum()) / full.sum() < 0.1
     with pytest.raises(ValueError):
         P.primary_field(grid, jax.random.PRNGKey(0), estimator="nope")
+
+
+def test_half_trip_estimator_over_all_sources_is_the_all_pairs_field():
+    # every walkable cell a source (weight 1): the half-trip weighting 2 V_s(v) / V_s(t) sums back to the plain
+    # all-pairs field (its only bias is -T log n_st(v) / V_st, tiny at T = 0.1); dropping the factor 2, the
+    # s -> s trips or the endpoint swap would change the totals, a one-sided weighting the shape
+    walk = _room()
+    grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
+    c = P.direction_costs(grid.walk, grid.cost)
+    src = _all_sources(walk)
+    lam, inflow, _, g = P.edge_flows(c, src, 0.1)
+    full = P._field_from_flows(lam.sum(0), inflow.sum(0), g.sum())
+    vs, fs, n = P._half_trip_sums(c, jnp.asarray(src), jnp.ones(len(src)), 0.1, 1e-4, 2e-6)
+    half = P._field_from_flows(vs, fs, n)
+    a, b = np.asarray(half.visits)[walk], np.asarray(full.visits)[walk]
+    assert abs(float(n) - float(g.sum())) < 0.5
+    assert np.corrcoef(a, b)[0, 1] > 0.9999
+    assert abs(a.sum() / b.sum() - 1) < 0.01                 # short trips here: the bias is largest (0.4%)
+    np.testing.assert_allclose(a, b, rtol=0.015)
+    np.testing.assert_allclose(np.asarray(half.directions)[walk], np.asarray(full.directions)[walk], atol=2e-3)
