@@ -1,10 +1,13 @@
-"""Time one real scan from file to SceneSpec, per stage (warm: the run is repeated, the last one reported), and
-the peak memory of a synthetic 10M-point cloud (in a child process, so that its peak RSS is its own).
+"""Time one real scan from file to risk.json, per stage, and the peak memory of a synthetic 10M-point cloud
+(in a child process, so that its peak RSS is its own).
 
-    python scripts/bench_scan.py [path] [--repeat 2] [--big 10000000 | --no-big]
+    python scripts/bench_scan.py [path] [--repeat 3] [--field earthquake,wind] [--big 10000000 | --no-big]
 
-Default path: ../shared/data/scans/tum_desk. The last line is one JSON object with the times (seconds) and
-``big``: the synthetic cloud's points, time and peak RSS (MB).
+The stages are the ones ``fallrisk score`` runs: load, perception (its own sub-stages), build_scene (voxels),
+score (jitted engine, ``block_until_ready``), report (risk.json written atomically). The first run pays the
+JIT compile (``first_run``: its stage times, reported separately); the last of the warm repeats is reported
+as the steady state (``file_to_risk_json_s``). Default path: ../shared/data/scans/tum_desk. The last line is
+one JSON object with the times (seconds) and ``big``: the synthetic cloud's points, time and peak RSS (MB).
 """
 from __future__ import annotations
 
@@ -69,12 +72,23 @@ def run_big(n: int) -> dict:
 
 
 def main(argv=None) -> int:
+    import tempfile
+
+    import jax
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.fields import get_field
     from fallrisk_jax.io import load_input
+    from fallrisk_jax.params import init_params
     from fallrisk_jax.perception import perceive
+    from fallrisk_jax.pipeline import score_jit
+    from fallrisk_jax.report import build_report, write_json_atomic
+    from fallrisk_jax.scene import build_scene
 
     ap = argparse.ArgumentParser()
     ap.add_argument("path", nargs="?", default=str(ROOT.parent / "shared" / "data" / "scans" / "tum_desk"))
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3, help="runs in all; the first pays the compile")
+    ap.add_argument("--field", default="earthquake,wind", help="engine field(s), comma-separated, as in fallrisk score")
     ap.add_argument("--big", type=int, default=10_000_000, help="points of the synthetic memory test")
     ap.add_argument("--no-big", action="store_true")
     ap.add_argument("--big-child", action="store_true", help=argparse.SUPPRESS)
@@ -82,16 +96,36 @@ def main(argv=None) -> int:
     if a.big_child:
         print(json.dumps(run_big(a.big)))
         return 0
-    out = {}
-    for _ in range(max(1, a.repeat)):
-        t0 = time.perf_counter()
-        cloud = load_input(a.path)
-        t1 = time.perf_counter()
-        spec, seg = perceive(cloud)
-        t2 = time.perf_counter()
-        out = {"input": Path(a.path).name, "points": len(cloud.points), "load_s": round(t1 - t0, 3),
-               **{k: round(v, 3) for k, v in seg.timings.items()}, "file_to_spec_s": round(t2 - t0, 3),
-               "objects": len(spec.objects), "supports": len(spec.info["supports"])}
+    cfg = load_config(None)
+    params = init_params(cfg)
+    fields = tuple(f.strip() for f in a.field.split(","))
+    for f in fields:
+        get_field(f)  # unknown names fail here, before any timing
+    out, first = {}, None
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(max(2, a.repeat)):
+            t0 = time.perf_counter()
+            cloud = load_input(a.path)
+            t1 = time.perf_counter()
+            spec, seg = perceive(cloud)
+            t2 = time.perf_counter()
+            scene = build_scene(spec, cfg)
+            jax.block_until_ready(scene)
+            t3 = time.perf_counter()
+            res = score_jit(scene, params, cfg, fields)
+            jax.block_until_ready(res)
+            t4 = time.perf_counter()
+            write_json_atomic(Path(tmp) / "risk.json", build_report(spec, res, params, cfg))
+            t5 = time.perf_counter()
+            stages = {"load_s": t1 - t0, "perceive_s": t2 - t1, "build_scene_s": t3 - t2, "score_s": t4 - t3,
+                      "report_s": t5 - t4, "file_to_risk_json_s": t5 - t0}
+            if r == 0:
+                first = {k: round(v, 3) for k, v in stages.items()}
+            out = {"input": Path(a.path).name, "points": len(cloud.points), "fields": list(fields),
+                   **{k: round(v, 3) for k, v in stages.items()},
+                   "perception": {k: round(v, 3) for k, v in seg.timings.items()},
+                   "objects": len(spec.objects), "supports": len(spec.info["supports"]),
+                   "first_run": first, "target_warm_s": 5.0}
     if not a.no_big:
         r = subprocess.run([sys.executable, __file__, "--big-child", "--big", str(a.big)], capture_output=True,
                            text=True)
