@@ -241,11 +241,12 @@ def _bucket_width(c_min, T):
 
 
 def _order_host(keys, c_min, T, W):
-    """Host: keys [S, X + 2, Y + 2] (padded; BIG = not scheduled) -> (idx [S X Y + W] padded slot per position,
-    the nowhere slot S * Np for dummies; starts [S X Y + 1] window starts; K number of windows)."""
+    """Host: keys [S, X, Y] (>= BIG / 2: not scheduled) -> (idx [M] natural flat entry s X Y + x Y + y of each
+    position, S X Y (nowhere) for the dummies and the sentinel; pidx [M] the same in the padded layout,
+    nowhere S Np; starts [S X Y + 1] window starts; K number of windows), M = S X Y + W + 1."""
     keys = np.asarray(keys)
-    S, Xp, Yp = keys.shape
-    n = S * (Xp - 2) * (Yp - 2)
+    S, X, Y = keys.shape
+    n, Yp, Np = S * X * Y, Y + 2, (X + 2) * (Y + 2)
     delta = _bucket_width(float(c_min), float(T))
     kf = keys.reshape(-1)
     ent = np.flatnonzero(kf < BIG / 2)
@@ -254,23 +255,27 @@ def _order_host(keys, c_min, T, W):
         b -= b.min()
     b = b.astype(np.uint16 if b.size and b.max() < 65535 else np.int64)
     o = np.argsort(b, kind="stable")                           # radix sort for uint16
-    b = b[o]
+    b, ent = b[o], ent[o].astype(np.int32)
     L = ent.size
-    idx = np.full(n + W, S * Xp * Yp, np.int32)
-    idx[:L] = ent[o]
+    idx = np.full(n + W + 1, n, np.int32)
+    idx[:L] = ent
+    s, cell = np.divmod(ent, np.int32(X * Y))
+    x, y = np.divmod(cell, np.int32(Y))
+    pidx = np.full(n + W + 1, S * Np, np.int32)
+    pidx[:L] = s * Np + (x + 1) * Yp + y + 1
     first = np.flatnonzero(np.r_[True, b[1:] != b[:-1]]) if L else np.zeros(0, np.int64)
     sizes = np.diff(np.r_[first, L])
     nw = -(-sizes // W)
     starts = np.repeat(first, nw) + W * (np.arange(nw.sum()) - np.repeat(np.cumsum(nw) - nw, nw))
     st = np.zeros(n + 1, np.int32)
     st[:starts.size] = starts
-    return idx, st, np.int32(starts.size)
+    return idx, pidx, st, np.int32(starts.size)
 
 
 class _Sched(NamedTuple):
-    idx: jnp.ndarray      # [M - 1] padded slot of each position (S * Np = nowhere)
-    pos: jnp.ndarray      # [S * Np + 1] position of each padded slot (sentinel M - 1 if not scheduled)
-    nbr: jnp.ndarray      # [8, M - 1] position of the neighbour v - d_k (sentinel if none)
+    idx: jnp.ndarray      # [M] natural flat entry of each position (S X Y = nowhere: dummies, sentinel M - 1)
+    pos: jnp.ndarray      # [S X Y] position of each natural entry (sentinel M - 1 if not scheduled)
+    nbr: jnp.ndarray      # [8, M] position of the neighbour v - d_k (sentinel if none)
     starts: jnp.ndarray   # [S X Y + 1] window starts
     K: jnp.ndarray        # number of windows
 
@@ -279,39 +284,31 @@ def _schedule(keys, c_min, T, W):
     """Schedule sorted by ``keys`` [S, X, Y] (no gradient)."""
     keys = lax.stop_gradient(keys)
     S, X, Y = keys.shape
-    Np = (X + 2) * (Y + 2)
-    n = S * X * Y + W
-    shapes = (jax.ShapeDtypeStruct((n,), jnp.int32), jax.ShapeDtypeStruct((S * X * Y + 1,), jnp.int32),
-              jax.ShapeDtypeStruct((), jnp.int32))
-    kp = jnp.pad(keys, ((0, 0), (1, 1), (1, 1)), constant_values=BIG)
-    idx, st, K = jax.pure_callback(partial(_order_host, W=W), shapes, kp, lax.stop_gradient(c_min),
-                                   lax.stop_gradient(T), vmap_method="sequential")
-    sent = jnp.int32(n)
-    pos = jnp.full((S * Np + 1,), sent, jnp.int32).at[idx].set(jnp.arange(n, dtype=jnp.int32))
-    pos = pos.at[S * Np].set(sent)
+    n, Np = S * X * Y, (X + 2) * (Y + 2)
+    M = n + W + 1
+    shapes = (jax.ShapeDtypeStruct((M,), jnp.int32), jax.ShapeDtypeStruct((M,), jnp.int32),
+              jax.ShapeDtypeStruct((n + 1,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
+    idx, pidx, st, K = jax.pure_callback(partial(_order_host, W=W), shapes, keys, lax.stop_gradient(c_min),
+                                         lax.stop_gradient(T), vmap_method="sequential")
+    sent = jnp.int32(M - 1)
+    ar = jnp.arange(M, dtype=jnp.int32)
+    pos = jnp.full((n,), sent, jnp.int32).at[idx].set(ar, mode="drop")
+    ppos = jnp.full((S * Np,), sent, jnp.int32).at[pidx].set(ar, mode="drop")
     off = _offsets_flat(Y)
-    nb = jnp.clip(idx[None, :] - off[:, None], 0, S * Np)
-    nbr = jnp.where(idx[None, :] < S * Np, jnp.take(pos, nb, mode="clip"), sent)
+    nbr = jnp.take(ppos, pidx[None, :] - off[:, None], mode="fill", fill_value=M - 1)
+    nbr = jnp.where(pidx[None, :] < S * Np, nbr, sent)
     return _Sched(idx, pos, nbr, st, K)
 
 
-def _flat_pad(a, fill):
-    """[..., S, X, Y] -> [..., S * (X + 2) * (Y + 2) + 1] (padded border and the nowhere slot hold fill)."""
-    ap = jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(1, 1), (1, 1)], constant_values=fill)
-    ap = ap.reshape(a.shape[:-3] + (-1,))
-    return jnp.pad(ap, [(0, 0)] * (ap.ndim - 1) + [(0, 1)], constant_values=fill)
-
-
 def _to_sched(a, sched, fill):
-    """Natural [..., S, X, Y] -> schedule order [..., M] (the sentinel position holds fill)."""
-    v = jnp.take(_flat_pad(a, fill), sched.idx, axis=-1, mode="clip")
-    return jnp.concatenate([v, jnp.full(v.shape[:-1] + (1,), fill, v.dtype)], axis=-1)
+    """Natural [..., S, X, Y] -> schedule order [..., M] (dummies and the sentinel hold fill)."""
+    a = a.reshape(a.shape[:-3] + (-1,))
+    return jnp.take(a, sched.idx, axis=-1, mode="fill", fill_value=fill)
 
 
 def _from_sched(v, sched, S, X, Y):
-    """Schedule order [..., M] -> natural [..., S, X, Y] (unscheduled slots get the sentinel's value)."""
-    a = jnp.take(v, sched.pos[:-1], axis=-1, mode="clip").reshape(v.shape[:-1] + (S, X + 2, Y + 2))
-    return a[..., 1:-1, 1:-1]
+    """Schedule order [..., M] -> natural [..., S, X, Y] (unscheduled entries get the sentinel's value)."""
+    return jnp.take(v, sched.pos, axis=-1, mode="clip").reshape(v.shape[:-1] + (S, X, Y))
 
 
 def _offsets_flat(Y):
@@ -320,7 +317,7 @@ def _offsets_flat(Y):
 
 def _linear_pass(x, A, b, sched, reverse, cap=None):
     """One ordered Gauss-Seidel pass of x = b + A x, (A x)(p) = sum_k A[k, p] x[nbr[k, p]]; x, b: [M], A: [8, M]."""
-    W = sched.idx.shape[0] - (sched.starts.shape[0] - 1)
+    W = sched.idx.shape[0] - sched.starts.shape[0]
     K = sched.K
 
     def body(i, x):
@@ -351,26 +348,28 @@ def _soft_fixed_point(c, T, srcc, D, tol, max_rounds, n_resort=2):
         sh = _shifted_all(V, BIG)
         A = jnp.stack([jnp.exp(-jnp.minimum(sh[k] + c[k] - V, BIG) / T) for k in range(8)])   # [8, S, X, Y]
         b = jnp.exp(-jnp.minimum(srcc - V, BIG) / T)
-        A, b = _to_sched(jnp.where(reach, A, 0.0), sched, 0.0), _to_sched(jnp.where(reach, b, 0.0), sched, 0.0)
-        return sched, A, b, _to_sched(reach.astype(c.dtype), sched, 0.0), V
+        x = (sched.idx < S * X * Y).astype(c.dtype)                   # E = 1 on the scheduled entries
+        return sched, _to_sched(A, sched, 0.0), _to_sched(b, sched, 0.0), x, V
 
     def cond(s):
         it, err = s[0], s[-1]
         return (it < max_rounds) & (err > tol)
 
     def body(s):
-        it, V, sched, A, b, x, r, _ = s
+        it, V, resort, sched, A, b, x, r, _ = s
+        sched, A, b, x, r = lax.cond(resort, lambda: prep(V), lambda: (sched, A, b, x, r))   # one trace of prep
         xn = _linear_pass(x, A, b, sched, False, cap)
         Vn = jnp.where(reach, r - T * jnp.log(jnp.maximum(_from_sched(xn, sched, S, X, Y), 1e-30)), BIG)
         err = jnp.max(jnp.where(reach, jnp.abs(Vn - V), 0.0))
-        again = (it < n_resort) | (jnp.max(xn) > 1e-6 * cap)
-        sched, A, b, xn, r = lax.cond(again, lambda: prep(Vn), lambda: (sched, A, b, xn, r))
-        return it + 1, Vn, sched, A, b, xn, r, err
+        resort = (it < n_resort) | (jnp.max(xn) > 1e-6 * cap)
+        return it + 1, Vn, resort, sched, A, b, xn, r, err
 
     V0 = jnp.where(reach, D, BIG).astype(c.dtype)
-    s = (jnp.int32(0), V0) + prep(V0) + (jnp.asarray(jnp.inf, c.dtype),)
+    init = jax.eval_shape(prep, V0)                                 # placeholders, replaced in the first round
+    init = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), init)
+    s = (jnp.int32(0), V0, jnp.bool_(True)) + tuple(init) + (jnp.asarray(jnp.inf, c.dtype),)
     s = lax.while_loop(cond, body, s)
-    return s[1], s[2]
+    return s[1], s[3]
 
 
 def _lin_iterate(Pw, h, sched, reverse, rtol=2e-6, max_rounds=200):

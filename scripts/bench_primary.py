@@ -88,7 +88,7 @@ def main():
     ap.add_argument("--n", type=int, default=128)
     ap.add_argument("--sources", type=int, default=32)
     ap.add_argument("--T", type=float, default=0.1)
-    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--ref-sources", type=int, default=0,
                     help="0: exact all-pairs reference (slow on 2 cores); N: stratified N-source proxy")
     args = ap.parse_args()
@@ -96,8 +96,7 @@ def main():
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
     c = P.direction_costs(grid.walk, grid.cost)
     rng = np.random.default_rng(0)
-
-    t_scipy = min(scipy_pairs(walk, c, rng)[0] for _ in range(args.reps))
+    load0 = os.getloadavg()[0]
 
     # ours: forward soft distances + gradient (the visit/direction field is the gradient of summed distances)
     f = jax.jit(lambda g, k, T: P.primary_field(g, k, T=T, n_sources=args.sources, chunk=args.sources))
@@ -106,13 +105,29 @@ def main():
     out = f(grid, key, args.T)
     jax.block_until_ready(out)
     t_first = time.perf_counter() - t0
-    times = []
+    # interleaved repetitions (the CPU is shared: both sides see the same load), best of each
+    times, t_sc = [], []
     for r in range(args.reps):
+        t_sc.append(scipy_pairs(walk, c, rng)[0])
         t0 = time.perf_counter()
         out = f(grid, jax.random.PRNGKey(r + 1), args.T)
         jax.block_until_ready(out)
         times.append(time.perf_counter() - t0)
-    t_ours = min(times)
+    t_ours, t_scipy = min(times), min(t_sc)
+
+    # also: reverse mode through the field (d/dT of a weighted sum of visits), implicit VJPs at the fixed points
+    wv = jnp.asarray(np.random.default_rng(2).random(walk.shape), jnp.float32)
+    fg = jax.jit(jax.value_and_grad(
+        lambda T, k: jnp.sum(P.primary_field(grid, k, T=T, n_sources=args.sources, chunk=args.sources).visits * wv)))
+    t0 = time.perf_counter()
+    jax.block_until_ready(fg(jnp.float32(args.T), key))
+    t_first_grad = time.perf_counter() - t0
+    tg = []
+    for r in range(args.reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fg(jnp.float32(args.T), jax.random.PRNGKey(r + 1)))
+        tg.append(time.perf_counter() - t0)
+    t_grad = min(tg)
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
 
     # fidelity against the all-pairs soft field
@@ -131,7 +146,10 @@ def main():
                reference="all-pairs" if not args.ref_sources else f"stratified proxy, {args.ref_sources} sources", scipy_500pairs_corr_allpairs=round(fid_scipy, 4),
                soft_500pairs_corr_allpairs=round(fid_pairs, 4),
                compile_s=round(t_first - t_ours, 3), first_call_s=round(t_first, 3),
-               peak_rss_gb_ours=round(peak_gb, 3), cpu_load_1min=round(os.getloadavg()[0], 2),
+               ours_with_dT_backward_s=round(t_grad, 4), ratio_with_dT_backward=round(t_grad / t_scipy, 3),
+               compile_with_dT_backward_s=round(t_first_grad - t_grad, 3),
+               peak_rss_gb_ours=round(peak_gb, 3), cpu_load_1min_start=round(load0, 2),
+               cpu_load_1min=round(os.getloadavg()[0], 2), cpus=os.cpu_count(),
                backend=jax.default_backend())
     print(json.dumps(res))
 
