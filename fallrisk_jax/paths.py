@@ -23,7 +23,7 @@ width <= half a step cost, all sources vectorised per window; the sort runs on t
 no gradient). The first pass follows the exact (hard) distances from scipy's Dijkstra, which are also the
 starting upper bound; the next passes are re-sorted by the current soft estimate (the hard order misplaces
 cells where the path entropy jumps), and each pass is linear (E = exp(-(V - r) / T) relative to the previous
-estimate r, so no exp inside the sequential loop). About 4 passes reach tol; the order only sets the speed,
+estimate r, so no exp inside the sequential loop). About 5 passes reach tol; the order only sets the speed,
 not the fixed point of the full all-paths recursion. The flow solves use the same schedule (reverse order for
 the flow toward the source).
 Gradients never go through the iterations: the soft distances carry a custom VJP at the fixed point (one
@@ -183,11 +183,13 @@ def _jacobi(V, c, T, srcc):
 #
 # Soft distances are solved in the linear domain relative to a reference r (the previous estimate):
 # E(v) = exp(-(V(v) - r(v)) / T) obeys E = b + A E with A_k(v) = exp(-(r(v - d_k) + c_k(v) - r(v)) / T), a
-# linear Gauss-Seidel pass needs no exp, and E stays O(1). Each outer round re-sorts by the current estimate,
-# re-references and makes one pass. Starting from the hard distances (an upper bound; the soft-min operator is
-# monotone, so the rounds decrease monotonically to the fixed point), rounds 1-3 follow the soft order ever
-# more closely and the 4th typically changes nothing (tol): the hard order alone misorders cells near ridges
-# of the path entropy (a soft distance can be 4 step-costs lower than the hard order predicts).
+# linear Gauss-Seidel pass needs no exp, and E stays O(1). Starting from the hard distances (an upper bound; the
+# soft-min operator is monotone, so the passes decrease monotonically to the fixed point), the first pass runs
+# in the hard order, which misorders cells near ridges of the path entropy (it leaves errors of 4 step-costs
+# on the benchmark grid, hence 9-10 passes in that order alone); the schedule is then re-sorted (and
+# re-referenced) by the current estimate after each of the first two passes, after which 2-3 more passes
+# reach tol = 1e-3 (5 in all on the benchmark grid). Re-sorting costs about three passes (host sort, new
+# neighbour table, new weights), so it is not repeated after that unless E grows large.
 
 def grid_graph(c):
     """Host: direction costs ``c [8, X, Y]`` (``direction_costs``) -> scipy CSR graph over cells ``x * Y + y``
