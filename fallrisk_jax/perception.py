@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -97,6 +98,15 @@ class Segmentation:
 # ----------------------------------------------------------------------------------------------------------
 # helpers
 # ----------------------------------------------------------------------------------------------------------
+
+def _find(parent, x):
+    """Union-find root of ``x`` in the forest ``parent`` (list or int array, edited in place: path halving)."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
 def voxel_downsample(pts: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Centroids ``[M, 3]`` of occupied voxels and the voxel index ``[N]`` of every point."""
     q = np.floor((pts - pts.min(axis=0)) / voxel).astype(np.int64)
@@ -641,12 +651,7 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
     cand = {(min(x, y), max(x, y)) for x, y in zip(a[a != b].tolist(), b[a != b].tolist())}
     top = [float(np.percentile(p[c, 2], 95)) - z0 for c in comps]
     parent = list(range(len(comps)))
-
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
+    find = partial(_find, parent)
 
     members = {i: [i] for i in range(len(comps))}
     for x, y in sorted(cand):
@@ -719,12 +724,7 @@ def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.n
         cell_comp[free[ok]] = prop[ok]
     # thin components that now touch at the same level are one object (a noisy book or plate seen in pieces)
     parent = np.arange(ncomp)
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+    find = partial(_find, parent)
 
     a_idx = np.flatnonzero(cell_comp >= 0)
     ga = g[a_idx] + 1
@@ -1139,12 +1139,7 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
 
     # furniture: supports that overlap in xy (shelf boards) belong to one piece
     parent = list(range(len(supports)))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+    find = partial(_find, parent)
 
     for i in range(len(supports)):
         for j in range(i + 1, len(supports)):
