@@ -94,22 +94,6 @@ def _shift(a, d, fill):
     return ap[..., sx:sx + X, sy:sy + Y]
 
 
-def _shift_last(a, dy, fill):
-    """b[..., y] = a[..., y - dy] for a 1-D line."""
-    Y = a.shape[-1]
-    pad = [(0, 0)] * (a.ndim - 1) + [(max(dy, 0), max(-dy, 0))]
-    ap = jnp.pad(a, pad, constant_values=fill)
-    s = max(-dy, 0)
-    return ap[..., s:s + Y]
-
-
-def _softmin(a, T, axis):
-    """-T log sum exp(-a / T) along axis with a stop-gradient min shift (NaN-free with BIG entries)."""
-    m = lax.stop_gradient(jnp.min(a, axis=axis, keepdims=True))
-    s = jnp.sum(jnp.exp(-(a - m) / T), axis=axis, keepdims=True)
-    return jnp.squeeze(m - T * jnp.log(s), axis=axis)
-
-
 def _softmin_list(terms, T):
     """Elementwise soft-min of a list of equally shaped arrays (fuses into one loop; much faster on CPU
     than stacking and reducing along an axis)."""

@@ -180,20 +180,6 @@ def _estimate_up(pts: np.ndarray, nrm: np.ndarray, cloud: PointCloud, cfg: Perce
     return best if (peak - lo) < (hi - peak) else -best
 
 
-def _regions(xy: np.ndarray, grid: float):
-    """Connected xy regions (8-connected cells of a ``grid`` raster). Returns labels [N] and cell keys."""
-    from scipy import ndimage
-
-    q = np.floor(xy / grid).astype(np.int64)
-    q0 = q.min(axis=0)
-    q -= q0
-    shape = tuple(q.max(axis=0) + 1)
-    img = np.zeros(shape, bool)
-    img[q[:, 0], q[:, 1]] = True
-    lab, nlab = ndimage.label(img, structure=np.ones((3, 3)))
-    return lab[q[:, 0], q[:, 1]] - 1, nlab
-
-
 def _hull(xy: np.ndarray) -> np.ndarray:
     """Convex hull [P, 2] CCW of [N, 2] points (scipy/Qhull); ``InputError`` when degenerate."""
     from scipy.spatial import ConvexHull, QhullError
@@ -406,12 +392,6 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
         cells = np.unique(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64), axis=0)
         b.area = max(b.area, len(cells) * cfg.grid ** 2)
     return out
-
-
-def _overlap(r, p, cells: set, grid: float) -> float:
-    """Share of region ``r``'s grid cells that the floor also occupies (then ``r`` is floor noise)."""
-    own = set(map(tuple, np.floor(p[r.idx, :2] / grid).astype(np.int64).tolist()))
-    return len(own & cells) / max(len(own), 1)
 
 
 def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col: float,
