@@ -175,16 +175,12 @@ def test_fit_main_cli(tmp_path, setup):
     cv = json.loads((tmp_path / "o" / "cv.json").read_text())
     assert len(cv["folds"]) == 2 and "pearson" in cv["pooled"]
     assert (tmp_path / "o" / "fit_heldout_scatter.png").stat().st_size > 1000
-    # bad inputs through the CLI: empty file, a tie in a ranking
-    (tmp_path / "empty.csv").write_text("")
-    with pytest.raises(InputError, match="empty"):
-        calibrate.fit_main([str(tmp_path / "empty.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
-    (tmp_path / "tie.csv").write_text("participant,scene,order\np1,syn0,o0=o1>o2\n")
-    with pytest.raises(InputError, match="tie"):
-        calibrate.fit_main([str(tmp_path / "tie.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
-    (tmp_path / "one.csv").write_text("participant,scene,order\np1,syn0,o0\n")
-    with pytest.raises(InputError, match="only 1 object"):
-        calibrate.fit_main([str(tmp_path / "one.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
-    (tmp_path / "unk.csv").write_text("participant,scene,order\np1,syn9,o0>o1\n")
-    with pytest.raises(InputError, match="unknown scene"):
-        calibrate.fit_main([str(tmp_path / "unk.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
+    # bad inputs through the CLI: an empty file, a tie, a participant with one object, an unknown scene
+    bad = {"empty": ("", "empty"),
+           "tie": ("participant,scene,order\np1,syn0,o0=o1>o2\n", "tie"),
+           "one": ("participant,scene,order\np1,syn0,o0\n", "only 1 object"),
+           "unk": ("participant,scene,order\np1,syn9,o0>o1\n", "unknown scene")}
+    for name, (text, msg) in bad.items():
+        (tmp_path / f"{name}.csv").write_text(text)
+        with pytest.raises(InputError, match=msg):
+            calibrate.fit_main([str(tmp_path / f"{name}.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
