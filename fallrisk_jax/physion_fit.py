@@ -117,7 +117,8 @@ def rolling_mu(p) -> float:
 
 def footprint_exit_np(o, p, u) -> float:
     """Distance from the point ``p`` (world xy) along unit ``u`` to the edge of object ``o``'s footprint (box
-    or disc); 0 when ``p`` lies outside it on that side."""
+    or disc); 0 when ``p`` lies outside it on that side. The host twin of ``physics.footprint_exit`` (same
+    formula; calling the jnp one eagerly here makes ``push_info`` 10x slower); a test keeps them equal."""
     off = np.asarray(p, float)[:2] - np.asarray(o.center[:2], float)
     u = np.asarray(u, float)
     if o.shape == "box":

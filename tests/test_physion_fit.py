@@ -160,3 +160,29 @@ def test_fitted_leaves_have_finite_gradients(small):
     for n in DEFAULT_FIT:
         v = float(getattr(g, PHYSICAL[n][0]))
         assert np.isfinite(v) and abs(v) > 1e-6, n
+
+
+def test_host_footprint_exit_equals_the_engine_one(small):
+    # push_info's numpy twin and physics.footprint_exit (the jitted engine's) must stay one formula: boxes
+    # turned by their yaw and discs, points inside and outside, directions all round
+    import math
+
+    from fallrisk_jax.physics import footprint_exit
+    from fallrisk_jax.physion_fit import footprint_exit_np
+    from fallrisk_jax.scene import BOX, CYLINDER
+
+    stims, _, _ = small
+    rng = np.random.default_rng(0)
+    objs = [o for st in stims for o in st.spec.objects]
+    assert {o.shape for o in objs} >= {"box", "cylinder"}
+    inside = 0
+    for o in objs:
+        p = np.asarray(o.center[:2]) + rng.normal(0.0, 0.3 * max(o.size[:2]), 2)
+        a = rng.uniform(0.0, 2 * math.pi, 8)
+        u = np.stack([np.cos(a), np.sin(a)], 1)
+        eng = np.asarray(footprint_exit(BOX if o.shape == "box" else CYLINDER, 0.5 * np.asarray(o.size[:2]), o.yaw,
+                                        p - np.asarray(o.center[:2]), u))
+        host = [footprint_exit_np(o, p, ui) for ui in u]
+        np.testing.assert_allclose(host, eng, atol=1e-5)
+        inside += sum(h > 0 for h in host)
+    assert inside > 0.2 * 8 * len(objs)  # many rays start inside a footprint (not only the trivial 0)
