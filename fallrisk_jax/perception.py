@@ -371,7 +371,7 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg
             reg.sigma = max(sr, 0.002)
             reg.ref = ri
             out.append(reg)
-    return _merge_regions(p, out, cfg)
+    return [_lower_layer(p, r, cfg) for r in _merge_regions(p, out, cfg)]
 
 
 def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
@@ -391,6 +391,50 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
         b.hull = _hull(p[b.idx, :2])
         cells = np.unique(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64), axis=0)
         b.area = max(b.area, len(cells) * cfg.grid ** 2)
+    return out
+
+
+def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig, min_cells: int = 6) -> _Region:
+    """A flat object lying on a support (a laptop on a chair seat, a book flat on a board) is a second layer of
+    upward-facing points 1-3 cm above it, inside the support's height band when the depth noise is about as
+    large as the object is thick; the support is the lower layer.
+
+    The per-cell median heights (``cfg.grid`` cells with >= 4 points: precise to sigma / 2 where one point is
+    not) are split in two at the best 1-D two-means threshold. Two layers of >= ``min_cells`` cells each, more
+    than 1.2 cm apart and by more than 4 times the larger layer's spread of cell medians (a tilted or ramped
+    surface gives about 2.7), are a support and what lies on it: the region keeps the lower layer's points,
+    height, spread and noise reference (its outline and area stay those of both: the support runs on under the
+    object), so the upper layer is searched for objects like anything else standing on the support."""
+    xy, z = p[reg.idx, :2], p[reg.idx, 2]
+    keys, inv, cnt, med, _ = _cell_stats(xy, z, cfg.grid)
+    ok = np.flatnonzero(cnt >= 4)
+    if len(ok) < 2 * min_cells:
+        return reg
+    m = np.sort(med[ok])
+    n = len(m)
+    c1, c2 = np.cumsum(m), np.cumsum(m ** 2)
+    t = np.arange(min_cells, n - min_cells + 1)  # lower layer: m[:t]
+    within = (c2[t - 1] - c1[t - 1] ** 2 / t) + (c2[-1] - c2[t - 1] - (c1[-1] - c1[t - 1]) ** 2 / (n - t))
+    k = int(t[np.argmin(within)])
+    lo, hi = m[:k], m[k:]
+
+    def spread(a):
+        return 1.4826 * float(np.median(np.abs(a - np.median(a))))
+
+    sep = float(np.median(hi) - np.median(lo))
+    if sep <= 0.012 or sep <= 4.0 * max(spread(lo), spread(hi), 1e-4):
+        return reg
+    z_mid = float(np.median(lo)) + 0.5 * sep
+    keep = med[inv] < z_mid  # points of lower-layer cells (cells with < 4 points by their own median)
+    if keep.sum() < 10:
+        return reg
+    ri = reg.idx[keep]
+    zr = float(np.median(p[ri, 2]))
+    out = _Region(zr, ri, reg.area, reg.hull, reg.extent)
+    out.sigma = max(1.4826 * float(np.median(np.abs(p[ri, 2] - zr))), 0.002)
+    out.ref = ri
+    log.debug("support at %.3f: lower layer %.3f (%d cells) under a layer %.1f cm higher (%d cells)", reg.z, zr,
+              len(lo), 100 * sep, len(hi))
     return out
 
 

@@ -126,6 +126,41 @@ def test_completion_of_a_cylinder_seen_from_one_side():
     np.testing.assert_allclose(vol, np.pi * r * r * h, rtol=0.3)
 
 
+def _noisy_layers(tilt: float, laptop: bool, sigma: float = 0.010, seed: int = 0):
+    """A 0.43 m chair seat at 0.445 m (14 points per 3 cm cell) seen with ``sigma`` depth noise, optionally tilted by ``tilt`` (m over its
+    width) and with a 0.35 x 0.23 m laptop lying on it (top 2.05 cm higher): returns the seat's _Region."""
+    from fallrisk_jax.perception import PerceptionConfig, _hull, _Region
+
+    rng = np.random.default_rng(seed)
+    seat = _plane(0.0, 0.43, 0.0, 0.43, 0.445, step=0.008)
+    seat[:, 2] += tilt * seat[:, 0] / 0.43
+    if laptop:
+        on = (np.abs(seat[:, 0] - 0.215) < 0.177) & (np.abs(seat[:, 1] - 0.2) < 0.113)
+        seat[on, 2] += 0.0205
+    seat[:, 2] += rng.normal(0.0, sigma, len(seat))
+    idx = np.arange(len(seat))
+    reg = _Region(float(np.median(seat[:, 2])), idx, 0.185, _hull(seat[:, :2]), 0.43)
+    return seat, reg, PerceptionConfig()
+
+
+def test_flat_object_layer_is_split_from_its_support_but_a_tilted_board_is_not():
+    """A laptop 2 cm thick on a seat seen with 1 cm depth noise is inside the seat's height band; the cell
+    medians show two layers and the support is the lower one. A seat tilted by as much (a ramp, one layer) and
+    a plain seat keep their region."""
+    from fallrisk_jax.perception import _lower_layer
+
+    p, reg, cfg = _noisy_layers(0.0, True)
+    out = _lower_layer(p, reg, cfg)
+    assert out is not reg
+    assert abs(out.z - 0.445) < 0.004, out.z  # the seat, not the mix (0.455)
+    assert abs(reg.z - 0.445) > 0.006  # the mix
+    on = (np.abs(p[out.idx, 0] - 0.215) < 0.15) & (np.abs(p[out.idx, 1] - 0.2) < 0.09)
+    assert on.mean() < 0.02  # the laptop's points left the support
+    for tilt in (0.0, 0.0205, 0.04):
+        p, reg, cfg = _noisy_layers(tilt, False)
+        assert _lower_layer(p, reg, cfg) is reg, tilt
+
+
 def _chair_with_star_base():
     """A swivel chair: seat 0.45x0.45 at 0.46 m, a column, five 0.3 m legs at 4 cm height on the floor."""
     parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)), _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
