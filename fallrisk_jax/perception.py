@@ -692,6 +692,21 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
     return [np.concatenate([comps[k] for k in ms]) for ms in members.values()]
 
 
+def _continue_into(p: np.ndarray, c: np.ndarray, extra: np.ndarray, radius: float) -> np.ndarray:
+    """The object ``c`` (point indices) with the points of ``extra`` that connect to it through chains of points
+    closer than ``radius`` and lie no higher than its own top: the rest of an object that the search region cut
+    off."""
+    if len(extra) == 0:
+        return c
+    extra = extra[p[extra, 2] <= p[c, 2].max() + 0.01]
+    if len(extra) == 0:
+        return c
+    allp = np.concatenate([c, extra])
+    lab = _clusters(p[allp], radius)
+    keep = np.isin(lab[len(c):], np.unique(lab[: len(c)]))
+    return np.concatenate([c, extra[keep]])
+
+
 def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
     shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
@@ -913,11 +928,22 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         band = max(cfg.plane_tol, 3.0 * r.sigma)
         below_only = eyes is not None and len(eyes) > 0 and bool((eyes[:, 2] < r.z).all())
         zl = z > r.z - band
-        cand = np.flatnonzero(zl & (z < r.z + head[si]) & ~taken)
+        pool = np.flatnonzero(zl & (z < r.z + head[si]) & ~taken)
+        cand = pool
         # the support's seen outline misses what objects hide (an object at a corner cuts the corner off the
         # hull): look a little wider, and accept a component outside the outline only when nothing of the
         # furniture continues below it (a neighbouring chair back or panel does)
-        cand = cand[_inside_convex(r.hull, p[cand, :2], margin=-cfg.support_search)]
+        # an open top (nothing above it: a table, a counter) is rectangular more often than not: an object
+        # hiding a whole corner of it lies within the rectangle of the seen outline even where it is beyond the
+        # search margin of the outline (in a shelf the panels bound the boards)
+        rect = rect_polygon(*_min_area_rect(r.hull)) if head[si] >= cfg.max_headroom else r.hull
+        in_search = _inside_convex(r.hull, p[cand, :2], margin=-cfg.support_search) | \
+            _inside_convex(rect, p[cand, :2], margin=-cfg.support_margin)
+        cand = cand[in_search]
+        # just past the search region, above the band: where an object accepted on an open top continues (it
+        # overhangs the hidden edge)
+        past = pool[~in_search & (z[pool] > r.z + band)] if head[si] >= cfg.max_headroom else pool[:0]
+        past = past[_inside_convex(rect, p[past, :2], margin=-cfg.support_search)]
         inside = _inside_convex(r.hull, p[cand, :2], margin=-0.02)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
         wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None)
@@ -959,13 +985,24 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 continue
             # an object mostly outside the support is something else (a neighbouring piece of furniture), unless
             # it reaches over the outline and nothing continues below it
-            near_m = _inside_convex(r.hull, q[:, :2], margin=-cfg.support_margin)
+            near_m = _inside_convex(r.hull, q[:, :2], margin=-cfg.support_margin) | \
+                _inside_convex(rect, q[:, :2], margin=-cfg.support_margin)
             near = float(near_m.mean())
-            ins = _inside_convex(r.hull, q[near_m, :2], margin=0.0).mean() if near_m.any() else 0.0
-            if ins < 0.4 and (near < 0.05 or _below_share(p, q, r.z, band, cfg.obj_cell) > 0.25):
+            ins = (_inside_convex(r.hull, q[near_m, :2], margin=0.0) | _inside_convex(rect, q[near_m, :2], 0.0)).mean() \
+                if near_m.any() else 0.0
+            # on an open top, something with its centre over the top's rectangle (within the margin by which the
+            # seen outline falls short of the edges) rests there, over a corner it hides or overhanging an edge
+            # (the top's side face or a leg continues below that part), unless it runs along the outline (a
+            # backrest) or the scan shows a structure continuing below nearly all of it
+            below = _below_share(p, q, r.z, band, cfg.obj_cell) if ins < 0.4 else 0.0
+            over = head[si] >= cfg.max_headroom and below < 0.75 and _edge_hugging(q, r.hull) < 0.3 and \
+                _inside_convex(rect, q[:, :2].mean(axis=0)[None], margin=-cfg.support_margin)[0]
+            if ins < 0.4 and not over and (near < 0.05 or below > 0.25):
                 log.debug("reject on support %d: n %d xy %s mostly outside", si, len(c),
                           np.round(q[:, :2].mean(axis=0), 2))
                 continue
+            if len(past):
+                c = _continue_into(p, c, past[~taken[past]], cfg.cluster_radius)
             objects_pts.append((c, si))
             taken[c] = True
             in_obj[c] = True

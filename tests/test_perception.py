@@ -161,6 +161,36 @@ def test_flat_object_layer_is_split_from_its_support_but_a_tilted_board_is_not()
         assert _lower_layer(p, reg, cfg) is reg, tilt
 
 
+def _counter_with_cube_at_its_corner(hidden: float):
+    """A 1.2 x 0.6 m counter top at 0.9 m (front and side faces down to the floor) with a 15 cm cube at its
+    corner, overhanging both edges by 3 cm; the top is unseen within ``hidden`` of the cube (occlusion, and
+    edge normals that blend with the faces), so the seen outline misses the corner."""
+    top = _plane(0.0, 1.2, 0.0, 0.6, 0.9)
+    c = np.array([1.2 - 0.045, 0.6 - 0.045, 0.9 + 0.075])  # centre 4.5 cm in from both edges: 3 cm overhang
+    top = top[np.maximum(np.abs(top[:, 0] - c[0]), np.abs(top[:, 1] - c[1])) > 0.075 + hidden]
+    front = np.stack(np.meshgrid(np.arange(0, 1.2, 0.01), [0.6], np.arange(0.01, 0.9, 0.01)), -1).reshape(-1, 3)
+    side = np.stack(np.meshgrid([1.2], np.arange(0, 0.6, 0.01), np.arange(0.01, 0.9, 0.01)), -1).reshape(-1, 3)
+    cube = _box_surface(c, (0.15, 0.15, 0.15))
+    cube = cube[cube[:, 2] > 0.9 + 1e-3]
+    front = front[(front[:, 0] < c[0] - 0.075) | (front[:, 2] < 0.6)]  # the overhang's shadow on the faces
+    side = side[(side[:, 1] < c[1] - 0.075) | (side[:, 2] < 0.6)]
+    floor = _plane(-1.0, 2.5, -1.0, 2.0, 0.0)
+    return np.concatenate([floor, top, front, side, cube]), c, len(cube)
+
+
+def test_cube_hiding_and_overhanging_the_corner_of_an_open_top():
+    """The seen outline of the top stops 12 cm short of its corner, but the top is a rectangle and the cube's
+    centre is over it: the whole cube is an object on the counter (not furniture, not cut at the search
+    margin)."""
+    pts, c, n = _counter_with_cube_at_its_corner(hidden=0.12)
+    spec, seg = perceive(PointCloud(pts, frame_hint="z_up"))
+    on_top = [(i, o) for i, o in enumerate(spec.objects) if o.support != "floor"]
+    assert len(on_top) == 1, [(o.com, o.support) for o in spec.objects]
+    i, o = on_top[0]
+    np.testing.assert_allclose(o.com, c, atol=0.02)
+    assert (seg.labels == i).sum() >= 0.9 * n
+
+
 def _chair_with_star_base():
     """A swivel chair: seat 0.45x0.45 at 0.46 m, a column, five 0.3 m legs at 4 cm height on the floor."""
     parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)), _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
