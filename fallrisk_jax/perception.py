@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 FURNITURE_LABEL = -1
 FLOOR_LABEL = -2
+UNSEEN_SUPPORT = -2  # support index of an object held by something the scan does not show (-1: the floor)
 INVALID_LABEL = -3
 
 
@@ -75,6 +76,7 @@ class PerceptionConfig:
     object_clearance: float = 0.004  # m above the support band
     max_object_extent: float = 0.65  # m, a larger cluster is furniture
     max_floor_object_height: float = 0.65  # m
+    min_unseen_support_height: float = 0.3  # m: a cluster this high with nothing seen below it rests on a hidden top
     column: float = 0.005  # m, completion column size
     max_support_vertices: int = 16
     density: float = 700.0
@@ -1024,6 +1026,13 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         zmax = q[:, 2].max()
         # a part of something taller or much larger it is joined to: a table's feet, a chair's star base and
         # casters
+        base = float(np.percentile(q[:, 2], 2))
+        if base > cfg.min_unseen_support_height and len(c) >= 4 * cfg.min_object_points and \
+                _resting_shape(q, base, cfg) and _nothing_below(p, q, band, base, cfg.obj_cell):
+            # held above the floor by something the scan does not show (a table hidden behind other furniture)
+            in_obj[c] = True
+            objects_pts.append((c, UNSEEN_SUPPORT))
+            continue
         lab, cnt = np.unique(struct_top[2][c], return_counts=True)
         main = lab[np.argmax(np.where(lab >= 0, cnt, 0))]
         tall = bool(struct_top[0][main] > zmax + 0.15 or
@@ -1047,6 +1056,33 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         objects_pts = [(c, si) for c, si in objects_pts
                        if np.linalg.norm(eyes - p[c].mean(axis=0), axis=1).min() <= cfg.max_object_range]
     return objects_pts, support_pt, is_floor, panels
+
+
+def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig, max_height: float = 0.35) -> bool:
+    """Whether the points ``q`` (lowest at ``base``) look like an object resting on a top the scan does not
+    show, not like the upper part of furniture whose lower part is hidden: at least 5 cm across both ways (not a
+    leg, a post or a panel's edge), at most ``max_height`` seen, and a top face seen (>= 30 % of the points within
+    2 cm of the highest), as any object under a sensor above it shows; a few points are not evidence enough
+    (the caller asks for 4 x ``cfg.min_object_points``)."""
+    xy = q[:, :2] - q[:, :2].mean(axis=0)
+    _, vec = np.linalg.eigh(np.cov(xy.T))
+    e = np.sort(np.ptp(xy @ vec, axis=0))
+    zmax = float(q[:, 2].max())
+    return bool(e[0] >= 0.05 and e[1] <= cfg.max_object_extent and zmax - base <= max_height
+                and np.mean(q[:, 2] > zmax - 0.02) >= 0.3 and not _sparse(q, cfg))
+
+
+def _nothing_below(p: np.ndarray, q: np.ndarray, band: float, base: float, cs: float, share: float = 0.1) -> bool:
+    """True when the scan shows nothing under the points ``q`` (whose lowest points are at ``base``): fewer than
+    ``share`` of their ``cs`` xy cells hold a point between the floor band and 3 cm under ``base``."""
+    kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
+    lo, hi = kq.min(axis=0) * cs, (kq.max(axis=0) + 1) * cs
+    m = (p[:, 2] > band + 0.01) & (p[:, 2] < base - 0.03) & (p[:, 0] >= lo[0]) & (p[:, 0] < hi[0]) & \
+        (p[:, 1] >= lo[1]) & (p[:, 1] < hi[1])
+    if not m.any():
+        return True
+    kb = set(map(tuple, np.floor(p[m, :2] / cs).astype(np.int64).tolist()))
+    return float(np.mean([tuple(k) in kb for k in kq.tolist()])) < share
 
 
 def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
@@ -1196,7 +1232,7 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
         o3 = np.concatenate([outl, np.full((len(outl), 1), r.z)], axis=1)
         info_supports.append({"id": sid, "height_above_floor": round(float(r.z), 4),
                               "area_m2": round(float(r.area), 4),
-                              "outline": _to_input_list(o3, to_input), "owner": None})
+                              "outline": _to_input_list(o3, to_input), "owner": None, "seen": True})
 
     # furniture: supports that overlap in xy (shelf boards) belong to one piece
     parent = list(range(len(supports)))
@@ -1231,9 +1267,26 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     objects: list[ObjectSpec] = []
     lab_v[support_pt] = FURNITURE_LABEL
     for k, (idx, si) in enumerate(objects_pts):
-        z_base = 0.0 if si < 0 else supports[si].z
-        sid = FLOOR if si < 0 else sup_ids[si]
         q = p[idx]
+        if si == UNSEEN_SUPPORT:  # a hidden top at the object's lowest seen points, under its footprint
+            sid = f"unseen_{k}"
+            z_base = float(np.percentile(q[:, 2], 2))
+            cx, cy, sx, sy, yaw = _min_area_rect(q[:, :2])
+            poly = rect_polygon(cx, cy, sx + 0.06, sy + 0.06, yaw)
+            surfaces.append(Surface(sid, sid, z_base, poly, np.zeros(4, bool), (cx, cy, yaw), None))
+            furniture.append(Furniture(sid, "scan", (Solid(sid, "box", (cx, cy, z_base / 2),
+                                                           (sx + 0.06, sy + 0.06, z_base), yaw),),
+                                       (sid,), poly, ("-y", "+x", "+y", "-x"), z_base))
+            info_supports.append({"id": sid, "height_above_floor": round(z_base, 4),
+                                  "area_m2": round(_poly_area(poly), 4),
+                                  "outline": _to_input_list(np.c_[poly, np.full(4, z_base)], to_input),
+                                  "owner": sid, "seen": False})
+            warnings.append(f"{src}: object_{k} rests on a surface the scan does not show; assumed at its lowest "
+                            f"seen point, {z_base:.2f} m above the floor")
+            log.warning(warnings[-1])
+        else:
+            z_base = 0.0 if si < 0 else supports[si].z
+            sid = FLOOR if si < 0 else sup_ids[si]
         vol, com, foot, top = _complete(q, z_base, _view_direction(q, eyes, tree_all, cfg.noise_k), cfg.column)
         cx, cy, sx, sy, yaw = _min_area_rect(foot)
         hz = top - z_base

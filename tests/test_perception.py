@@ -191,6 +191,35 @@ def test_cube_hiding_and_overhanging_the_corner_of_an_open_top():
     assert (seg.labels == i).sum() >= 0.9 * n
 
 
+def test_object_on_a_hidden_table_rests_on_an_unseen_support():
+    """Only the top 9 cm of a cereal box standing on a hidden 0.66 m side table are seen (top face included):
+    an object on a support marked unseen, at its lowest seen point, with a warning, and scored by the engine
+    on that top like on any other. A floating 2 cm post (the upper part of a hidden chair leg) is not an object."""
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.params import init_params
+    from fallrisk_jax.pipeline import score_jit
+    from fallrisk_jax.scene import build_scene
+
+    floor = _plane(-2, 2, -2, 2, 0.0)
+    box = _box_surface((0.5, 0.5, 0.657 + 0.14), (0.07, 0.19, 0.28))
+    box = box[box[:, 2] > 0.85]
+    post = _box_surface((-1.0, 0.8, 0.6), (0.02, 0.02, 0.4))
+    post = post[post[:, 2] > 0.45]
+    spec, seg = perceive(PointCloud(np.concatenate([floor, box, post]), frame_hint="z_up"))
+    assert len(spec.objects) == 1, [(o.com, o.support) for o in spec.objects]
+    o = spec.objects[0]
+    np.testing.assert_allclose(o.com[:2], (0.5, 0.5), atol=0.01)
+    sup = [x for x in spec.info["supports"] if x["id"] == o.support]
+    assert len(sup) == 1 and sup[0]["seen"] is False and abs(sup[0]["height_above_floor"] - 0.85) < 0.01
+    assert any("does not show" in w and o.name in w for w in seg.warnings)
+    # in the engine it stands on that top (a furniture label, not the floor's), 0.85 m up
+    cfg = load_config(None, {"earthquake.pga_g": 0.5})
+    scene = build_scene(spec, cfg)
+    assert abs(float(scene.objects.base_z[0]) - 0.85) < 0.01 and int(scene.objects.support_label[0]) >= 1
+    r = score_jit(scene, init_params(cfg), cfg, ("earthquake",))["earthquake"]
+    assert np.isfinite(np.asarray(r.risk_J)).all() and np.isfinite(np.asarray(r.p_fall)).all()
+
+
 def _chair_with_star_base():
     """A swivel chair: seat 0.45x0.45 at 0.46 m, a column, five 0.3 m legs at 4 cm height on the floor."""
     parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)), _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
