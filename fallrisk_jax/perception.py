@@ -653,9 +653,13 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         if (q[:, 2].mean() - z0) * math.sqrt(len(c)) < 8.0 * s_m or hgt < 1.5 * cfg.min_object_height:
             continue
         # points at the support's own height in the border cells belong to the support (not for thin objects,
-        # whose points reach down into the support's noise band)
+        # whose points reach down into the support's noise band); a component reaching high with too few points
+        # above that band is the support's noise and a few stray points (depth noise scatters a neighbour's points
+        # along the rays over the support), not an object
         low = q[:, 2] - z0 < np.maximum(cfg.min_object_height, 2.0 * sig[members])
-        if hgt > 4.0 * max(cfg.min_object_height, 2.0 * s_m) and (~low).sum() >= cfg.min_object_points:
+        if hgt > 4.0 * max(cfg.min_object_height, 2.0 * s_m):
+            if (~low).sum() < cfg.min_object_points:
+                continue
             c = c[~low]
         out.append(c)
     # merge a component into a touching taller one when it is tiny (edge fragments of one object)
