@@ -909,6 +909,25 @@ def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
     return out
 
 
+def _top_board_outline(p: np.ndarray, supports: list, i: int) -> np.ndarray:
+    """The outline (convex, CCW) that the top board ``i`` of a piece of furniture (nothing above it) reaches: its
+    seen hull grown to the hull of the next board below it (lower, overlapping in xy). A shelf's boards share one
+    footprint; its top board, about as high as the sensors, is seen at a grazing angle and, where objects stand
+    on it, shows only its front strip, while the board below, seen into from the front, shows how deep the shelf
+    is. Under a board above, what lies past a board's seen outline is bounded by the compartment (panels, the
+    back) and the outline stays the seen one."""
+    r = supports[i]
+    best = None
+    for s in supports:
+        if s.z < r.z - 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
+                                 or _inside_convex(r.hull, s.hull, margin=-0.02).any()) and \
+                (best is None or s.z > best.z):
+            best = s
+    if best is None:
+        return r.hull
+    return _hull(np.concatenate([r.hull, best.hull]))
+
+
 def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: np.ndarray | None = None):
     """Objects on every support (top down) and on the floor; returns (objects [(idx, si)], support mask,
     floor mask, panel xy per support). ``eyes``: sensor positions (engine frame) when known."""
@@ -929,6 +948,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                                                        margin=0.02).any()):
                 hz = min(hz, s.z - r.z - 0.06)  # below the board above (thickness + noise)
         head.append(hz)
+    outline = [_top_board_outline(p, supports, i) if head[i] >= cfg.max_headroom else r.hull
+               for i, r in enumerate(supports)]
     for si in order:
         r = supports[si]
         band = max(cfg.plane_tol, 3.0 * r.sigma)
@@ -943,7 +964,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         # hiding a whole corner of it lies within the rectangle of the seen outline even where it is beyond the
         # search margin of the outline (in a shelf the panels bound the boards)
         rect = rect_polygon(*_min_area_rect(r.hull)) if head[si] >= cfg.max_headroom else r.hull
-        in_search = _inside_convex(r.hull, p[cand, :2], margin=-cfg.support_search) | \
+        in_search = _inside_convex(outline[si], p[cand, :2], margin=-cfg.support_search) | \
             _inside_convex(rect, p[cand, :2], margin=-cfg.support_margin)
         cand = cand[in_search]
         # just past the search region, above the band: where an object accepted on an open top continues (it
@@ -991,7 +1012,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 continue
             # an object mostly outside the support is something else (a neighbouring piece of furniture), unless
             # it reaches over the outline and nothing continues below it
-            near_m = _inside_convex(r.hull, q[:, :2], margin=-cfg.support_margin) | \
+            near_m = _inside_convex(outline[si], q[:, :2], margin=-cfg.support_margin) | \
                 _inside_convex(rect, q[:, :2], margin=-cfg.support_margin)
             near = float(near_m.mean())
             ins = (_inside_convex(r.hull, q[near_m, :2], margin=0.0) | _inside_convex(rect, q[near_m, :2], 0.0)).mean() \
