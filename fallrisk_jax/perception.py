@@ -911,21 +911,17 @@ def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
 
 def _top_board_outline(p: np.ndarray, supports: list, i: int) -> np.ndarray:
     """The outline (convex, CCW) that the top board ``i`` of a piece of furniture (nothing above it) reaches: its
-    seen hull grown to the hull of the next board below it (lower, overlapping in xy). A shelf's boards share one
+    seen hull grown to the hulls of the boards below it (lower, overlapping in xy). A shelf's boards share one
     footprint; its top board, about as high as the sensors, is seen at a grazing angle and, where objects stand
-    on it, shows only its front strip, while the board below, seen into from the front, shows how deep the shelf
-    is. Under a board above, what lies past a board's seen outline is bounded by the compartment (panels, the
-    back) and the outline stays the seen one."""
+    on it, shows only its front strip, while the boards below, seen into from the front (each in part: objects
+    hide their backs), together show how wide and deep the shelf is. Under a board above, what lies past a
+    board's seen outline is bounded by the compartment (panels, the back) and the outline stays the seen one."""
     r = supports[i]
-    best = None
-    for s in supports:
-        if s.z < r.z - 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
-                                 or _inside_convex(r.hull, s.hull, margin=-0.02).any()) and \
-                (best is None or s.z > best.z):
-            best = s
-    if best is None:
+    low = [s.hull for s in supports if s.z < r.z - 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
+                                                             or _inside_convex(r.hull, s.hull, margin=-0.02).any())]
+    if not low:
         return r.hull
-    return _hull(np.concatenate([r.hull, best.hull]))
+    return _hull(np.concatenate([r.hull] + low))
 
 
 def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: np.ndarray | None = None):
