@@ -669,7 +669,11 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
 def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfig) -> list:
     """Join components whose points touch in 3-D (closer than ``cfg.fragment_gap``) when their tops agree (within
     ``cfg.split_dz`` or a third of the lower one's height) and the union stays object-sized: a sparsely seen
-    object falls apart in the height map where noise leaves its cells empty or uneven."""
+    object falls apart in the height map where noise leaves its cells empty or uneven.
+
+    A top is the 95th percentile of a component's heights, or its highest point: a fragment of few points (a
+    sliver of a face seen from the side, sparse at range) has its 95th percentile well under the face's top
+    edge, which its highest points still share with the rest of the face (within ``cfg.split_dz``)."""
     if len(comps) < 2:
         return comps
     lab = np.concatenate([np.full(len(c), i) for i, c in enumerate(comps)])
@@ -680,6 +684,7 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
     a, b = lab[pairs[:, 0]], lab[pairs[:, 1]]
     cand = {(min(x, y), max(x, y)) for x, y in zip(a[a != b].tolist(), b[a != b].tolist())}
     top = [float(np.percentile(p[c, 2], 95)) - z0 for c in comps]
+    peak = [float(p[c, 2].max()) - z0 for c in comps]
     parent = list(range(len(comps)))
     find = partial(_find, parent)
 
@@ -688,7 +693,8 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
         rx, ry = find(x), find(y)
         if rx == ry:
             continue
-        if abs(top[x] - top[y]) > max(cfg.split_dz, 0.35 * min(top[x], top[y])):
+        if abs(top[x] - top[y]) > max(cfg.split_dz, 0.35 * min(top[x], top[y])) and \
+                abs(peak[x] - peak[y]) > cfg.split_dz:
             continue
         xy = p[np.concatenate([comps[k] for k in members[rx] + members[ry]]), :2]
         if np.ptp(xy, axis=0).max() > cfg.max_fragment_union:
