@@ -429,6 +429,7 @@ def physion_main(argv=None) -> int:
     ap.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N stimuli (quick runs)")
     ap.add_argument("--friction", default="static", choices=("static", "dynamic", "mean"))
+    ap.add_argument("--seed", type=int, default=0, help="seed of the fold assignment (robustness checks)")
     a = ap.parse_args(argv)
     if a.folds < 2:
         raise InputError("--folds must be >= 2 (held-out predictions need a fold to hold out)")
@@ -440,7 +441,7 @@ def physion_main(argv=None) -> int:
     fit_names = [n.strip() for n in a.fit.split(",") if n.strip()]
     calibrate.fit_mask(fit_names)
     cfg = physion_config()
-    res = run_cv(stims, cfg, a.folds, fit_names, a.steps, progress=True, method=a.method)
+    res = run_cv(stims, cfg, a.folds, fit_names, a.steps, seed=a.seed, progress=True, method=a.method)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     with (out / "predictions.csv").open("w", newline="") as fh:

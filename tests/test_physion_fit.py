@@ -39,10 +39,12 @@ def test_push_harder_topples_more(small):
 def test_physion_main_small(tmp_path):
     from fallrisk_jax.physion_fit import physion_main
     rc = physion_main([str(DATA), "--folds", "2", "--limit", "12", "--steps", "3", "--method", "adam",
-                       "--out", str(tmp_path)])
+                       "--seed", "1", "--out", str(tmp_path)])
     assert rc == 0
     rows = list(csv.DictReader((tmp_path / "predictions.csv").open()))
     assert len(rows) == 12 and {r["fold"] for r in rows} == {"0", "1"}
+    # --seed picks the fold assignment
+    assert [int(r["fold"]) for r in rows] == list(calibrate.fold_of([r["stim_name"] for r in rows], 2, 1))
     assert all(0.0 <= float(r["p_model"]) <= 1.0 for r in rows)
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["n_stimuli"] == 12 and -1 <= s["pearson_human"] <= 1
