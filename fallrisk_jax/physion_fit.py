@@ -24,10 +24,24 @@ the bottom block and its path crosses the block's footprint).  For every interfa
 * **rocking back** while dragged (base acceleration ``min(mu_{k+1}, static mu up the chain) g`` for the slip
   time ``t_1``): Housner's rocking block, excess velocity ``(a - g d / h)^+ t``, work ``(M h dv)^2 / 2 I_pivot``
   against ``M g (sqrt(d^2 + h^2) - h)``, pivot at the trailing edge of the contact patch.  Forward rocking while
-  the stack is braked by the floor (``mu_k g`` for ``V_c / mu_k g``) is left out: its excess velocity is bounded
+  the stack is braked by the floor (``mu_k g`` for ``V_c / mu_k g``) is left out for every ``U_i`` but the
+  cap's (next item): its excess velocity is bounded
   by the small common speed ``V_c`` after the slip, and with it in, the held-out fit to the human judgments was
   worse (Pearson 0.816 vs 0.839 at fold seed 0, 0.810 vs 0.834 and 0.809 vs 0.819 at seeds 1 and 2; the fit
   then pins ``friction_scale`` near its lower bound, which silences the drag and the rocking altogether);
+* **the cap rocks forward** (the target cap only, interface ``n-1``): rocked back by the drag but not over, it
+  swings back through upright onto its leading edge carrying the rebound share of that work
+  (``rebound_fraction``: angular momentum about the new pivot, ``w'/w = 1 - d_f (d_f + d_b) / rho_f^2``,
+  Housner's ``(1 - 3/2 sin^2 alpha)^2`` for a centred block, so a slender cap keeps most of it and a squat one
+  almost none), while its support is braked by the floor (``mu_k g`` for ``V_c / mu_k g``: Housner's excess
+  velocity); the two forward angular velocities add: ratio ``(sqrt(E_rebound) + sqrt(W_brake))^2`` over the
+  forward barrier.  A MuJoCo run of the ball hitting a 3-object Physion tower (``nb2_..._tdwroom_0008``, human
+  0.97) shows it: the stack slides ~0.3 m (no knock-out), block 1 rocks back 8 deg and settles, the slender cap
+  rocks back 16 deg, swings forward and falls off the front.  Held-out Pearson 0.839 -> 0.851 (fold seed 0),
+  0.834 -> 0.848 and 0.819 -> 0.843 (seeds 1, 2); accuracy 0.787 -> 0.827, 0.787 -> 0.813, 0.767 -> 0.787.
+  For every ``U_i`` above the block hit instead of the cap alone it was worse (in-sample r 0.830 vs 0.861:
+  the fit then pins ``friction_scale`` at 0.11); the braking alone (no rebound) gives in-sample 0.859,
+  energies added instead of velocities 0.860;
 * **roll-off**: a sphere on a support that travels ``X`` (slip phase plus braking) rolls back ``5/7 X``
   relative to it (rolling on an accelerated support: ``a = 2/7 a_support``), against its distance to the edge;
 * **blow tip** (``U_i`` carrying the block hit): the blow at ``a`` above the base against the pivot-constrained
@@ -45,6 +59,18 @@ over the nodes of ``sigma(log R / tau)``.  The Load carries ``R`` against the ob
 its best-conditioned direction bin (the mechanisms already hold the push's direction), so ``risk.evaluate``
 returns ``p_fall_i = P(U_i is unseated)``; the cap reaches the floor pad (5 m x 5 m: anywhere it can land)
 when any interface fails: ``p_cap = 1 - prod_i (1 - p_fall_i)`` (``calibrate.stimulus_p``).
+
+**Tried and left out** (in-sample Pearson with all default leaves fitted, against 0.849 without the cap's
+forward rocking; the rest as above): after a knock-out, ``U_{k+1}`` landing with its dragged speed ``V_c``
+braked by the floor's friction impulse, every ``U_j`` in it tipping forward on that velocity step, as a
+condition for the cap to come down (0.800; held-out 0.783 at seed 0) or as one more mechanism (0.833); the
+cap separating from a support that drops away only when the tilt it is left at (``atan(height / base)``)
+passes its own tipping or sliding angle (0.845; tipping only 0.814); the tablecloth pull (the block clearing
+``U_{k+1}``'s whole base, which then drops with the tilt gained while hanging over the trailing edge and
+survives below its tipping angle: 0.806; plus tripping over the leading edge on landing: 0.815; the fastest
+pushes, where the block clears the base, are the ones where humans and the truth say the cap falls); the
+zone's floor friction times 3 or 5 (0.847, 0.843); the stimulus combined as the most likely interface
+(0.820) or over one shared perceptual sample (0.845).
 
 The push data ride beside the device scene in ``PushScene`` (``Scene``'s three fields plus ``push``): the core
 ``Scene`` has no slot for per-scene field inputs (see the report to the lead).
@@ -98,6 +124,7 @@ class PushInfo(NamedTuple):
     rho2_fwd: jax.Array  # [K] ... about the leading pivot edge
     s_back: jax.Array  # [K] how far the support under U_i moves forward before U_i's COM is past its back edge
     rolls: jax.Array  # [K] 1 for a sphere (it rolls on its support instead of being dragged along)
+    cap: jax.Array  # [K] one-hot: the target cap (the top object, a single rigid body)
 
 
 class PushScene(NamedTuple):
@@ -237,11 +264,13 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
             out[i] = float((m[js] * (g2 + xu ** 2 + zz ** 2)).sum() / M)
         rolls[i] = float(st.blocks[i].get("shape") == "sphere")
     del gravity
+    cap = np.zeros(K, np.float32)
+    cap[n - 1] = 1.0
     a = jnp.asarray
     return PushInfo(a(st.push.probe_mass, jnp.float32), a(speed, jnp.float32), a(u, jnp.float32),
                     a(hz, jnp.float32), a(hit), a(member), a(e, jnp.float32), a(above), a(mu_dyn), a(mu_chain),
                     a(h), a(d_back), a(d_fwd), a(np.maximum(rb, 1e-6)), a(np.maximum(rf, 1e-6)), a(s_back),
-                    a(rolls))
+                    a(rolls), a(cap))
 
 
 def _quantile_nodes(n: int) -> np.ndarray:
@@ -266,6 +295,15 @@ def _rock_ratio(acc, d, h, rho2, T, g):
     dv = jnp.maximum(acc - g * d / h, 0.0) * T
     work = (h * dv) ** 2 / (2.0 * rho2)
     return work / jnp.maximum(g * (safe_sqrt(d * d + h * h) - h), 1e-9)
+
+
+def rebound_fraction(d_b, d_f, rho2_b, rho2_f):
+    """Share of a rocking body's kinetic energy that carries on past upright when it swings back from its
+    trailing edge onto its leading one: angular momentum about the new pivot is conserved, so
+    ``w'/w = 1 - d_f (d_f + d_b) / rho_f^2`` and ``E'/E = (rho_f^2 / rho_b^2) (w'/w)^2`` (Housner's
+    ``(1 - 3/2 sin^2 alpha)^2`` for a centred rectangular block)."""
+    wr = 1.0 - d_f * (d_f + d_b) / rho2_f
+    return rho2_f / rho2_b * wr * wr
 
 
 def mechanism_ratios(pu: PushInfo, mass: jax.Array, valid: jax.Array, base_z: jax.Array, params, g: float
@@ -322,10 +360,20 @@ def mechanism_ratios(pu: PushInfo, mass: jax.Array, valid: jax.Array, base_z: ja
     w_blow = (j_p * arm) ** 2 / (2.0 * i_piv)
     b_blow = M_i * g * (safe_sqrt(d_fwd ** 2 + h ** 2) - h)
     blow = (1.0 - above) * w_blow / jnp.maximum(b_blow, 1e-9)
-    return jnp.stack([knock, slip, rock_b, roll, blow])
+    # the cap rocks forward: rocked back by the drag (not over), it swings back through upright and carries
+    # the rebound share of that work onto its leading edge, while its support is braked by the floor
+    # (mu_k g for V_c / mu_k g s: Housner's excess velocity); the two forward angular velocities add
+    bar_b = g * (safe_sqrt(d_back ** 2 + h ** 2) - h)
+    w_back = (h * jnp.maximum(acc_i - g * d_back / h, 0.0) * t1[None, :]) ** 2 / (2.0 * col(pu.rho2_back))
+    e_back = rebound_fraction(d_back, d_fwd, col(pu.rho2_back), col(pu.rho2_fwd)) * jnp.minimum(w_back, bar_b)
+    a_br = jnp.maximum(mu_fl * g, 1e-6)
+    w_brake = (h * jnp.maximum(a_br - g * d_fwd / h, 0.0) * (Vc / a_br)[None, :]) ** 2 / (2.0 * col(pu.rho2_fwd))
+    bar_f = jnp.maximum(g * (safe_sqrt(d_fwd ** 2 + h ** 2) - h), 1e-9)
+    cap_fwd = col(pu.cap) * above * (safe_sqrt(e_back) + safe_sqrt(w_brake)) ** 2 / bar_f
+    return jnp.stack([knock, slip, rock_b, roll, blow, cap_fwd])
 
 
-MECHANISMS = ("knock_out", "slip", "rock_back", "roll_off", "blow_tip")
+MECHANISMS = ("knock_out", "slip", "rock_back", "roll_off", "blow_tip", "cap_rock_forward")
 
 
 def push(scene: PushScene, geom: Geometry, params, cfg: Config) -> Load:

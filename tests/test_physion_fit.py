@@ -188,3 +188,77 @@ def test_host_footprint_exit_equals_the_engine_one(small):
         np.testing.assert_allclose(host, eng, atol=1e-5)
         inside += sum(h > 0 for h in host)
     assert inside > 0.2 * 8 * len(objs)  # many rays start inside a footprint (not only the trivial 0)
+
+
+def test_rebound_fraction_matches_an_impulse_solve_and_housner():
+    """The energy a rocking body carries past upright onto its leading edge equals a direct solve of the
+    plastic impact (an impulse at the new pivot that stops it), and Housner's (1 - 3/2 sin^2 a)^2 for a
+    centred rectangular block."""
+    from fallrisk_jax.physion_fit import rebound_fraction
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        d_b, d_f, h = rng.uniform(0.05, 0.4, 3)
+        i_com = rng.uniform(0.2, 1.5) * (d_b * d_f + h * h) / 3  # per unit mass
+        # swinging back about the trailing edge (at (-d_b, -h) from the COM) at w = -1 (clockwise: the COM
+        # moves forward and down); the leading edge r = (d_f, -h) lands. Unknowns: impulse P (2) and w':
+        # v' = v + P, w' = w + r x P / I, and the landed edge stops: v' + w' k x r = 0
+        r = np.array([d_f, -h])
+        v = np.array([h, -d_b])  # w k x (d_b, h) with w = -1
+        A = np.array([[1.0, 0.0, -r[1]], [0.0, 1.0, r[0]], [r[1] / i_com, -r[0] / i_com, 1.0]])
+        w_new = np.linalg.solve(A, np.array([-v[0], -v[1], -1.0]))[2]
+        rho2_b, rho2_f = i_com + d_b ** 2 + h ** 2, i_com + d_f ** 2 + h ** 2
+        assert float(rebound_fraction(d_b, d_f, rho2_b, rho2_f)) == pytest.approx(rho2_f * w_new ** 2 / rho2_b,
+                                                                                  rel=1e-9)
+    b, c = 0.1, 0.3  # half-width and half-height
+    sin2 = b * b / (b * b + c * c)
+    rho2 = 4 / 3 * (b * b + c * c)
+    assert float(rebound_fraction(b, b, rho2, rho2)) == pytest.approx((1 - 1.5 * sin2) ** 2, rel=1e-12)
+
+
+def _rock_ode(a, d, h, rho2, T, g=9.81, dt=1e-6):
+    """Explicit integration of a body rocking over its edge (COM lever d, height h, rho2 about the edge) while
+    its base accelerates at a toward the COM for T s, from rest; its kinetic energy per unit mass at T."""
+    th, w = 0.0, 0.0
+    for _ in range(int(np.rint(T / dt))):
+        x = -d * np.cos(th) + h * np.sin(th)  # COM relative to the edge (negative: behind it)
+        z = d * np.sin(th) + h * np.cos(th)
+        w += (a * z + g * x) / rho2 * dt
+        th = max(th + w * dt, 0.0)
+        w = w if th > 0.0 else max(w, 0.0)
+    return 0.5 * rho2 * w * w
+
+
+def test_cap_rocks_forward_as_an_integrated_rocking_under_the_braking(small):
+    """With no rocking back (its static friction ~0), the cap's forward ratio is the energy an explicit
+    integration of its rocking gives under the floor's braking (mu_k g for V_c / mu_k g s, V_c from the
+    integrated two-body slip) over its forward barrier; only at the cap's own interface; rocking back adds."""
+    import jax
+
+    from fallrisk_jax.physics import object_geometry
+    from fallrisk_jax.physion_fit import MECHANISMS, mechanism_ratios
+    _stims, cfg, scenes = small
+    prm = _quiet(init_params(cfg))
+    sc = jax.tree_util.tree_map(lambda x: x[0], scenes)
+    geom = jax.jit(object_geometry, static_argnums=2)(sc, prm, cfg.physics.n_directions)
+    pu = sc.push._replace(mu_dyn=sc.push.mu_dyn.at[0].set(0.9))  # a floor rough enough to tip the cap
+    quiet_cap = pu._replace(mu_chain=pu.mu_chain.at[2].set(1e-6))
+    ratios = jax.jit(mechanism_ratios, static_argnums=5)
+    fwd = MECHANISMS.index("cap_rock_forward")
+    r = np.asarray(ratios(quiet_cap, geom.mass, sc.objects.valid, sc.objects.base_z, prm, 9.81))[fwd, :, 0]
+    m = np.asarray(geom.mass)
+    e, v, mb = float(pu.restitution), float(pu.speed), float(pu.probe_mass)
+    V = (1 + e) * v / (1 / mb + 1 / m[0]) / m[0]
+    mu = np.asarray(pu.mu_dyn)
+    g = 9.81
+    # common speed after the slip: the part above gains mu1 g for t1 = V / (a_blk + a_up)
+    a_blk = g * (mu[1] * m[1:3].sum() + mu[0] * m[:3].sum()) / m[0]
+    Vc = mu[1] * g * V / (a_blk + mu[1] * g)
+    d, h, rho2 = float(pu.d_fwd[2]), float(pu.h[2]), float(pu.rho2_fwd[2])
+    a_br = mu[0] * g
+    ke = _rock_ode(a_br, d, h, rho2, Vc / a_br)
+    barrier = g * (np.sqrt(d * d + h * h) - h)
+    assert ke > 0.05 * barrier  # a real test: the braking does rock it
+    assert r[2] == pytest.approx(ke / barrier, rel=0.05)
+    assert r[0] == 0 and r[1] == 0  # the cap's own interface only
+    r_back = np.asarray(ratios(pu, geom.mass, sc.objects.valid, sc.objects.base_z, prm, 9.81))[fwd, 2, 0]
+    assert r_back >= r[2] - 1e-9
