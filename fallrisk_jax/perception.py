@@ -441,7 +441,7 @@ def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig, min_cells: 
 
 
 def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col: float,
-              top_radius: float = 0.02):
+              top_radius: float = 0.02, noise: float = 0.0):
     """Fill an object's footprint in columns from ``z_base`` to its observed top.
 
     ``view_dir``: the horizontal direction the sensor(s) that saw the object looked along (unit xy), or None;
@@ -461,7 +461,8 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
         perp = np.array([-d[1], d[0]])
         lo_d, hi_d = np.percentile(xy @ d, [2, 98])
         lo_w, hi_w = np.percentile(xy @ perp, [2, 98])
-        depth, width = hi_d - lo_d, hi_w - lo_w
+        # the 2nd-98th percentile spread of a surface smeared along the rays by noise sigma is ~4 sigma wider
+        depth, width = max(hi_d - lo_d - 4.0 * noise, 0.0), hi_w - lo_w
         # seen from above, the top face shows the depth; seen only from the side, the points lie on the near
         # half (at least half a width is hidden behind them; depth noise along the rays inflates the seen depth)
         ext = width - depth if top_seen else max(width - depth, 0.5 * width)
@@ -1314,7 +1315,10 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
         else:
             z_base = 0.0 if si < 0 else supports[si].z
             sid = FLOOR if si < 0 else sup_ids[si]
-        vol, com, foot, top = _complete(q, z_base, _view_direction(q, eyes, tree_all, cfg.noise_k), cfg.column)
+        noise = cfg.noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1))) if eyes is not None \
+            and len(eyes) else 0.0
+        vol, com, foot, top = _complete(q, z_base, _view_direction(q, eyes, tree_all, cfg.noise_k), cfg.column,
+                                        noise=noise)
         cx, cy, sx, sy, yaw = _min_area_rect(foot)
         hz = top - z_base
         name = f"object_{k}"

@@ -126,6 +126,31 @@ def test_completion_of_a_cylinder_seen_from_one_side():
     np.testing.assert_allclose(vol, np.pi * r * r * h, rtol=0.3)
 
 
+def test_completion_discounts_the_depth_noise_smear():
+    """A 5 cm-radius can seen from the front and a little above (its front half and the front half of its top,
+    the rest hidden at the grazing angle), each point scattered along its ray by 1.2 cm of depth noise: the smear
+    makes the seen footprint look deeper than it is, and an extrusion that took that at face value would stop
+    short of the hidden back half; discounting the noise brings the COM a third nearer the axis."""
+    from fallrisk_jax.perception import _complete
+
+    rng = np.random.default_rng(3)
+    r, h, z0, sig = 0.05, 0.20, 0.72, 0.012
+    eye = np.array([0.4, -1.2, 1.6])
+    th = rng.uniform(np.pi, 2 * np.pi, 600)
+    wall = np.stack([0.4 + r * np.cos(th), 1.0 + r * np.sin(th), z0 + rng.uniform(0, h, 600)], axis=1)
+    rho, ph = r * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
+    top = np.stack([0.4 + rho * np.cos(ph), 1.0 + rho * np.sin(ph), np.full(400, z0 + h)], axis=1)
+    top = top[top[:, 1] < 1.0]
+    pts = np.concatenate([wall, top])
+    ray = (pts - eye) / np.linalg.norm(pts - eye, axis=1, keepdims=True)
+    pts = pts + rng.normal(0, sig, (len(pts), 1)) * ray
+    view = np.array([0.0, 1.0, 1.0])  # looking along +y, from above the top
+    _, com, _, _ = _complete(pts, z0, view, 0.005, noise=sig)
+    _, com_raw, _, _ = _complete(pts, z0, view, 0.005)
+    err, err_raw = np.hypot(com[0] - 0.4, com[1] - 1.0), np.hypot(com_raw[0] - 0.4, com_raw[1] - 1.0)
+    assert err < 0.010 and err < 0.75 * err_raw, (err, err_raw)  # measured: 9.3 vs 14.3 mm
+
+
 def _noisy_layers(tilt: float, laptop: bool, sigma: float = 0.010, seed: int = 0):
     """A 0.43 m chair seat at 0.445 m (14 points per 3 cm cell) seen with ``sigma`` depth noise, optionally tilted by ``tilt`` (m over its
     width) and with a 0.35 x 0.23 m laptop lying on it (top 2.05 cm higher): returns the seat's _Region."""
