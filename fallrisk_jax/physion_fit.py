@@ -41,7 +41,8 @@ the bottom block and its path crosses the block's footprint).  For every interfa
   0.834 -> 0.848 and 0.819 -> 0.843 (seeds 1, 2); accuracy 0.787 -> 0.827, 0.787 -> 0.813, 0.767 -> 0.787.
   For every ``U_i`` above the block hit instead of the cap alone it was worse (in-sample r 0.830 vs 0.861:
   the fit then pins ``friction_scale`` at 0.11); the braking alone (no rebound) gives in-sample 0.859,
-  energies added instead of velocities 0.860;
+  energies added instead of velocities 0.860; the braking capped at the static friction up the chain (as the
+  drag is) held-out 0.849, 0.847, 0.842 at seeds 0, 1, 2;
 * **roll-off**: a sphere on a support that travels ``X`` (slip phase plus braking) rolls back ``5/7 X``
   relative to it (rolling on an accelerated support: ``a = 2/7 a_support``), against its distance to the edge;
 * **blow tip** (``U_i`` carrying the block hit): the blow at ``a`` above the base against the pivot-constrained
