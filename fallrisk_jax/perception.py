@@ -720,6 +720,37 @@ def _continue_into(p: np.ndarray, c: np.ndarray, extra: np.ndarray, radius: floa
     return np.concatenate([c, extra[keep]])
 
 
+def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConfig, d_max: float = 0.03) -> list:
+    """A component longer than any object (``cfg.max_object_extent``) that runs along the support's outline (the
+    foot of a back panel, a board's noisy edge) with something attached to it (a book lying against the back) is
+    split: the clusters (``cfg.cluster_radius``) of its points farther than ``d_max`` from the outline that are
+    large enough to be something in their own right (>= 4 x ``cfg.min_object_points``: what is left of a panel's
+    noise is not) become components of their own, judged like any other; the rest stays one piece."""
+    out = []
+    a, b = hull, np.roll(hull, -1, axis=0)
+    e = b - a
+    l2 = (e ** 2).sum(axis=1) + 1e-12
+    for c in comps:
+        q = p[c]
+        if np.ptp(q[:, :2], axis=0).max() <= cfg.max_object_extent:
+            out.append(c)
+            continue
+        xy = q[:, None, :2]
+        t = np.clip(((xy - a[None]) * e[None]).sum(axis=2) / l2[None], 0.0, 1.0)
+        d = np.linalg.norm(xy - (a[None] + t[..., None] * e[None]), axis=2).min(axis=1)
+        rim = d < d_max
+        if rim.mean() < 0.2 or (~rim).sum() < cfg.min_object_points:
+            out.append(c)
+            continue
+        rest = c[~rim]
+        lab = _clusters(p[rest], cfg.cluster_radius)
+        pieces = [rest[lab == j] for j in np.unique(lab)]
+        big = [x for x in pieces if len(x) >= 4 * cfg.min_object_points]
+        out.append(np.concatenate([c[rim]] + [x for x in pieces if len(x) < 4 * cfg.min_object_points]))
+        out += big
+    return out
+
+
 def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
     shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
@@ -980,6 +1011,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         if head[si] < cfg.max_headroom:
             wall |= _high_rim(p, cand, r, r.z + head[si] - 0.02, cfg.obj_cell)
         comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
+        comps = _split_rim(p, comps, r.hull, cfg)
         in_obj = np.zeros(nv, bool)
         for c in comps:
             q = p[c]

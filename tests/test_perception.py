@@ -245,6 +245,29 @@ def test_object_on_a_hidden_table_rests_on_an_unseen_support():
     assert np.isfinite(np.asarray(r.risk_J)).all() and np.isfinite(np.asarray(r.p_fall)).all()
 
 
+def test_long_component_along_the_outline_is_split_from_what_lies_against_it():
+    """A 1 m rail of points along a board's back edge with a 24 x 20 cm book lying against it, one component
+    (longer than any object): the book comes off as a piece of its own and the rail stays furniture-long; a
+    long component away from the outline, a stray noise cluster beside the rail and a short component stay
+    as they are."""
+    from fallrisk_jax.perception import PerceptionConfig, _split_rim
+
+    cfg = PerceptionConfig()
+    hull = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.3], [0.0, 0.3]])
+    rail = _plane(0.0, 1.0, 0.285, 0.30, 0.13, step=0.005)
+    book = _plane(0.33, 0.57, 0.08, 0.28, 0.126, step=0.01)
+    stray = _plane(0.80, 0.83, 0.25, 0.265, 0.12, step=0.006)  # < 4 x min_object_points: left with the rail
+    bar = _plane(0.1, 0.9, 0.12, 0.16, 0.12, step=0.01)  # 0.8 m, in the middle of the board
+    p = np.concatenate([rail, book, stray, bar])
+    n1, n2, n3 = len(rail), len(rail) + len(book), len(rail) + len(book) + len(stray)
+    joined, lone = np.arange(n3), np.arange(n3, len(p))
+    out = _split_rim(p, [joined, lone, np.arange(n1, n1 + 20)], hull, cfg)
+    sizes = sorted(len(c) for c in out)
+    assert sizes == sorted([n1 + len(stray), len(book), len(bar), 20]), (sizes, n1, len(book), len(stray))
+    book_piece = [c for c in out if len(c) == len(book)][0]
+    assert set(book_piece.tolist()) == set(range(n1, n2))
+
+
 def _chair_with_star_base():
     """A swivel chair: seat 0.45x0.45 at 0.46 m, a column, five 0.3 m legs at 4 cm height on the floor."""
     parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)), _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
@@ -350,9 +373,9 @@ def test_pcl_lms400_table(real):
 
 
 @needs_dev
-@pytest.mark.xfail(strict=True, reason="issue 4 acceptance not met yet: dev recall 0.78, precision 0.86, median COM err "
-                                      "1.8 cm (recall and precision short of 0.9)")
 def test_dev_benchmark():
+    """Issue 4's acceptance on the six dev scans: recall and precision >= 0.9 at IoU >= 0.5, median COM error
+    <= 2 cm (measured: 58/64 matched of 62 predicted, 0.906 / 0.935, 19.0 mm)."""
     sys.path.insert(0, str(ROOT / "scripts"))
     from bench_segmentation import evaluate
 
