@@ -751,6 +751,40 @@ def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConf
     return out
 
 
+def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: PerceptionConfig,
+                      touch: float = 0.05) -> tuple[list, list]:
+    """A component on a lower support that climbs a board's front and goes on above the board (a cabinet's
+    front face with a globe on the cabinet's top, where the globe hides the top so that the board's seen
+    outline stops short of it) is two things: what lies above the board rests on the board. ``boards``:
+    (support index, height, hull, band) of the higher supports, lowest first. A component is cut at a board
+    when it has points well below the board (``cfg.min_object_points`` or more), at least as many above it,
+    the component has a top edge at the board's height (``cfg.min_object_points`` points in its band: the
+    face reaching the board), and the lowest of those above it lie on the board's rectangle continued in line
+    past its seen ends by up to half the largest object extent (the board goes on under what hides it; across
+    the board only ``touch``). Returns (the components left below, [(points lifted, support index)])."""
+    out, lifted = [], []
+    for c in comps:
+        for si, zb, hull, band in boards:
+            if zb < z0 + 0.15:
+                continue
+            zc = p[c, 2]
+            up = zc > zb + band
+            if up.sum() < cfg.min_object_points or (zc < zb - band).sum() < cfg.min_object_points:
+                continue
+            foot = up & (zc < zb + band + 0.05)
+            if not foot.any() or (np.abs(zc - zb) < band).sum() < cfg.min_object_points:
+                continue  # nothing above, or no top edge of a face reaching the board
+            cx, cy, sx, sy, yaw = _min_area_rect(hull)
+            reach = 0.5 * cfg.max_object_extent  # what hides the board's end hides at most its own extent
+            sx, sy = (sx + 2 * reach, sy + 2 * touch) if sx >= sy else (sx + 2 * touch, sy + 2 * reach)
+            if not _inside_convex(rect_polygon(cx, cy, sx, sy, yaw), p[c[foot], :2]).any():
+                continue
+            lifted.append((c[up], si))
+            c = c[~up]
+        out.append(c)
+    return out, lifted
+
+
 def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
     shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
@@ -972,6 +1006,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     panels: list = [[] for _ in supports]
     z = p[:, 2]
     order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
+    boards: list = []  # the supports done so far (higher ones): (index, height, hull, band)
     head = []
     for i, r in enumerate(supports):
         hz = cfg.max_headroom
@@ -1012,6 +1047,19 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             wall |= _high_rim(p, cand, r, r.z + head[si] - 0.02, cfg.obj_cell)
         comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
         comps = _split_rim(p, comps, r.hull, cfg)
+        comps, lifted = _lift_onto_boards(p, comps, r.z, boards, cfg)
+        for sj in sorted({sj for _, sj in lifted}):  # the pieces lifted onto one board, clustered afresh
+            pts_l = np.concatenate([x for x, sk in lifted if sk == sj])
+            lab_l = _clusters(p[pts_l], cfg.cluster_radius)
+            for j in np.unique(lab_l):
+                c = pts_l[lab_l == j]
+                q = p[c]
+                if len(c) < cfg.min_object_points or np.ptp(q[:, :2], axis=0).max() > cfg.max_object_extent \
+                        or _sparse(q, cfg) or _is_panel(q, supports[sj].z):
+                    taken[c] = True
+                    continue
+                objects_pts.append((c, sj))
+                taken[c] = True
         in_obj = np.zeros(nv, bool)
         for c in comps:
             q = p[c]
@@ -1071,6 +1119,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         sup = sup[~in_obj[sup]]
         support_pt[sup] = True
         taken[sup] = True
+        boards.append((si, r.z, r.hull, band))
+        boards.sort(key=lambda b: b[1])
     # the floor
     floor_sigma = floor.sigma
     band = max(cfg.plane_tol, 3.0 * floor_sigma)
