@@ -785,6 +785,52 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: 
     return out, lifted
 
 
+def _voxel_colours(colors: np.ndarray | None, inv: np.ndarray, nv: int) -> np.ndarray | None:
+    """[nv, 3] mean colour (0-1) of the input points in each voxel, or None when the cloud has no colour."""
+    if colors is None:
+        return None
+    cnt = np.bincount(inv, minlength=nv).astype(np.float64)[:, None]
+    return np.stack([np.bincount(inv, weights=colors[:, k], minlength=nv) for k in range(3)], axis=1) / \
+        np.maximum(cnt, 1.0)
+
+
+def _chroma(col: np.ndarray) -> np.ndarray:
+    """[N, 2] chromaticity (r, g over r + g + b): colour without brightness, so that a shadow on a support
+    reads as the support's colour."""
+    return col[:, :2] / np.maximum(col.sum(axis=1, keepdims=True), 1e-3)
+
+
+def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg: PerceptionConfig,
+                    min_chroma: float = 0.06, min_area: float = 0.01, min_fill: float = 0.5) -> list:
+    """Flat things lying on a support (a magazine, a sheet of paper): too thin for the depth noise to tell
+    from the support's top, but of a clearly different colour. Among the support's points (``sup``, in its
+    height band), those whose chromaticity is more than ``min_chroma`` from the support's dominant (median)
+    one, clustered (``cfg.cluster_radius``), become objects when a cluster is of object size: a footprint of
+    at least ``min_area`` and at most ``cfg.max_object_extent`` across, filling at least ``min_fill`` of its
+    rectangle (a compact sheet, not a stripe of edge colour or a scatter of pattern). Nothing without colour.
+    Returns [point indices]."""
+    if col is None or len(sup) < 4 * cfg.min_object_points:
+        return []
+    ch = _chroma(col[sup])
+    off = np.linalg.norm(ch - np.median(ch, axis=0), axis=1) > min_chroma
+    cand = sup[off]
+    if len(cand) < 4 * cfg.min_object_points:
+        return []
+    lab = _clusters(p[cand], cfg.cluster_radius)
+    out = []
+    for j in np.unique(lab):
+        c = cand[lab == j]
+        if len(c) < 4 * cfg.min_object_points:
+            continue
+        _, _, sx, sy, _ = _min_area_rect(p[c, :2])
+        cells = len(np.unique(np.floor(p[c, :2] / cfg.obj_cell).astype(np.int64), axis=0)) * cfg.obj_cell ** 2
+        if max(sx, sy) > cfg.max_object_extent or min(sx, sy) < cfg.min_object_extent or cells < min_area or \
+                cells < min_fill * sx * sy:
+            continue
+        out.append(c)
+    return out
+
+
 def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
     shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
@@ -996,9 +1042,11 @@ def _top_board_outline(p: np.ndarray, supports: list, i: int) -> np.ndarray:
     return _hull(np.concatenate([r.hull] + low))
 
 
-def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: np.ndarray | None = None):
+def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: np.ndarray | None = None,
+             col: np.ndarray | None = None):
     """Objects on every support (top down) and on the floor; returns (objects [(idx, si)], support mask,
-    floor mask, panel xy per support). ``eyes``: sensor positions (engine frame) when known."""
+    floor mask, panel xy per support). ``eyes``: sensor positions (engine frame) when known; ``col``: the
+    points' colours (0-1) when the cloud has them."""
     nv = len(p)
     taken = np.zeros(nv, bool)
     support_pt = np.zeros(nv, bool)
@@ -1115,6 +1163,10 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 c = _continue_into(p, c, past[~taken[past]], cfg.cluster_radius)
             objects_pts.append((c, si))
             taken[c] = True
+            in_obj[c] = True
+        sup = sup[~in_obj[sup]]
+        for c in _colour_objects(p, sup, col, cfg):
+            objects_pts.append((c, si))
             in_obj[c] = True
         sup = sup[~in_obj[sup]]
         support_pt[sup] = True
@@ -1239,6 +1291,8 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     scale = c2.scale
     pts = pts_in[valid] * scale
     vox, inv = voxel_downsample(pts, cfg.voxel)
+    col_v = _voxel_colours(None if cloud.colors is None else np.asarray(cloud.colors, float).reshape(-1, 3)[valid],
+                           inv, len(vox))
     if len(vox) < 100:
         raise InputError(f"{src}: only {len(vox)} distinct {cfg.voxel * 100:.0f} cm cells occupied; give a denser "
                          f"scan of a room")
@@ -1315,7 +1369,7 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
     eyes = None
     if c2.viewpoints is not None and len(c2.viewpoints):
         eyes = (np.asarray(c2.viewpoints, float) * scale) @ R.T - t_vec
-    objects_pts, support_pt, is_floor, panels = _segment(p, supports, floor_region, cfg, eyes)
+    objects_pts, support_pt, is_floor, panels = _segment(p, supports, floor_region, cfg, eyes, col_v)
     lab_v[is_floor] = FLOOR_LABEL
     timings["segment_s"] = time.perf_counter() - t1
 
