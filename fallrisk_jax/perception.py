@@ -804,15 +804,21 @@ def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg:
                     min_chroma: float = 0.06, min_area: float = 0.01, min_fill: float = 0.5) -> list:
     """Flat things lying on a support (a magazine, a sheet of paper): too thin for the depth noise to tell
     from the support's top, but of a clearly different colour. Among the support's points (``sup``, in its
-    height band), those whose chromaticity is more than ``min_chroma`` from the support's dominant (median)
-    one, clustered (``cfg.cluster_radius``), become objects when a cluster is of object size: a footprint of
+    height band), those whose chromaticity is more than ``min_chroma`` off the support's saturation axis (the
+    line from grey through the support's median chromaticity: shade, highlights and a fabric's sheen change
+    the saturation of the support's own colour, not its hue; an orange thing on a beige top goes unseen),
+    clustered (``cfg.cluster_radius``), become objects when a cluster is of object size: a footprint of
     at least ``min_area`` and at most ``cfg.max_object_extent`` across, filling at least ``min_fill`` of its
     rectangle (a compact sheet, not a stripe of edge colour or a scatter of pattern). Nothing without colour.
     Returns [point indices]."""
     if col is None or len(sup) < 4 * cfg.min_object_points:
         return []
     ch = _chroma(col[sup])
-    off = np.linalg.norm(ch - np.median(ch, axis=0), axis=1) > min_chroma
+    med = np.median(ch, axis=0)
+    axis = med - 1.0 / 3.0  # the support's saturation axis: from grey through its own chromaticity
+    axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-3 else np.array([1.0, 0.0])
+    d = ch - med
+    off = np.abs(d @ np.array([-axis[1], axis[0]])) > min_chroma  # across the axis: another hue
     cand = sup[off]
     if len(cand) < 4 * cfg.min_object_points:
         return []
@@ -1167,6 +1173,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         sup = sup[~in_obj[sup]]
         for c in _colour_objects(p, sup, col, cfg):
             objects_pts.append((c, si))
+            taken[c] = True
             in_obj[c] = True
         sup = sup[~in_obj[sup]]
         support_pt[sup] = True
