@@ -268,6 +268,59 @@ def test_long_component_along_the_outline_is_split_from_what_lies_against_it():
     assert set(book_piece.tolist()) == set(range(n1, n2))
 
 
+def _sphere(c, r, step=0.01):
+    """Points on a sphere of radius ``r`` about ``c``, about ``step`` apart."""
+    n = int(4 * np.pi * r * r / step ** 2)
+    k = np.arange(n) + 0.5
+    phi, th = np.arccos(1 - 2 * k / n), np.pi * (1 + 5 ** 0.5) * k
+    return np.asarray(c) + r * np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], axis=1)
+
+
+def test_what_sits_above_a_board_on_a_face_climbing_to_it_is_lifted_onto_the_board():
+    """A cabinet's front face rising from a desk (0.72 m) to the cabinet top (1.10 m) with a 0.3 m ball on the
+    top's hidden end (the seen top stops 0.2 m short of it), one component on the desk: the ball is lifted onto
+    the board and the face stays below. A lamp as tall standing across the board (0.3 m off its long side)
+    and a ball with no face reaching the board stay whole."""
+    from fallrisk_jax.perception import PerceptionConfig, _lift_onto_boards
+
+    cfg = PerceptionConfig()
+    hull = np.array([[0.0, 0.0], [0.6, 0.0], [0.6, 0.3], [0.0, 0.3]])
+    boards = [(5, 1.10, hull, 0.016)]
+    x, z = np.meshgrid(np.arange(-0.5, -0.2, 0.01), np.arange(0.72, 1.105, 0.01))
+    face = np.stack([x.ravel(), np.full(x.size, 0.0), z.ravel()], axis=1)
+    ball = _sphere((-0.35, 0.15, 1.26), 0.15)
+    ball = ball[ball[:, 2] > 1.12]
+    lamp = np.concatenate([_box_surface((0.3, -0.3, 0.95), (0.03, 0.03, 0.46)), _sphere((0.3, -0.3, 1.25), 0.08)])
+    p = np.concatenate([face, ball, lamp])
+    nf, nb = len(face), len(face) + len(ball)
+    comps = [np.arange(nb), np.arange(nb, len(p)), np.arange(nf, nb)]
+    left, lifted = _lift_onto_boards(p, comps, 0.72, boards, cfg)
+    assert len(lifted) == 1 and lifted[0][1] == 5, [(len(c), si) for c, si in lifted]
+    assert set(lifted[0][0].tolist()) == set(range(nf, nb))
+    assert set(left[0].tolist()) == set(range(nf)) and len(left[1]) == len(lamp) and len(left[2]) == nb - nf
+
+
+def test_a_flat_thing_of_another_hue_on_a_support_is_an_object():
+    """A 25 x 20 cm purple sheet lying on a beige top (in the top's height band: the depth cannot tell it),
+    beside a highlight (the top's colour washed out towards white) and a shadow (the top's colour darker): the
+    sheet is an object, the highlight and the shadow are not; without colour nothing is."""
+    from fallrisk_jax.perception import PerceptionConfig, _colour_objects
+
+    cfg = PerceptionConfig()
+    p = _plane(0.0, 1.0, 0.0, 0.6, 0.72)
+    col = np.tile([0.80, 0.74, 0.62], (len(p), 1))
+    sheet = (p[:, 0] > 0.1) & (p[:, 0] < 0.35) & (p[:, 1] > 0.1) & (p[:, 1] < 0.3)
+    light = (p[:, 0] > 0.5) & (p[:, 0] < 0.75) & (p[:, 1] > 0.1) & (p[:, 1] < 0.3)
+    shade = (p[:, 0] > 0.5) & (p[:, 0] < 0.9) & (p[:, 1] > 0.35)
+    col[sheet] = [0.50, 0.20, 0.55]
+    col[light] = 0.4 * col[light] + 0.6
+    col[shade] *= 0.45
+    sup = np.arange(len(p))
+    out = _colour_objects(p, sup, col, cfg)
+    assert len(out) == 1 and set(out[0].tolist()) == set(np.flatnonzero(sheet).tolist()), [len(c) for c in out]
+    assert _colour_objects(p, sup, None, cfg) == []
+
+
 def _chair_with_star_base():
     """A swivel chair: seat 0.45x0.45 at 0.46 m, a column, five 0.3 m legs at 4 cm height on the floor."""
     parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)), _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
@@ -362,6 +415,53 @@ def test_bottles_standing_on_the_floor_low_risk(real):
         r = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("earthquake",))["earthquake"]
         assert float(np.max(np.asarray(r.p_fall)[floor])) < 0.01, name
         assert float(np.max(np.asarray(r.risk_J)[floor])) < 0.5, name
+
+
+def _tum_shelf_and_magazine(real):
+    """TUM desk, earthquake 0.5 g: (risk_J of the objects standing on the raised shelf, the cabinet top at ~1.14
+    m, as [(object, risk_J)], the magazine's risk_J). The magazine: the flat object (under 3 cm) lying on the
+    desk (0.70-0.76 m) with a footprint of a magazine (15-40 cm both ways)."""
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.params import init_params
+    from fallrisk_jax.pipeline import score_jit
+    from fallrisk_jax.scene import build_scene
+
+    spec, _ = real["tum_desk"]
+    height = {s["id"]: s["height_above_floor"] for s in spec.info["supports"]}
+    cfg = load_config(None, {"earthquake.pga_g": 0.5})
+    risk = np.asarray(score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("earthquake",))["earthquake"].risk_J)
+    shelf = [(o, float(risk[i])) for i, o in enumerate(spec.objects) if abs(height.get(o.support, 0.0) - 1.14) < 0.03]
+    mags = [i for i, o in enumerate(spec.objects) if 0.70 <= height.get(o.support, 0.0) <= 0.76
+            and o.size[2] < 0.03 and 0.15 <= min(o.size[:2]) and max(o.size[:2]) <= 0.40]
+    assert len(mags) == 1, [spec.objects[i] for i in mags]
+    return shelf, float(risk[mags[0]])
+
+
+@needs_scans
+def test_tum_bottles_on_the_raised_shelf_outrank_the_magazine(real):
+    """The issue's "the bottles ... on the raised shelf outrank the magazine under earthquake": the report ranks
+    by risk_J, so a bottle (an object on the cabinet top at ~1.14 m, 8-30 cm tall, under 20 cm across) has a
+    higher risk_J than the magazine lying flat on the desk (which cannot tip). The green-capped bottle on the
+    top's right end is seen, in two pieces; the two clear bottles beside the globe let the depth through to the
+    wall behind and are not objects. The globe is on the shelf as well (its ranking: the xfail test below)."""
+    shelf, mag = _tum_shelf_and_magazine(real)
+    bottles = [j for o, j in shelf if 0.08 <= o.size[2] <= 0.30 and max(o.size[:2]) <= 0.20]
+    assert bottles and max(bottles) > mag, (bottles, mag)
+    # the globe (at least 30 cm every way) stands on the shelf too, apart from the cabinet's front
+    assert sum(min(o.size) >= 0.3 for o, _ in shelf) == 1, [o for o, _ in shelf]
+
+
+@needs_scans
+@pytest.mark.xfail(strict=True, reason="the globe, a 0.4 m ball, is a box in the engine (no spheres): 0.40 x 0.35 "
+                   "m wide and 0.41 m tall it neither tips nor slides (friction 0.6) at 0.5 g, risk_J 0 as the "
+                   "magazine's; a ball rolls off at any shaking")
+def test_tum_globe_on_the_raised_shelf_outranks_the_magazine(real):
+    """The issue's "the globe on the raised shelf outranks the magazine": the globe (the object on the cabinet top
+    at ~1.14 m at least 30 cm in every direction) has a higher risk_J than the magazine."""
+    shelf, mag = _tum_shelf_and_magazine(real)
+    globes = [j for o, j in shelf if min(o.size) >= 0.3]
+    assert len(globes) == 1, [o for o, _ in shelf]
+    assert globes[0] > mag, (globes, mag)
 
 
 @needs_scans
