@@ -752,38 +752,52 @@ def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConf
 
 
 def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: PerceptionConfig,
-                      touch: float = 0.05) -> tuple[list, list]:
+                      touch: float = 0.05) -> tuple[list, list, list]:
     """A component on a lower support that climbs a board's front and goes on above the board (a cabinet's
     front face with a globe on the cabinet's top, where the globe hides the top so that the board's seen
-    outline stops short of it) is two things: what lies above the board rests on the board. ``boards``:
-    (support index, height, hull, band) of the higher supports, lowest first. A component is cut at a board
-    when it has points well below the board (``cfg.min_object_points`` or more), at least as many above it,
-    the component has a top edge at the board's height (``cfg.min_object_points`` points in its band: the
-    face reaching the board), and the lowest of those above it lie on the board's rectangle continued in line
-    past its seen ends by up to half the largest object extent (the board goes on under what hides it; across
-    the board only ``touch``). Returns (the components left below, [(points lifted, support index)])."""
-    out, lifted = [], []
-    for c in comps:
-        for si, zb, hull, band in boards:
-            if zb < z0 + 0.15:
-                continue
-            zc = p[c, 2]
-            up = zc > zb + band
-            if up.sum() < cfg.min_object_points or (zc < zb - band).sum() < cfg.min_object_points:
-                continue
-            foot = up & (zc < zb + band + 0.05)
-            if not foot.any() or (np.abs(zc - zb) < band).sum() < cfg.min_object_points:
-                continue  # nothing above, or no top edge of a face reaching the board
-            cx, cy, sx, sy, yaw = _min_area_rect(hull)
-            reach = 0.5 * cfg.max_object_extent  # what hides the board's end hides at most its own extent
-            sx, sy = (sx + 2 * reach, sy + 2 * touch) if sx >= sy else (sx + 2 * touch, sy + 2 * reach)
-            if not _inside_convex(rect_polygon(cx, cy, sx, sy, yaw), p[c[foot], :2]).any():
-                continue
-            lifted.append((c[up], si))
-            c = c[~up]
-        out.append(c)
-    return out, lifted
-
+    outline stops short of it) is two things: what lies above the board rests on the board, and the face
+    below, reaching the board's height and carrying what lies on it, is the board's furniture (its front or
+    side). ``boards``: (support index, height, hull, band) of the higher supports, lowest first. A component
+    is cut at a board when it has points well below the board (``cfg.min_object_points`` or more), at least
+    as many above it, a top edge at the board's height (``cfg.min_object_points`` points in its band: the
+    face reaching the board), and the lowest of those above it lie where the board is: on its rectangle
+    continued in line past its seen ends by up to half the largest object extent (the board goes on under
+    what hides it; across the board only ``touch``), or within ``touch`` of the footprint of what was lifted
+    onto it already (the board goes on under that too). Returns (the components left whole, [(points lifted,
+    support index)], [the faces below the cuts])."""
+    left, lifted, faces = list(comps), [], []
+    regions = {}
+    for si, zb, hull, band in boards:
+        cx, cy, sx, sy, yaw = _min_area_rect(hull)
+        reach = 0.5 * cfg.max_object_extent  # what hides the board's end hides at most its own extent
+        sx, sy = (sx + 2 * reach, sy + 2 * touch) if sx >= sy else (sx + 2 * touch, sy + 2 * reach)
+        regions[si] = [(rect_polygon(cx, cy, sx, sy, yaw), 0.0)]
+    changed = True
+    while changed:
+        changed = False
+        for k, c in enumerate(left):
+            for si, zb, hull, band in boards:
+                if zb < z0 + 0.15:
+                    continue
+                zc = p[c, 2]
+                up = zc > zb + band
+                if up.sum() < cfg.min_object_points or (zc < zb - band).sum() < cfg.min_object_points:
+                    continue
+                foot = up & (zc < zb + band + 0.05)
+                if not foot.any() or (np.abs(zc - zb) < band).sum() < cfg.min_object_points:
+                    continue  # nothing above, or no top edge of a face reaching the board
+                fxy = p[c[foot], :2]
+                if not any(_inside_convex(poly, fxy, margin=m).any() for poly, m in regions[si]):
+                    continue
+                lifted.append((c[up], si))
+                regions[si].append((_hull(p[c[up], :2]), -touch))
+                faces.append(c[~up])
+                left.pop(k)
+                changed = True
+                break
+            if changed:
+                break
+    return left, lifted, faces
 
 def _voxel_colours(colors: np.ndarray | None, inv: np.ndarray, nv: int) -> np.ndarray | None:
     """[nv, 3] mean colour (0-1) of the input points in each voxel, or None when the cloud has no colour."""
@@ -1101,7 +1115,9 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             wall |= _high_rim(p, cand, r, r.z + head[si] - 0.02, cfg.obj_cell)
         comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
         comps = _split_rim(p, comps, r.hull, cfg)
-        comps, lifted = _lift_onto_boards(p, comps, r.z, boards, cfg)
+        comps, lifted, faces = _lift_onto_boards(p, comps, r.z, boards, cfg)
+        for c in faces:  # the front or side of the furniture holding the board
+            taken[c] = True
         for sj in sorted({sj for _, sj in lifted}):  # the pieces lifted onto one board, clustered afresh
             pts_l = np.concatenate([x for x, sk in lifted if sk == sj])
             lab_l = _clusters(p[pts_l], cfg.cluster_radius)

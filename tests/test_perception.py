@@ -278,9 +278,11 @@ def _sphere(c, r, step=0.01):
 
 def test_what_sits_above_a_board_on_a_face_climbing_to_it_is_lifted_onto_the_board():
     """A cabinet's front face rising from a desk (0.72 m) to the cabinet top (1.10 m) with a 0.3 m ball on the
-    top's hidden end (the seen top stops 0.2 m short of it), one component on the desk: the ball is lifted onto
-    the board and the face stays below. A lamp as tall standing across the board (0.3 m off its long side)
-    and a ball with no face reaching the board stay whole."""
+    top's hidden end (the seen top stops 0.2 m short of it), in two components on the desk (the ball's far part
+    with the face beyond the seen top's reach, and its near part with the face within it): the whole ball is
+    lifted onto the board (the far part because the near part shows the board goes on there) and the faces
+    are the board's furniture. A lamp as tall standing across the board (0.3 m off its long side) and a ball
+    with no face reaching the board stay whole."""
     from fallrisk_jax.perception import PerceptionConfig, _lift_onto_boards
 
     cfg = PerceptionConfig()
@@ -290,15 +292,16 @@ def test_what_sits_above_a_board_on_a_face_climbing_to_it_is_lifted_onto_the_boa
     face = np.stack([x.ravel(), np.full(x.size, 0.0), z.ravel()], axis=1)
     ball = _sphere((-0.35, 0.15, 1.26), 0.15)
     ball = ball[ball[:, 2] > 1.12]
+    far_f, far_b = face[:, 0] <= -0.42, ball[:, 0] <= -0.42
     lamp = np.concatenate([_box_surface((0.3, -0.3, 0.95), (0.03, 0.03, 0.46)), _sphere((0.3, -0.3, 1.25), 0.08)])
-    p = np.concatenate([face, ball, lamp])
-    nf, nb = len(face), len(face) + len(ball)
-    comps = [np.arange(nb), np.arange(nb, len(p)), np.arange(nf, nb)]
-    left, lifted = _lift_onto_boards(p, comps, 0.72, boards, cfg)
-    assert len(lifted) == 1 and lifted[0][1] == 5, [(len(c), si) for c, si in lifted]
-    assert set(lifted[0][0].tolist()) == set(range(nf, nb))
-    assert set(left[0].tolist()) == set(range(nf)) and len(left[1]) == len(lamp) and len(left[2]) == nb - nf
-
+    p = np.concatenate([face[far_f], ball[far_b], face[~far_f], ball[~far_b], lamp, ball])
+    n = np.cumsum([0, far_f.sum(), far_b.sum(), (~far_f).sum(), (~far_b).sum(), len(lamp), len(ball)])
+    r = [np.arange(n[k], n[k + 1]) for k in range(6)]
+    comps = [np.concatenate(r[0:2]), np.concatenate(r[2:4]), r[4], r[5]]
+    left, lifted, faces = _lift_onto_boards(p, comps, 0.72, boards, cfg)
+    assert sorted(len(c) for c, _ in lifted) == sorted([len(r[1]), len(r[3])]) and {si for _, si in lifted} == {5}
+    assert {len(c) for c in faces} == {len(r[0]), len(r[2])}
+    assert [len(c) for c in left] == [len(lamp), len(ball)]
 
 def test_a_flat_thing_of_another_hue_on_a_support_is_an_object():
     """A 25 x 20 cm purple sheet lying on a beige top (in the top's height band: the depth cannot tell it),
