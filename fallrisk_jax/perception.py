@@ -727,18 +727,12 @@ def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConf
     large enough to be something in their own right (>= 4 x ``cfg.min_object_points``: what is left of a panel's
     noise is not) become components of their own, judged like any other; the rest stays one piece."""
     out = []
-    a, b = hull, np.roll(hull, -1, axis=0)
-    e = b - a
-    l2 = (e ** 2).sum(axis=1) + 1e-12
     for c in comps:
         q = p[c]
         if np.ptp(q[:, :2], axis=0).max() <= cfg.max_object_extent:
             out.append(c)
             continue
-        xy = q[:, None, :2]
-        t = np.clip(((xy - a[None]) * e[None]).sum(axis=2) / l2[None], 0.0, 1.0)
-        d = np.linalg.norm(xy - (a[None] + t[..., None] * e[None]), axis=2).min(axis=1)
-        rim = d < d_max
+        rim = _outline_distance(q, hull) < d_max
         if rim.mean() < 0.2 or (~rim).sum() < cfg.min_object_points:
             out.append(c)
             continue
@@ -972,14 +966,12 @@ def _poly_area(poly: np.ndarray) -> float:
     return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
-def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float, depth: float = 0.2) -> float:
-    """Share of the ``cs`` xy cells of the points ``q`` under which scan points continue below the support's
-    board (between ``band`` + 1.5 cm and ``depth`` under its height): a structure passing the board level."""
+def _cells_with_points_between(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: float, cs: float) -> float:
+    """Share of the ``cs`` xy cells of the points ``q`` that hold a scan point ``p`` with ``z_lo < z < z_hi``."""
     kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
     lo_q, hi_q = kq.min(axis=0), kq.max(axis=0)
     z = p[:, 2]
-    depth = min(depth, z0 - 0.03)  # not the floor under a bottom board
-    m = (z < z0 - band - 0.015) & (z > z0 - depth)
+    m = (z < z_hi) & (z > z_lo)
     m &= (p[:, 0] >= lo_q[0] * cs) & (p[:, 0] < (hi_q[0] + 1) * cs) & (p[:, 1] >= lo_q[1] * cs) & \
         (p[:, 1] < (hi_q[1] + 1) * cs)
     if not m.any():
@@ -988,15 +980,26 @@ def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float
     return float(np.mean([tuple(k) in kb for k in kq.tolist()]))
 
 
-def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:
-    """Share of the points ``q`` within ``d_max`` of the support outline ``hull`` (either side)."""
+def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float, depth: float = 0.2) -> float:
+    """Share of the ``cs`` xy cells of the points ``q`` under which scan points continue below the support's
+    board (between ``band`` + 1.5 cm and ``depth`` under its height): a structure passing the board level."""
+    depth = min(depth, z0 - 0.03)  # not the floor under a bottom board
+    return _cells_with_points_between(p, q, z0 - depth, z0 - band - 0.015, cs)
+
+
+def _outline_distance(xy: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """[N] distance of the points ``xy`` (first two columns used) to the closed polygon ``hull``'s edges."""
     a, b = hull, np.roll(hull, -1, axis=0)
     e = b - a
     l2 = (e ** 2).sum(axis=1) + 1e-12
-    xy = q[:, None, :2]
-    t = np.clip(((xy - a[None]) * e[None]).sum(axis=2) / l2[None], 0.0, 1.0)
-    d = np.linalg.norm(xy - (a[None] + t[..., None] * e[None]), axis=2).min(axis=1)
-    return float(np.mean(d < d_max))
+    x = xy[:, None, :2]
+    t = np.clip(((x - a[None]) * e[None]).sum(axis=2) / l2[None], 0.0, 1.0)
+    return np.linalg.norm(x - (a[None] + t[..., None] * e[None]), axis=2).min(axis=1)
+
+
+def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:
+    """Share of the points ``q`` within ``d_max`` of the support outline ``hull`` (either side)."""
+    return float(np.mean(_outline_distance(q, hull) < d_max))
 
 
 def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
@@ -1014,14 +1017,18 @@ def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
     return len(cells) / box < cfg.min_side_coverage
 
 
+def _principal_extents(q: np.ndarray) -> np.ndarray:
+    """[2] sorted horizontal extents of the points ``q`` along their principal axes (axis-aligned below 3)."""
+    xy = q[:, :2] - q[:, :2].mean(axis=0)
+    if len(q) < 3:
+        return np.sort(np.ptp(q[:, :2], axis=0))
+    _, vec = np.linalg.eigh(np.cov(xy.T))
+    return np.sort(np.ptp(xy @ vec, axis=0))
+
+
 def _is_panel(q: np.ndarray, z0: float) -> bool:
     """A thin vertical slab: a panel, or a backrest (wide, thin for its width, tall)."""
-    xy = q[:, :2] - q[:, :2].mean(axis=0)
-    if len(q) >= 3:
-        _, vec = np.linalg.eigh(np.cov(xy.T))
-        e = np.sort(np.ptp(xy @ vec, axis=0))
-    else:
-        e = np.sort(np.ptp(q[:, :2], axis=0))
+    e = _principal_extents(q)
     h = q[:, 2].max() - z0
     return bool((e[0] < 0.07 and e[1] > 0.25 and h > 0.2) or (e[0] < 0.25 * e[1] and e[1] > 0.3 and h > 0.3))
 
@@ -1249,9 +1256,7 @@ def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig, max_height
     leg, a post or a panel's edge), at most ``max_height`` seen, and a top face seen (>= 30 % of the points within
     2 cm of the highest), as any object under a sensor above it shows; a few points are not evidence enough
     (the caller asks for 4 x ``cfg.min_object_points``)."""
-    xy = q[:, :2] - q[:, :2].mean(axis=0)
-    _, vec = np.linalg.eigh(np.cov(xy.T))
-    e = np.sort(np.ptp(xy @ vec, axis=0))
+    e = _principal_extents(q)
     zmax = float(q[:, 2].max())
     return bool(e[0] >= 0.05 and e[1] <= cfg.max_object_extent and zmax - base <= max_height
                 and np.mean(q[:, 2] > zmax - 0.02) >= 0.3 and not _sparse(q, cfg))
@@ -1260,14 +1265,7 @@ def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig, max_height
 def _nothing_below(p: np.ndarray, q: np.ndarray, band: float, base: float, cs: float, share: float = 0.1) -> bool:
     """True when the scan shows nothing under the points ``q`` (whose lowest points are at ``base``): fewer than
     ``share`` of their ``cs`` xy cells hold a point between the floor band and 3 cm under ``base``."""
-    kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
-    lo, hi = kq.min(axis=0) * cs, (kq.max(axis=0) + 1) * cs
-    m = (p[:, 2] > band + 0.01) & (p[:, 2] < base - 0.03) & (p[:, 0] >= lo[0]) & (p[:, 0] < hi[0]) & \
-        (p[:, 1] >= lo[1]) & (p[:, 1] < hi[1])
-    if not m.any():
-        return True
-    kb = set(map(tuple, np.floor(p[m, :2] / cs).astype(np.int64).tolist()))
-    return float(np.mean([tuple(k) in kb for k in kq.tolist()])) < share
+    return _cells_with_points_between(p, q, band + 0.01, base - 0.03, cs) < share
 
 
 def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
