@@ -252,11 +252,9 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
         db = footprint_exit_np(objs[i], C, -u)
         dfw = footprint_exit_np(objs[i], C, u)
         if sup is not None:
-            db = min(db, footprint_exit_np(objs[sup], C, -u))
+            sb = footprint_exit_np(objs[sup], C, -u)
+            s_back[i], db = sb, min(db, sb)
             dfw = min(dfw, footprint_exit_np(objs[sup], C, u))
-            s_back[i] = footprint_exit_np(objs[sup], C, -u)
-        else:
-            s_back[i] = big
         d_back[i], d_fwd[i] = db, dfw
         for piv, out in ((-db, rb), (dfw, rf)):
             xu = (com[js, :2] - C[:2]) @ u - piv
