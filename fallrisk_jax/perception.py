@@ -14,7 +14,7 @@ Host only (numpy/scipy/Open3D). Stages of :func:`perceive`:
    reaching below the support are furniture, from which the parts standing on a support are cut out again;
 5. completion: each object's xy footprint (convex hull of its points, extruded away from a single sensor) is
    filled in columns from the surface it rests on up to the observed top; volume and centre of mass are sums
-   over those columns.
+   over those columns. A cluster whose points fit a sphere resting on its support (``_ball``) is that sphere.
 
 The engine frame: metres, z up, floor at z = 0; ``SceneSpec.to_input_frame`` maps it back to the input frame.
 """
@@ -78,6 +78,20 @@ class PerceptionConfig:
     max_floor_object_height: float = 0.65  # m
     min_unseen_support_height: float = 0.3  # m: a cluster this high with nothing seen below it rests on a hidden top
     column: float = 0.005  # m, completion column size
+    # balls (_ball): a cluster whose points fit a sphere resting on its support is completed as that sphere. On
+    # the real scans the TUM globe is the one ball (fit RMS 0.059 r, seen height 1.01 x 2r, seen width 0.86 x 2r,
+    # coverage 0.69); the clusters with ball-like extents (cups, boxes, vases, bottles) fit with RMS >= 0.145 r,
+    # and the tall thin ones that fit better (bottles, posts: RMS 0.025-0.072 r) are at most 0.48 x 2r wide
+    ball_rms: float = 0.08  # the fit's RMS residual is at most this share of r ...
+    ball_rms_noise: float = 2.5  # ... and at most this many depth-noise sigmas at the cluster's range ...
+    ball_rms_floor: float = 0.005  # m, ... plus this (half a voxel: centroids and surface texture)
+    ball_height: tuple = (0.85, 1.15)  # the seen top's height above the support, as a share of 2r
+    ball_width: tuple = (0.7, 1.15)  # the seen extent across the view, as a share of 2r (a neighbour may hide
+    #                                  a side: the globe's is 0.86; more than 1 is something wider than a ball)
+    ball_coverage: float = 0.85  # the unit directions from the centre to the points average to at most this
+    #                              length: not a flat patch (a cap of 46 deg half-angle; a hemisphere seen from
+    #                              its pole, foreshortened, is 0.67)
+    ball_cd: float = 0.47  # drag coefficient of a sphere
     max_support_vertices: int = 16
     density: float = 700.0
     friction: float = 0.6
@@ -507,6 +521,75 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
     com = np.array([(cc[:, 0] * vol_c).sum() / vol, (cc[:, 1] * vol_c).sum() / vol,
                     z_base + float((0.5 * hgt * vol_c).sum() / vol)])
     return vol, com, cc, float(z_base + hgt.max())
+
+
+def _ball(q: np.ndarray, z_base: float, view_dir: np.ndarray | None, noise: float, support: np.ndarray | None,
+          cfg: PerceptionConfig) -> tuple[float, float, float] | None:
+    """(cx, cy, r) of the sphere resting on the surface at ``z_base`` that the object's points ``q`` lie on, or
+    None when they do not show a ball.
+
+    The sphere touches the support (centre z = z_base + r): the algebraic fit, linear in (cx, cy, r,
+    k = cx^2 + cy^2), |p - (cx, cy, z_base)|^2 = 2 x cx + 2 y cy + 2 (z - z_base) r - k, is refined by Gauss-Newton
+    on the distances to the sphere (the algebraic fit weighs the far points more: on the TUM globe it gives
+    r = 0.197 m at RMS 2.25 cm, the distance fit r = 0.204 m at 1.21 cm). It is a ball when the RMS residual is
+    small for r and for the depth noise ``noise`` (sigma, m), the seen top is about 2r above the support, the
+    extent across the view ``view_dir`` (the larger horizontal extent without one) is about 2r (only the near
+    half is seen along it), the points are spread over the sphere (not a flat patch) and the centre is over
+    ``support`` (polygon, with ``cfg.support_margin``; None: anywhere): the outline as it reaches under the
+    object (``_reach_under``), since a ball hides the board behind it (the TUM globe's centre is 0.15 m past the
+    seen end of the cabinet top it stands on)."""
+    if len(q) < cfg.min_object_points:
+        return None
+    x, y, z = q[:, 0], q[:, 1], q[:, 2] - z_base
+    a = np.stack([2.0 * x, 2.0 * y, 2.0 * z, -np.ones(len(q))], axis=1)
+    sol = np.linalg.lstsq(a, x * x + y * y + z * z, rcond=None)[0]
+    cx, cy, r = (float(v) for v in sol[:3])
+    for _ in range(10):
+        if not 2.0 * cfg.voxel < r < cfg.max_object_extent:
+            return None
+        v = q - np.array([cx, cy, z_base + r])
+        d = np.linalg.norm(v, axis=1)
+        u = v / np.maximum(d, 1e-9)[:, None]
+        step = np.linalg.lstsq(np.stack([u[:, 0], u[:, 1], u[:, 2] + 1.0], axis=1), d - r, rcond=None)[0]
+        cx, cy, r = cx + float(step[0]), cy + float(step[1]), r + float(step[2])
+        if np.abs(step).max() < 1e-5:
+            break
+    if not 2.0 * cfg.voxel < r < cfg.max_object_extent:
+        return None
+    v = q - np.array([cx, cy, z_base + r])
+    d = np.linalg.norm(v, axis=1)
+    rms = float(np.sqrt(np.mean((d - r) ** 2)))
+    if rms > cfg.ball_rms * r or rms > cfg.ball_rms_noise * noise + cfg.ball_rms_floor:
+        return None
+    lo, hi = cfg.ball_height
+    if not lo <= (float(q[:, 2].max()) - z_base) / (2.0 * r) <= hi:
+        return None
+    if view_dir is not None:
+        across = float(np.ptp(q[:, :2] @ np.array([-view_dir[1], view_dir[0]])))
+    else:
+        across = float(_principal_extents(q).max())
+    lo, hi = cfg.ball_width
+    if not lo <= across / (2.0 * r) <= hi:
+        return None
+    if float(np.linalg.norm((v / np.maximum(d, 1e-9)[:, None]).mean(axis=0))) > cfg.ball_coverage:
+        return None
+    if support is not None and not _inside_convex(support, np.array([[cx, cy]]), -cfg.support_margin)[0]:
+        return None
+    return cx, cy, r
+
+
+def _reach_under(surfaces: list, si: int, panels: list, foot: np.ndarray, com: np.ndarray, rad: float,
+                 cfg: PerceptionConfig) -> None:
+    """Support ``si`` (``surfaces[1 + si]``; none below 0) grown, in place, under the centre of mass ``com`` of an
+    object resting on it where its outline misses it, with the object's footprint ``foot`` within ``rad``."""
+    if si < 0:
+        return
+    poly = np.asarray(surfaces[1 + si].polygon)
+    if _inside_convex(poly, com[None, :2], margin=0.0)[0]:
+        return
+    under = foot[np.linalg.norm(foot - com[:2], axis=1) <= rad]
+    grown = _simplify_convex(_hull(np.concatenate([poly, under, com[None, :2]])), cfg.max_support_vertices)
+    surfaces[1 + si] = _replace(surfaces[1 + si], polygon=grown, blocked=_edge_blocked(grown, panels))
 
 
 def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None,
@@ -1474,25 +1557,27 @@ def perceive(cloud: PointCloud, cfg: PerceptionConfig | None = None) -> tuple[Sc
             sid = FLOOR if si < 0 else sup_ids[si]
         noise = cfg.noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1))) if eyes is not None \
             and len(eyes) else 0.0
-        vol, com, foot, top = _complete(q, z_base, _view_direction(q, eyes, tree_all, cfg.noise_k), cfg.column,
-                                        noise=noise)
+        view = _view_direction(q, eyes, tree_all, cfg.noise_k)
+        vol, com, foot, top = _complete(q, z_base, view, cfg.column, noise=noise)
         cx, cy, sx, sy, yaw = _min_area_rect(foot)
         hz = top - z_base
         name = f"object_{k}"
-        objects.append(ObjectSpec(name, "box", (sx, sy, hz), (cx, cy, z_base + hz / 2), tuple(map(float, com)),
-                                  yaw, sid, vol, cfg.density, None, cfg.friction, cfg.cd, "scan"))
-        lab_v[idx] = k
+        obj = ObjectSpec(name, "box", (sx, sy, hz), (cx, cy, z_base + hz / 2), tuple(map(float, com)), yaw, sid,
+                         vol, cfg.density, None, cfg.friction, cfg.cd, "scan")
         # an object at rest has its centre of mass over its support: where the seen outline misses it (the
         # object hides the board's corner or back), the support reaches under it
-        if si >= 0:
-            poly = np.asarray(surfaces[1 + si].polygon)
-            if not _inside_convex(poly, com[None, :2], margin=0.0)[0]:
-                rad = 0.5 * min(sx, sy)
-                under = foot[np.linalg.norm(foot - com[:2], axis=1) <= rad]
-                grown = _simplify_convex(_hull(np.concatenate([poly, under, com[None, :2]])),
-                                         cfg.max_support_vertices)
-                surfaces[1 + si] = _replace(surfaces[1 + si], polygon=grown,
-                                            blocked=_edge_blocked(grown, panels[si]))
+        reach_under = partial(_reach_under, surfaces, si, panels[si] if si >= 0 else [], foot, cfg=cfg)
+        reach_under(com, 0.5 * min(sx, sy))
+        ball = _ball(q, z_base, view, noise, np.asarray(surfaces[1 + si].polygon) if si >= 0 else None, cfg)
+        if ball is not None:  # the whole sphere, seen side and hidden side: its volume and centre of mass
+            bx, by, br = ball
+            c = (bx, by, z_base + br)
+            obj = ObjectSpec(name, "sphere", (2 * br, 2 * br, 2 * br), c, c, 0.0, sid, 4.0 / 3.0 * math.pi * br ** 3,
+                             cfg.density, None, cfg.friction, cfg.ball_cd, "scan")
+            reach_under(np.array(c), br)
+            log.info("%s: %s is a ball, r %.3f m, centre (%.3f, %.3f, %.3f)", src, name, br, *c)
+        objects.append(obj)
+        lab_v[idx] = k
     objects, surfaces = _stacks(objects, surfaces, p, objects_pts, lab_v, cfg)
     if not objects and not supports and np.mean(lab_v == FLOOR_LABEL) > 0.95:
         raise InputError(f"{src}: the scan is a single flat plane with nothing on it; scan the furniture and the "
