@@ -361,6 +361,73 @@ def test_clusters_beyond_sensor_range_are_not_assessed():
     assert (np.linalg.norm(coms[:, :2] - np.array([1.2, 7.5]), axis=1) > 0.5).all()
 
 
+
+def _seen_with_noise(pts, normals, eye, rng, noise_k=0.0015):
+    """The points of ``pts`` facing ``eye`` (outward ``normals``), each moved along its ray by depth noise of
+    sigma ``noise_k * range^2`` (the noise model of ``PerceptionConfig.noise_k``)."""
+    ray = pts - eye
+    rng_ = np.linalg.norm(ray, axis=1)
+    keep = np.einsum("ij,ij->i", normals, ray) < 0
+    ray, rng_, pts = ray[keep] / rng_[keep, None], rng_[keep], pts[keep]
+    return pts + (rng.normal(0.0, 1.0, len(pts)) * noise_k * rng_ ** 2)[:, None] * ray
+
+
+def _ball_box_cylinder_on_a_table(seed=0):
+    """A 1.6 x 0.8 m table top at 0.72 m with a 0.2 m-radius ball, a 0.3 x 0.3 x 0.35 m box and an upright
+    cylinder (0.15 m radius, 0.4 m tall) on it, each seen from one sensor 1.6 m in front and 1.5 m up (only
+    the faces turned to it, with its depth noise, 4-5 mm at their range)."""
+    rng = np.random.default_rng(seed)
+    eye = np.array([0.0, -1.6, 1.5])
+    z0 = 0.72
+    ball_c, r = np.array([-0.45, 0.05, z0 + 0.2]), 0.2
+    ball = _sphere(ball_c, r, step=0.006)
+    ball = _seen_with_noise(ball, (ball - ball_c) / r, eye, rng)
+    box_c, box_s = np.array([0.0, 0.1, z0 + 0.175]), np.array([0.3, 0.3, 0.35])
+    box = _box_surface(box_c, box_s)
+    box = box[box[:, 2] > z0 + 1e-3]
+    rel = (box - box_c) / (box_s / 2)
+    ax = np.abs(rel).argmax(axis=1)
+    box_n = np.zeros_like(box)
+    box_n[np.arange(len(box)), ax] = np.sign(rel[np.arange(len(box)), ax])
+    box = _seen_with_noise(box, box_n, eye, rng)
+    cyl_c, cr, ch = np.array([0.45, 0.0]), 0.15, 0.4
+    th, zz = np.meshgrid(np.arange(0, 2 * np.pi, 0.006 / cr), np.arange(z0 + 0.003, z0 + ch, 0.006))
+    wall_n = np.stack([np.cos(th.ravel()), np.sin(th.ravel()), np.zeros(th.size)], axis=1)
+    wall = np.c_[cyl_c + cr * wall_n[:, :2], zz.ravel()]
+    disc = _plane(cyl_c[0] - cr, cyl_c[0] + cr, cyl_c[1] - cr, cyl_c[1] + cr, z0 + ch, step=0.006)
+    disc = disc[np.hypot(disc[:, 0] - cyl_c[0], disc[:, 1] - cyl_c[1]) < cr]
+    cyl = np.concatenate([_seen_with_noise(wall, wall_n, eye, rng),
+                          _seen_with_noise(disc, np.tile([0.0, 0.0, 1.0], (len(disc), 1)), eye, rng)])
+    floor = _plane(-2, 2, -2, 2, 0.0)
+    top = _plane(-0.8, 0.8, -0.4, 0.4, z0)
+    legs = [_box_surface((sx * 0.75, sy * 0.35, 0.35), (0.04, 0.04, 0.7)) for sx in (-1, 1) for sy in (-1, 1)]
+    cloud = PointCloud(np.concatenate([floor, top] + legs + [ball, box, cyl]), frame_hint="z_up")
+    cloud.viewpoints = eye[None]
+    return cloud, (ball_c, r), box_c, cyl_c
+
+
+def test_a_ball_on_a_table_is_completed_as_a_sphere_and_a_box_and_a_cylinder_are_not():
+    """The ball's near half (seen from one side and above, with depth noise) becomes a sphere resting on the
+    table: radius and centre within 1 cm, volume and centre of mass the sphere's; the box and the cylinder of
+    about the same size beside it stay boxes (measured: the ball's fit r 0.2000 m, RMS 0.012 r; the box's and the
+    cylinder's best resting spheres RMS 0.134 r and 0.120 r, over the 0.08 r limit)."""
+    cloud, (ball_c, r), box_c, cyl_c = _ball_box_cylinder_on_a_table()
+    spec, _ = perceive(cloud)
+    assert len(spec.objects) == 3, [(o.center, o.size) for o in spec.objects]
+    by_x = sorted(spec.objects, key=lambda o: o.com[0])
+    ball, box, cyl = by_x
+    assert ball.shape == "sphere", ball
+    assert ball.size[0] == ball.size[1] == ball.size[2]
+    assert abs(ball.size[0] / 2 - r) < 0.01, ball.size
+    np.testing.assert_allclose(ball.center, ball_c, atol=0.01)
+    assert ball.com == ball.center and ball.yaw == 0.0
+    np.testing.assert_allclose(ball.volume, 4.0 / 3.0 * np.pi * (ball.size[0] / 2) ** 3, rtol=1e-6)
+    assert abs(ball.center[2] - ball.size[2] / 2 - 0.72) < 0.005  # it rests on the table top
+    assert box.shape == "box" and cyl.shape == "box", (box, cyl)
+    np.testing.assert_allclose(box.com[:2], box_c[:2], atol=0.03)
+    np.testing.assert_allclose(cyl.com[:2], cyl_c, atol=0.03)
+
+
 @pytest.fixture(scope="module")
 def real():
     out = {}
@@ -466,6 +533,23 @@ def test_tum_globe_on_the_raised_shelf_outranks_the_magazine(real):
     assert len(globes) == 1, [o for o, _ in shelf]
     assert globes[0] > mag, (globes, mag)
 
+
+
+@needs_scans
+def test_tum_globe_is_a_sphere_and_nothing_else_in_the_real_scans_is(real):
+    """The TUM desk's inflatable globe (the object on the cabinet top at ~1.14 m at least 30 cm every way) is
+    completed as a sphere resting on that top (measured: r 0.204 m, fit RMS 1.2 cm); no other object there,
+    nor in the other real scans (bottles, a milk carton, boxes, a mug, chairs, a table), is a sphere."""
+    spec, _ = real["tum_desk"]
+    height = {s["id"]: s["height_above_floor"] for s in spec.info["supports"]}
+    globes = [o for o in spec.objects if abs(height.get(o.support, 0.0) - 1.14) < 0.03 and min(o.size) >= 0.3]
+    assert len(globes) == 1, [o for o in spec.objects if min(o.size) >= 0.3]
+    g = globes[0]
+    assert g.shape == "sphere" and 0.17 <= g.size[0] / 2 <= 0.24, g
+    assert abs(g.center[2] - g.size[2] / 2 - height[g.support]) < 0.001, (g, height[g.support])
+    for name, (s, _) in real.items():
+        balls = [o.name for o in s.objects if o.shape == "sphere"]
+        assert balls == ([g.name] if name == "tum_desk" else []), (name, balls)
 
 @needs_scans
 def test_pcl_lms400_table(real):
