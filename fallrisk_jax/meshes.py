@@ -13,6 +13,8 @@ def solid_mesh(s: Solid, sections: int = 32) -> trimesh.Trimesh:
     """One occupancy primitive as a watertight mesh, in the engine frame."""
     if s.kind == "box":
         m = trimesh.creation.box(extents=s.size)
+    elif s.kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=3, radius=s.size[0] / 2)
     else:
         m = trimesh.creation.cylinder(radius=s.size[0] / 2, height=s.size[2], sections=sections)
     c, sn = np.cos(s.yaw), np.sin(s.yaw)

@@ -19,7 +19,8 @@ from .config import Config
 from .spec import SceneSpec
 
 Array = jax.Array
-BOX, CYLINDER = 0, 1
+BOX, CYLINDER, SPHERE = 0, 1, 2
+SHAPE_CODES = {"box": BOX, "cylinder": CYLINDER, "sphere": SPHERE}
 EMPTY = -1
 FAR = 1.0e3  # metres: "no edge in this direction" (the floor, walls)
 
@@ -28,8 +29,8 @@ class Objects(NamedTuple):
     """Object table, padded to K. Lengths in metres, engine frame (z up, floor z = 0)."""
 
     valid: Array  # [K] bool
-    shape: Array  # [K] int32: 0 box, 1 cylinder
-    half: Array  # [K, 3] half extents along the object's own x, y, z (cylinder: r, r, h/2)
+    shape: Array  # [K] int32: 0 box, 1 cylinder, 2 sphere
+    half: Array  # [K, 3] half extents along the object's own x, y, z (cylinder: r, r, h/2; sphere: r, r, r)
     yaw: Array  # [K] rad
     center: Array  # [K, 3] primitive centre
     com: Array  # [K, 3] centre of mass
@@ -73,7 +74,7 @@ class Solids(NamedTuple):
     """Occupancy primitives, padded to Q (``valid``)."""
 
     valid: Array  # [Q] bool
-    kind: Array  # [Q] int32 box / cylinder
+    kind: Array  # [Q] int32 box / cylinder / sphere
     center: Array  # [Q, 3]
     half: Array  # [Q, 3]
     yaw: Array  # [Q]
@@ -165,7 +166,7 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
 
     objects = Objects(
         valid=jnp.asarray(arr([True] * n, False, bool)),
-        shape=jnp.asarray(arr([BOX if x.shape == "box" else CYLINDER for x in o], 0, np.int32)),
+        shape=jnp.asarray(arr([SHAPE_CODES[x.shape] for x in o], 0, np.int32)),
         half=jnp.asarray(arr([[s / 2 for s in x.size] for x in o], [0.05, 0.05, 0.05]), dtype),
         yaw=jnp.asarray(arr([x.yaw for x in o], 0.0), dtype),
         center=jnp.asarray(arr([x.center for x in o], [0.0, 0.0, 0.05]), dtype),
@@ -210,7 +211,7 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
     qpad = Q - q
     sol = Solids(
         valid=jnp.asarray(np.r_[np.ones(q, bool), np.zeros(qpad, bool)]),
-        kind=jnp.asarray(np.r_[[BOX if s.kind == "box" else CYLINDER for s in solids], np.zeros(qpad)]
+        kind=jnp.asarray(np.r_[[SHAPE_CODES[s.kind] for s in solids], np.zeros(qpad)]
                          .astype(np.int32)),
         center=jnp.asarray(np.concatenate([np.array([s.center for s in solids]).reshape(-1, 3),
                                            np.zeros((qpad, 3))]), dtype),
@@ -243,7 +244,7 @@ def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
     ly = -s * dx + c * dy
     box = (jnp.abs(lx) <= solid_half[0] + pad) & (jnp.abs(ly) <= solid_half[1] + pad)
     cyl = lx * lx + ly * ly <= (solid_half[0] + pad * 1.4142135) ** 2  # the square column's half-diagonal
-    return jnp.where(kind == BOX, box, cyl)
+    return jnp.where(kind == BOX, box, cyl)  # a sphere's column test is its disc; _occupancy cuts the ball
 
 
 def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int, int, int]):
@@ -258,6 +259,9 @@ def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int
         in_z = jnp.abs(zs - c[2]) <= h[2] + pad  # [Z]
         value = p * code_base + label + 2  # > 0; objects (p = 1) win over furniture
         hit = in_xy[:, :, None] & in_z[None, None, :]
+        # a sphere: the voxel cube overlaps the ball when its centre is within r + the cube's half-diagonal
+        r2 = (xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2 + (zs[None, None, :] - c[2]) ** 2
+        hit = jnp.where(k == SPHERE, hit & (r2 <= (h[0] + pad * 1.7320508) ** 2), hit)
         return jnp.maximum(code, jnp.where(hit, value, 0)), None
 
     code, _ = jax.lax.scan(body, jnp.zeros(dims, jnp.int32),

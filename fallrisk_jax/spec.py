@@ -10,8 +10,10 @@ Conventions
 * Polygons are convex, counter-clockwise, ``[P, 2]`` world xy. Edge ``i`` runs from vertex ``i`` to ``i+1``.
 * ``Surface.blocked[i]`` is True where a wall (a shelf's side panel or back, a chair's back rest) stops an object
   from leaving the surface across edge ``i``.
-* An object's ``center`` is the centre of its box/cylinder; ``com`` its centre of mass (equal for solid primitives;
-  a scan's completed volume may differ).
+* An object's ``center`` is the centre of its box/cylinder/sphere; ``com`` its centre of mass (equal for solid
+  primitives; a scan's completed volume may differ).
+* Shapes: ``"box"`` (stands with z up, turned by yaw), ``"cylinder"`` (upright), ``"sphere"`` (a ball, touching its
+  support at one point; scene JSON ``{"shape": "sphere", "radius": r}``, an extension of the shared format).
 """
 from __future__ import annotations
 
@@ -94,12 +96,12 @@ class Surface:
 
 @dataclass(frozen=True)
 class Solid:
-    """An occupancy primitive (furniture part or object): a box or an upright cylinder."""
+    """An occupancy primitive (furniture part or object): a box, an upright cylinder or a sphere."""
 
     owner: str
-    kind: str  # "box" | "cylinder"
+    kind: str  # "box" | "cylinder" | "sphere"
     center: tuple[float, float, float]
-    size: tuple[float, float, float]  # full extents along its own x, y, z (cylinder: 2r, 2r, h)
+    size: tuple[float, float, float]  # full extents along its own x, y, z (cylinder: 2r, 2r, h; sphere: 2r x 3)
     yaw: float = 0.0
 
 
@@ -119,8 +121,8 @@ class Furniture:
 @dataclass(frozen=True)
 class ObjectSpec:
     name: str
-    shape: str  # "box" | "cylinder"
-    size: tuple[float, float, float]  # full extents (cylinder: 2r, 2r, h)
+    shape: str  # "box" | "cylinder" | "sphere"
+    size: tuple[float, float, float]  # full extents (cylinder: 2r, 2r, h; sphere: 2r, 2r, 2r)
     center: tuple[float, float, float]  # centre of the primitive, world
     com: tuple[float, float, float]  # centre of mass, world
     yaw: float  # rad
@@ -402,12 +404,20 @@ def parse_scene(data: Any, source: str = "", material_density: float = 700.0,
             size = _vec(d.get("size"), 3, f"object {n!r} size", positive=True)
             vol = size[0] * size[1] * size[2]
             cd = 1.05
+        elif shape == "sphere":
+            r = _num(d.get("radius"), f"object {n!r} radius", positive=True)
+            size = (2 * r, 2 * r, 2 * r)
+            vol = 4.0 / 3.0 * math.pi * r ** 3
+            cd = 0.47  # a smooth ball below the drag crisis
         else:
-            raise InputError(f"object {n!r}: unknown shape {shape!r}; use box or cylinder")
+            raise InputError(f"object {n!r}: unknown shape {shape!r}; use box, cylinder or sphere")
         sup = d.get("support")
         if not isinstance(sup, str):
             raise InputError(f"object {n!r} has no \"support\"; name a furniture surface, 'floor' or an object")
         sup = aliases.get(sup, sup)
+        if sup in raw and raw[sup].get("shape") == "sphere":
+            raise InputError(f"object {n!r} rests on {sup!r}, a sphere, which has no top face to hold it; "
+                             f"give it another support")
         if sup in raw:
             s = _object_top(build(sup))
         elif sup in surfaces:

@@ -16,7 +16,7 @@ from .spec import SceneSpec, circle_polygon, rect_polygon  # noqa: E402
 def _footprint(o) -> np.ndarray:
     if o.shape == "box":
         return rect_polygon(o.center[0], o.center[1], o.size[0], o.size[1], o.yaw)
-    return circle_polygon(o.center[0], o.center[1], o.size[0] / 2)
+    return circle_polygon(o.center[0], o.center[1], o.size[0] / 2)  # a cylinder's or a sphere's disc
 
 
 def plot_top_view(path: str | Path, spec: SceneSpec, report: dict, fields: list[str], key: str = "risk_J") -> Path:

@@ -23,6 +23,10 @@ def cup(name="cup", at=(0.0, 0.0), support="table", r=0.04, h=0.10, **kw):
     return {"name": name, "shape": "cylinder", "radius": r, "height": h, "support": support, "at": list(at), **kw}
 
 
+def ball(name="ball", at=(0.0, 0.0), support="table", r=0.1, **kw):
+    return {"name": name, "shape": "sphere", "radius": r, "support": support, "at": list(at), **kw}
+
+
 def box(name, size, at=(0.0, 0.0), support="table", **kw):
     return {"name": name, "shape": "box", "size": list(size), "support": support, "at": list(at), **kw}
 

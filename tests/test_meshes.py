@@ -9,7 +9,7 @@ from fallrisk_jax.meshes import scene_mesh, solid_mesh
 from fallrisk_jax.scene import build_scene
 from fallrisk_jax.spec import parse_scene
 
-from .helpers import box, cup, scene_dict
+from .helpers import ball, box, cup, scene_dict
 
 
 def test_solid_meshes_have_closed_form_volumes():
@@ -34,3 +34,25 @@ def test_scene_mesh_agrees_with_the_voxel_occupancy():
     ijk = np.clip(ijk, 0, np.array(occ.shape) - 1)
     assert occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]].all()
     assert mesh.bounds[1][2] == pytest.approx(0.75 + 0.2)
+
+
+def test_a_sphere_is_rasterised_as_a_ball_not_its_box():
+    """The voxels a ball occupies: every voxel whose centre lies inside it (a mesh point just inside its surface
+    too), none whose cube cannot touch it (centre farther than r + the cube's half-diagonal); its box's corners
+    stay empty."""
+    cfg = load_config()
+    spec = parse_scene(scene_dict([ball("g", (0.1, 0.05), r=0.2)]))
+    scene = build_scene(spec, cfg)
+    labels = np.asarray(scene.grid.labels)
+    vs = float(scene.grid.voxel_size)
+    idx = np.indices(labels.shape).reshape(3, -1).T
+    centres = np.asarray(scene.grid.origin) + (idx + 0.5) * vs
+    dist = np.linalg.norm(centres - np.array(spec.objects[0].center), axis=1)
+    mine = labels.reshape(-1) == 0
+    assert mine[dist <= 0.2].all()
+    assert not mine[dist > 0.2 + vs * math.sqrt(3) / 2].any()
+    mesh = solid_mesh(spec.solids()[-1])
+    assert mesh.is_watertight and mesh.volume == pytest.approx(4 / 3 * math.pi * 0.2 ** 3, rel=0.01)
+    pts = mesh.vertices - 1e-3 * mesh.vertex_normals
+    ijk = np.floor((pts - np.asarray(scene.grid.origin)) / vs).astype(int)
+    assert (labels[ijk[:, 0], ijk[:, 1], ijk[:, 2]] == 0).all()

@@ -76,3 +76,15 @@ def test_bad_scenes_give_one_line_errors(mutate, needle):
     with pytest.raises(InputError) as e:
         parse_scene(d)
     assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_sphere_rests_on_its_support_and_holds_nothing():
+    d = scene_dict([{"name": "globe", "shape": "sphere", "radius": 0.2, "support": "table", "at": [0.1, 0]}])
+    o = parse_scene(d).objects[0]
+    assert o.shape == "sphere" and o.size == (0.4, 0.4, 0.4)
+    assert o.center == pytest.approx((0.1, 0.0, 0.75 + 0.2)) and o.com == o.center
+    assert o.volume == pytest.approx(4 / 3 * math.pi * 0.2 ** 3) and o.cd == pytest.approx(0.47)
+    d["objects"].append(cup("on_top", support="globe"))
+    with pytest.raises(InputError) as e:
+        parse_scene(d)
+    assert "a sphere" in str(e.value) and "\n" not in str(e.value)
