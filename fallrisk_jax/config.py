@@ -36,6 +36,7 @@ class PhysicsConfig:
     gravity: float = 9.81
     restitution: float = 0.5  # initial value of Params.restitution (1 = the paper's elastic collision)
     exit_margin_m: float = 0.0  # an object leaves its support when its centre of mass passes the edge
+    rolling_resistance: float = 0.01  # a ball's c_rr (force / weight): firm ball on wood; steel ~0.001, rubber ~0.03
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,8 @@ class EarthquakeConfig:
     freq_hi_hz: float = 5.0
     n_freq: int = 4  # frequency samples (quantile midpoints)
     strong_s: float = 2.0  # duration of strong shaking (seconds): sets the number of half-cycles
+    pgd_per_pga_s2: float = 0.14  # peak ground displacement / peak acceleration (s^2): how far a ball, which
+    #                               stays put while its support moves under it, can roll (sim.py's records: median)
 
 
 @dataclass(frozen=True)
@@ -168,6 +171,8 @@ def validate(cfg: Config) -> None:
     pos(cfg.earthquake.pga_g, "earthquake.pga_g")
     pos(cfg.wind.speed_ms, "wind.speed_ms")
     pos(cfg.risk.tau, "risk.tau")
+    pos(cfg.physics.rolling_resistance, "physics.rolling_resistance")
+    pos(cfg.earthquake.pgd_per_pga_s2, "earthquake.pgd_per_pga_s2")
     pos(cfg.physics.restitution + 1e-9, "physics.restitution")
     if not 0 <= cfg.physics.restitution <= 1:
         raise InputError(f"physics.restitution must be in [0, 1], got {cfg.physics.restitution}")

@@ -11,7 +11,9 @@ plug in by registering a function in ``FIELDS``.
   narrow-band Gaussian process scaled so the largest is the peak ground acceleration.  Each pulse pumps
   ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and ``(m h)^2 dv_tip^2 / 2 I_pivot`` into rocking
   about the pivot edge (``dv_tip = integral (a - g d / h)^+``, Housner's rocking block); pulses of random phase
-  add their energies.
+  add their energies. A ball rolls (``physics``): its energy is the same sum at ``mobility`` with the rolling
+  resistance as threshold, but no more than what rolling ``mobility x`` the peak ground displacement
+  (``pga x earthquake.pgd_per_pga_s2``) takes: barely resisted, it stays put while the ground moves under it.
 * ``wind``: a uniform directional field; drag ``1/2 rho C_d A v^2`` on the object's area normal to the wind,
   times its exposure (share of upwind rays marched through the occupancy grid that meet nothing), at the peak
   gust. A quasi-static force that beats the restoring moment overturns the block, so its tipping work is
@@ -81,7 +83,13 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
 
     mu_g = (geom.friction * g)[:, None, None, None]  # [K,1,1,1]
     dv_slide = pulse_excess_velocity(a[None, None], mu_g, half_period[None, None, :, None])  # [K,1,F,N]
-    w_slide = 0.5 * geom.mass[:, None, None] * jnp.sum(dv_slide ** 2, axis=-1)  # [K,1,F]
+    # a ball rolls (threshold c_rr g) and keeps only ``mobility`` of that energy in its COM's motion
+    w_slide = 0.5 * (geom.mass * geom.mobility)[:, None, None] * jnp.sum(dv_slide ** 2, axis=-1)  # [K,1,F]
+    # ... and, barely resisted, it stays put while the ground moves under it: it rolls no farther than
+    # ``mobility`` x the peak ground displacement (work c_rr m g x against the barrier c_rr m g s)
+    pgd = params.pga_g * g * q.pgd_per_pga_s2
+    roll_cap = (geom.friction * geom.mass * g * geom.mobility * pgd)[:, None, None]
+    w_slide = jnp.where(geom.ball[:, None, None], jnp.minimum(w_slide, roll_cap), w_slide)
     w_slide = jnp.broadcast_to(w_slide, (geom.mass.shape[0], D, q.n_freq))
 
     h = geom.h[:, None]
@@ -177,12 +185,14 @@ def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     mg = (geom.mass * g)[:, None, None]
     # sliding: beyond the friction limit the object accelerates for the gust's duration and travels
     # x = 1/2 (F/m - mu g)^+ T^2; expressed as work against friction, mu m g x, it meets B_slide = mu m g s
-    # exactly when x = s
+    # exactly when x = s. A ball rolls against c_rr (in ``friction``) at ``mobility`` of that acceleration.
     mu_mg = geom.friction[:, None, None] * mg
-    travel = 0.5 * jax.nn.relu(force - mu_mg) / mg * g * w.duration_s ** 2
+    travel = 0.5 * geom.mobility[:, None, None] * jax.nn.relu(force - mu_mg) / mg * g * w.duration_s ** 2
     w_slide = mu_mg * travel
-    # tipping: a step load that beats the restoring moment (F h >= m g d) always overturns the block
-    tip_ratio = force * geom.h[:, None, None] / (mg * geom.d_tip[..., None])
+    # tipping: a step load that beats the restoring moment (F h >= m g d) always overturns the block; a ball
+    # has no edge to tip about
+    tip_ratio = jnp.where(geom.ball[:, None, None], 0.0,
+                          force * geom.h[:, None, None] / (mg * geom.d_tip[..., None]))
     weight = dirw[None, :, None] * jnp.full(force.shape, 1.0 / w.n_speed, dtype)
     return Load(weight, w_slide, tip_ratio * b.tip[..., None])
 

@@ -203,7 +203,8 @@ def _limb_load(scene, geom, params, cfg, wg, vf, kernel: BodyKernel, m_limb, rea
     speed = kernel.speed_bins.astype(dtype) * params.motion_scale
     w_t, w_r = impact_work(m_limb, speed[None, :], geom.mass[:, None], lever[:, None], geom.inertia[:, None],
                            params.restitution)
-    return rate, w_t, w_r, jnp.broadcast_to((lever >= 0)[:, None], w_t.shape)
+    # a struck ball ends up rolling (friction turns its slip into spin): mobility of W_trans moves it on
+    return rate, w_t * geom.mobility[:, None], w_r, jnp.broadcast_to((lever >= 0)[:, None], w_t.shape)
 
 
 def _load_from_primary(scene, geom, params, cfg, wg, vf) -> _fields.Load:

@@ -8,6 +8,10 @@ vmapped over objects by their callers.  Units: kg, m, s, J.
 * ``object_geometry``: the per-direction quantities the barriers need (tip lever ``d``, COM height ``h``,
   distance ``s`` the COM must slide to leave its support, whether that edge is a wall, what it falls onto).
 * ``barriers``: tipping ``m g (sqrt(d^2 + h^2) - h)`` and sliding ``mu m g s``.
+* A ball (``SPHERE``) touches its support at one point: it has no edge to tip about (no tipping barrier to
+  cross, none to release), and it rolls instead of sliding: its "sliding" barrier is rolling resistance,
+  ``c_rr m g s``, and a push that would give a block kinetic energy ``E`` gives the rolling ball
+  ``mobility x E`` of it, ``mobility = m / (m + I / r^2) = 5/7`` for a solid ball (rotation takes the rest).
 * ``release``: ``m g x`` the drop when it leaves its support; ``m g (h - d)^+`` when it only topples; whether a
   toppled object lands off its support, or (a cylinder on its side) can roll off it.
 """
@@ -18,11 +22,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .config import PhysicsConfig
 from .params import Params
-from .scene import BOX, FAR, Objects, Scene, Surfaces
+from .scene import BOX, CYLINDER, FAR, SPHERE, Objects, Scene, Surfaces
 
 Array = jax.Array
 EPS = 1e-9
+SOLID_BALL_MOBILITY = 5.0 / 7.0  # m / (m + I / r^2) with I = 2/5 m r^2
 
 
 def safe_sqrt(x: Array) -> Array:
@@ -76,7 +82,7 @@ class Geometry(NamedTuple):
     """Per object (``[K]``) and per direction (``[K, D]``) mechanics inputs."""
 
     mass: Array  # [K] kg
-    friction: Array  # [K]
+    friction: Array  # [K] coefficient of the force resisting motion on the support: friction, or a ball's c_rr
     h: Array  # [K] COM height above the resting face
     inertia: Array  # [K] moment of inertia about a horizontal axis through the COM (kg m^2)
     z_com: Array  # [K]
@@ -88,6 +94,8 @@ class Geometry(NamedTuple):
     width: Array  # [K, D] object width seen along u_d (for drag area)
     height: Array  # [K] object height
     rolls: Array  # [K] bool: an upright cylinder, which rolls freely once it lies on its side
+    ball: Array  # [K] bool: a sphere (no tipping; it rolls on its support)
+    mobility: Array  # [K] share of a push's kinetic energy that moves the COM along the support (ball 5/7)
 
 
 def footprint_support(shape: Array, half: Array, yaw: Array, u: Array) -> Array:
@@ -155,7 +163,8 @@ def object_mass(obj: Objects, params: Params) -> Array:
     return base * params.mass_scale
 
 
-def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, friction: Array) -> Geometry:
+def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, friction: Array,
+                rolling_resistance: float) -> Geometry:
     k = obj.support
     normal, offset, blocked = surfaces.normal[k], surfaces.offset[k], surfaces.blocked[k]
     com_xy = obj.com[:2]
@@ -171,26 +180,34 @@ def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, frictio
     width = jnp.where(obj.shape == BOX, box_w, 2.0 * r * jnp.ones_like(s))
     inertia_box = mass * ((2 * obj.half[0]) ** 2 + (2 * obj.half[1]) ** 2 + 2 * H * H) / 24.0
     inertia_cyl = mass * (3 * r * r + H * H) / 12.0
-    inertia = jnp.where(obj.shape == BOX, inertia_box, inertia_cyl)
+    ball = obj.shape == SPHERE
+    inertia = jnp.where(obj.shape == BOX, inertia_box, jnp.where(ball, 0.4 * mass * r * r, inertia_cyl))
     rest_h = jnp.min(obj.half)
     land_pts = com_xy[None] + (s + rest_h)[:, None] * u
     drop_z = landing_height(surfaces, k, surfaces.z[k], land_pts)
-    return Geometry(mass, friction, h, inertia, obj.com[2], rest_h, d, s, wall,
-                    jax.lax.stop_gradient(drop_z), width, H, obj.shape != BOX)
+    resist = jnp.where(ball, rolling_resistance * jnp.ones_like(friction), friction)
+    mobility = jnp.where(ball, SOLID_BALL_MOBILITY, 1.0).astype(mass.dtype)
+    return Geometry(mass, resist, h, inertia, obj.com[2], rest_h, d, s, wall,
+                    jax.lax.stop_gradient(drop_z), width, H, obj.shape == CYLINDER, ball, mobility)
 
 
-def object_geometry(scene: Scene, params: Params, n_directions: int) -> Geometry:
-    """``Geometry`` of every object (vmapped over the padded object table)."""
+def object_geometry(scene: Scene, params: Params, n_directions: int,
+                    rolling_resistance: float = PhysicsConfig.rolling_resistance) -> Geometry:
+    """``Geometry`` of every object (vmapped over the padded object table).
+
+    ``rolling_resistance``: a ball's coefficient ``c_rr`` (rolling resistance force / weight), static.
+    """
     obj = scene.objects
     u = directions(n_directions, obj.com.dtype)
     mass = object_mass(obj, params)
     friction = obj.friction * params.friction_scale
-    return jax.vmap(_one_object, in_axes=(0, None, None, 0, 0))(obj, scene.surfaces, u, mass, friction)
+    return jax.vmap(_one_object, in_axes=(0, None, None, 0, 0, None))(obj, scene.surfaces, u, mass, friction,
+                                                                     rolling_resistance)
 
 
 # ------------------------------------------------------------------------------------------------ barriers
 class Barriers(NamedTuple):
-    tip: Array  # [K, D] J to tip the COM over the pivot edge toward u_d
+    tip: Array  # [K, D] J to tip the COM over the pivot edge toward u_d (FAR-large for a ball: no edge)
     slide: Array  # [K, D] J to slide the COM past the support's edge (FAR-large through a wall)
 
 
@@ -204,7 +221,7 @@ class Release(NamedTuple):
 def barriers(geom: Geometry, gravity: float) -> Barriers:
     mg = (geom.mass * gravity)[:, None]
     h = geom.h[:, None]
-    tip = mg * (safe_sqrt(geom.d_tip ** 2 + h * h) - h)
+    tip = jnp.where(geom.ball[:, None], FAR * mg, mg * (safe_sqrt(geom.d_tip ** 2 + h * h) - h))
     slide = jnp.where(geom.wall, FAR * mg, geom.friction[:, None] * mg * geom.s_exit)
     return Barriers(tip, slide)
 
@@ -223,5 +240,5 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     n = geom.wall.shape[1]
     roll_open = 0.5 * (jnp.roll(open_, -(n // 4), axis=1) + jnp.roll(open_, n // 4, axis=1))
     lies = (geom.rolls[:, None] & (h > geom.d_tip)).astype(reach.dtype)
-    topple = mg * jnp.maximum(h - geom.d_tip, 0.0)
+    topple = jnp.where(geom.ball[:, None], 0.0, mg * jnp.maximum(h - geom.d_tip, 0.0))
     return Release(mg * fall_height, topple, off, lies * roll_open)

@@ -22,7 +22,7 @@ from .scene import Scene
 def score(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
           ) -> dict[str, FieldRisk]:
     """Risk of every (padded) object under each named field. Pure; jit/vmap it freely."""
-    geom = object_geometry(scene, params, cfg.physics.n_directions)
+    geom = object_geometry(scene, params, cfg.physics.n_directions, cfg.physics.rolling_resistance)
     bar = barriers(geom, cfg.physics.gravity)
     rel = release(geom, cfg.physics.gravity, cfg.risk.length_softness_m)
     out = {}

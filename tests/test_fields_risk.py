@@ -7,7 +7,7 @@ from fallrisk_jax import fields as F
 from fallrisk_jax.config import load_config
 from fallrisk_jax.risk import soft_indicator
 
-from .helpers import box, cup, run, scene_dict
+from .helpers import ball, box, cup, run, scene_dict
 
 
 @pytest.mark.parametrize("mode,scale", [("ratio", 1.0), ("difference", 0.01)])
@@ -93,3 +93,49 @@ def test_shelf_walls_keep_objects_in():
     p = {k: v["earthquake"][0] for k, v in r.items()}
     # the side panel stops the fall that the bare edge allows; the open front lets it out
     assert p["bare_side"] > 1.2 * p["side"] and p["front"] > p["side"], p
+
+
+@pytest.mark.parametrize("pga", [0.03, 0.5])
+def test_quake_work_on_a_ball_closed_form(pga):
+    """A ball's quake work toward each direction: the pulses' excess velocities over the rolling threshold
+    c_rr g (by quadrature), summed as for a block, at mobility 5/7, 1/2 m k sum dv^2; but no more than rolling
+    k x the peak ground displacement pga g tau^2 against c_rr m g: c_rr m g k pga g tau^2. At 0.03 g the sum is
+    the smaller, at 0.5 g the cap; the tipping work meets a FAR barrier (p_topple 0)."""
+    import math
+
+    from scipy.integrate import quad
+
+    r, spec, scene, cfg, params = run(scene_dict([ball("g", (0.3, 0.0), r=0.1)]), ("earthquake",),
+                                      {"earthquake.pga_g": pga})
+    from fallrisk_jax.physics import object_geometry
+
+    geom = object_geometry(scene, params, cfg.physics.n_directions, cfg.physics.rolling_resistance)
+    load = F.earthquake(scene, geom, params, cfg)
+    q, g = cfg.earthquake, cfg.physics.gravity
+    m = 700 * 4 / 3 * math.pi * 0.1 ** 3
+    k, c = 5 / 7, cfg.physics.rolling_resistance
+    cap = c * m * g * k * pga * g * q.pgd_per_pga_s2
+    for i, f in enumerate(q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * (np.arange(q.n_freq) + 0.5) / q.n_freq):
+        n = max(int(round(2 * f * q.strong_s)), 1)
+        ray = np.sqrt(-2 * np.log1p(-(np.arange(n) + 0.5) / n))
+        T = 0.5 / f
+        dv = [quad(lambda t: max(a * math.sin(math.pi * t / T) - c * g, 0.0), 0, T, limit=200)[0]
+              for a in pga * g * ray / ray[-1]]
+        energy = 0.5 * m * k * float(np.sum(np.square(dv)))
+        assert (energy < cap) == (pga < 0.1)
+        assert float(load.w_slide[0, 0, i]) == pytest.approx(min(energy, cap), rel=2e-3)
+    from fallrisk_jax.pipeline import score_jit
+
+    assert float(score_jit(scene, params, cfg, ("earthquake",))["earthquake"].p_topple[0]) < 1e-6
+
+
+def test_a_ball_leaves_where_a_block_of_its_size_stays():
+    """A 0.2 m ball and a 0.2 m cube, each 0.1 m from two of the table's edges: at 0.3 g the cube (friction 0.6,
+    tip threshold 0.5 g) stays, the ball rolls off; a 12 m/s wind rolls the ball (its drag beats c_rr m g) but
+    cannot tip it, and the cube stays. On the floor the ball has no edge to leave."""
+    objs = [ball("ball", (0.5, 0.3), r=0.1), box("cube", [0.2, 0.2, 0.2], at=(0.5, -0.3)),
+            ball("floor_ball", (2.0, 2.0), "floor", r=0.1)]
+    r, *_ = run(scene_dict(objs), ("earthquake", "wind"), {"earthquake.pga_g": 0.3})
+    assert r["ball"]["earthquake"][0] > 0.5 and r["cube"]["earthquake"][0] < 0.01
+    assert r["ball"]["wind"][0] > 0.5 and r["cube"]["wind"][0] < 0.01
+    assert r["floor_ball"]["earthquake"][0] < 1e-3 and r["floor_ball"]["wind"][0] < 1e-3

@@ -199,3 +199,18 @@ def test_oracle_dev_agreement():
     rho, a = spearman(pred, truth), auc(truth > 0, pred)
     print(f"human field vs dev oracle: Spearman {rho:.3f}, AUC(sim P(fall) > 0) {a:.3f}")
     assert a >= 0.85 and rho >= 0.6, (rho, a)
+
+
+def test_a_struck_ball_keeps_five_sevenths_of_the_blow_for_rolling(room):
+    """The human field's sliding work on a ball is mobility (5/7) x the blow's translational work (friction turns
+    the rest into spin); its tipping work is unchanged (and meets no finite barrier). Checked on the room's cups
+    by declaring them balls in the geometry: the same blows, the sliding work x 5/7."""
+    spec, scene, out, load, names = room
+    geom = object_geometry(scene, PARAMS, CFG.physics.n_directions)
+    as_balls = geom._replace(mobility=jnp.where(scene.objects.valid, 5.0 / 7.0, 1.0), ball=scene.objects.valid)
+    hf = jax.jit(human.human_field, static_argnames=("cfg",))
+    rolled = hf(scene, as_balls, PARAMS, CFG)
+    v = np.asarray(scene.objects.valid)  # (padding rows carry dummy work at zero weight)
+    assert float(np.max(np.asarray(load.w_slide)[v])) > 0.0
+    np.testing.assert_allclose(np.asarray(rolled.w_slide)[v], 5.0 / 7.0 * np.asarray(load.w_slide)[v], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(rolled.w_tip)[v], np.asarray(load.w_tip)[v], rtol=1e-6)

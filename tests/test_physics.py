@@ -13,7 +13,7 @@ from fallrisk_jax.params import init_params
 from fallrisk_jax.scene import build_scene
 from fallrisk_jax.spec import parse_scene
 
-from .helpers import box, cup, scene_dict
+from .helpers import ball, box, cup, scene_dict
 
 G = 9.81
 
@@ -117,3 +117,23 @@ def test_landing_on_a_lower_surface():
     _, g, _, _ = _geom([cup("c", (0.15, 0), "hi")], furn)
     assert float(g.drop_z[0, 0]) == pytest.approx(0.7)
     assert float(g.drop_z[0, 8]) == pytest.approx(0.0)
+
+
+def test_a_ball_has_no_edge_to_tip_about_and_rolls_against_rolling_resistance():
+    """A 0.1 m ball 0.3 m from the table's +x edge (0.4 m from the +y edge): a solid ball's inertia 2/5 m r^2
+    and mobility m / (m + I / r^2) = 5/7; its barrier toward an edge is c_rr m g s, with c_rr the config's
+    rolling resistance (not the 0.6 friction); it cannot tip (barrier FAR m g) nor topple in place; off the
+    table its centre drops from 0.85 m to r above the floor."""
+    cfg = load_config()
+    spec, g, b, r = _geom([ball("g", (0.3, 0.0), r=0.1)])
+    m = 700 * 4 / 3 * math.pi * 0.1 ** 3
+    c = cfg.physics.rolling_resistance
+    assert float(g.mass[0]) == pytest.approx(m, rel=1e-5)
+    assert float(g.inertia[0]) == pytest.approx(0.4 * m * 0.1 ** 2, rel=1e-5)
+    assert float(g.mobility[0]) == pytest.approx(1 / (1 + 0.4), rel=1e-6)
+    assert bool(g.ball[0]) and not bool(g.rolls[0])
+    assert float(b.slide[0, 0]) == pytest.approx(c * m * G * 0.3, rel=1e-4)
+    assert float(b.slide[0, 4]) == pytest.approx(c * m * G * 0.4, rel=1e-4)
+    assert np.all(np.asarray(b.tip[0]) >= 0.99 * ph.FAR * m * G)
+    assert np.all(np.asarray(r.topple[0]) == 0.0)
+    assert float(r.fall[0, 0]) == pytest.approx(m * G * 0.75, rel=1e-4)
