@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import PhysicsConfig
 from .errors import InputError
 from .spec import SceneSpec, circle_polygon, load_scene_json, rect_polygon
 
@@ -150,8 +151,11 @@ def passer_furniture(spec: SceneSpec) -> list:
     return [f for f in spec.furniture if f.open_sides]
 
 
-def build_mjcf(spec: SceneSpec, limbs: bool = False) -> str:
-    """MJCF text for ``spec`` (objects are bodies ``obj_<i>``; limbs ``hand_<k>``/``foot_<k>`` if asked)."""
+def build_mjcf(spec: SceneSpec, limbs: bool = False,
+               rolling_resistance: float = PhysicsConfig.rolling_resistance) -> str:
+    """MJCF text for ``spec`` (objects are bodies ``obj_<i>``; limbs ``hand_<k>``/``foot_<k>`` if asked).
+
+    A sphere rolls against ``rolling_resistance`` (force / weight), the engine's ``physics.rolling_resistance``."""
     lo, hi = spec.bounds()
     if spec.room_size is not None:
         hx, hy = spec.room_size[0] / 2 + 2.0, spec.room_size[1] / 2 + 2.0
@@ -174,14 +178,20 @@ def build_mjcf(spec: SceneSpec, limbs: bool = False) -> str:
                        f'friction="{fr:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>')
     for i, o in enumerate(spec.objects):
         mass = o.mass if o.mass is not None else o.density * o.volume
+        friction = f"{o.friction:.6g} 0.005 0.0001"
         if o.shape == "box":
             geom = f'type="box" size="{o.size[0] / 2:.9g} {o.size[1] / 2:.9g} {o.size[2] / 2:.9g}"'
+        elif o.shape == "sphere":
+            # condim 6 adds rolling friction, a torque of (coefficient, in metres) x normal force: c_rr r
+            r = o.size[0] / 2
+            geom = f'type="sphere" size="{r:.9g}" condim="6"'
+            friction = f"{o.friction:.6g} 0.005 {rolling_resistance * r:.6g}"
         else:
             geom = f'type="cylinder" size="{o.size[0] / 2:.9g} {o.size[2] / 2:.9g}"'
         c = o.center
         out.append(f'    <body name="obj_{i}" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" quat="{_quat_yaw(o.yaw)}">')
         out.append('      <freejoint/>')
-        out.append(f'      <geom name="og_{i}" {geom} mass="{mass:.9g}" friction="{o.friction:.6g} 0.005 0.0001" '
+        out.append(f'      <geom name="og_{i}" {geom} mass="{mass:.9g}" friction="{friction}" '
                    f'priority="1" contype="3" conaffinity="3"/>')
         out.append('    </body>')
     acts = []
@@ -363,6 +373,7 @@ class SceneSim:
         objs = self.spec.objects
         cd = np.array([o.cd for o in objs])
         is_box = np.array([o.shape == "box" for o in objs])
+        is_ball = np.array([o.shape == "sphere" for o in objs])
         sz = np.array([o.size for o in objs], float).reshape(-1, 3)
         face = np.stack([sz[:, 1] * sz[:, 2], sz[:, 0] * sz[:, 2], sz[:, 0] * sz[:, 1]], axis=1)
         r = sz[:, 0] / 2
@@ -392,7 +403,7 @@ class SceneSim:
             A_box = (c * face).sum(axis=1)
             cz = np.clip(c[:, 2], 0, 1)
             A_cyl = 2 * r * h * np.sqrt(1 - cz * cz) + np.pi * r * r * cz
-            A = np.where(is_box, A_box, A_cyl)
+            A = np.where(is_box, A_box, np.where(is_ball, np.pi * r * r, A_cyl))
             v = d.qvel[self.lin_idx]
             vrel = U * dvec[None, :] - v
             F = (0.5 * p["rho"]) * (cd * A * expo)[:, None] * np.sqrt((vrel * vrel).sum(axis=1))[:, None] * vrel

@@ -71,3 +71,35 @@ def test_wilson_and_field_errors():
         parse_field("human_x100_derived")
     assert parse_field("earthquake_0.7g").params["pga_g"] == 0.7
     assert parse_field("wind_15").params["speed"] == 15.0
+
+
+def test_balls_roll_off_as_in_the_simulator():
+    """A 0.1 m ball centred on square tables with edges 0.1-1 m away, at 0.3 g and 0.5 g: the model's p_fall
+    follows the simulator's (Spearman over the 10 cases >= 0.9, mean absolute difference <= 0.2) and errs
+    high, never more than 0.1 below it (measured, 40 trials: model 0.98 0.73 0.24 0.04 0.01 / 1.0 0.95 0.69 0.23
+    0.04 against 0.75 0.33 0.10 0 0 / 1.0 0.82 0.42 0.15 0). Without the ground-displacement cap the model
+    had 0.44 at 1 m and 0.3 g; without rolling (a ball as a box) 0 everywhere."""
+    from scipy.stats import spearmanr
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.params import init_params
+    from fallrisk_jax.pipeline import score_jit
+    from fallrisk_jax.scene import build_scene
+
+    edges = [0.1, 0.2, 0.35, 0.6, 1.0]
+    spec = parse_scene({"furniture": [{"name": f"t{i}", "type": "box", "pos": [3.0 * i, 0.0], "size": [2 * s, 2 * s, 0.75]}
+                                      for i, s in enumerate(edges)],
+                        "objects": [{"name": f"ball_{i}", "shape": "sphere", "radius": 0.1, "support": f"t{i}",
+                                     "at": [0, 0]} for i in range(len(edges))]})
+    model, sim = [], []
+    for pga in (0.3, 0.5):
+        r = simulate(spec, f"earthquake_{pga}g", trials=40, seed=0, workers=1, progress=False)
+        sim += [r[f"ball_{i}"][0] for i in range(len(edges))]
+        cfg = load_config(None, {"earthquake.pga_g": pga})
+        model += [float(p) for p in score_jit(build_scene(spec, cfg), init_params(cfg), cfg,
+                                              ("earthquake",))["earthquake"].p_fall]
+    model, sim = np.array(model), np.array(sim)
+    assert spearmanr(model, sim)[0] >= 0.9, (model, sim)
+    assert np.abs(model - sim).mean() <= 0.2, (model, sim)
+    assert (model >= sim - 0.1).all(), (model, sim)
+    assert sim[6] >= 0.5 and sim[4] == 0.0  # the simulator: off a 0.2 m edge at 0.5 g, never off 1 m at 0.3 g
