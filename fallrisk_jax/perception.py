@@ -1621,7 +1621,7 @@ def _stacks(objects, surfaces, p, objects_pts, lab_v, cfg):
     for i, o in enumerate(objects):
         base = o.center[2] - o.size[2] / 2
         for j, b in enumerate(objects):
-            if i == j or b.support != o.support:
+            if i == j or b.support != o.support or b.shape == "sphere":  # a ball has no top face to hold things
                 continue
             btop = b.center[2] + b.size[2] / 2
             if abs(base - btop) < 0.03 and base > b.center[2]:

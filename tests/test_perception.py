@@ -513,7 +513,7 @@ def test_tum_bottles_on_the_raised_shelf_outrank_the_magazine(real):
     by risk_J, so a bottle (an object on the cabinet top at ~1.14 m, 8-30 cm tall, under 20 cm across) has a
     higher risk_J than the magazine lying flat on the desk (which cannot tip). The green-capped bottle on the
     top's right end is seen, in two pieces; the two clear bottles beside the globe let the depth through to the
-    wall behind and are not objects. The globe is on the shelf as well (its ranking: the xfail test below)."""
+    wall behind and are not objects. The globe is on the shelf as well (its ranking: the test below)."""
     shelf, mag = _tum_shelf_and_magazine(real)
     bottles = [j for o, j in shelf if 0.08 <= o.size[2] <= 0.30 and max(o.size[:2]) <= 0.20]
     assert bottles and max(bottles) > mag, (bottles, mag)
@@ -522,12 +522,10 @@ def test_tum_bottles_on_the_raised_shelf_outrank_the_magazine(real):
 
 
 @needs_scans
-@pytest.mark.xfail(strict=True, reason="the globe, a 0.4 m ball, is a box in the engine (no spheres): 0.40 x 0.35 "
-                   "m wide and 0.41 m tall it neither tips nor slides (friction 0.6) at 0.5 g, risk_J 0 as the "
-                   "magazine's; a ball rolls off at any shaking")
 def test_tum_globe_on_the_raised_shelf_outranks_the_magazine(real):
     """The issue's "the globe on the raised shelf outranks the magazine": the globe (the object on the cabinet top
-    at ~1.14 m at least 30 cm in every direction) has a higher risk_J than the magazine."""
+    at ~1.14 m at least 30 cm in every direction) has a higher risk_J than the magazine. As a box (0.40 x 0.35 x
+    0.41 m) it neither tipped nor slid at 0.5 g (risk_J 0, as the magazine's); as the ball it is, it rolls off."""
     shelf, mag = _tum_shelf_and_magazine(real)
     globes = [j for o, j in shelf if min(o.size) >= 0.3]
     assert len(globes) == 1, [o for o, _ in shelf]
