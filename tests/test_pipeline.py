@@ -14,7 +14,7 @@ from fallrisk_jax.pipeline import score, score_batch, score_jit, stack_scenes, t
 from fallrisk_jax.scene import build_scene, common_shapes, needed_shapes
 from fallrisk_jax.spec import parse_scene
 
-from .helpers import box, cup, scene_dict
+from .helpers import ball, box, cup, scene_dict
 
 SHELF = {"name": "shelf", "type": "shelf", "pos": [1.2, 0.9], "yaw_deg": 30, "size": [0.8, 0.3, 1.6],
          "boards": [0.05, 0.8, 1.6], "back": True}
@@ -115,6 +115,22 @@ def test_gradients_match_finite_differences_float64():
             for name in ("log_mass_scale", "log_friction_scale", "log_tau", "log_pga_g", "log_wind_speed"):
                 assert abs(float(getattr(g, name))) > 0, name
             check_grads(f, (p,), order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-3)
+
+
+@pytest.mark.parametrize("pga", [0.03, 0.3])
+def test_a_balls_risk_has_finite_differences_gradients(pga):
+    """A ball near a table corner under both quake branches (the pulse sum at 0.03 g, the ground-displacement
+    cap at 0.3 g) and wind: gradients equal finite differences (float64) and the quake strength moves the risk."""
+    with jax.enable_x64(True):
+        cfg = load_config(None, {"earthquake.pga_g": pga})
+        scene = build_scene(parse_scene(scene_dict([ball("g", (0.45, 0.25), r=0.08)])), cfg, dtype=jnp.float64)
+        p = init_params(cfg, dtype=jnp.float64)
+        f = lambda prm: total_risk(prm, scene, cfg, ("earthquake", "wind"), "risk_J")  # noqa: E731
+        g = jax.grad(f)(p)
+        assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
+        for name in ("log_mass_scale", "log_pga_g", "log_wind_speed"):
+            assert abs(float(getattr(g, name))) > 0, name
+        check_grads(f, (p,), order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-3)
 
 
 def test_params_round_trip_and_bounds():

@@ -4,7 +4,7 @@ import pytest
 pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
 
 from fallrisk_jax.errors import InputError  # noqa: E402
-from fallrisk_jax.sim import SceneSim, parse_field, quake_accel, simulate, wilson  # noqa: E402
+from fallrisk_jax.sim import DT, SceneSim, parse_field, quake_accel, simulate, wilson  # noqa: E402
 from fallrisk_jax.spec import parse_scene  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -71,6 +71,20 @@ def test_wilson_and_field_errors():
         parse_field("human_x100_derived")
     assert parse_field("earthquake_0.7g").params["pga_g"] == 0.7
     assert parse_field("wind_15").params["speed"] == 15.0
+
+
+def test_the_models_ground_displacement_is_the_simulators():
+    """earthquake.pgd_per_pga_s2, which caps how far a ball rolls, is the median peak ground displacement / peak
+    acceleration of the validator's records (400 of them; the median is 0.139 s^2 and the quartiles 0.09, 0.20)."""
+    from fallrisk_jax.config import load_config
+
+    rng = np.random.default_rng(1)
+    ratios = []
+    for _ in range(400):
+        a = quake_accel(rng, 0.5)
+        x = np.cumsum(np.cumsum(a, axis=0), axis=0) * DT ** 2
+        ratios.append(np.hypot(x[:, 0], x[:, 1]).max() / (0.5 * 9.81))
+    assert load_config().earthquake.pgd_per_pga_s2 == pytest.approx(np.median(ratios), rel=0.1)
 
 
 def test_balls_roll_off_as_in_the_simulator():
