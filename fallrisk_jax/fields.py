@@ -179,6 +179,7 @@ def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     dirw = jnp.asarray(direction_weights(cfg.physics.n_directions, w.direction_deg, w.jitter_deg), dtype)
     v = params.wind_speed * peak  # [S]
     area = geom.width * geom.height[:, None]  # [K, D]
+    area = jnp.where(geom.ball[:, None], 0.25 * jnp.pi * area, area)  # a ball's disc, pi r^2, not (2r)^2
     expo = jax.lax.stop_gradient(exposure(scene, geom, cfg))  # [K, D]
     force = 0.5 * w.air_density * scene.objects.cd[:, None, None] * (area * expo)[..., None] * v ** 2
     b = barriers(geom, g)

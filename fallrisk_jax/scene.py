@@ -259,7 +259,8 @@ def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int
         in_z = jnp.abs(zs - c[2]) <= h[2] + pad  # [Z]
         value = p * code_base + label + 2  # > 0; objects (p = 1) win over furniture
         hit = in_xy[:, :, None] & in_z[None, None, :]
-        # a sphere: the voxel cube overlaps the ball when its centre is within r + the cube's half-diagonal
+        # a sphere: the voxel cube can overlap the ball only when its centre is within r + the cube's
+        # half-diagonal (conservative, as the box and column tests)
         r2 = (xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2 + (zs[None, None, :] - c[2]) ** 2
         hit = jnp.where(k == SPHERE, hit & (r2 <= (h[0] + pad * 1.7320508) ** 2), hit)
         return jnp.maximum(code, jnp.where(hit, value, 0)), None

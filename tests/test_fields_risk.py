@@ -139,3 +139,24 @@ def test_a_ball_leaves_where_a_block_of_its_size_stays():
     assert r["ball"]["earthquake"][0] > 0.5 and r["cube"]["earthquake"][0] < 0.01
     assert r["ball"]["wind"][0] > 0.5 and r["cube"]["wind"][0] < 0.01
     assert r["floor_ball"]["earthquake"][0] < 1e-3 and r["floor_ball"]["wind"][0] < 1e-3
+
+
+def test_wind_work_on_a_ball_closed_form():
+    """A lone ball in a 12 m/s wind: drag 1/2 rho C_d (pi r^2) v^2 at each gust peak (its disc, not the
+    (2r)^2 square of its box), rolling against c_rr m g at 5/7 of the excess acceleration for the gust's
+    duration, x = 1/2 k (F/m - c_rr g)^+ T^2, worth c_rr m g x; no tipping work."""
+    import math
+
+    r, spec, scene, cfg, params = run(scene_dict([ball("g", (0.0, 0.0), r=0.05, mass=0.05)]), ("wind",))
+    from fallrisk_jax.physics import object_geometry
+
+    geom = object_geometry(scene, params, cfg.physics.n_directions, cfg.physics.rolling_resistance)
+    load = F.wind(scene, geom, params, cfg)
+    w, g, c = cfg.wind, cfg.physics.gravity, cfg.physics.rolling_resistance
+    v = w.speed_ms * F.gust_peak_factors(cfg)
+    force = 0.5 * w.air_density * 0.47 * math.pi * 0.05 ** 2 * v ** 2
+    x = 0.5 * (5 / 7) * np.maximum(force / 0.05 - c * g, 0.0) * w.duration_s ** 2
+    assert x.max() > 0
+    for d in (0, 5, 11):
+        np.testing.assert_allclose(np.asarray(load.w_slide[0, d]), c * 0.05 * g * x, rtol=1e-4)
+    assert float(jnp.max(jnp.abs(load.w_tip[0]))) == 0.0
