@@ -361,7 +361,6 @@ def test_clusters_beyond_sensor_range_are_not_assessed():
     assert (np.linalg.norm(coms[:, :2] - np.array([1.2, 7.5]), axis=1) > 0.5).all()
 
 
-
 def _seen_with_noise(pts, normals, eye, rng, noise_k=0.0015):
     """The points of ``pts`` facing ``eye`` (outward ``normals``), each moved along its ray by depth noise of
     sigma ``noise_k * range^2`` (the noise model of ``PerceptionConfig.noise_k``)."""
@@ -532,7 +531,6 @@ def test_tum_globe_on_the_raised_shelf_outranks_the_magazine(real):
     assert globes[0] > mag, (globes, mag)
 
 
-
 @needs_scans
 def test_tum_globe_is_a_sphere_and_nothing_else_in_the_real_scans_is(real):
     """The TUM desk's inflatable globe (the object on the cabinet top at ~1.14 m at least 30 cm every way) is
@@ -548,6 +546,7 @@ def test_tum_globe_is_a_sphere_and_nothing_else_in_the_real_scans_is(real):
     for name, (s, _) in real.items():
         balls = [o.name for o in s.objects if o.shape == "sphere"]
         assert balls == ([g.name] if name == "tum_desk" else []), (name, balls)
+
 
 @needs_scans
 def test_pcl_lms400_table(real):
