@@ -11,8 +11,10 @@ plug in by registering a function in ``FIELDS``.
   narrow-band Gaussian process scaled so the largest is the peak ground acceleration.  Each pulse pumps
   ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and ``(m h)^2 dv_tip^2 / 2 I_pivot`` into rocking
   about the pivot edge (``dv_tip = integral (a - g d / h)^+``, Housner's rocking block); pulses of random phase
-  add their energies. A ball rolls (``physics``): its energy is the same sum at ``mobility`` with the rolling
-  resistance as threshold, but no more than what rolling ``mobility x`` the peak ground displacement
+  add their energies. A ball rolls (``physics``): in its support's frame it moves as ``mobility`` (5/7) x a
+  sliding block whose friction is the rolling resistance (Newmark's block; the validator's MuJoCo ball follows
+  it within 4 %, tests/test_sim.py). Its energy is the same pulse sum at ``mobility`` with ``c_rr g`` as the
+  threshold, but no more than what rolling ``mobility x`` the peak ground displacement
   (``pga x earthquake.pgd_per_pga_s2``) takes: barely resisted, it stays put while the ground moves under it.
 * ``wind``: a uniform directional field; drag ``1/2 rho C_d A v^2`` on the object's area normal to the wind,
   times its exposure (share of upwind rays marched through the occupancy grid that meet nothing), at the peak

@@ -87,6 +87,53 @@ def test_the_models_ground_displacement_is_the_simulators():
     assert load_config().earthquake.pgd_per_pga_s2 == pytest.approx(np.median(ratios), rel=0.1)
 
 
+def _newmark_ball(acc: np.ndarray, dt: float, c_rr: float, k: float = 5 / 7, g: float = 9.81) -> float:
+    """Largest horizontal excursion of a ball on a table shaken by ``acc [n, 2]``, as ``k`` x a Newmark sliding
+    block with friction ``c_rr``: in the table's frame y'' = k (-a_g - c_rr g v / |v|) while it rolls; at rest it
+    starts only where |a_g| > c_rr g (explicit Euler, stopping when the velocity reverses under the threshold)."""
+    y, v, most = np.zeros(2), np.zeros(2), 0.0
+    for f in -acc:
+        sp = np.hypot(*v)
+        if sp > 1e-9:
+            nv = v + k * (f - c_rr * g * v / sp) * dt
+            if np.dot(nv, v) <= 0 and np.hypot(*f) <= c_rr * g:
+                nv = np.zeros(2)
+        else:
+            fa = np.hypot(*f)
+            nv = k * f * max(fa - c_rr * g, 0.0) / max(fa, 1e-12) * dt
+        v = nv
+        y = y + v * dt
+        most = max(most, float(np.hypot(*y)))
+    return most
+
+
+def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
+    """A MuJoCo ball (condim 6, rolling friction c_rr r) on a large table, shaken by the validator's quake records:
+    its largest excursion equals 5/7 x that of a Newmark sliding block with friction c_rr integrated on the same
+    record, within 6 % on each of 8 records at 0.2 g and 0.5 g (measured: within 4 %). The engine's ball is
+    built on this (mobility 5/7, rolling resistance as friction)."""
+    from fallrisk_jax.config import load_config
+
+    c_rr = load_config().physics.rolling_resistance
+    spec = parse_scene({"furniture": [{"name": "t", "type": "box", "pos": [0, 0], "size": [8, 8, 0.75]}],
+                        "objects": [{"name": "ball", "shape": "sphere", "radius": 0.1, "support": "t", "at": [0, 0]}]})
+    for pga in (0.2, 0.5):
+        sim = SceneSim(spec, parse_field(f"earthquake_{pga}g"))
+        for seed in np.random.SeedSequence(3).spawn(8):
+            acc = np.vstack([quake_accel(np.random.default_rng(seed), pga), np.zeros((500, 2))])
+            sim._reset()
+            x0 = sim.d.xipos[sim.bid[0], :2].copy()
+            grav = sim.m.opt.gravity
+            most = 0.0
+            for a in acc:
+                grav[0], grav[1] = -a[0], -a[1]
+                sim.mj.mj_step(sim.m, sim.d)
+                most = max(most, float(np.hypot(*(sim.d.xipos[sim.bid[0], :2] - x0))))
+            grav[:] = sim.gravity0
+            ref = _newmark_ball(acc, DT, c_rr)
+            assert ref > 0.03 and most == pytest.approx(ref, rel=0.06), (pga, most, ref)
+
+
 def test_balls_roll_off_as_in_the_simulator():
     """A 0.1 m ball centred on square tables with edges 0.1-1 m away, at 0.3 g and 0.5 g: the model's p_fall
     follows the simulator's (Spearman over the 10 cases >= 0.9, mean absolute difference <= 0.2) and errs
