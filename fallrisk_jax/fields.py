@@ -14,8 +14,9 @@ plug in by registering a function in ``FIELDS``.
   add their energies. A ball rolls (``physics``): in its support's frame it moves as ``mobility`` (5/7) x a
   sliding block whose friction is the rolling resistance (Newmark's block; the validator's MuJoCo ball follows
   it within 4 %, tests/test_sim.py). Its energy is the same pulse sum at ``mobility`` with ``c_rr g`` as the
-  threshold, but no more than what rolling ``mobility x`` the peak ground displacement
-  (``pga x earthquake.pgd_per_pga_s2``) takes: barely resisted, it stays put while the ground moves under it.
+  threshold, but no more than what rolling ``mobility x`` the block's displacement takes: a share
+  (``NEWMARK_SHARE``, measured on the validator's records) of the peak ground displacement
+  (``pga x earthquake.pgd_per_pga_s2``) that falls as the rolling resistance grows against the quake.
 * ``wind``: a uniform directional field; drag ``1/2 rho C_d A v^2`` on the object's area normal to the wind,
   times its exposure (share of upwind rays marched through the occupancy grid that meet nothing), at the peak
   gust. A quasi-static force that beats the restoring moment overturns the block, so its tipping work is
@@ -62,6 +63,19 @@ def _quantile_midpoints(n: int) -> np.ndarray:
     return (np.arange(n) + 0.5) / n
 
 
+# Displacement of a Newmark sliding block (yield acceleration r x pga) over the validator's quake records
+# (sim.quake_accel: 600 records and the 1.5 s after them), median, as a share of pga x pgd_per_pga_s2 (0.14 s^2):
+# at r -> 0 the block stays put while the ground moves (and drifts on after it); tests/test_sim.py re-measures it
+NEWMARK_R = (0.005, 0.01, 0.02, 0.035, 0.05, 0.1, 0.2, 0.4)
+NEWMARK_SHARE = (1.1444, 0.983, 0.7466, 0.558, 0.4366, 0.2593, 0.1225, 0.0352)
+
+
+def newmark_share(r: Array) -> Array:
+    """Interpolated ``NEWMARK_SHARE`` at yield ratios ``r`` (linear in log r, held at the ends)."""
+    log_r = jnp.log(jnp.clip(r, NEWMARK_R[0], NEWMARK_R[-1]))
+    return jnp.interp(log_r, jnp.log(jnp.asarray(NEWMARK_R, log_r.dtype)), jnp.asarray(NEWMARK_SHARE, log_r.dtype))
+
+
 def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     q = cfg.earthquake
     g = cfg.physics.gravity
@@ -87,10 +101,12 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     dv_slide = pulse_excess_velocity(a[None, None], mu_g, half_period[None, None, :, None])  # [K,1,F,N]
     # a ball rolls (threshold c_rr g) and keeps only ``mobility`` of that energy in its COM's motion
     w_slide = 0.5 * (geom.mass * geom.mobility)[:, None, None] * jnp.sum(dv_slide ** 2, axis=-1)  # [K,1,F]
-    # ... and, barely resisted, it stays put while the ground moves under it: it rolls no farther than
-    # ``mobility`` x the peak ground displacement (work c_rr m g x against the barrier c_rr m g s)
+    # ... and, barely resisted, it stays put while the ground moves under it: it rolls ``mobility`` x the
+    # displacement of a Newmark block with yield c_rr g, a share of the peak ground displacement that falls
+    # with r = c_rr g / pga (work c_rr m g x against the barrier c_rr m g s)
     pgd = params.pga_g * g * q.pgd_per_pga_s2
-    roll_cap = (geom.friction * geom.mass * g * geom.mobility * pgd)[:, None, None]
+    share = newmark_share(geom.friction * g / (params.pga_g * g))
+    roll_cap = (geom.friction * geom.mass * g * geom.mobility * share * pgd)[:, None, None]
     w_slide = jnp.where(geom.ball[:, None, None], jnp.minimum(w_slide, roll_cap), w_slide)
     w_slide = jnp.broadcast_to(w_slide, (geom.mass.shape[0], D, q.n_freq))
 

@@ -95,12 +95,12 @@ def test_shelf_walls_keep_objects_in():
     assert p["bare_side"] > 1.2 * p["side"] and p["front"] > p["side"], p
 
 
-@pytest.mark.parametrize("pga", [0.03, 0.5])
+@pytest.mark.parametrize("pga", [0.012, 0.5])
 def test_quake_work_on_a_ball_closed_form(pga):
     """A ball's quake work toward each direction: the pulses' excess velocities over the rolling threshold
     c_rr g (by quadrature), summed as for a block, at mobility 5/7, 1/2 m k sum dv^2; but no more than rolling
-    k x the peak ground displacement pga g tau^2 against c_rr m g: c_rr m g k pga g tau^2. At 0.03 g the sum is
-    the smaller, at 0.5 g the cap; the tipping work meets a FAR barrier (p_topple 0)."""
+    k x the Newmark block's displacement, NEWMARK_SHARE(r = c_rr / pga) x pga g tau^2, against c_rr m g. At
+    0.012 g the sum is the smaller, at 0.5 g the cap; the tipping work meets a FAR barrier (p_topple 0)."""
     import math
 
     from scipy.integrate import quad
@@ -114,7 +114,9 @@ def test_quake_work_on_a_ball_closed_form(pga):
     q, g = cfg.earthquake, cfg.physics.gravity
     m = 700 * 4 / 3 * math.pi * 0.1 ** 3
     k, c = 5 / 7, cfg.physics.rolling_resistance
-    cap = c * m * g * k * pga * g * q.pgd_per_pga_s2
+    share = np.interp(np.log(np.clip(c / pga, F.NEWMARK_R[0], F.NEWMARK_R[-1])), np.log(F.NEWMARK_R),
+                      F.NEWMARK_SHARE)
+    cap = c * m * g * k * share * pga * g * q.pgd_per_pga_s2
     for i, f in enumerate(q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * (np.arange(q.n_freq) + 0.5) / q.n_freq):
         n = max(int(round(2 * f * q.strong_s)), 1)
         ray = np.sqrt(-2 * np.log1p(-(np.arange(n) + 0.5) / n))
@@ -130,12 +132,12 @@ def test_quake_work_on_a_ball_closed_form(pga):
 
 
 def test_a_ball_leaves_where_a_block_of_its_size_stays():
-    """A 0.2 m ball and a 0.2 m cube, each 0.1 m from two of the table's edges: at 0.3 g the cube (friction 0.6,
-    tip threshold 0.5 g) stays, the ball rolls off; a 12 m/s wind rolls the ball (its drag beats c_rr m g) but
+    """A 0.2 m ball and a 0.2 m cube, each 0.1 m from two of the table's edges: at 0.5 g the cube (friction 0.6,
+    tip threshold g d / h = 1 g) stays, the ball rolls off; a 12 m/s wind rolls the ball (its drag beats c_rr m g) but
     cannot tip it, and the cube stays. On the floor the ball has no edge to leave."""
     objs = [ball("ball", (0.5, 0.3), r=0.1), box("cube", [0.2, 0.2, 0.2], at=(0.5, -0.3)),
             ball("floor_ball", (2.0, 2.0), "floor", r=0.1)]
-    r, *_ = run(scene_dict(objs), ("earthquake", "wind"), {"earthquake.pga_g": 0.3})
+    r, *_ = run(scene_dict(objs), ("earthquake", "wind"), {"earthquake.pga_g": 0.5})
     assert r["ball"]["earthquake"][0] > 0.5 and r["cube"]["earthquake"][0] < 0.01
     assert r["ball"]["wind"][0] > 0.5 and r["cube"]["wind"][0] < 0.01
     assert r["floor_ball"]["earthquake"][0] < 1e-3 and r["floor_ball"]["wind"][0] < 1e-3

@@ -117,10 +117,10 @@ def test_gradients_match_finite_differences_float64():
             check_grads(f, (p,), order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-3)
 
 
-@pytest.mark.parametrize("pga", [0.03, 0.3])
+@pytest.mark.parametrize("pga", [0.012, 0.3])
 def test_a_balls_risk_has_finite_differences_gradients(pga):
-    """A ball near a table corner under both quake branches (the pulse sum at 0.03 g, the ground-displacement
-    cap at 0.3 g) and wind: gradients equal finite differences (float64) and the quake strength moves the risk."""
+    """A ball near a table corner under both quake branches (the pulse sum at 0.012 g, the Newmark cap at 0.3 g)
+    and wind: gradients equal finite differences (float64) and the quake strength moves the risk."""
     with jax.enable_x64(True):
         cfg = load_config(None, {"earthquake.pga_g": pga})
         scene = build_scene(parse_scene(scene_dict([ball("g", (0.45, 0.25), r=0.08)])), cfg, dtype=jnp.float64)

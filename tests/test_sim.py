@@ -87,24 +87,37 @@ def test_the_models_ground_displacement_is_the_simulators():
     assert load_config().earthquake.pgd_per_pga_s2 == pytest.approx(np.median(ratios), rel=0.1)
 
 
-def _newmark_ball(acc: np.ndarray, dt: float, c_rr: float, k: float = 5 / 7, g: float = 9.81) -> float:
-    """Largest horizontal excursion of a ball on a table shaken by ``acc [n, 2]``, as ``k`` x a Newmark sliding
-    block with friction ``c_rr``: in the table's frame y'' = k (-a_g - c_rr g v / |v|) while it rolls; at rest it
-    starts only where |a_g| > c_rr g (explicit Euler, stopping when the velocity reverses under the threshold)."""
-    y, v, most = np.zeros(2), np.zeros(2), 0.0
-    for f in -acc:
-        sp = np.hypot(*v)
-        if sp > 1e-9:
-            nv = v + k * (f - c_rr * g * v / sp) * dt
-            if np.dot(nv, v) <= 0 and np.hypot(*f) <= c_rr * g:
-                nv = np.zeros(2)
-        else:
-            fa = np.hypot(*f)
-            nv = k * f * max(fa - c_rr * g, 0.0) / max(fa, 1e-12) * dt
-        v = nv
+def _newmark(acc: np.ndarray, dt: float, yield_acc: float) -> np.ndarray:
+    """Largest horizontal excursion ``[R]`` of a Newmark sliding block on ground records ``acc [R, n, 2]``: in the
+    ground's frame y'' = -a_g - yield_acc v / |v| while it slides; at rest it starts only where |a_g| >
+    ``yield_acc`` (explicit Euler, stopping where the velocity reverses under the threshold). A ball rolling
+    against c_rr is ``mobility`` x this block with ``yield_acc = c_rr g``."""
+    y, v = np.zeros((len(acc), 2)), np.zeros((len(acc), 2))
+    most = np.zeros(len(acc))
+    for t in range(acc.shape[1]):
+        f = -acc[:, t]
+        sp, fa = np.hypot(v[:, 0], v[:, 1]), np.hypot(f[:, 0], f[:, 1])
+        sliding = v + (f - yield_acc * v / np.maximum(sp, 1e-12)[:, None]) * dt
+        sliding[(np.einsum("ij,ij->i", sliding, v) <= 0) & (fa <= yield_acc)] = 0.0
+        starting = f * (np.maximum(fa - yield_acc, 0.0) / np.maximum(fa, 1e-12))[:, None] * dt
+        v = np.where((sp > 1e-9)[:, None], sliding, starting)
         y = y + v * dt
-        most = max(most, float(np.hypot(*y)))
+        most = np.maximum(most, np.hypot(y[:, 0], y[:, 1]))
     return most
+
+
+def test_the_newmark_shares_are_the_validators():
+    """fields.NEWMARK_SHARE, which sets how far a ball rolls in a quake, is the median Newmark displacement over
+    the validator's records (600 of them, and the 1.5 s after them) as a share of pga x pgd_per_pga_s2, at each
+    yield ratio r (the block's equation scales with pga, so unit-pga records serve every quake)."""
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.fields import NEWMARK_R, NEWMARK_SHARE
+
+    tau2 = load_config().earthquake.pgd_per_pga_s2
+    recs = np.stack([np.vstack([quake_accel(np.random.default_rng(s), 1.0 / 9.81), np.zeros((750, 2))])
+                     for s in np.random.SeedSequence(5).spawn(600)])
+    for r, share in zip(NEWMARK_R, NEWMARK_SHARE):
+        assert np.median(_newmark(recs, DT, r)) / tau2 == pytest.approx(share, rel=0.01), r
 
 
 def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
@@ -130,16 +143,17 @@ def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
                 sim.mj.mj_step(sim.m, sim.d)
                 most = max(most, float(np.hypot(*(sim.d.xipos[sim.bid[0], :2] - x0))))
             grav[:] = sim.gravity0
-            ref = _newmark_ball(acc, DT, c_rr)
+            ref = 5 / 7 * float(_newmark(acc[None], DT, c_rr * 9.81)[0])
             assert ref > 0.03 and most == pytest.approx(ref, rel=0.06), (pga, most, ref)
 
 
 def test_balls_roll_off_as_in_the_simulator():
     """A 0.1 m ball centred on square tables with edges 0.1-1 m away, at 0.3 g and 0.5 g: the model's p_fall
-    follows the simulator's (Spearman over the 10 cases >= 0.9, mean absolute difference <= 0.2) and errs
-    high, never more than 0.1 below it (measured, 40 trials: model 0.98 0.73 0.24 0.04 0.01 / 1.0 0.95 0.69 0.23
-    0.04 against 0.75 0.33 0.10 0 0 / 1.0 0.82 0.42 0.15 0). Without the ground-displacement cap the model
-    had 0.44 at 1 m and 0.3 g; without rolling (a ball as a box) 0 everywhere."""
+    follows the simulator's (40 trials): Spearman over the 10 cases >= 0.9, mean absolute difference <= 0.08, no
+    case more than 0.1 below or 0.15 above it (measured: model 0.82 0.25 0.04 0 0 / 0.99 0.86 0.43 0.08 0.01
+    against 0.75 0.33 0.10 0 0 / 1.0 0.82 0.42 0.15 0, mean difference 0.035). With the ground displacement
+    alone as the cap the model erred high (mean difference 0.13), with the pulse sum alone it had 0.44 at 1 m
+    and 0.3 g, and a ball as a box has 0 everywhere."""
     from scipy.stats import spearmanr
 
     from fallrisk_jax.config import load_config
@@ -161,6 +175,6 @@ def test_balls_roll_off_as_in_the_simulator():
                                               ("earthquake",))["earthquake"].p_fall]
     model, sim = np.array(model), np.array(sim)
     assert spearmanr(model, sim)[0] >= 0.9, (model, sim)
-    assert np.abs(model - sim).mean() <= 0.2, (model, sim)
-    assert (model >= sim - 0.1).all(), (model, sim)
+    assert np.abs(model - sim).mean() <= 0.08, (model, sim)
+    assert (model >= sim - 0.1).all() and (model <= sim + 0.15).all(), (model, sim)
     assert sim[6] >= 0.5 and sim[4] == 0.0  # the simulator: off a 0.2 m edge at 0.5 g, never off 1 m at 0.3 g
