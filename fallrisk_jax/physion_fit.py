@@ -287,13 +287,18 @@ def _log(x):
     return jnp.log(jnp.maximum(x, TINY))
 
 
-def _rock_ratio(acc, d, h, rho2, T, g):
-    """Housner rocking of a block of height ``h`` (COM), pivot lever ``d``, dragged at ``acc`` for ``T`` s:
-    excess velocity ``(acc - g d / h)^+ T``, rocking work ``(M h dv)^2 / 2 I_pivot`` over the barrier
-    ``M g (sqrt(d^2 + h^2) - h)`` (the mass cancels)."""
+def _rock_work(acc, d, h, rho2, T, g):
+    """Housner rocking of a block of height ``h`` (COM), pivot lever ``d``, its base accelerated at ``acc`` for
+    ``T`` s: excess velocity ``(acc - g d / h)^+ T``; returns (rocking work ``(h dv)^2 / 2 rho2``, barrier
+    ``g (sqrt(d^2 + h^2) - h)``), both per unit mass (``rho2 = I_pivot / M``)."""
     dv = jnp.maximum(acc - g * d / h, 0.0) * T
-    work = (h * dv) ** 2 / (2.0 * rho2)
-    return work / jnp.maximum(g * (safe_sqrt(d * d + h * h) - h), 1e-9)
+    return (h * dv) ** 2 / (2.0 * rho2), jnp.maximum(g * (safe_sqrt(d * d + h * h) - h), 1e-9)
+
+
+def _rock_ratio(acc, d, h, rho2, T, g):
+    """``_rock_work``'s work over its barrier (the mass cancels)."""
+    work, barrier = _rock_work(acc, d, h, rho2, T, g)
+    return work / barrier
 
 
 def rebound_fraction(d_b, d_f, rho2_b, rho2_f):
@@ -362,12 +367,9 @@ def mechanism_ratios(pu: PushInfo, mass: jax.Array, valid: jax.Array, base_z: ja
     # the cap rocks forward: rocked back by the drag (not over), it swings back through upright and carries
     # the rebound share of that work onto its leading edge, while its support is braked by the floor
     # (mu_k g for V_c / mu_k g s: Housner's excess velocity); the two forward angular velocities add
-    bar_b = g * (safe_sqrt(d_back ** 2 + h ** 2) - h)
-    w_back = (h * jnp.maximum(acc_i - g * d_back / h, 0.0) * t1[None, :]) ** 2 / (2.0 * col(pu.rho2_back))
+    w_back, bar_b = _rock_work(acc_i, d_back, h, col(pu.rho2_back), t1[None, :], g)
     e_back = rebound_fraction(d_back, d_fwd, col(pu.rho2_back), col(pu.rho2_fwd)) * jnp.minimum(w_back, bar_b)
-    a_br = jnp.maximum(mu_fl * g, 1e-6)
-    w_brake = (h * jnp.maximum(a_br - g * d_fwd / h, 0.0) * (Vc / a_br)[None, :]) ** 2 / (2.0 * col(pu.rho2_fwd))
-    bar_f = jnp.maximum(g * (safe_sqrt(d_fwd ** 2 + h ** 2) - h), 1e-9)
+    w_brake, bar_f = _rock_work(a2, d_fwd, h, col(pu.rho2_fwd), (Vc / a2)[None, :], g)
     cap_fwd = col(pu.cap) * above * (safe_sqrt(e_back) + safe_sqrt(w_brake)) ** 2 / bar_f
     return jnp.stack([knock, slip, rock_b, roll, blow, cap_fwd])
 
