@@ -105,7 +105,7 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     # displacement of a Newmark block with yield c_rr g, a share of the peak ground displacement that falls
     # with r = c_rr g / pga (work c_rr m g x against the barrier c_rr m g s)
     pgd = params.pga_g * g * q.pgd_per_pga_s2
-    share = newmark_share(geom.friction * g / (params.pga_g * g))
+    share = newmark_share(geom.friction / params.pga_g)  # r = c_rr g / (pga g)
     roll_cap = (geom.friction * geom.mass * g * geom.mobility * share * pgd)[:, None, None]
     w_slide = jnp.where(geom.ball[:, None, None], jnp.minimum(w_slide, roll_cap), w_slide)
     w_slide = jnp.broadcast_to(w_slide, (geom.mass.shape[0], D, q.n_freq))
@@ -196,10 +196,8 @@ def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     peak = jnp.asarray(gust_peak_factors(cfg), dtype)  # [S]
     dirw = jnp.asarray(direction_weights(cfg.physics.n_directions, w.direction_deg, w.jitter_deg), dtype)
     v = params.wind_speed * peak  # [S]
-    area = geom.width * geom.height[:, None]  # [K, D]
-    area = jnp.where(geom.ball[:, None], 0.25 * jnp.pi * area, area)  # a ball's disc, pi r^2, not (2r)^2
     expo = jax.lax.stop_gradient(exposure(scene, geom, cfg))  # [K, D]
-    force = 0.5 * w.air_density * scene.objects.cd[:, None, None] * (area * expo)[..., None] * v ** 2
+    force = 0.5 * w.air_density * scene.objects.cd[:, None, None] * (geom.area * expo)[..., None] * v ** 2
     b = barriers(geom, g)
     mg = (geom.mass * g)[:, None, None]
     # sliding: beyond the friction limit the object accelerates for the gust's duration and travels

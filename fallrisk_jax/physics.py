@@ -91,8 +91,9 @@ class Geometry(NamedTuple):
     s_exit: Array  # [K, D] distance the COM travels along u_d before it is over the support's edge
     wall: Array  # [K, D] bool: that edge is a wall (cannot leave this way)
     drop_z: Array  # [K, D] height of the surface it lands on when it leaves toward u_d
-    width: Array  # [K, D] object width seen along u_d (for drag area)
+    width: Array  # [K, D] object width seen along u_d
     height: Array  # [K] object height
+    area: Array  # [K, D] area facing u_d (drag): width x height, a ball's disc pi r^2
     rolls: Array  # [K] bool: an upright cylinder, which rolls freely once it lies on its side
     ball: Array  # [K] bool: a sphere (no tipping; it rolls on its support)
     mobility: Array  # [K] share of a push's kinetic energy that moves the COM along the support (ball 5/7)
@@ -187,8 +188,9 @@ def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, frictio
     drop_z = landing_height(surfaces, k, surfaces.z[k], land_pts)
     resist = jnp.where(ball, rolling_resistance * jnp.ones_like(friction), friction)
     mobility = jnp.where(ball, SOLID_BALL_MOBILITY, 1.0).astype(mass.dtype)
+    area = jnp.where(ball, jnp.pi * r * r, width * H)
     return Geometry(mass, resist, h, inertia, obj.com[2], rest_h, d, s, wall,
-                    jax.lax.stop_gradient(drop_z), width, H, obj.shape == CYLINDER, ball, mobility)
+                    jax.lax.stop_gradient(drop_z), width, H, area, obj.shape == CYLINDER, ball, mobility)
 
 
 def object_geometry(scene: Scene, params: Params, n_directions: int,
