@@ -849,32 +849,36 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: 
         reach = 0.5 * cfg.max_object_extent  # what hides the board's end hides at most its own extent
         sx, sy = (sx + 2 * reach, sy + 2 * touch) if sx >= sy else (sx + 2 * touch, sy + 2 * reach)
         regions[si] = [(rect_polygon(cx, cy, sx, sy, yaw), 0.0)]
-    changed = True
-    while changed:
-        changed = False
+    n_min = cfg.min_object_points
+
+    def above_board(c, si, zb, band):  # the points of c above board si when c is cut there, else None
+        zc = p[c, 2]
+        up = zc > zb + band
+        if zb < z0 + 0.15 or up.sum() < n_min or (zc < zb - band).sum() < n_min:
+            return None
+        foot = up & (zc < zb + band + 0.05)
+        if not foot.any() or (np.abs(zc - zb) < band).sum() < n_min:
+            return None  # nothing above, or no top edge of a face reaching the board
+        fxy = p[c[foot], :2]
+        return up if any(_inside_convex(poly, fxy, margin=m).any() for poly, m in regions[si]) else None
+
+    def first_cut():
         for k, c in enumerate(left):
-            for si, zb, hull, band in boards:
-                if zb < z0 + 0.15:
-                    continue
-                zc = p[c, 2]
-                up = zc > zb + band
-                if up.sum() < cfg.min_object_points or (zc < zb - band).sum() < cfg.min_object_points:
-                    continue
-                foot = up & (zc < zb + band + 0.05)
-                if not foot.any() or (np.abs(zc - zb) < band).sum() < cfg.min_object_points:
-                    continue  # nothing above, or no top edge of a face reaching the board
-                fxy = p[c[foot], :2]
-                if not any(_inside_convex(poly, fxy, margin=m).any() for poly, m in regions[si]):
-                    continue
-                lifted.append((c[up], si))
-                regions[si].append((_hull(p[c[up], :2]), -touch))
-                faces.append(c[~up])
-                left.pop(k)
-                changed = True
-                break
-            if changed:
-                break
+            for si, zb, _, band in boards:
+                up = above_board(c, si, zb, band)
+                if up is not None:
+                    return k, si, up
+        return None
+
+    # a cut widens the board's region, so the components checked before it are checked again
+    while (cut := first_cut()) is not None:
+        k, si, up = cut
+        c = left.pop(k)
+        lifted.append((c[up], si))
+        regions[si].append((_hull(p[c[up], :2]), -touch))
+        faces.append(c[~up])
     return left, lifted, faces
+
 
 def _voxel_colours(colors: np.ndarray | None, inv: np.ndarray, nv: int) -> np.ndarray | None:
     """[nv, 3] mean colour (0-1) of the input points in each voxel, or None when the cloud has no colour."""
