@@ -10,14 +10,14 @@ import time
 from importlib import resources
 from pathlib import Path
 
-from .errors import InputError
+from fallrisk_jax.errors import InputError
 
 FIELD_CHOICES = ("earthquake", "wind", "human", "all")
 SCENE_EXT = {".json"}
 
 
 def _fields(arg: str) -> tuple[str, ...]:
-    from .fields import get_field
+    from fallrisk_jax.engine.fields import get_field
 
     if arg == "all":
         return ("earthquake", "wind", "human")
@@ -29,7 +29,7 @@ def _fields(arg: str) -> tuple[str, ...]:
 
 
 def _expand_inputs(items: list[str]) -> list[Path]:
-    from . import io as fio
+    from fallrisk_jax.perception import io as fio
 
     out: list[Path] = []
     for it in items:
@@ -50,14 +50,14 @@ def _expand_inputs(items: list[str]) -> list[Path]:
 
 def load_any(path: Path, cfg):
     """Any input -> (SceneSpec, cloud or None, segmentation or None)."""
-    from . import io as fio
-    from .spec import SceneSpec
+    from fallrisk_jax.perception import io as fio
+    from fallrisk_jax.scene.spec import SceneSpec
 
     obj = fio.load_input(path, material_density=cfg.material.density_kg_m3,
                          material_friction=cfg.material.friction)
     if isinstance(obj, SceneSpec):
         return obj, None, None
-    from .perception import perceive
+    from fallrisk_jax.perception.perceive import perceive
 
     spec, seg = perceive(obj)
     for w in list(getattr(obj, "warnings", [])) + list(getattr(seg, "warnings", [])):
@@ -66,17 +66,17 @@ def load_any(path: Path, cfg):
 
 
 def _config(args):
-    from .config import load_config, parse_set
+    from fallrisk_jax.config import load_config, parse_set
 
     return load_config(args.config, parse_set(args.set))
 
 
 def _params(args, cfg):
-    from .params import init_params
+    from fallrisk_jax.engine.params import init_params
 
     params = init_params(cfg)
     if getattr(args, "params", None):
-        from .calibrate import load_params_json
+        from fallrisk_jax.fit.calibrate import load_params_json
 
         params = load_params_json(args.params, cfg)
     return params
@@ -86,9 +86,9 @@ def cmd_score(args) -> int:
     import jax
     from tqdm import tqdm
 
-    from .pipeline import score_batch, score_jit, stack_scenes
-    from .report import build_report, ranked_table, write_json_atomic
-    from .scene import build_scene, common_shapes, needed_shapes
+    from fallrisk_jax.engine.pipeline import score_batch, score_jit, stack_scenes
+    from fallrisk_jax.report.risk_json import build_report, ranked_table, write_json_atomic
+    from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
     cfg = _config(args)
     fields = _fields(args.field)
@@ -104,7 +104,7 @@ def cmd_score(args) -> int:
     scenes = [build_scene(s, cfg, shapes) for s in tqdm(specs, desc="voxelising", file=sys.stderr,
                                                           disable=len(specs) < 2 or args.quiet)]
     if "human" in fields:
-        from .human import check_walkable
+        from fallrisk_jax.human.field import check_walkable
 
         for sc, spec in zip(scenes, specs):
             try:
@@ -131,22 +131,22 @@ def cmd_score(args) -> int:
 
 
 def _figures(target: Path, spec, report, fields, cloud, seg, result, cfg, params) -> None:
-    from .viz import plot_top_view
+    from fallrisk_jax.report.viz import plot_top_view
 
     plot_top_view(target / "risk_top.png", spec, report, fields)
     f0 = fields[0]
     risks = {o["id"]: o["risk_J"][f0] for o in report["objects"]}
     if cloud is None:
-        from .meshes import write_scene_mesh
+        from fallrisk_jax.report.meshes import write_scene_mesh
 
         write_scene_mesh(target / "risk_scene.glb", spec, risks)
     if cloud is not None and seg is not None:
-        from .scanviz import plot_scan_risk, write_risk_cloud
+        from fallrisk_jax.report.scanviz import plot_scan_risk, write_risk_cloud
 
         write_risk_cloud(target / "risk_cloud.ply", cloud, seg, risks)
         plot_scan_risk(target / "risk_scan.png", cloud, seg, spec, risks)
     if "human" in fields:
-        from .human import write_figures
+        from fallrisk_jax.human.field import write_figures
 
         write_figures(target, spec, cfg, params)
 
@@ -181,10 +181,10 @@ def model_p_fall(scene_path: str, sim_field: str, argv_sets: list[str] | None = 
     """The engine's p_fall per object for a validator field name (``earthquake_0.5g``, ``wind_12``, ``human``)."""
     import re
 
-    from .config import load_config, parse_set
-    from .params import init_params
-    from .pipeline import score_jit
-    from .scene import build_scene
+    from fallrisk_jax.config import load_config, parse_set
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.scene.device import build_scene
 
     sets = parse_set(argv_sets)
     m = re.fullmatch(r"earthquake(?:_([0-9.]+)g)?", sim_field)
@@ -206,7 +206,7 @@ def model_p_fall(scene_path: str, sim_field: str, argv_sets: list[str] | None = 
 
 def cmd_validate(argv: list[str]) -> int:
     """``fallrisk validate SCENE --field F --trials N ...``: MuJoCo Monte Carlo beside the model's p_fall."""
-    from .sim import validate_main
+    from fallrisk_jax.validate.sim import validate_main
 
     pos = [a for a in argv if not a.startswith("-")]
     field = None
@@ -219,11 +219,11 @@ def cmd_validate(argv: list[str]) -> int:
 
 
 SUBCOMMANDS = {
-    "mocap": ("mocap", "mocap_main", "derive the body-part motion model from a motion-capture file"),
+    "mocap": ("human.mocap", "mocap_main", "derive the body-part motion model from a motion-capture file"),
     "validate": (None, cmd_validate, "simulate a scene in MuJoCo and compare with the model"),
-    "fit": ("calibrate", "fit_main", "fit Params to human rankings or judgments"),
-    "physion": ("physion_fit", "physion_main", "fit and predict the Physion towers human judgments"),
-    "sensitivity": ("sensitivity", "sensitivity_main", "gradients of risk and where to move flagged objects"),
+    "fit": ("fit.calibrate", "fit_main", "fit Params to human rankings or judgments"),
+    "physion": ("physion.fit", "physion_main", "fit and predict the Physion towers human judgments"),
+    "sensitivity": ("fit.sensitivity", "sensitivity_main", "gradients of risk and where to move flagged objects"),
 }
 
 

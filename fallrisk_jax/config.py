@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError
+from fallrisk_jax.errors import InputError
 
 
 @dataclass(frozen=True)

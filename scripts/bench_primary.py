@@ -24,7 +24,7 @@ from scipy.sparse.csgraph import dijkstra
 import jax
 import jax.numpy as jnp
 
-from fallrisk_jax import paths as P
+from fallrisk_jax.human import paths as P
 
 
 def make_grid(n=128):

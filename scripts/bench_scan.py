@@ -58,8 +58,8 @@ def synthetic_cloud(n: int, seed: int = 0) -> np.ndarray:
 def run_big(n: int) -> dict:
     import resource
 
-    from fallrisk_jax.io import PointCloud
-    from fallrisk_jax.perception import perceive
+    from fallrisk_jax.perception.io import PointCloud
+    from fallrisk_jax.perception.perceive import perceive
 
     pts = synthetic_cloud(n)
     t0 = time.perf_counter()
@@ -77,13 +77,13 @@ def main(argv=None) -> int:
     import jax
 
     from fallrisk_jax.config import load_config
-    from fallrisk_jax.fields import get_field
-    from fallrisk_jax.io import load_input
-    from fallrisk_jax.params import init_params
-    from fallrisk_jax.perception import perceive
-    from fallrisk_jax.pipeline import score_jit
-    from fallrisk_jax.report import build_report, write_json_atomic
-    from fallrisk_jax.scene import build_scene
+    from fallrisk_jax.engine.fields import get_field
+    from fallrisk_jax.perception.io import load_input
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.perception.perceive import perceive
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.report.risk_json import build_report, write_json_atomic
+    from fallrisk_jax.scene.device import build_scene
 
     ap = argparse.ArgumentParser()
     ap.add_argument("path", nargs="?", default=str(ROOT.parent / "shared" / "data" / "scans" / "tum_desk"))

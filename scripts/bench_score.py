@@ -15,10 +15,10 @@ import jax
 
 from fallrisk_jax.cli import demo_scene_path
 from fallrisk_jax.config import load_config
-from fallrisk_jax.params import init_params
-from fallrisk_jax.pipeline import score, score_jit
-from fallrisk_jax.scene import build_scene, needed_shapes
-from fallrisk_jax.spec import load_scene_json
+from fallrisk_jax.engine.params import init_params
+from fallrisk_jax.engine.pipeline import score, score_jit
+from fallrisk_jax.scene.device import build_scene, needed_shapes
+from fallrisk_jax.scene.spec import load_scene_json
 
 
 def timeit(fn, repeat: int) -> float:

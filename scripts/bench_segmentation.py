@@ -37,9 +37,9 @@ def match(gt: np.ndarray, pred: np.ndarray, thr: float = 0.5):
 
 
 def evaluate(name: str, cfg=None, score: bool = True) -> dict:
-    from fallrisk_jax.io import load_input
-    from fallrisk_jax.perception import perceive
-    from fallrisk_jax.spec import load_scene_json
+    from fallrisk_jax.perception.io import load_input
+    from fallrisk_jax.perception.perceive import perceive
+    from fallrisk_jax.scene.spec import load_scene_json
 
     truth = load_scene_json(SHARED / "scenes" / f"{name}.json")
     cloud = load_input(SHARED / "scans" / f"{name}.ply")
@@ -60,9 +60,9 @@ def evaluate(name: str, cfg=None, score: bool = True) -> dict:
         import json
 
         from fallrisk_jax.config import load_config
-        from fallrisk_jax.params import init_params
-        from fallrisk_jax.pipeline import score_jit
-        from fallrisk_jax.scene import build_scene
+        from fallrisk_jax.engine.params import init_params
+        from fallrisk_jax.engine.pipeline import score_jit
+        from fallrisk_jax.scene.device import build_scene
 
         cfg_e = load_config(None, {"earthquake.pga_g": 0.5})
         r = score_jit(build_scene(spec, cfg_e), init_params(cfg_e), cfg_e, ("earthquake",))

@@ -15,7 +15,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from fallrisk_jax.mocap import derive_body_model, load_trial  # noqa: E402
+from fallrisk_jax.human.mocap import derive_body_model, load_trial  # noqa: E402
 
 TRIALS = ["btk_gait_walk_100hz_mm.trc", "btk_pig_flatfoot_walk_100hz_mm.c3d",
           "cmu_07_01_walk_joints_metres.npz", "cmu_08_02_walk_joints_metres.npz"]

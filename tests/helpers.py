@@ -4,10 +4,10 @@ from __future__ import annotations
 import copy
 
 from fallrisk_jax.config import load_config
-from fallrisk_jax.params import from_physical, init_params
-from fallrisk_jax.pipeline import score_jit
-from fallrisk_jax.scene import Shapes, build_scene
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.engine.params import from_physical, init_params
+from fallrisk_jax.engine.pipeline import score_jit
+from fallrisk_jax.scene.device import Shapes, build_scene
+from fallrisk_jax.scene.spec import parse_scene
 
 TABLE = {"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [1.2, 0.8], "height": 0.75}
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fallrisk_jax import body
+from fallrisk_jax.human import body
 
 ROOT = Path(__file__).resolve().parents[1]
 MOCAP = ROOT / ".." / "shared" / "data" / "mocap"

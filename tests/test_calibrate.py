@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from fallrisk_jax import calibrate
+from fallrisk_jax.fit import calibrate
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.params import from_physical, init_params, to_physical
-from fallrisk_jax.rankings import Judgment, Pair, scenes_index
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.engine.params import from_physical, init_params, to_physical
+from fallrisk_jax.fit.rankings import Judgment, Pair, scenes_index
+from fallrisk_jax.scene.spec import parse_scene
 
 FIELDS = ("wind",)
 # the recovery needs the wind field (its drag does not scale with mass, so mass is identifiable); 2 x 2 exposure

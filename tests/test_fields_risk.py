@@ -3,9 +3,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax import fields as F
+from fallrisk_jax.engine import fields as F
 from fallrisk_jax.config import load_config
-from fallrisk_jax.risk import soft_indicator
+from fallrisk_jax.engine.risk import soft_indicator
 
 from .helpers import ball, box, cup, run, scene_dict
 
@@ -65,7 +65,7 @@ def test_wind_sheltered_object_scores_lower_and_exposure_marches_upwind():
             box("screen", [0.1, 0.3, 0.4], at=(0.15, -0.25))]
     r, spec, scene, cfg, params = run(scene_dict(objs), ("wind",), {"wind.direction_deg": 0})
     assert r["sheltered"]["wind"][1] < 0.2 * r["open"]["wind"][1]
-    from fallrisk_jax.physics import object_geometry
+    from fallrisk_jax.engine.physics import object_geometry
 
     geom = object_geometry(scene, params, cfg.physics.n_directions)
     ex = np.asarray(F.exposure(scene, geom, cfg))
@@ -107,7 +107,7 @@ def test_quake_work_on_a_ball_closed_form(pga):
 
     r, spec, scene, cfg, params = run(scene_dict([ball("g", (0.3, 0.0), r=0.1)]), ("earthquake",),
                                       {"earthquake.pga_g": pga})
-    from fallrisk_jax.physics import object_geometry
+    from fallrisk_jax.engine.physics import object_geometry
 
     geom = object_geometry(scene, params, cfg.physics.n_directions, cfg.physics.rolling_resistance)
     load = F.earthquake(scene, geom, params, cfg)
@@ -126,7 +126,7 @@ def test_quake_work_on_a_ball_closed_form(pga):
         energy = 0.5 * m * k * float(np.sum(np.square(dv)))
         assert (energy < cap) == (pga < 0.1)
         assert float(load.w_slide[0, 0, i]) == pytest.approx(min(energy, cap), rel=2e-3)
-    from fallrisk_jax.pipeline import score_jit
+    from fallrisk_jax.engine.pipeline import score_jit
 
     assert float(score_jit(scene, params, cfg, ("earthquake",))["earthquake"].p_topple[0]) < 1e-6
 
@@ -150,7 +150,7 @@ def test_wind_work_on_a_ball_closed_form():
     import math
 
     r, spec, scene, cfg, params = run(scene_dict([ball("g", (0.0, 0.0), r=0.05, mass=0.05)]), ("wind",))
-    from fallrisk_jax.physics import object_geometry
+    from fallrisk_jax.engine.physics import object_geometry
 
     geom = object_geometry(scene, params, cfg.physics.n_directions, cfg.physics.rolling_resistance)
     load = F.wind(scene, geom, params, cfg)

@@ -9,16 +9,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax import human
-from fallrisk_jax.body import DEFAULT as BODY
+from fallrisk_jax.human import field as human
+from fallrisk_jax.human.body import DEFAULT as BODY
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.metrics import auc, spearman
-from fallrisk_jax.params import init_params
-from fallrisk_jax.physics import object_geometry
-from fallrisk_jax.pipeline import score_jit
-from fallrisk_jax.scene import Shapes, build_scene
-from fallrisk_jax.spec import load_scene_json, parse_scene
+from fallrisk_jax.fit.metrics import auc, spearman
+from fallrisk_jax.engine.params import init_params
+from fallrisk_jax.engine.physics import object_geometry
+from fallrisk_jax.engine.pipeline import score_jit
+from fallrisk_jax.scene.device import Shapes, build_scene
+from fallrisk_jax.scene.spec import load_scene_json, parse_scene
 
 from .conftest import DATA
 
@@ -45,12 +45,12 @@ ROOM = {"name": "room", "room": {"size": [5.0, 5.0]}, "furniture": [TABLE, SHELF
 
 GRAD_SCRIPT = r"""
 import jax, jax.numpy as jnp, numpy as np
-from fallrisk_jax import human  # noqa: F401
+from fallrisk_jax.human import field as human  # noqa: F401
 from fallrisk_jax.config import load_config
-from fallrisk_jax.params import init_params
-from fallrisk_jax.pipeline import score
-from fallrisk_jax.scene import build_scene
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.engine.params import init_params
+from fallrisk_jax.engine.pipeline import score
+from fallrisk_jax.scene.device import build_scene
+from fallrisk_jax.scene.spec import parse_scene
 cup = lambda n, at: {"name": n, "shape": "cylinder", "radius": 0.04, "height": 0.1, "support": "table", "at": at}
 d = {"name": "g", "room": {"size": [2.6, 2.2]},
      "furniture": [{"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [0.8, 0.6], "height": 0.75}],

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.io import PointCloud, load_input, to_metres
+from fallrisk_jax.perception.io import PointCloud, load_input, to_metres
 
 SCANS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "scans"
 

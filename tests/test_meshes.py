@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from fallrisk_jax.config import load_config
-from fallrisk_jax.meshes import scene_mesh, solid_mesh
-from fallrisk_jax.scene import build_scene
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.report.meshes import scene_mesh, solid_mesh
+from fallrisk_jax.scene.device import build_scene
+from fallrisk_jax.scene.spec import parse_scene
 
 from .helpers import ball, box, cup, scene_dict
 

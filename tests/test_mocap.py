@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fallrisk_jax import mocap as M
+from fallrisk_jax.human import mocap as M
 from fallrisk_jax.errors import InputError
 
 MOCAP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"

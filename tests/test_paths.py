@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from fallrisk_jax import paths as P
+from fallrisk_jax.human import paths as P
 
 
 def _room(X=12, Y=14):

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from fallrisk_jax import physics as ph
+from fallrisk_jax.engine import physics as ph
 from fallrisk_jax.config import load_config
-from fallrisk_jax.params import init_params
-from fallrisk_jax.scene import build_scene
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.engine.params import init_params
+from fallrisk_jax.scene.device import build_scene
+from fallrisk_jax.scene.spec import parse_scene
 
 from .helpers import ball, box, cup, scene_dict
 

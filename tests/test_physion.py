@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fallrisk_jax.physion import default_dir, load_physion, stack_gaps, tdw_to_ours
+from fallrisk_jax.physion.stimuli import default_dir, load_physion, stack_gaps, tdw_to_ours
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human" / "physion_towers"
 pytestmark = pytest.mark.skipif(not (DATA / "human_by_stim.csv").exists(),

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fallrisk_jax import calibrate
-from fallrisk_jax.params import from_physical, init_params
+from fallrisk_jax.fit import calibrate
+from fallrisk_jax.engine.params import from_physical, init_params
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human" / "physion_towers"
 pytestmark = pytest.mark.skipif(not (DATA / "human_by_stim.csv").exists(),
@@ -16,8 +16,8 @@ pytestmark = pytest.mark.skipif(not (DATA / "human_by_stim.csv").exists(),
 
 @pytest.fixture(scope="module")
 def small():
-    from fallrisk_jax.physion import load_physion
-    from fallrisk_jax.physion_fit import build_batch, physion_config
+    from fallrisk_jax.physion.stimuli import load_physion
+    from fallrisk_jax.physion.fit import build_batch, physion_config
     stims = load_physion(DATA)[:12]
     cfg = physion_config()
     return stims, cfg, build_batch(stims, cfg)
@@ -37,7 +37,7 @@ def test_push_harder_topples_more(small):
 
 
 def test_physion_main_small(tmp_path):
-    from fallrisk_jax.physion_fit import physion_main
+    from fallrisk_jax.physion.fit import physion_main
     rc = physion_main([str(DATA), "--folds", "2", "--limit", "12", "--steps", "3", "--method", "adam",
                        "--seed", "1", "--out", str(tmp_path)])
     assert rc == 0
@@ -54,7 +54,7 @@ def test_physion_main_small(tmp_path):
 
 
 def test_impact_speed_sliding_then_rolling():
-    from fallrisk_jax.physion_fit import impact_speed
+    from fallrisk_jax.physion.fit import impact_speed
     g = 9.81
     assert impact_speed(4.0, 0.0, 1.0) == 4.0 and impact_speed(4.0, 0.3, 0.0) == 4.0
     # sliding phase: v^2 = v0^2 - 2 mu g d
@@ -67,7 +67,7 @@ def test_impact_speed_sliding_then_rolling():
 
 
 def test_push_info_from_data(small):
-    from fallrisk_jax.physion_fit import approach_distance, push_info, rolling_mu
+    from fallrisk_jax.physion.fit import approach_distance, push_info, rolling_mu
     stims, _cfg, _scenes = small
     for st in stims:
         pi = push_info(st, len(st.spec.objects))
@@ -110,8 +110,8 @@ def test_knock_out_and_roll_off_match_integrated_slip(small):
     import jax
     import jax.numpy as jnp
 
-    from fallrisk_jax.physics import object_geometry
-    from fallrisk_jax.physion_fit import MECHANISMS, mechanism_ratios
+    from fallrisk_jax.engine.physics import object_geometry
+    from fallrisk_jax.physion.fit import MECHANISMS, mechanism_ratios
     _stims, cfg, scenes = small
     prm = _quiet(init_params(cfg))
     b = 0
@@ -152,8 +152,8 @@ def test_fitted_leaves_have_finite_gradients(small):
     """Every leaf the CLI fits by default moves the loss, with finite gradients (padding included)."""
     import jax
 
-    from fallrisk_jax.params import PHYSICAL
-    from fallrisk_jax.physion_fit import DEFAULT_FIT, physion_judgments
+    from fallrisk_jax.engine.params import PHYSICAL
+    from fallrisk_jax.physion.fit import DEFAULT_FIT, physion_judgments
     stims, cfg, scenes = small
     names = [s.name for s in stims]
     data = calibrate.encode([], physion_judgments(stims), names, {s.name: [o.name for o in s.spec.objects]
@@ -169,9 +169,9 @@ def test_host_footprint_exit_equals_the_engine_one(small):
     # turned by their yaw and discs, points inside and outside, directions all round
     import math
 
-    from fallrisk_jax.physics import footprint_exit
-    from fallrisk_jax.physion_fit import footprint_exit_np
-    from fallrisk_jax.scene import BOX, CYLINDER
+    from fallrisk_jax.engine.physics import footprint_exit
+    from fallrisk_jax.physion.fit import footprint_exit_np
+    from fallrisk_jax.scene.device import BOX, CYLINDER
 
     stims, _, _ = small
     rng = np.random.default_rng(0)
@@ -194,7 +194,7 @@ def test_rebound_fraction_matches_an_impulse_solve_and_housner():
     """The energy a rocking body carries past upright onto its leading edge equals a direct solve of the
     plastic impact (an impulse at the new pivot that stops it), and Housner's (1 - 3/2 sin^2 a)^2 for a
     centred rectangular block."""
-    from fallrisk_jax.physion_fit import rebound_fraction
+    from fallrisk_jax.physion.fit import rebound_fraction
     rng = np.random.default_rng(1)
     for _ in range(20):
         d_b, d_f, h = rng.uniform(0.05, 0.4, 3)
@@ -234,8 +234,8 @@ def test_cap_rocks_forward_as_an_integrated_rocking_under_the_braking(small):
     integrated two-body slip) over its forward barrier; only at the cap's own interface; rocking back adds."""
     import jax
 
-    from fallrisk_jax.physics import object_geometry
-    from fallrisk_jax.physion_fit import MECHANISMS, mechanism_ratios
+    from fallrisk_jax.engine.physics import object_geometry
+    from fallrisk_jax.physion.fit import MECHANISMS, mechanism_ratios
     _stims, cfg, scenes = small
     prm = _quiet(init_params(cfg))
     sc = jax.tree_util.tree_map(lambda x: x[0], scenes)

@@ -9,10 +9,10 @@ import pytest
 from jax.test_util import check_grads
 
 from fallrisk_jax.config import load_config
-from fallrisk_jax.params import Params, init_params
-from fallrisk_jax.pipeline import score, score_batch, score_jit, stack_scenes, total_risk
-from fallrisk_jax.scene import build_scene, common_shapes, needed_shapes
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.engine.params import Params, init_params
+from fallrisk_jax.engine.pipeline import score, score_batch, score_jit, stack_scenes, total_risk
+from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
+from fallrisk_jax.scene.spec import parse_scene
 
 from .helpers import ball, box, cup, scene_dict
 
@@ -135,7 +135,7 @@ def test_a_balls_risk_has_finite_differences_gradients(pga):
 
 def test_params_round_trip_and_bounds():
     from fallrisk_jax.errors import InputError
-    from fallrisk_jax.params import from_physical, to_physical
+    from fallrisk_jax.engine.params import from_physical, to_physical
 
     cfg = load_config()
     p = init_params(cfg)

@@ -2,9 +2,9 @@
 import pytest
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.rankings import (Pair, load_choices, load_judgments, load_pairs, load_rankings,
+from fallrisk_jax.fit.rankings import (Pair, load_choices, load_judgments, load_pairs, load_rankings,
                                    rankings_to_pairs, scenes_index)
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.scene.spec import parse_scene
 
 SCENES = {"s1": ["cup", "vase", "book"], "s2": ["box", "bottle"]}
 

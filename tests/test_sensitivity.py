@@ -7,12 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax import cli, sensitivity
+from fallrisk_jax import cli
+from fallrisk_jax.fit import sensitivity
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.params import Params, from_physical, init_params
-from fallrisk_jax.scene import build_scene
-from fallrisk_jax.spec import parse_scene
+from fallrisk_jax.engine.params import Params, from_physical, init_params
+from fallrisk_jax.scene.device import build_scene
+from fallrisk_jax.scene.spec import parse_scene
 
 FIELDS = ("earthquake",)
 PGA = 0.7  # the cup (friction 0.2, 3 cm radius, 16 cm tall) is flagged 3.5 cm from the edge and safe further in

@@ -4,8 +4,8 @@ import pytest
 pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
 
 from fallrisk_jax.errors import InputError  # noqa: E402
-from fallrisk_jax.sim import DT, SceneSim, parse_field, quake_accel, simulate, wilson  # noqa: E402
-from fallrisk_jax.spec import parse_scene  # noqa: E402
+from fallrisk_jax.validate.sim import DT, SceneSim, parse_field, quake_accel, simulate, wilson  # noqa: E402
+from fallrisk_jax.scene.spec import parse_scene  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -111,7 +111,7 @@ def test_the_newmark_shares_are_the_validators():
     the validator's records (600 of them, and the 1.5 s after them) as a share of pga x pgd_per_pga_s2, at each
     yield ratio r (the block's equation scales with pga, so unit-pga records serve every quake)."""
     from fallrisk_jax.config import load_config
-    from fallrisk_jax.fields import NEWMARK_R, NEWMARK_SHARE
+    from fallrisk_jax.engine.fields import NEWMARK_R, NEWMARK_SHARE
 
     tau2 = load_config().earthquake.pgd_per_pga_s2
     recs = np.stack([np.vstack([quake_accel(np.random.default_rng(s), 1.0 / 9.81), np.zeros((750, 2))])
@@ -157,9 +157,9 @@ def test_balls_roll_off_as_in_the_simulator():
     from scipy.stats import spearmanr
 
     from fallrisk_jax.config import load_config
-    from fallrisk_jax.params import init_params
-    from fallrisk_jax.pipeline import score_jit
-    from fallrisk_jax.scene import build_scene
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.scene.device import build_scene
 
     edges = [0.1, 0.2, 0.35, 0.6, 1.0]
     spec = parse_scene({"furniture": [{"name": f"t{i}", "type": "box", "pos": [3.0 * i, 0.0], "size": [2 * s, 2 * s, 0.75]}

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.spec import load_scene_json, parse_scene
+from fallrisk_jax.scene.spec import load_scene_json, parse_scene
 
 from .helpers import box, cup, scene_dict
 

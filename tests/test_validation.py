@@ -9,12 +9,12 @@ import json
 import numpy as np
 import pytest
 
-from fallrisk_jax import metrics
+from fallrisk_jax.fit import metrics
 from fallrisk_jax.config import load_config
-from fallrisk_jax.params import from_physical, init_params
-from fallrisk_jax.pipeline import score_batch, stack_scenes
-from fallrisk_jax.scene import build_scene, common_shapes, needed_shapes
-from fallrisk_jax.spec import load_scene_json
+from fallrisk_jax.engine.params import from_physical, init_params
+from fallrisk_jax.engine.pipeline import score_batch, stack_scenes
+from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
+from fallrisk_jax.scene.spec import load_scene_json
 
 from .conftest import need_shared
 

@@ -1,7 +1,7 @@
 import jax.numpy as jnp
 import numpy as np
 
-from fallrisk_jax.voxels import occupancy_from_points
+from fallrisk_jax.engine.voxels import occupancy_from_points
 
 
 def _reference(pts, origin, vs, shape):

@@ -2,7 +2,7 @@ import numpy as np
 import jax
 from scipy import ndimage
 
-from fallrisk_jax.walkable import connected_components, erode_disk, sittable_mask, walkable_mask
+from fallrisk_jax.human.walkable import connected_components, erode_disk, sittable_mask, walkable_mask
 
 
 def _room():

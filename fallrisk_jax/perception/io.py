@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from fallrisk_jax.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -290,7 +290,7 @@ def load_input(path: str | Path, **scene_kw):
     if p.stat().st_size == 0:
         raise InputError(f"{p}: the file is empty (0 bytes); give a scan with points")
     if ext == ".json":
-        from .spec import load_scene_json
+        from fallrisk_jax.scene.spec import load_scene_json
 
         return load_scene_json(p, **scene_kw)
     if ext == ".pcd":

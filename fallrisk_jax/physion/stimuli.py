@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .spec import SceneSpec, parse_scene
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.scene.spec import SceneSpec, parse_scene
 
 BOX_SHAPES = {"cube", "pyramid"}
 CYL_SHAPES = {"cylinder", "pentagon", "cone", "sphere", "torus", "pipe", "bowl"}
@@ -38,7 +38,7 @@ QUARTER_COM = {"cone", "pyramid"}  # solid, tapering to a point: COM at h/4
 
 
 def default_dir() -> Path:
-    return Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human" / "physion_towers"
+    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "human" / "physion_towers"
 
 
 def tdw_to_ours(v) -> np.ndarray:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from fallrisk_jax.errors import InputError
 
 FLOOR = "floor"
 FLOOR_HALF_EXTENT = 50.0  # metres: the floor "polygon" when no room size is given (never left)

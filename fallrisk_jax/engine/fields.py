@@ -32,10 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.special import ndtri
 
-from .config import Config
-from .params import Params
-from .physics import Geometry, barriers, directions, pulse_excess_velocity
-from .scene import EMPTY, Scene
+from fallrisk_jax.config import Config
+from fallrisk_jax.engine.params import Params
+from fallrisk_jax.engine.physics import Geometry, barriers, directions, pulse_excess_velocity
+from fallrisk_jax.scene.device import EMPTY, Scene
 
 Array = jax.Array
 
@@ -223,7 +223,7 @@ def register_field(name: str, fn: FieldFn) -> None:
     FIELDS[name] = fn
 
 
-PLUGINS = {"human": "fallrisk_jax.human", "push": "fallrisk_jax.physion_fit"}  # modules that register a field
+PLUGINS = {"human": "fallrisk_jax.human.field", "push": "fallrisk_jax.physion.fit"}  # modules that register a field
 
 
 def get_field(name: str) -> FieldFn:

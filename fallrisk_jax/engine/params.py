@@ -13,8 +13,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .config import Config
-from .errors import InputError
+from fallrisk_jax.config import Config
+from fallrisk_jax.errors import InputError
 
 Array = jax.Array
 

@@ -53,16 +53,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fields as _fields
-from .body import DEFAULT as _BODY
-from .body import BodyKernel
-from .config import Config
-from .errors import InputError
-from .params import Params
-from .paths import FloorGrid, VisitField, primary_field
-from .physics import Geometry, impact_work
-from .scene import FAR, Scene
-from .walkable import erode_disk, free_columns
+from fallrisk_jax.engine import fields as _fields
+from fallrisk_jax.human.body import DEFAULT as _BODY
+from fallrisk_jax.human.body import BodyKernel
+from fallrisk_jax.config import Config
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.engine.params import Params
+from fallrisk_jax.human.paths import FloorGrid, VisitField, primary_field
+from fallrisk_jax.engine.physics import Geometry, impact_work
+from fallrisk_jax.scene.device import FAR, Scene
+from fallrisk_jax.human.walkable import erode_disk, free_columns
 
 Array = jax.Array
 N_WALK = 8  # walking-direction bins of the primary field (45 deg)
@@ -255,7 +255,7 @@ def check_walkable(scene_or_spec, cfg: Config) -> int:
 
     Accepts a ``Scene`` or a ``SceneSpec``; returns the number of walkable path cells.
     """
-    from .scene import build_scene
+    from fallrisk_jax.scene.device import build_scene
 
     scene = scene_or_spec if isinstance(scene_or_spec, Scene) else build_scene(scene_or_spec, cfg)
     n = int(np.asarray(_walk_jit(scene, cfg)).sum())
@@ -306,7 +306,7 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .scene import build_scene
+    from fallrisk_jax.scene.device import build_scene
 
     check_walkable(spec, cfg)
     scene = build_scene(spec, cfg)
@@ -321,7 +321,7 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     def furniture(ax):
         for f in spec.furniture:
             for s in f.solids:
-                from .spec import rect_polygon
+                from fallrisk_jax.scene.spec import rect_polygon
 
                 p = rect_polygon(s.center[0], s.center[1], s.size[0], s.size[1], s.yaw)
                 ax.fill(p[:, 0], p[:, 1], facecolor="none", edgecolor="0.3", lw=0.6)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import InputError
+from fallrisk_jax.errors import InputError
 
 __all__ = ["MocapTrial", "load_trial", "load_trc", "load_c3d", "load_bvh", "load_npz", "derive_body_model",
            "BodyStats", "PartStats", "mocap_main", "HAND_SPEED_EDGES", "FOOT_SPEED_EDGES", "N_SWING_BINS"]

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-from .errors import InputError
+from fallrisk_jax.errors import InputError
 
 RANK_COLS = ("participant", "scene", "order")
 PAIR_COLS = ("participant", "scene", "a", "b", "winner")

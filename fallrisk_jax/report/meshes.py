@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .spec import SceneSpec, Solid
+from fallrisk_jax.scene.spec import SceneSpec, Solid
 
 
 def solid_mesh(s: Solid, sections: int = 32) -> trimesh.Trimesh:

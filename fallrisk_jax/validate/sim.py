@@ -48,9 +48,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import PhysicsConfig
-from .errors import InputError
-from .spec import SceneSpec, circle_polygon, load_scene_json, rect_polygon
+from fallrisk_jax.config import PhysicsConfig
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.scene.spec import SceneSpec, circle_polygon, load_scene_json, rect_polygon
 
 G = 9.81
 DT = 0.002
@@ -420,7 +420,7 @@ class SceneSim:
         rb = np.array([0.5 * math.sqrt(o.size[0] ** 2 + o.size[1] ** 2 + o.size[2] ** 2) for o in objs])
         touch = False
         for k, f in enumerate(passer_furniture(self.spec)):
-            from .spec import SIDES  # noqa: PLC0415
+            from fallrisk_jax.scene.spec import SIDES  # noqa: PLC0415
             side = f.open_sides[rng.integers(len(f.open_sides))]
             ei = SIDES.index(side)
             a, b = f.footprint[ei], f.footprint[(ei + 1) % 4]
@@ -617,7 +617,7 @@ def validate_main(argv=None, model_p: dict | None = None) -> int:
         print(line)
     summary = {}
     if model_p is not None:
-        from . import metrics  # noqa: PLC0415
+        from fallrisk_jax.fit import metrics  # noqa: PLC0415
         names = [n for n in res if n in model_p]
         sp = np.array([res[n][0] for n in names])
         mp_ = np.array([model_p[n] for n in names])

@@ -32,11 +32,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import Config, load_config
-from .errors import InputError
-from .params import Params, init_params
-from .pipeline import score
-from .scene import BOX, EMPTY, Scene, build_scene
+from fallrisk_jax.config import Config, load_config
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.engine.params import Params, init_params
+from fallrisk_jax.engine.pipeline import score
+from fallrisk_jax.scene.device import BOX, EMPTY, Scene, build_scene
 
 ADVICE_MARGIN = 0.9  # advise places with p_fall < 0.9 x threshold (not on the knife edge)
 GRID_N = 24  # lattice of candidate places per axis (honest search)
@@ -328,8 +328,8 @@ def _bar_plot(grads: dict, names: list[str], path: Path):
 
 
 def sensitivity_main(argv=None) -> int:
-    from .fields import FIELDS
-    from .spec import load_scene_json
+    from fallrisk_jax.engine.fields import FIELDS
+    from fallrisk_jax.scene.spec import load_scene_json
     ap = argparse.ArgumentParser(prog="fallrisk sensitivity",
                                  description="gradients of the risk and where to move flagged objects")
     ap.add_argument("input", help="primitive scene .json")
@@ -351,7 +351,7 @@ def sensitivity_main(argv=None) -> int:
         raise InputError(f"{a.input}: the scene has no objects; nothing to analyse")
     scene = build_scene(spec, cfg)
     if a.params:
-        from .calibrate import load_params_json
+        from fallrisk_jax.fit.calibrate import load_params_json
         params = load_params_json(a.params, cfg)
     else:
         params = init_params(cfg)

@@ -22,8 +22,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .fields import Load
-from .physics import Barriers, Release
+from fallrisk_jax.engine.fields import Load
+from fallrisk_jax.engine.physics import Barriers, Release
 
 Array = jax.Array
 TINY = 1e-30

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config
-from .params import Params, to_physical
-from .risk import FieldRisk
-from .spec import SceneSpec, polygon_area
+from fallrisk_jax.config import Config
+from fallrisk_jax.engine.params import Params, to_physical
+from fallrisk_jax.engine.risk import FieldRisk
+from fallrisk_jax.scene.spec import SceneSpec, polygon_area
 
 
 def _scene_block(spec: SceneSpec) -> dict:

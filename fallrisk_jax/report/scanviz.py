@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from fallrisk_jax.errors import InputError
 
 GREY = np.array([0.62, 0.62, 0.62])
 FLOOR_C = np.array([0.80, 0.80, 0.78])

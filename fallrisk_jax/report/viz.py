@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from .spec import SceneSpec, circle_polygon, rect_polygon  # noqa: E402
+from fallrisk_jax.scene.spec import SceneSpec, circle_polygon, rect_polygon  # noqa: E402
 
 
 def _footprint(o) -> np.ndarray:

@@ -90,15 +90,16 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.special import ndtri
 
-from . import calibrate, metrics
-from .config import Config, load_config
-from .errors import InputError
-from .fields import Load, register_field
-from .params import init_params, to_physical
-from .physics import Geometry, barriers, safe_sqrt
-from .physion import PhysionStimulus, load_physion
-from .rankings import Judgment
-from .scene import Grid, Objects, Surfaces, build_scene, common_shapes, needed_shapes
+from fallrisk_jax.fit import calibrate
+from fallrisk_jax.fit import metrics
+from fallrisk_jax.config import Config, load_config
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.engine.fields import Load, register_field
+from fallrisk_jax.engine.params import init_params, to_physical
+from fallrisk_jax.engine.physics import Geometry, barriers, safe_sqrt
+from fallrisk_jax.physion.stimuli import PhysionStimulus, load_physion
+from fallrisk_jax.fit.rankings import Judgment
+from fallrisk_jax.scene.device import Grid, Objects, Surfaces, build_scene, common_shapes, needed_shapes
 
 
 class PushInfo(NamedTuple):
@@ -502,7 +503,7 @@ def physion_main(argv=None) -> int:
     summ["per_fold_params"] = res["per_fold"]
     summ["fit"] = fit_names
     (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
-    from .figures import roc_figure, scatter_model_human, split_half_figure
+    from fallrisk_jax.report.figures import roc_figure, scatter_model_human, split_half_figure
     hp = np.array([s.human_p_yes for s in stims])
     lab = np.array([s.target_hit_zone_label for s in stims])
     scatter_model_human(res["p_model"], hp, out / "model_vs_human.png", "Physion towers (held-out)")

@@ -22,9 +22,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .config import PhysicsConfig
-from .params import Params
-from .scene import BOX, CYLINDER, FAR, SPHERE, Objects, Scene, Surfaces
+from fallrisk_jax.config import PhysicsConfig
+from fallrisk_jax.engine.params import Params
+from fallrisk_jax.scene.device import BOX, CYLINDER, FAR, SPHERE, Objects, Scene, Surfaces
 
 Array = jax.Array
 EPS = 1e-9

@@ -30,13 +30,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import metrics
-from .config import Config, load_config
-from .errors import InputError
-from .params import BOUNDS, PHYSICAL, Params, from_physical, init_params, to_physical
-from .pipeline import score, stack_scenes
-from .rankings import Judgment, Pair, load_choices, load_judgments, scenes_index
-from .scene import build_scene, common_shapes, needed_shapes
+from fallrisk_jax.fit import metrics
+from fallrisk_jax.config import Config, load_config
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.engine.params import BOUNDS, PHYSICAL, Params, from_physical, init_params, to_physical
+from fallrisk_jax.engine.pipeline import score, stack_scenes
+from fallrisk_jax.fit.rankings import Judgment, Pair, load_choices, load_judgments, scenes_index
+from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
 TRACE_COUNT = 0  # incremented each time the loss is traced (tests assert one trace per fit setting)
 EPS = 1e-6
@@ -298,7 +298,7 @@ def heldout_metrics(pred: dict, data: CalibData, pair_rows: np.ndarray, jud_rows
 
 # ------------------------------------------------------------------------------------------------ CLI
 def _load_scene_dir(d: Path):
-    from .spec import load_scene_json
+    from fallrisk_jax.scene.spec import load_scene_json
     if not d.is_dir():
         raise InputError(f"--scenes {d}: not a folder; give the folder of the scenes' .json files")
     files = sorted(d.glob("*.json"))
@@ -337,7 +337,7 @@ def fit_main(argv=None) -> int:
     ap.add_argument("--config", default=None)
     a = ap.parse_args(argv)
     cfg = load_config(a.config)
-    from .fields import FIELDS
+    from fallrisk_jax.engine.fields import FIELDS
     fields = tuple(f.strip() for f in a.field.split(",") if f.strip())
     for f in fields:
         if f not in FIELDS:
@@ -391,7 +391,7 @@ def fit_main(argv=None) -> int:
         cv = {"folds": folds_out, "pooled": pooled}
         print("held-out: " + ", ".join(f"{kk}={v:.3f}" for kk, v in pooled.items() if isinstance(v, float)))
         if n_j >= 3:
-            from .figures import scatter_model_human
+            from fallrisk_jax.report.figures import scatter_model_human
             scatter_model_human(pj_all[real_j], np.asarray(data.jud_k / data.jud_n)[real_j],
                                 out.parent / "fit_heldout_scatter.png", "held-out model p vs share yes")
     pf, losses = fit(p0, scenes, data, cfg, fields, names, a.steps, a.lr, a.temperature, progress=True,

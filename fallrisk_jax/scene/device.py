@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import Config
-from .spec import SceneSpec
+from fallrisk_jax.config import Config
+from fallrisk_jax.scene.spec import SceneSpec
 
 Array = jax.Array
 BOX, CYLINDER, SPHERE = 0, 1, 2

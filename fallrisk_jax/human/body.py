@@ -17,7 +17,7 @@ import numpy as np
 __all__ = ["BodyKernel", "BodyModel", "default_body_model", "kernel_from_stats", "N_SWING_BINS"]
 
 N_SWING_BINS = 8
-_DEFAULTS = Path(__file__).resolve().parent / "data" / "body_defaults.json"
+_DEFAULTS = Path(__file__).resolve().parents[1] / "data" / "body_defaults.json"
 
 
 class BodyKernel(NamedTuple):

@@ -11,12 +11,12 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from .config import Config
-from .fields import get_field
-from .params import Params
-from .physics import barriers, object_geometry, release
-from .risk import FieldRisk, evaluate
-from .scene import Scene
+from fallrisk_jax.config import Config
+from fallrisk_jax.engine.fields import get_field
+from fallrisk_jax.engine.params import Params
+from fallrisk_jax.engine.physics import barriers, object_geometry, release
+from fallrisk_jax.engine.risk import FieldRisk, evaluate
+from fallrisk_jax.scene.device import Scene
 
 
 def score(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")

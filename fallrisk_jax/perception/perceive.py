@@ -30,9 +30,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .errors import InputError
-from .io import PointCloud, to_metres
-from .spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, ObjectSpec, SceneSpec, Solid, Surface, rect_polygon
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.perception.io import PointCloud, to_metres
+from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, ObjectSpec, SceneSpec, Solid, Surface, rect_polygon
 
 log = logging.getLogger(__name__)
 

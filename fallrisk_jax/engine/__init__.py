@@ -1,0 +1,1 @@
+"""The jitted core: parameters, physics (barriers, release), disturbance fields, risk, the pipeline."""

@@ -1,0 +1,1 @@
+"""Fitting and analysis: judgments and rankings, losses and optax fits, metrics, sensitivity."""

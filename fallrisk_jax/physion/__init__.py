@@ -1,0 +1,1 @@
+"""The Physion towers experiment: a client of the engine (stimuli, push field, fit)."""

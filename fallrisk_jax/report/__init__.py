@@ -1,0 +1,1 @@
+"""Host-side outputs: risk.json, tables, figures, coloured clouds, meshes."""

@@ -1,0 +1,1 @@
+"""Scenes: the primitive scene format (host ``SceneSpec``) and the padded device ``Scene``."""

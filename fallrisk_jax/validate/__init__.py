@@ -1,0 +1,1 @@
+"""The MuJoCo Monte-Carlo validator (optional extra ``sim``)."""
