@@ -4,7 +4,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv sysdeps clean bench
+.PHONY: demo test lint browser venv sysdeps clean bench
 
 sysdeps:
 	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
@@ -30,6 +30,18 @@ demo: venv
 
 test: venv
 	$(VPY) -m pytest -q tests
+
+# ruff over the repo (rules in pyproject.toml) and pyright (basic) over fallrisk_jax/engine.
+lint: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/basedpyright --pythonpath $(VPY)
+
+# headless Chromium, for tests/test_report_html.py's screenshot of report.html (skipped without it).
+browser:
+	@if command -v chromium >/dev/null 2>&1; then echo "chromium is installed"; \
+	elif [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then \
+	  apt-get update -qq && apt-get install -y -qq chromium; \
+	else echo "error: install Debian's chromium package (sudo apt-get install chromium) and rerun" >&2; exit 1; fi
 
 bench: venv
 	$(VPY) scripts/bench_score.py
