@@ -1,7 +1,8 @@
 """Pictures of a scored scan for people: a risk-coloured cloud (PLY/GLB) and a top + side PNG.
 
-``risks`` maps object name (``SceneSpec.objects[i].name``, also ``Segmentation.names[i]``) to a risk value in
-[0, 1] (e.g. p_fall); objects missing from it are drawn grey. Host only (numpy, matplotlib, trimesh).
+``risks`` maps object name (``SceneSpec.objects[i].name``, also ``Segmentation.names[i]``) to its risk in
+joules (risk_J), coloured on viz's fixed log scale (1 mJ green .. 100 J red, under 1 mJ pale green);
+objects missing from it are drawn blue. Host only (numpy, matplotlib, trimesh).
 """
 from __future__ import annotations
 
@@ -10,16 +11,20 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.report.viz import (
+    DPI,
+    RISK_VMIN_J,
+    crop_limits,
+    fmt_j,
+    place_labels,
+    risk_colorbar,
+    risk_rgb,
+)
 
 GREY = np.array([0.62, 0.62, 0.62])
 FLOOR_C = np.array([0.80, 0.80, 0.78])
-
-
-def _risk_rgb(v: np.ndarray) -> np.ndarray:
-    """Green (0) -> yellow (0.5) -> red (1)."""
-    v = np.clip(np.asarray(v, float), 0.0, 1.0)[:, None]
-    g, y, r = np.array([0.1, 0.7, 0.2]), np.array([0.95, 0.85, 0.1]), np.array([0.9, 0.1, 0.1])
-    return np.where(v < 0.5, g + (y - g) * (v / 0.5), y + (r - y) * ((v - 0.5) / 0.5))
+UNSCORED = np.array([0.3, 0.45, 0.9])
+N_LABELS = 8
 
 
 def point_colors(cloud, seg, risks: dict) -> np.ndarray:
@@ -33,7 +38,7 @@ def point_colors(cloud, seg, risks: dict) -> np.ndarray:
         m = seg.labels == k
         if not m.any():
             continue
-        col[m] = _risk_rgb(np.array([risks[name]]))[0] if name in risks else np.array([0.3, 0.45, 0.9])
+        col[m] = risk_rgb([risks[name]])[0] if name in risks else UNSCORED
     return col
 
 
@@ -44,8 +49,8 @@ def write_risk_cloud(path, cloud, seg, risks: dict) -> Path:
     path = Path(path)
     pts = np.asarray(cloud.points, float)
     if len(pts) != len(seg.labels):
-        raise InputError(f"{path}: cloud ({len(pts)} points) and segmentation ({len(seg.labels)}) differ; pass "
-                         f"the cloud given to perceive()")
+        raise InputError(f"{path}: cloud ({len(pts)} points) and segmentation ({len(seg.labels)}) differ; "
+                         f"pass the cloud given to perceive()")
     ok = np.isfinite(pts).all(axis=1)
     col = (point_colors(cloud, seg, risks)[ok] * 255).astype(np.uint8)
     rgba = np.concatenate([col, np.full((len(col), 1), 255, np.uint8)], axis=1)
@@ -61,8 +66,21 @@ def write_risk_cloud(path, cloud, seg, risks: dict) -> Path:
     return path
 
 
-def plot_scan_risk(path, cloud, seg, spec, risks: dict, max_points: int = 60000) -> Path:
-    """PNG: the scan from above and from the side (engine frame), supports outlined, objects tagged with risk."""
+def _scan_title(spec, risks: dict, field: str | None, n_flagged: int | None, n_labelled: int) -> str:
+    what = f"{field} risk" if field else "risk"
+    vals = list(risks.values())
+    vmax = max(vals, default=0.0)
+    head = f"{spec.name}: {len(spec.objects)} objects, {len(spec.surfaces) - 1} supports; colour: {what} (J)"
+    if (n_flagged == 0) if n_flagged is not None else vmax < RISK_VMIN_J:
+        return f"{head}; nothing at risk (max {fmt_j(vmax)})"
+    tail = f"{n_flagged} flagged, " if n_flagged else ""
+    return f"{head}; {tail}max {fmt_j(vmax)}; the {n_labelled} riskiest labelled"
+
+
+def plot_scan_risk(path, cloud, seg, spec, risks: dict, max_points: int = 60000, field: str | None = None,
+                   n_flagged: int | None = None) -> Path:
+    """PNG: the scan from above and from the side (engine frame), cropped to the objects and supports,
+    objects' points coloured by risk (J, log scale, colour bar), supports outlined, the riskiest labelled."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -81,38 +99,44 @@ def plot_scan_risk(path, cloud, seg, spec, risks: dict, max_points: int = 60000)
         keep = max(1, max_points - len(obj))
         oth = oth[np.random.default_rng(0).choice(len(oth), min(keep, len(oth)), replace=False)]
         idx = np.concatenate([oth, obj])
-    fig, axes = plt.subplots(1, 2, figsize=(15, 7))
-    for ax, (a, b, title) in zip(axes, ((0, 1, "from above (x, y)"), (0, 2, "from the side (x, z)"))):
-        order = np.argsort(pe[idx, 3 - a - b] if b == 2 else pe[idx, 2])  # draw far/low first
+    sups = [s for s in spec.surfaces if not s.unbounded]
+    objp = pe[idx[seg.labels[idx] >= 0]]
+    focus = np.vstack([objp] + [np.c_[s.polygon, np.full(len(s.polygon), s.z)] for s in sups]
+                      + [np.array([o.com for o in spec.objects]).reshape(-1, 3)])
+    fig, axes = plt.subplots(1, 2, figsize=(15, 6.5), dpi=DPI)
+    ranked = sorted((o for o in spec.objects if o.name in risks), key=lambda o: -risks[o.name])
+    top = [o for o in ranked[:N_LABELS] if risks[o.name] >= RISK_VMIN_J]
+    for ax, (a, b, title) in zip(axes, ((0, 1, "from above (x, y)"), (0, 2, "from the side (x, z)")),
+                                 strict=True):
+        order = np.argsort(pe[idx, 1] if b == 2 else pe[idx, 2])  # draw far / low points first
         ii = idx[order]
-        ax.scatter(pe[ii, a], pe[ii, b], c=col[ii], s=0.6, linewidths=0)
+        ax.scatter(pe[ii, a], pe[ii, b], c=col[ii], s=0.6, linewidths=0, rasterized=True)
         if b == 1:
-            for s in spec.surfaces:
-                if s.unbounded:
-                    continue
+            for s in sups:
                 poly = np.vstack([s.polygon, s.polygon[:1]])
                 ax.plot(poly[:, 0], poly[:, 1], "-", lw=0.8, color="k" if not s.on_object else "m")
-                ax.text(s.polygon[:, 0].mean(), s.polygon[:, 1].mean(), f"{s.id}\n{s.z:.2f} m", fontsize=6,
-                        color="k", ha="center")
-        for o in spec.objects:
-            v = risks.get(o.name)
-            tag = o.name.replace("object_", "#") + ("" if v is None else f" {v:.2f}")
-            x, y = o.com[a], o.com[b]
-            ax.text(x, y, tag, fontsize=6, color="k", ha="center", va="bottom",
-                    bbox=dict(boxstyle="round,pad=0.1", fc="white", alpha=0.6, lw=0))
-        foc = idx[seg.labels[idx] != -2] if (seg.labels[idx] != -2).any() else idx
-        lo, hi = np.percentile(pe[foc][:, [a, b]], [1, 99], axis=0)
-        pad = 0.15 * (hi - lo) + 0.1
-        ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
-        ax.set_ylim(min(lo[1] - pad[1], -0.05) if b == 2 else lo[1] - pad[1], hi[1] + pad[1])
+        xlim, ylim = crop_limits(focus[:, [a, b]], pad_frac=0.06, min_pad=0.08)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(min(ylim[0], -0.05) if b == 2 else ylim[0], ylim[1])
         ax.set_aspect("equal")
         ax.set_title(title)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)" if b == 1 else "height above floor (m)")
-    fig.suptitle(f"{spec.name}: {len(spec.objects)} objects, {len(spec.surfaces) - 1} supports "
-                 f"(colour: risk, green 0 -> red 1; blue = not scored)")
+    risk_colorbar(fig, axes[1])
+    fig.suptitle(_scan_title(spec, risks, field, n_flagged, len(top)), fontsize=10)
     fig.tight_layout()
+    boards = [s for s in sups if not s.on_object]
+    for ax, b in zip(axes, (1, 2), strict=True):
+        xy = [[o.com[0], o.com[b]] for o in top]
+        texts = [f"{o.name.replace('object_', '#')} {fmt_j(risks[o.name])}" for o in top]
+        colors = ["k"] * len(top)
+        if b == 1:  # the supports' names and heights, after the objects' labels
+            xy += [s.polygon.mean(axis=0).tolist() for s in boards]
+            texts += [f"{s.id} ({s.z:.2f} m)" for s in boards]
+            colors += ["0.4"] * len(boards)
+        place_labels(ax, np.array(xy).reshape(-1, 2), texts, colors=colors, fontsize=6.5,
+                     avoid=np.array([[o.com[0], o.com[b]] for o in spec.objects]))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
