@@ -171,3 +171,32 @@ def test_chromium_screenshot_shows_rows_and_figure(tmp_path):
     ys, xs = np.nonzero(mark)
     assert ys.min() > runs[-1][0], "the figure comes after the table"
     assert (xs.max() - xs.min() + 1, ys.max() - ys.min() + 1) == (300, 150)
+
+
+@pytest.mark.slow
+def test_real_batch_from_the_score_command(tmp_path):
+    """What `fallrisk score` writes (risk.json of build_report, the PNGs) renders: one section per input."""
+    import json
+
+    from fallrisk_jax.cli import main
+    from tests.helpers import cup, scene_dict
+
+    (tmp_path / "in").mkdir()
+    for name, objs in (("kitchen", [cup("edge_cup", (0.57, 0.0)), cup("mid_cup", (0.0, 0.0))]),
+                       ("office", [cup("mug", (0.1, 0.2))])):
+        (tmp_path / "in" / f"{name}.json").write_text(json.dumps(scene_dict(objs, name=name)))
+    out = tmp_path / "out"
+    assert main(["score", str(tmp_path / "in"), "--out", str(out), "--field", "wind", "--figures",
+                 "--quiet"]) == 0
+    path = write_html_report(out, entries_from_dir(out))
+    page = path.read_text()
+    cells = Cells()
+    cells.feed(page)
+    ids = [r[1] for r in cells.tables["wind"] if r]
+    assert sorted(ids) == ["edge_cup", "mid_cup", "mug"]  # both inputs' wind tables
+    assert page.count("<section") == 2 and page.count("data:image/png;base64,") >= 2
+    rep = json.loads((out / "kitchen" / "risk.json").read_text())
+    want = max(rep["objects"], key=lambda o: o["risk_J"]["wind"])["id"]
+    kitchen = page[page.index('id="input-0"'):page.index('id="input-1"')]
+    first_row = re.search(r'<tr class="[^"]+"><td class="num">1</td><td>([^<]+)</td>', kitchen)
+    assert first_row and first_row.group(1) == want
