@@ -19,7 +19,7 @@ sysdeps:
 
 $(STAMP): pyproject.toml
 	@test -x $(VPY) || $(PY) -m venv $(VENV)
-	$(VPY) -m pip install -q --upgrade pip
+	$(VPY) -m pip install -q --upgrade pip "setuptools>=77"
 	$(VPY) -m pip install -q -e '.[dev,sim,mocap]'
 	@touch $(STAMP)
 
