@@ -1,14 +1,18 @@
 """Calibration: recovery of known Params from generated data, one trace per setting, params.json errors."""
 import json
 import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax.fit import calibrate
 from fallrisk_jax.config import load_config
+from fallrisk_jax.engine.params import PARAMS, Joint, Space, from_physical, init_params, to_physical
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.engine.params import from_physical, init_params, to_physical
+from fallrisk_jax.fit import calibrate
 from fallrisk_jax.fit.rankings import Judgment, Pair, scenes_index
 from fallrisk_jax.scene.spec import parse_scene
 
@@ -126,8 +130,9 @@ def test_unknown_names_in_data(setup):
     ({"params": {"friction_scale": 0.7, "gravity": 9.8}}, "unknown parameter 'gravity'"),
     ({"params": {"friction_scale": 50.0}}, "outside its bounds"),
     ({"params": {"tau": "soft"}}, "must be a number"),
-    ({"params": {"position_noise_m": 0.5}}, "outside its bounds"),
-    ({"params": {"speed_noise": 0.0}}, "outside its bounds"),
+    ({"params": {"restitution": 1.5}}, "outside its bounds"),
+    ({"params": {"pga_g": 0.0}}, "outside its bounds"),
+    ({"params": {"speed_noise": 0.3}}, "unknown parameter 'speed_noise'"),  # Physion's own leaf, not the engine's
     ({"friction_scale": 0.7}, "expected a JSON object"),
 ])
 def test_bad_params_json(tmp_path, content, match):
@@ -140,14 +145,14 @@ def test_bad_params_json(tmp_path, content, match):
 
 def test_params_json_round_trip(tmp_path):
     cfg = load_config(None)
-    p = from_physical({"friction_scale": 0.7, "motion_scale": 2.0, "speed_noise": 0.3, "position_noise_m": 0.04},
-                      base=init_params(cfg))
+    vals = {"friction_scale": 0.7, "motion_scale": 2.0, "restitution": 0.3, "wind_speed_ms": 12.0}
+    p = from_physical(vals, base=init_params(cfg))
     calibrate.write_params_json(tmp_path / "p.json", p, ["friction_scale"])
     q = calibrate.load_params_json(tmp_path / "p.json", cfg)
-    for k, v in {"friction_scale": 0.7, "motion_scale": 2.0, "speed_noise": 0.3, "position_noise_m": 0.04}.items():
+    for k, v in vals.items():
         assert to_physical(q)[k] == pytest.approx(v, rel=1e-5)
-    assert float(q.speed_noise) == pytest.approx(0.3, rel=1e-5)
-    assert float(q.position_noise) == pytest.approx(0.04, rel=1e-5)
+    assert float(q.restitution) == pytest.approx(0.3, rel=1e-5)
+    assert float(q.wind_speed) == pytest.approx(12.0, rel=1e-5)
     with pytest.raises(InputError, match="not valid JSON"):
         (tmp_path / "e.json").write_text("")
         calibrate.load_params_json(tmp_path / "e.json", cfg)
@@ -184,3 +189,73 @@ def test_fit_main_cli(tmp_path, setup):
         (tmp_path / f"{name}.csv").write_text(text)
         with pytest.raises(InputError, match=msg):
             calibrate.fit_main([str(tmp_path / f"{name}.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
+
+
+def test_any_of_is_the_union_of_independent_events():
+    from itertools import product
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 1, (3, 4))
+    # enumerate every outcome of the 4 independent events: P(at least one) by brute force
+    for row, q in zip(p, np.asarray(calibrate.any_of(p, axis=-1))):
+        brute = sum(np.prod([r if o else 1 - r for r, o in zip(row, out)])
+                    for out in product((0, 1), repeat=4) if any(out))
+        assert q == pytest.approx(brute, rel=1e-5)
+    np.testing.assert_allclose(calibrate.any_of(p, axis=0), 1 - np.prod(1 - p, axis=0), rtol=1e-6)
+    assert float(calibrate.any_of(np.zeros(5))) == 0.0
+
+
+def test_engine_loss_gradient_matches_finite_differences(setup):
+    """jax.test_util.check_grads of the calibration loss w.r.t. every Params leaf (wind field)."""
+    from jax.test_util import check_grads
+    cfg, specs, scenes, truth, p = setup
+    pairs, juds = generated_data(specs, p, n=50)
+    data = calibrate.encode(pairs[::50], juds, [s.name for s in specs], scenes_index(specs))
+    start = from_physical({"friction_scale": 0.9, "mass_scale": 1.2, "tau": 0.3}, base=init_params(cfg))
+    check_grads(jax.jit(lambda q: calibrate.loss_fn(q, scenes, data, cfg, FIELDS)), (start,), order=1,
+                modes=("rev",), eps=1e-2, atol=2e-3, rtol=2e-2)
+
+
+class Gain(NamedTuple):
+    log_gain: jax.Array
+
+
+GAIN = Space(Gain, {"gain": ("log_gain", math.log, math.exp)}, {"gain": (0.1, 1.5)})
+
+
+@dataclass(frozen=True)
+class ToyModel:
+    """p = sigmoid(gain x + log motion_scale): a model over (Params, Gain) with no engine in it."""
+
+    def __call__(self, theta, x):
+        params, g = theta
+        return jax.nn.sigmoid(jnp.exp(g.log_gain) * x + params.log_motion_scale)
+
+
+def test_fit_model_on_a_joint_space_recovers_and_respects_bounds(setup):
+    cfg = setup[0]
+    space = Joint(PARAMS, GAIN)
+    x = jnp.asarray(np.linspace(-2, 2, 12).reshape(3, 4), jnp.float32)
+    names = [f"s{i}" for i in range(3)]
+    objects = {n: [f"o{j}" for j in range(4)] for n in names}
+    start = (init_params(cfg), GAIN.from_physical({"gain": 0.5}))
+
+    def data_for(p):
+        return calibrate.encode([], [Judgment(n, f"o{j}", float(p[i, j]), 1000) for i, n in enumerate(names)
+                                     for j in range(4)], names, objects)
+
+    truth = space.from_physical({"gain": 1.2, "motion_scale": 1.6}, base=start)
+    fitted, losses = calibrate.fit_model(start, ToyModel(), x, data_for(np.asarray(ToyModel()(truth, x))),
+                                         ["gain", "motion_scale"], space, steps=30)
+    phys = space.to_physical(fitted)
+    assert phys["gain"] == pytest.approx(1.2, rel=0.02) and phys["motion_scale"] == pytest.approx(1.6, rel=0.02)
+    assert losses[-1] < 1e-3 < losses[0]
+    for n in ("tau", "friction_scale", "pga_g"):  # frozen leaves did not move
+        assert phys[n] == pytest.approx(space.to_physical(start)[n], rel=1e-6)
+    # data that want a gain of 3 (beyond its upper bound 1.5): the fit stops on the bound
+    far = data_for(1.0 / (1.0 + np.exp(-3.0 * np.asarray(x))))
+    for method in ("lbfgs", "adam"):
+        fitted, _ = calibrate.fit_model(start, ToyModel(), x, far, ["gain"], space, steps=40, lr=0.2,
+                                        method=method)
+        assert space.to_physical(fitted)["gain"] == pytest.approx(1.5, rel=1e-5), method
+    with pytest.raises(InputError, match="unknown parameter 'gravity'"):
+        calibrate.fit_model(start, ToyModel(), x, far, ["gain", "gravity"], space)

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fallrisk_jax.physion.stimuli import default_dir, load_physion, stack_gaps, tdw_to_ours
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.physion.stimuli import load_physion, stack_gaps, tdw_to_ours
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human" / "physion_towers"
 pytestmark = pytest.mark.skipif(not (DATA / "human_by_stim.csv").exists(),
@@ -32,8 +33,13 @@ def raw():
     return by
 
 
-def test_default_dir_is_shared():
-    assert default_dir().resolve() == DATA.resolve()
+def test_missing_folder_is_an_input_error(tmp_path):
+    # no default folder inside the package: the caller names it, and a wrong one says what to give
+    for folder, msg in ((None, "no Physion folder given"), (tmp_path / "nope", "not a folder"),
+                        (tmp_path, "human_by_stim.csv: no such file")):
+        with pytest.raises(InputError, match=msg) as e:
+            load_physion(folder)
+        assert "\n" not in str(e.value)
 
 
 def test_150_stimuli_with_labels(stims):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fallrisk_jax.fit import calibrate
-from fallrisk_jax.engine.params import from_physical, init_params
+from fallrisk_jax.physion.push import SPACE, Perception, PushModel, init_theta
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human" / "physion_towers"
 pytestmark = pytest.mark.skipif(not (DATA / "human_by_stim.csv").exists(),
@@ -16,8 +16,8 @@ pytestmark = pytest.mark.skipif(not (DATA / "human_by_stim.csv").exists(),
 
 @pytest.fixture(scope="module")
 def small():
-    from fallrisk_jax.physion.stimuli import load_physion
     from fallrisk_jax.physion.fit import build_batch, physion_config
+    from fallrisk_jax.physion.stimuli import load_physion
     stims = load_physion(DATA)[:12]
     cfg = physion_config()
     return stims, cfg, build_batch(stims, cfg)
@@ -25,10 +25,11 @@ def small():
 
 def test_push_harder_topples_more(small):
     _stims, cfg, scenes = small
+    from fallrisk_jax.physion.fit import interface_p_batch
     p = []
     for ms in (0.3, 1.0, 3.0):
-        prm = from_physical({"motion_scale": ms}, base=init_params(cfg))
-        pk = np.asarray(calibrate.model_p_jit(prm, scenes, cfg, ("push",)))
+        th = SPACE.from_physical({"motion_scale": ms}, base=init_theta(cfg))
+        pk = interface_p_batch(th, scenes, cfg)
         p.append(1 - np.prod(1 - pk, axis=1))
     p = np.array(p)
     assert np.all(p[1] >= p[0] - 1e-6) and np.all(p[2] >= p[1] - 1e-6)
@@ -54,7 +55,7 @@ def test_physion_main_small(tmp_path):
 
 
 def test_impact_speed_sliding_then_rolling():
-    from fallrisk_jax.physion.fit import impact_speed
+    from fallrisk_jax.physion.push import impact_speed
     g = 9.81
     assert impact_speed(4.0, 0.0, 1.0) == 4.0 and impact_speed(4.0, 0.3, 0.0) == 4.0
     # sliding phase: v^2 = v0^2 - 2 mu g d
@@ -67,7 +68,7 @@ def test_impact_speed_sliding_then_rolling():
 
 
 def test_push_info_from_data(small):
-    from fallrisk_jax.physion.fit import approach_distance, push_info, rolling_mu
+    from fallrisk_jax.physion.push import approach_distance, push_info, rolling_mu
     stims, _cfg, _scenes = small
     for st in stims:
         pi = push_info(st, len(st.spec.objects))
@@ -80,10 +81,12 @@ def test_push_info_from_data(small):
         assert 0.0 <= float(pi.restitution) <= 1.0
 
 
-def _quiet(params):
-    """Perception noise off (leaves below their fitting bounds: tests only), so one node is the physics."""
-    return params._replace(log_speed_noise=params.log_speed_noise * 0 - 30.0,
-                           log_position_noise=params.log_position_noise * 0 - 30.0)
+def _quiet(cfg):
+    """Engine Params and the perception noise off (leaves below their fitting bounds: tests only), so one node
+    is the physics."""
+    import jax.numpy as jnp
+    params, _ = init_theta(cfg)
+    return params, Perception(jnp.float32(-30.0), jnp.float32(-30.0))
 
 
 def _slip_ode(V, m_k, M, mu1, mu_fl, g=9.81, dt=1e-5):
@@ -110,17 +113,18 @@ def test_knock_out_and_roll_off_match_integrated_slip(small):
     import jax
     import jax.numpy as jnp
 
-    from fallrisk_jax.engine.physics import object_geometry
-    from fallrisk_jax.physion.fit import MECHANISMS, mechanism_ratios
+    from fallrisk_jax.engine.physics import object_mass
+    from fallrisk_jax.physion.push import MECHANISMS, mechanism_ratios
     _stims, cfg, scenes = small
-    prm = _quiet(init_params(cfg))
+    prm, quiet = _quiet(cfg)
     b = 0
     sc = jax.tree_util.tree_map(lambda x: x[b], scenes)
-    geom = jax.jit(object_geometry, static_argnums=2)(sc, prm, cfg.physics.n_directions)
+    obj = sc.scene.objects
+    mass = object_mass(obj, prm)
     pu = sc.push._replace(rolls=sc.push.rolls.at[2].set(1.0))  # treat the cap (object 2) as a sphere
-    ratios = jax.jit(mechanism_ratios, static_argnums=5)
-    r = np.asarray(ratios(pu, geom.mass, sc.objects.valid, sc.objects.base_z, prm, 9.81))[..., 0]
-    m = np.asarray(geom.mass)
+    ratios = jax.jit(mechanism_ratios, static_argnums=6)
+    r = np.asarray(ratios(pu, mass, obj.valid, obj.base_z, prm, quiet, 9.81))[..., 0]
+    m = np.asarray(mass)
     e, v, mb = float(pu.restitution), float(pu.speed), float(pu.probe_mass)
     V = (1 + e) * v / (1 / mb + 1 / m[0]) / m[0]
     mu = np.asarray(pu.mu_dyn)
@@ -131,20 +135,20 @@ def test_knock_out_and_roll_off_match_integrated_slip(small):
     assert r[roll, 2] * max(s[2], 1e-3) == pytest.approx(5 / 7 * x_u, rel=1e-3)
     assert np.all(r[knock, [0, 2]] == 0) and r[roll, 1] == 0  # only at their own interfaces
     # a heavier block hit is knocked out less far
-    r2 = np.asarray(ratios(pu, geom.mass * jnp.asarray([2.0] + [1.0] * (m.size - 1)), sc.objects.valid,
-                           sc.objects.base_z, prm, 9.81))[..., 0]
+    r2 = np.asarray(ratios(pu, mass * jnp.asarray([2.0] + [1.0] * (m.size - 1)), obj.valid, obj.base_z, prm,
+                           quiet, 9.81))[..., 0]
     assert r2[knock, 1] < r[knock, 1]
 
 
 def test_sphere_cap_on_a_moving_support_is_likelier_to_fall(small):
     stims, cfg, scenes = small
-    prm = init_params(cfg)
+    from fallrisk_jax.physion.fit import interface_p_batch
+    th = init_theta(cfg)
     as_sphere = scenes._replace(push=scenes.push._replace(
         rolls=scenes.push.rolls.at[:, 2].set(1.0)))  # 12 stimuli of 3 objects: the cap is object 2
     assert all(len(s.spec.objects) == 3 for s in stims)
-    p_cyl = np.asarray(calibrate.model_p_jit(prm, scenes._replace(push=scenes.push._replace(
-        rolls=scenes.push.rolls * 0)), cfg, ("push",)))
-    p_sph = np.asarray(calibrate.model_p_jit(prm, as_sphere, cfg, ("push",)))
+    p_cyl = interface_p_batch(th, scenes._replace(push=scenes.push._replace(rolls=scenes.push.rolls * 0)), cfg)
+    p_sph = interface_p_batch(th, as_sphere, cfg)
     assert np.all(p_sph[:, 2] >= p_cyl[:, 2] - 1e-6) and (p_sph[:, 2] - p_cyl[:, 2]).max() > 0.01
 
 
@@ -152,49 +156,80 @@ def test_fitted_leaves_have_finite_gradients(small):
     """Every leaf the CLI fits by default moves the loss, with finite gradients (padding included)."""
     import jax
 
-    from fallrisk_jax.engine.params import PHYSICAL
-    from fallrisk_jax.physion.fit import DEFAULT_FIT, physion_judgments
+    from fallrisk_jax.physion.fit import DEFAULT_FIT
+    _stims, cfg, scenes, data = _with_data(small)
+    model = PushModel(cfg)
+    g = jax.jit(jax.grad(lambda th: calibrate.loss_of(model(th, scenes), data)))(init_theta(cfg))
+    for n in DEFAULT_FIT:
+        part = next(i for i, sp in enumerate(SPACE.spaces) if n in sp.physical)
+        v = float(getattr(g[part], SPACE.physical[n][0]))
+        assert np.isfinite(v) and abs(v) > 1e-6, n
+
+
+def _with_data(small):
+    from fallrisk_jax.physion.fit import physion_judgments
     stims, cfg, scenes = small
     names = [s.name for s in stims]
     data = calibrate.encode([], physion_judgments(stims), names, {s.name: [o.name for o in s.spec.objects]
                                                                   for s in stims})
-    g = jax.jit(jax.grad(lambda p: calibrate.loss_fn(p, scenes, data, cfg, ("push",))))(init_params(cfg))
-    for n in DEFAULT_FIT:
-        v = float(getattr(g, PHYSICAL[n][0]))
-        assert np.isfinite(v) and abs(v) > 1e-6, n
+    return stims, cfg, scenes, data
 
 
-def test_host_footprint_exit_equals_the_engine_one(small):
-    # push_info's numpy twin and physics.footprint_exit (the jitted engine's) must stay one formula: boxes
-    # turned by their yaw and discs, points inside and outside, directions all round
+def test_loss_gradient_matches_finite_differences(small):
+    """jax.test_util.check_grads of the Physion loss over (Params, Perception) at a point inside the bounds."""
+    import jax
+    from jax.test_util import check_grads
+
+    _stims, cfg, scenes, data = _with_data(small)
+    model = PushModel(cfg)
+    th = SPACE.from_physical({"motion_scale": 1.5, "friction_scale": 0.6, "tau": 0.4}, base=init_theta(cfg))
+    check_grads(jax.jit(lambda t: calibrate.loss_of(model(t, scenes), data)), (th,), order=1, modes=("rev",),
+                eps=1e-2, atol=2e-3, rtol=2e-2)
+
+
+def _inside(o, p):
+    """Is the point ``p`` (world xy) inside object ``o``'s footprint (turned box or disc)?"""
     import math
+    d = np.asarray(p, float) - np.asarray(o.center[:2], float)
+    if o.shape == "box":
+        c, s_ = math.cos(o.yaw), math.sin(o.yaw)
+        x, y = c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1]
+        return abs(x) <= 0.5 * o.size[0] and abs(y) <= 0.5 * o.size[1]
+    return float(d @ d) <= (0.5 * o.size[0]) ** 2
 
-    from fallrisk_jax.engine.physics import footprint_exit
-    from fallrisk_jax.physion.fit import footprint_exit_np
-    from fallrisk_jax.scene.device import BOX, CYLINDER
 
+def _march(o, p, u, step=1e-4):
+    """Brute-force exit distance: walk from ``p`` along ``u`` until the point leaves the footprint."""
+    t = 0.0
+    while _inside(o, np.asarray(p) + (t + step) * np.asarray(u)):
+        t += step
+    return t
+
+
+def test_cap_pivot_levers_match_a_marched_footprint(small):
+    """The cap (U = itself) pivots at the nearer of its own base edge and its support's, from its COM back and
+    forward along the push: push_info's levers equal a brute-force march out of both footprints."""
+    from fallrisk_jax.physion.push import push_info
     stims, _, _ = small
-    rng = np.random.default_rng(0)
-    objs = [o for st in stims for o in st.spec.objects]
-    assert {o.shape for o in objs} >= {"box", "cylinder"}
-    inside = 0
-    for o in objs:
-        p = np.asarray(o.center[:2]) + rng.normal(0.0, 0.3 * max(o.size[:2]), 2)
-        a = rng.uniform(0.0, 2 * math.pi, 8)
-        u = np.stack([np.cos(a), np.sin(a)], 1)
-        eng = np.asarray(footprint_exit(BOX if o.shape == "box" else CYLINDER, 0.5 * np.asarray(o.size[:2]), o.yaw,
-                                        p - np.asarray(o.center[:2]), u))
-        host = [footprint_exit_np(o, p, ui) for ui in u]
-        np.testing.assert_allclose(host, eng, atol=1e-5)
-        inside += sum(h > 0 for h in host)
-    assert inside > 0.2 * 8 * len(objs)  # many rays start inside a footprint (not only the trivial 0)
+    for st in stims:
+        objs = st.spec.objects
+        n = len(objs)
+        pi = push_info(st, n)
+        cap, sup = objs[-1], next(o for o in objs if o.name == objs[-1].support)
+        u = np.asarray(pi.direction, float)
+        c = np.asarray(cap.com[:2], float)
+        ref_b = min(_march(cap, c, -u), _march(sup, c, -u))
+        ref_f = min(_march(cap, c, u), _march(sup, c, u))
+        assert float(pi.d_back[n - 1]) == pytest.approx(ref_b, abs=2e-4)
+        assert float(pi.d_fwd[n - 1]) == pytest.approx(ref_f, abs=2e-4)
+        assert float(pi.s_back[n - 1]) == pytest.approx(_march(sup, c, -u), abs=2e-4)
 
 
 def test_rebound_fraction_matches_an_impulse_solve_and_housner():
     """The energy a rocking body carries past upright onto its leading edge equals a direct solve of the
     plastic impact (an impulse at the new pivot that stops it), and Housner's (1 - 3/2 sin^2 a)^2 for a
     centred rectangular block."""
-    from fallrisk_jax.physion.fit import rebound_fraction
+    from fallrisk_jax.physion.push import rebound_fraction
     rng = np.random.default_rng(1)
     for _ in range(20):
         d_b, d_f, h = rng.uniform(0.05, 0.4, 3)
@@ -234,18 +269,19 @@ def test_cap_rocks_forward_as_an_integrated_rocking_under_the_braking(small):
     integrated two-body slip) over its forward barrier; only at the cap's own interface; rocking back adds."""
     import jax
 
-    from fallrisk_jax.engine.physics import object_geometry
-    from fallrisk_jax.physion.fit import MECHANISMS, mechanism_ratios
+    from fallrisk_jax.engine.physics import object_mass
+    from fallrisk_jax.physion.push import MECHANISMS, mechanism_ratios
     _stims, cfg, scenes = small
-    prm = _quiet(init_params(cfg))
+    prm, quiet = _quiet(cfg)
     sc = jax.tree_util.tree_map(lambda x: x[0], scenes)
-    geom = jax.jit(object_geometry, static_argnums=2)(sc, prm, cfg.physics.n_directions)
+    obj = sc.scene.objects
+    mass = object_mass(obj, prm)
     pu = sc.push._replace(mu_dyn=sc.push.mu_dyn.at[0].set(0.9))  # a floor rough enough to tip the cap
     quiet_cap = pu._replace(mu_chain=pu.mu_chain.at[2].set(1e-6))
-    ratios = jax.jit(mechanism_ratios, static_argnums=5)
+    ratios = jax.jit(mechanism_ratios, static_argnums=6)
     fwd = MECHANISMS.index("cap_rock_forward")
-    r = np.asarray(ratios(quiet_cap, geom.mass, sc.objects.valid, sc.objects.base_z, prm, 9.81))[fwd, :, 0]
-    m = np.asarray(geom.mass)
+    r = np.asarray(ratios(quiet_cap, mass, obj.valid, obj.base_z, prm, quiet, 9.81))[fwd, :, 0]
+    m = np.asarray(mass)
     e, v, mb = float(pu.restitution), float(pu.speed), float(pu.probe_mass)
     V = (1 + e) * v / (1 / mb + 1 / m[0]) / m[0]
     mu = np.asarray(pu.mu_dyn)
@@ -260,5 +296,15 @@ def test_cap_rocks_forward_as_an_integrated_rocking_under_the_braking(small):
     assert ke > 0.05 * barrier  # a real test: the braking does rock it
     assert r[2] == pytest.approx(ke / barrier, rel=0.05)
     assert r[0] == 0 and r[1] == 0  # the cap's own interface only
-    r_back = np.asarray(ratios(pu, geom.mass, sc.objects.valid, sc.objects.base_z, prm, 9.81))[fwd, 2, 0]
+    r_back = np.asarray(ratios(pu, mass, obj.valid, obj.base_z, prm, quiet, 9.81))[fwd, 2, 0]
     assert r_back >= r[2] - 1e-9
+
+
+def test_physion_main_needs_a_folder(tmp_path):
+    from fallrisk_jax.errors import InputError
+    from fallrisk_jax.physion.fit import physion_main
+    with pytest.raises(InputError, match="no Physion folder given"):
+        physion_main(["--out", str(tmp_path / "o")])
+    with pytest.raises(InputError, match="unknown parameter 'gravity'"):
+        physion_main([str(DATA), "--fit", "tau,gravity", "--out", str(tmp_path / "o")])
+    assert not (tmp_path / "o").exists()

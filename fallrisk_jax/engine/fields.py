@@ -223,7 +223,7 @@ def register_field(name: str, fn: FieldFn) -> None:
     FIELDS[name] = fn
 
 
-PLUGINS = {"human": "fallrisk_jax.human.field", "push": "fallrisk_jax.physion.fit"}  # modules that register a field
+PLUGINS = {"human": "fallrisk_jax.human.field"}  # modules that register a field
 
 
 def get_field(name: str) -> FieldFn:

@@ -37,10 +37,6 @@ class Params(NamedTuple):
     log_path_temperature: log temperature of the soft shortest paths (units of one step's cost).
     log_pga_g:           log peak ground acceleration of the earthquake field, in g.
     log_wind_speed:      log mean wind speed, m/s.
-    log_speed_noise:     log of the s.d. of the log of a seen speed (an observer's noisy perception of how fast
-                         something moves; the Physion push field's intuitive-physics expectation).
-    log_position_noise:  log s.d. (m) of a seen horizontal offset (where a centre of mass sits relative to an
-                         edge; the same expectation).
     """
 
     log_mass_scale: Array
@@ -53,8 +49,6 @@ class Params(NamedTuple):
     log_path_temperature: Array
     log_pga_g: Array
     log_wind_speed: Array
-    log_speed_noise: Array
-    log_position_noise: Array
 
     @property
     def mass_scale(self):
@@ -96,14 +90,6 @@ class Params(NamedTuple):
     def wind_speed(self):
         return jnp.exp(self.log_wind_speed)
 
-    @property
-    def speed_noise(self):
-        return jnp.exp(self.log_speed_noise)
-
-    @property
-    def position_noise(self):
-        return jnp.exp(self.log_position_noise)
-
 
 # physical name -> (leaf, to unconstrained, from unconstrained)
 PHYSICAL = {
@@ -117,8 +103,6 @@ PHYSICAL = {
     "path_temperature": ("log_path_temperature", math.log, math.exp),
     "pga_g": ("log_pga_g", math.log, math.exp),
     "wind_speed_ms": ("log_wind_speed", math.log, math.exp),
-    "speed_noise": ("log_speed_noise", math.log, math.exp),
-    "position_noise_m": ("log_position_noise", math.log, math.exp),
 }
 # bounds on the physical values (fitting clips to these; params.json outside them is refused)
 BOUNDS = {
@@ -132,17 +116,11 @@ BOUNDS = {
     "path_temperature": (1e-3, 0.5),
     "pga_g": (0.01, 3.0),
     "wind_speed_ms": (0.1, 60.0),
-    "speed_noise": (0.01, 1.5),
-    "position_noise_m": (0.001, 0.2),
 }
-# starting values of the perception-noise leaves (no config key: only the Physion push field reads them; Weber
-# fractions for seen speed are ~0.1-0.3 in log units, seen positions of a tower's parts a few cm)
-PERCEPTION_DEFAULTS = {"speed_noise": 0.25, "position_noise_m": 0.02}
 
 
 def init_params(cfg: Config, dtype=jnp.float32) -> Params:
-    """Starting parameters from the config: scales 1, restitution, limb masses, tau, quake, wind (and the
-    perception noises, ``PERCEPTION_DEFAULTS``)."""
+    """Starting parameters from the config: scales 1, restitution, limb masses, tau, quake, wind."""
     phys = {
         "mass_scale": 1.0,
         "friction_scale": 1.0,
@@ -154,34 +132,111 @@ def init_params(cfg: Config, dtype=jnp.float32) -> Params:
         "path_temperature": cfg.human.path_temperature,
         "pga_g": cfg.earthquake.pga_g,
         "wind_speed_ms": cfg.wind.speed_ms,
-        **PERCEPTION_DEFAULTS,
     }
     return from_physical(phys, dtype=dtype)
 
 
+class Space:
+    """The physical names of a parameter pytree: a NamedTuple class ``cls`` of unconstrained scalar leaves, each
+    physical name's (leaf, to unconstrained, from unconstrained) in ``physical`` and its bounds in ``bounds``.
+
+    ``Joint(a, b, ...)`` is the same interface over a tuple of such pytrees (the engine's ``Params`` with an
+    experiment's own leaves), so fitting code (``calibrate``) needs no knowledge of which leaves exist.
+    """
+
+    def __init__(self, cls, physical: dict, bounds: dict):
+        self.cls, self.physical, self.bounds = cls, physical, bounds
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.physical)
+
+    def from_physical(self, values: dict, base=None, dtype=jnp.float32):
+        """Leaves from physical values (missing keys from ``base``). Unknown or out-of-bound -> InputError."""
+        leaves = {} if base is None else dict(base._asdict())
+        for name, v in values.items():
+            if name not in self.physical:
+                raise InputError(f"unknown parameter {name!r}; known: {', '.join(sorted(self.physical))}")
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                raise InputError(f"parameter {name!r} must be a number, got {v!r}") from None
+            lo, hi = self.bounds[name]
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise InputError(f"parameter {name}={v} is outside its bounds [{lo}, {hi}]; fix params.json")
+            leaf, fwd, _ = self.physical[name]
+            leaves[leaf] = fwd(v)
+        missing = [f for f in self.cls._fields if f not in leaves]
+        if missing:
+            raise InputError(f"parameters missing: {missing}")
+        return self.cls(**{k: jnp.asarray(leaves[k], dtype) for k in self.cls._fields})
+
+    def to_physical(self, theta) -> dict[str, float]:
+        return {name: float(back(float(getattr(theta, leaf)))) for name, (leaf, _, back) in self.physical.items()}
+
+    def box(self, dtype=jnp.float32):
+        """``(lo, hi)``: the bounds mapped to the unconstrained leaves (the maps are monotone increasing)."""
+        lo, hi = {}, {}
+        for name, (leaf, fwd, _) in self.physical.items():
+            a, b = self.bounds[name]
+            lo[leaf], hi[leaf] = fwd(max(a, 1e-6)), fwd(min(b, 1 - 1e-6) if fwd is _logit else b)
+        return (self.cls(**{k: jnp.asarray(lo[k], dtype) for k in self.cls._fields}),
+                self.cls(**{k: jnp.asarray(hi[k], dtype) for k in self.cls._fields}))
+
+    def frozen(self, names) -> object:
+        """The pytree of Python bools: True for every leaf not named (``optax.transforms.freeze``'s mask)."""
+        self.check(names)
+        leaves = {self.physical[n][0] for n in names if n in self.physical}
+        return self.cls(**{k: k not in leaves for k in self.cls._fields})
+
+    def check(self, names) -> None:
+        bad = [n for n in names if n not in self.physical]
+        if bad:
+            raise InputError(f"--fit: unknown parameter {bad[0]!r}; known: {', '.join(sorted(self.physical))}")
+        if not names:
+            raise InputError("--fit: name at least one parameter, e.g. --fit friction_scale,motion_scale")
+
+
+class Joint(Space):
+    """``Space`` over a tuple of parameter pytrees (names must not repeat across them)."""
+
+    def __init__(self, *spaces: Space):
+        self.spaces = spaces
+        physical, bounds = {}, {}
+        for sp in spaces:
+            physical.update(sp.physical)
+            bounds.update(sp.bounds)
+        assert len(physical) == sum(len(sp.physical) for sp in spaces), "a physical name repeats across spaces"
+        self.cls, self.physical, self.bounds = tuple, physical, bounds
+
+    def from_physical(self, values: dict, base=None, dtype=jnp.float32):
+        for name in values:
+            if name not in self.physical:
+                raise InputError(f"unknown parameter {name!r}; known: {', '.join(sorted(self.physical))}")
+        bases = base if base is not None else (None,) * len(self.spaces)
+        return tuple(sp.from_physical({k: v for k, v in values.items() if k in sp.physical}, b, dtype)
+                     for sp, b in zip(self.spaces, bases))
+
+    def to_physical(self, theta) -> dict[str, float]:
+        return {k: v for sp, t in zip(self.spaces, theta) for k, v in sp.to_physical(t).items()}
+
+    def box(self, dtype=jnp.float32):
+        lo, hi = zip(*(sp.box(dtype) for sp in self.spaces))
+        return tuple(lo), tuple(hi)
+
+    def frozen(self, names):
+        self.check(names)
+        return tuple(sp.frozen([n for n in names if n in sp.physical]) if any(n in sp.physical for n in names)
+                     else sp.cls(**{k: True for k in sp.cls._fields}) for sp in self.spaces)
+
+
+PARAMS = Space(Params, PHYSICAL, BOUNDS)
+
+
 def from_physical(values: dict, base: Params | None = None, dtype=jnp.float32) -> Params:
     """Params from physical values (missing keys taken from ``base``). Unknown or out-of-bound -> InputError."""
-    leaves = {} if base is None else {k: v for k, v in base._asdict().items()}
-    for name, v in values.items():
-        if name not in PHYSICAL:
-            raise InputError(f"unknown parameter {name!r}; known: {', '.join(sorted(PHYSICAL))}")
-        try:
-            v = float(v)
-        except (TypeError, ValueError):
-            raise InputError(f"parameter {name!r} must be a number, got {v!r}") from None
-        lo, hi = BOUNDS[name]
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise InputError(f"parameter {name}={v} is outside its bounds [{lo}, {hi}]; fix params.json")
-        leaf, fwd, _ = PHYSICAL[name]
-        leaves[leaf] = fwd(v)
-    missing = [f for f in Params._fields if f not in leaves]
-    if missing:
-        raise InputError(f"parameters missing: {missing}")
-    return Params(**{k: jnp.asarray(leaves[k], dtype) for k in Params._fields})
+    return PARAMS.from_physical(values, base, dtype)
 
 
 def to_physical(params: Params) -> dict[str, float]:
-    out = {}
-    for name, (leaf, _, back) in PHYSICAL.items():
-        out[name] = float(back(float(getattr(params, leaf))))
-    return out
+    return PARAMS.to_physical(params)

@@ -244,3 +244,42 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     lies = (geom.rolls[:, None] & (h > geom.d_tip)).astype(reach.dtype)
     topple = jnp.where(geom.ball[:, None], 0.0, mg * jnp.maximum(h - geom.d_tip, 0.0))
     return Release(mg * fall_height, topple, off, lies * roll_open)
+
+
+# ------------------------------------------------------------------------------------------------ shared formulas
+# Small formulas other models (the Physion push) build on; they take numpy or jax arrays alike.
+def tip_rise(d, h):
+    """How far the COM rises when a body tips about an edge ``d`` (horizontal lever) from it at COM height
+    ``h``: ``sqrt(d^2 + h^2) - h`` (m); times ``m g`` it is the tipping barrier (``barriers``)."""
+    return safe_sqrt(d * d + h * h) - h
+
+
+def blow_impulse(m_limb, speed, inv_mass, restitution):
+    """Impulse (N s) of a blow by a body of mass ``m_limb`` at ``speed`` on a body whose inverse effective
+    mass at the contact is ``inv_mass`` (``1/m`` free, ``1/m + lever^2 / I`` off-centre, ``lever^2 / I_pivot``
+    pivoted): ``(1 + e) speed / (1/m_limb + inv_mass)`` (``impact_work``'s impulse)."""
+    return (1.0 + restitution) * speed / (1.0 / m_limb + inv_mass)
+
+
+def gyration_per_mass(shape, half):
+    """Squared radius of gyration (m^2) about a horizontal axis through the COM, the mean of the two axes (as
+    ``_one_object``'s inertia): box ``(a^2 + b^2 + 2 H^2) / 24``, cylinder ``(3 r^2 + H^2) / 12``, solid ball
+    ``2/5 r^2``. ``shape``: BOX / CYLINDER / SPHERE codes, ``half``: ``[..., 3]`` half extents."""
+    hx, hy, hz = half[..., 0], half[..., 1], half[..., 2]
+    box = ((2 * hx) ** 2 + (2 * hy) ** 2 + 2 * (2 * hz) ** 2) / 24.0
+    cyl = (3 * hx * hx + (2 * hz) ** 2) / 12.0
+    ball = 0.4 * hx * hx
+    is_box, is_ball = shape == BOX, shape == SPHERE
+    return is_box * box + is_ball * ball + (1 - is_box - is_ball) * cyl
+
+
+def ball_rolling_speed(v0):
+    """Speed at which a solid ball launched sliding at ``v0`` (no spin) rolls without slipping once friction
+    has spun it up: ``5/7 v0`` (``SOLID_BALL_MOBILITY``; angular momentum about the contact is conserved)."""
+    return SOLID_BALL_MOBILITY * v0
+
+
+def ball_slide_distance(v0, mu, gravity):
+    """Distance a solid ball launched sliding at ``v0`` slides (decelerating at ``mu g``) before it rolls:
+    ``(v0^2 - (5/7 v0)^2) / 2 mu g = 12 v0^2 / 49 mu g``."""
+    return (v0 * v0 - ball_rolling_speed(v0) ** 2) / (2.0 * mu * gravity)

@@ -10,31 +10,36 @@ get weight 0):
   ``p_model``, divided by ``n``; an object-level row uses the object's ``p_fall``, a stimulus-level row
   (empty ``object``) uses ``1 - prod_k (1 - p_fall_k)``, the chance that anything in the scene falls.
 
-Several fields combine as independent hazards: ``p = 1 - prod_f (1 - p_f)``.
+Several fields combine as independent hazards: ``p = 1 - prod_f (1 - p_f)`` (``any_of``).
 
-The fitted leaves are chosen by physical name (``params.PHYSICAL``); the gradient of every other leaf is masked
-to zero and, after every Adam step, each leaf is clipped to ``params.BOUNDS`` (mapped to the unconstrained
-space, where the maps are monotone).  The step is ``jax.jit``-ed once per (config, fields, optimiser settings)
-and ``vmap``-s ``pipeline.score`` over the padded, stacked scenes; ``TRACE_COUNT`` counts its traces.
+``fit_model`` fits any parameter pytree described by a ``params.Space`` (the engine's ``Params``, or a tuple of
+it and an experiment's own leaves, ``params.Joint``) for any hashable ``model(theta, scenes) -> [B, K]``
+p_fall; ``fit`` is it for the engine's fields (``EngineModel``).  Leaves are chosen by physical name; the rest
+are frozen (``optax.transforms.freeze``), and every step is projected onto the bounds mapped to the
+unconstrained space (``optax.projections.projection_box``; the maps are monotone).  The step is ``jax.jit``-ed
+once per (model, optimiser settings, fitted names) and ``vmap``-s the model over the padded, stacked scenes;
+``TRACE_COUNT`` counts its traces.
 """
 from __future__ import annotations
 
 import argparse
 import json
-from functools import lru_cache
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from fallrisk_jax.fit import metrics
 from fallrisk_jax.config import Config, load_config
-from fallrisk_jax.errors import InputError
-from fallrisk_jax.engine.params import BOUNDS, PHYSICAL, Params, from_physical, init_params, to_physical
+from fallrisk_jax.engine.params import PARAMS, Params, Space, from_physical, init_params, to_physical
 from fallrisk_jax.engine.pipeline import score, stack_scenes
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.fit import metrics
 from fallrisk_jax.fit.rankings import Judgment, Pair, load_choices, load_judgments, scenes_index
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
@@ -103,26 +108,41 @@ def batch_scenes(specs, cfg: Config):
 
 
 # ------------------------------------------------------------------------------------------------ model
+def any_of(p, axis=-1) -> jax.Array:
+    """Chance that at least one of independent events happens, ``1 - prod(1 - p)`` along ``axis``: fields as
+    independent hazards, or anything in a scene falling (padding has p = 0)."""
+    return 1.0 - jnp.prod(1.0 - jnp.asarray(p), axis=axis)
+
+
 def model_p(params: Params, scenes, cfg: Config, fields: tuple[str, ...]) -> jax.Array:
     """``[B, K]`` p_fall (fields combined as independent hazards), 0 at padding."""
     out = jax.vmap(lambda s: score(s, params, cfg, fields))(scenes)
-    keep = 1.0
-    for f in fields:
-        keep = keep * (1.0 - out[f].p_fall)
-    return 1.0 - keep
+    return any_of(jnp.stack([out[f].p_fall for f in fields]), axis=0)
 
 
 model_p_jit = jax.jit(model_p, static_argnames=("cfg", "fields"))
 
 
+@dataclass(frozen=True)
+class EngineModel:
+    """The engine's fields as a model for ``fit_model``: ``(Params, stacked scenes) -> [B, K]`` p_fall. Hashable
+    (by config and fields), so the compiled step is reused across folds and data sets."""
+
+    cfg: Config
+    fields: tuple[str, ...]
+
+    def __call__(self, params: Params, scenes) -> jax.Array:
+        return model_p(params, scenes, self.cfg, self.fields)
+
+
 def stimulus_p(p: jax.Array) -> jax.Array:
     """``[B]`` chance that anything in the scene falls (padding has p = 0)."""
-    return 1.0 - jnp.prod(1.0 - p, axis=-1)
+    return any_of(p, axis=-1)
 
 
-def loss_fn(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...],
-            temperature: float = 1.0) -> jax.Array:
-    p = jnp.clip(model_p(params, scenes, cfg, fields), EPS, 1 - EPS)
+def loss_of(p: jax.Array, data: CalibData, temperature: float = 1.0) -> jax.Array:
+    """The fitting loss of a model's ``[B, K]`` p_fall: pairwise logistic plus binomial deviance per rater."""
+    p = jnp.clip(p, EPS, 1 - EPS)
     s = jnp.log(p) - jnp.log1p(-p)
     sw = s[data.pair_scene, data.pair_win]
     sl = s[data.pair_scene, data.pair_lose]
@@ -138,59 +158,58 @@ def loss_fn(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[
     return lp + lj
 
 
+def loss_fn(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...],
+            temperature: float = 1.0) -> jax.Array:
+    return loss_of(model_p(params, scenes, cfg, fields), data, temperature)
+
+
 def bounds_unconstrained(dtype=jnp.float32) -> tuple[Params, Params]:
-    lo, hi = {}, {}
-    for name, (leaf, fwd, _) in PHYSICAL.items():
-        a, b = BOUNDS[name]
-        lo[leaf], hi[leaf] = fwd(max(a, 1e-6)), fwd(min(b, 1 - 1e-6) if name == "restitution" else b)
-    return (Params(**{k: jnp.asarray(lo[k], dtype) for k in Params._fields}),
-            Params(**{k: jnp.asarray(hi[k], dtype) for k in Params._fields}))
+    return PARAMS.box(dtype)
 
 
 def fit_mask(names: Sequence[str], dtype=jnp.float32) -> Params:
-    bad = [n for n in names if n not in PHYSICAL]
-    if bad:
-        raise InputError(f"--fit: unknown parameter {bad[0]!r}; known: {', '.join(sorted(PHYSICAL))}")
-    if not names:
-        raise InputError("--fit: name at least one parameter, e.g. --fit friction_scale,motion_scale")
-    leaves = {PHYSICAL[n][0] for n in names}
-    return Params(**{k: jnp.asarray(1.0 if k in leaves else 0.0, dtype) for k in Params._fields})
+    """1 for every leaf named (physical names), 0 for the rest; unknown or no names -> InputError."""
+    frozen = PARAMS.frozen(names)
+    return jax.tree_util.tree_map(lambda f: jnp.asarray(0.0 if f else 1.0, dtype), frozen)
 
 
-@lru_cache(maxsize=None)
-def make_step(cfg: Config, fields: tuple[str, ...], lr: float, temperature: float, method: str = "lbfgs"):
-    """``(step, opt)``: one jitted optimiser step with gradient mask and bound clipping (cached per setting).
+@cache
+def make_step(model, lr: float, temperature: float, method: str, frozen):
+    """``(step, init)``: one jitted optimiser step for ``model`` (cached per setting; ``frozen`` is the pytree of
+    bools of the leaves held fixed).
 
-    ``method``: ``"lbfgs"`` (default; zoom line search on the same loss: the few fitted leaves sit in narrow
-    valleys, e.g. ``friction x mass`` for sliding, where Adam crawls) or ``"adam"`` (step size ``lr``).
+    The optimiser is optax throughout: ``zero_nans`` and ``transforms.freeze(frozen)`` on the gradient, then
+    ``"lbfgs"`` (default; zoom line search on the same loss: the few fitted leaves sit in narrow valleys, e.g.
+    ``friction x mass`` for sliding, where Adam crawls) or ``"adam"`` (step size ``lr``), and the step is
+    projected onto the bounds' box (``optax.projections.projection_box``).
     """
-    opt = optax.lbfgs() if method == "lbfgs" else optax.adam(lr)
+    prep = optax.chain(optax.zero_nans(), optax.transforms.freeze(frozen))
+    inner = optax.lbfgs() if method == "lbfgs" else optax.adam(lr)
+
+    def init(params):
+        return prep.init(params), inner.init(params)
 
     @jax.jit
-    def step(params, opt_state, mask, lo, hi, scenes, data):
+    def step(params, opt_state, lo, hi, scenes, data):
         global TRACE_COUNT
         TRACE_COUNT += 1
-        state_in = opt_state
-
-        def masked(a, m):
-            return jnp.where(m > 0, jnp.nan_to_num(a), 0.0)
 
         def value(p):
-            return loss_fn(p, scenes, data, cfg, fields, temperature)
+            return loss_of(model(p, scenes), data, temperature)
 
         loss, g = jax.value_and_grad(value)(params)
-        g = jax.tree_util.tree_map(masked, g, mask)
+        g, prep_state = prep.update(g, opt_state[0])
         if method == "lbfgs":
-            upd, opt_state = opt.update(g, opt_state, params, value=loss, grad=g, value_fn=value)
+            upd, inner_state = inner.update(g, opt_state[1], params, value=loss, grad=g, value_fn=value)
         else:
-            upd, opt_state = opt.update(g, opt_state, params)
-        opt_state = jax.tree_util.tree_map(lambda new, old: new.astype(old.dtype), opt_state, state_in)
-        upd = jax.tree_util.tree_map(masked, upd, mask)
-        params = optax.apply_updates(params, upd)
-        params = jax.tree_util.tree_map(jnp.clip, params, lo, hi)
-        return params, opt_state, loss
+            upd, inner_state = inner.update(g, opt_state[1], params)
+        # keep the state's dtypes (a weakly typed leaf coming back strong would retrace the step)
+        new_state = jax.tree_util.tree_map(lambda new, old: new.astype(old.dtype), (prep_state, inner_state),
+                                           opt_state)
+        params = optax.projections.projection_box(optax.apply_updates(params, upd), lo, hi)
+        return params, new_state, loss
 
-    return step, opt
+    return step, init
 
 
 def _strong(tree):
@@ -198,15 +217,15 @@ def _strong(tree):
     return jax.tree_util.tree_map(lambda x: jnp.array(x, dtype=jnp.asarray(x).dtype), tree)
 
 
-def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...], fit_names: Sequence[str],
-        steps: int = 100, lr: float = 0.05, temperature: float = 1.0, progress: bool = False,
-        desc: str = "fit", method: str = "lbfgs") -> tuple[Params, list[float]]:
-    """Optimise the named leaves (others frozen), clipped to the bounds. Returns ``(params, losses)``."""
-    step, opt = make_step(cfg, tuple(fields), float(lr), float(temperature), method)
-    mask = fit_mask(fit_names)
-    lo, hi = bounds_unconstrained()
-    params = _strong(jax.tree_util.tree_map(jnp.clip, params, lo, hi))
-    state = _strong(opt.init(params))
+def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], space: Space = PARAMS,
+              steps: int = 100, lr: float = 0.05, temperature: float = 1.0, progress: bool = False,
+              desc: str = "fit", method: str = "lbfgs"):
+    """Optimise the named leaves of any parameter pytree ``theta`` (described by ``space``; the others
+    frozen) for ``model(theta, scenes) -> [B, K]`` p_fall, inside the bounds. Returns ``(theta, losses)``."""
+    step, init = make_step(model, float(lr), float(temperature), method, space.frozen(list(fit_names)))
+    lo, hi = space.box()
+    theta = _strong(optax.projections.projection_box(theta, lo, hi))
+    state = _strong(init(theta))
     losses = []
     it = range(steps)
     bar = None
@@ -215,12 +234,21 @@ def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str,
         bar = tqdm(it, desc=desc, leave=False)
         it = bar
     for _ in it:
-        params, state, loss = step(params, state, mask, lo, hi, scenes, data)
+        theta, state, loss = step(theta, state, lo, hi, scenes, data)
         lv = float(loss)
         losses.append(lv)
         if bar is not None:
             bar.set_postfix(loss=f"{lv:.4f}")
-    return params, losses
+    return theta, losses
+
+
+def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...], fit_names: Sequence[str],
+        steps: int = 100, lr: float = 0.05, temperature: float = 1.0, progress: bool = False,
+        desc: str = "fit", method: str = "lbfgs") -> tuple[Params, list[float]]:
+    """``fit_model`` for the engine's fields and ``Params``: optimise the named leaves (others frozen) inside
+    the bounds. Returns ``(params, losses)``."""
+    return fit_model(params, EngineModel(cfg, tuple(fields)), scenes, data, fit_names, PARAMS, steps, lr,
+                     temperature, progress, desc, method)
 
 
 # ------------------------------------------------------------------------------------------------ params.json
@@ -242,9 +270,10 @@ def load_params_json(path: str | Path, cfg: Config) -> Params:
         raise InputError(f"{p}: {e}") from None
 
 
-def write_params_json(path: str | Path, params: Params, fitted: Sequence[str] = (), extra: dict | None = None):
-    phys = to_physical(params)
-    for n, (lo, hi) in BOUNDS.items():  # float32 round trip may step just outside a bound
+def write_params_json(path: str | Path, params: Params, fitted: Sequence[str] = (), extra: dict | None = None,
+                      space: Space = PARAMS):
+    phys = space.to_physical(params)
+    for n, (lo, hi) in space.bounds.items():  # float32 round trip may step just outside a bound
         phys[n] = min(max(phys[n], lo), hi)
     out = {"params": phys, "fitted": list(fitted)}
     if extra:
@@ -270,8 +299,12 @@ def with_weights(data: CalibData, pair_keep: np.ndarray, jud_keep: np.ndarray) -
 
 def predictions(params: Params, scenes, data: CalibData, cfg: Config, fields) -> dict:
     """Host arrays: model p of every judgment row and model score difference of every pair."""
-    p = np.asarray(model_p_jit(params, scenes, cfg, tuple(fields)))
-    ps = 1.0 - np.prod(1.0 - p, axis=-1)
+    return predictions_of(np.asarray(model_p_jit(params, scenes, cfg, tuple(fields))), data)
+
+
+def predictions_of(p: np.ndarray, data: CalibData) -> dict:
+    """``predictions`` from a model's ``[B, K]`` p_fall (any model)."""
+    ps = np.asarray(stimulus_p(p))
     js, jo = np.asarray(data.jud_scene), np.asarray(data.jud_obj)
     pj = np.where(jo >= 0, p[js, np.maximum(jo, 0)], ps[js])
     pc = np.clip(p, EPS, 1 - EPS)

@@ -8,8 +8,8 @@
   support where its ``p_fall`` is under the threshold (with a margin: ``ADVICE_MARGIN x threshold``).  One
   jitted call per object (compiled once; the object index is traced) runs
 
-  1. projected Adam on ``log p_fall`` (smooth; the gradient does not vanish where ``p_fall`` saturates near 0
-     or 1) w.r.t. the object's xy, projected exactly onto its support polygon shrunk by its footprint (the
+  1. projected Adam (``optax.adam``) on ``log p_fall`` (smooth; the gradient does not vanish where ``p_fall``
+     saturates near 0 or 1) w.r.t. the object's xy, projected exactly onto its support polygon shrunk by its footprint (the
      object's base stays fully on the support; exact for convex polygons: per edge, the footprint's support
      function along the edge normal);
   2. an honest search: ``p_fall`` on a lattice of candidate places over the shrunk polygon (one vmap);
@@ -31,11 +31,13 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from fallrisk_jax.config import Config, load_config
-from fallrisk_jax.errors import InputError
 from fallrisk_jax.engine.params import Params, init_params
 from fallrisk_jax.engine.pipeline import score
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.fit.calibrate import any_of
 from fallrisk_jax.scene.device import BOX, EMPTY, Scene, build_scene
 
 ADVICE_MARGIN = 0.9  # advise places with p_fall < 0.9 x threshold (not on the knife edge)
@@ -46,10 +48,7 @@ LR = 0.01  # m: Adam step size (about 1 cm per step while the gradient keeps its
 
 def _combine(out: dict, fields, key: str):
     if key == "p_fall":  # fields as independent hazards
-        keep = 1.0
-        for f in fields:
-            keep = keep * (1.0 - out[f].p_fall)
-        return 1.0 - keep
+        return any_of(jnp.stack([out[f].p_fall for f in fields]), axis=0)
     return sum(getattr(out[f], key) for f in fields)
 
 
@@ -174,21 +173,16 @@ def _search(scene, params, k, lattice, target, lr, cfg: Config, fields, steps: i
 
     vg = jax.value_and_grad(logp)
     x_start, feasible = project(c0, normal, offset)
-    b1, b2, eps = 0.9, 0.999, 1e-8
+    opt = optax.adam(lr)
 
-    def body(carry, t):
-        x, m, v = carry
+    def body(carry, _):
+        x, state = carry
         lp, g = vg(x)
-        g = jnp.nan_to_num(g)
-        m = b1 * m + (1 - b1) * g
-        v = b2 * v + (1 - b2) * g * g
-        mh = m / (1 - b1 ** (t + 1))
-        vh = v / (1 - b2 ** (t + 1))
-        xn, _ = project(x - lr * mh / (jnp.sqrt(vh) + eps), normal, offset)
-        return (xn, m, v), (x, jnp.exp(lp))
+        upd, state = opt.update(jnp.nan_to_num(g), state, x)
+        xn, _ = project(optax.apply_updates(x, upd), normal, offset)
+        return (xn, state), (x, jnp.exp(lp))
 
-    z = jnp.zeros(2, c0.dtype)
-    (x_last, _, _), (traj, traj_p) = jax.lax.scan(body, (x_start, z, z), jnp.arange(steps, dtype=c0.dtype))
+    (x_last, _), (traj, traj_p) = jax.lax.scan(body, (x_start, opt.init(x_start)), None, length=steps)
     # honest search: a lattice over the shrunk polygon's bounding box (its vertices: line intersections)
     n1, n2 = normal[:, None], normal[None, :]
     det = n1[..., 0] * n2[..., 1] - n1[..., 1] * n2[..., 0]

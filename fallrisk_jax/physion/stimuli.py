@@ -1,4 +1,5 @@
-"""Import the Physion "towers" stimuli (``../shared/data/human/physion_towers``) as ``SceneSpec`` stacks.
+"""Import the Physion "towers" stimuli (a ``physion_towers`` folder: ``human_by_stim.csv``,
+``geometry_objects.csv``) as ``SceneSpec`` stacks.
 
 Each stimulus becomes one primitive scene:
 
@@ -35,10 +36,6 @@ BOX_SHAPES = {"cube", "pyramid"}
 CYL_SHAPES = {"cylinder", "pentagon", "cone", "sphere", "torus", "pipe", "bowl"}
 STACK_ROLES = ("tower_block", "target_cap")
 QUARTER_COM = {"cone", "pyramid"}  # solid, tapering to a point: COM at h/4
-
-
-def default_dir() -> Path:
-    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "human" / "physion_towers"
 
 
 def tdw_to_ours(v) -> np.ndarray:
@@ -192,15 +189,21 @@ def _stimulus(name: str, h: dict, objs: list[dict], path: Path, friction: str) -
                            int(_f(h, "c", path)), _bool(h.get("did_tower_fall", "")), st)
 
 
-def load_physion(folder: str | Path | None = None, friction: str = "static") -> list[PhysionStimulus]:
-    """All stimuli of ``human_by_stim.csv`` with their stacks from ``geometry_objects.csv``.
+def load_physion(folder: str | Path | None, friction: str = "static") -> list[PhysionStimulus]:
+    """All stimuli of ``folder``'s ``human_by_stim.csv`` with their stacks from its ``geometry_objects.csv``.
 
     ``friction``: which TDW coefficient becomes the object's (single, MuJoCo-style) friction: ``static``
     (default: it decides whether a block starts to slide), ``dynamic`` or ``mean``.
     """
     if friction not in ("static", "dynamic", "mean"):
         raise InputError(f"friction must be static, dynamic or mean, got {friction!r}")
-    d = Path(folder) if folder is not None else default_dir()
+    if folder is None:
+        raise InputError("no Physion folder given; pass the physion_towers folder (human_by_stim.csv, "
+                         "geometry_objects.csv), e.g. fallrisk physion DATA/human/physion_towers --out OUT")
+    d = Path(folder)
+    if not d.is_dir():
+        raise InputError(f"{d}: not a folder; pass the physion_towers folder (human_by_stim.csv, "
+                         f"geometry_objects.csv)")
     hp, gp = d / "human_by_stim.csv", d / "geometry_objects.csv"
     human = _read_csv(hp)
     geo = _read_csv(gp)
