@@ -108,3 +108,29 @@ def test_scenes_index_from_specs(tmp_path):
     assert idx == {"k": ["cup"]}
     p = write(tmp_path, "participant,scene,order\np1,k,cup>t\n")
     one_line_error(load_rankings, p, idx, match="has no object 't'")
+
+
+def test_calib_rankings_recipe_loads_and_fits(tmp_path):
+    """calib/rankings_demo (the README's worked example): its scenes parse, every ranking names their objects,
+    and `fallrisk fit` on it writes params.json with the fitted leaves inside their bounds."""
+    import json
+    from pathlib import Path
+
+    from fallrisk_jax.engine.params import BOUNDS
+    from fallrisk_jax.fit.calibrate import fit_main
+    from fallrisk_jax.scene.spec import load_scene_json
+
+    demo = Path(__file__).resolve().parents[1] / "calib" / "rankings_demo"
+    specs = [load_scene_json(f) for f in sorted(demo.glob("*.json"))]
+    assert [s.name for s in specs] == ["kitchen", "shelf"]
+    pairs = load_choices(demo / "rankings.csv", scenes_index(specs))
+    # 6 rankings of 4 objects (6 pairs each) and 4 of 3 (3 pairs each)
+    assert len(pairs) == 6 * 6 + 4 * 3
+    assert {p.scene for p in pairs} == {"kitchen", "shelf"}
+    out = tmp_path / "params.json"
+    assert fit_main([str(demo / "rankings.csv"), "--field", "wind", "--fit", "friction_scale,wind_speed_ms",
+                     "--steps", "3", "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["fitted"] == ["friction_scale", "wind_speed_ms"] and d["fields"] == ["wind"]
+    for n in d["fitted"]:
+        assert BOUNDS[n][0] <= d["params"][n] <= BOUNDS[n][1]
