@@ -11,6 +11,7 @@ from fallrisk_jax.engine.physics import (
     ball_rolling_speed,
     ball_slide_distance,
     blow_impulse,
+    footprint_extent,
     gyration_per_mass,
     tip_rise,
 )
@@ -71,6 +72,24 @@ def test_ball_rolling_speed_and_slide_distance_match_an_integrated_sliding_ball(
         x += v * dt
     assert float(ball_rolling_speed(v0)) == pytest.approx(v, rel=1e-4)
     assert float(ball_slide_distance(v0, mu, g)) == pytest.approx(x, rel=1e-4)
+
+
+def test_footprint_extent_is_the_farthest_point_of_the_base():
+    rng = np.random.default_rng(2)
+    t = np.linspace(0.0, 2 * np.pi, 4001)
+    for shape in (BOX, CYLINDER):
+        for _ in range(5):
+            half, yaw = rng.uniform(0.02, 0.3, 2), rng.uniform(-np.pi, np.pi)
+            a = rng.uniform(0, 2 * np.pi, 6)
+            u = np.stack([np.cos(a), np.sin(a)], 1)
+            if shape == BOX:  # the rectangle's corners, turned by yaw
+                sx, sy = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]]).T * half[:, None]
+                pts = np.stack([np.cos(yaw) * sx - np.sin(yaw) * sy, np.sin(yaw) * sx + np.cos(yaw) * sy], 1)
+            else:
+                pts = half[0] * np.stack([np.cos(t), np.sin(t)], 1)
+            ref = (pts @ u.T).max(0)
+            got = np.asarray(footprint_extent(np.int32(shape), jnp.asarray(half), yaw, jnp.asarray(u)))
+            np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
 
 
 def test_engine_and_fitting_do_not_import_the_physion_experiment():

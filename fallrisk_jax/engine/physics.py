@@ -283,3 +283,13 @@ def ball_slide_distance(v0, mu, gravity):
     """Distance a solid ball launched sliding at ``v0`` slides (decelerating at ``mu g``) before it rolls:
     ``(v0^2 - (5/7 v0)^2) / 2 mu g = 12 v0^2 / 49 mu g``."""
     return (v0 * v0 - ball_rolling_speed(v0) ** 2) / (2.0 * mu * gravity)
+
+
+def footprint_extent(shape, half, yaw, u):
+    """Exact support function of an object's base about its centre, ``max_p p . u`` for unit ``u [..., 2]``:
+    ``half[0] |u_x'| + half[1] |u_y'|`` for a box turned by ``yaw`` (``u'``: ``u`` in its frame), ``half[0]``
+    for a disc (``footprint_support`` is the same with a smoothed ``|.|``, for gradients)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    ux = c * u[..., 0] + s * u[..., 1]
+    uy = -s * u[..., 0] + c * u[..., 1]
+    return jnp.where(shape == BOX, half[0] * jnp.abs(ux) + half[1] * jnp.abs(uy), half[0])

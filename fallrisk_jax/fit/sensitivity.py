@@ -35,10 +35,11 @@ import optax
 
 from fallrisk_jax.config import Config, load_config
 from fallrisk_jax.engine.params import Params, init_params
+from fallrisk_jax.engine.physics import footprint_extent
 from fallrisk_jax.engine.pipeline import score
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.fit.calibrate import any_of
-from fallrisk_jax.scene.device import BOX, EMPTY, Scene, build_scene
+from fallrisk_jax.scene.device import EMPTY, Scene, build_scene
 
 ADVICE_MARGIN = 0.9  # advise places with p_fall < 0.9 x threshold (not on the knife edge)
 GRID_N = 24  # lattice of candidate places per axis (honest search)
@@ -142,11 +143,7 @@ def project(p, normal, offset):
 def shrunk_offsets(shape, half, yaw, normal, offset):
     """Offsets of the support's half-planes moved in by the footprint's extent along each normal, so that
     ``centre`` in the shrunk polygon <=> the whole base on the support."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    nx = c * normal[:, 0] + s * normal[:, 1]
-    ny = -s * normal[:, 0] + c * normal[:, 1]
-    ext = jnp.where(shape == BOX, half[0] * jnp.abs(nx) + half[1] * jnp.abs(ny), half[0])
-    return offset - ext
+    return offset - footprint_extent(shape, half, yaw, normal)
 
 
 @partial(jax.jit, static_argnames=("cfg", "fields", "steps"))

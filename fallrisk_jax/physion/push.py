@@ -32,6 +32,7 @@ from fallrisk_jax.engine.physics import (
     ball_slide_distance,
     blow_impulse,
     footprint_exit,
+    footprint_extent,
     gyration_per_mass,
     object_mass,
     safe_sqrt,
@@ -122,11 +123,8 @@ def approach_distance(st: PhysionStimulus, k: int, u) -> float:
     """How far the ball's centre travels along ``u`` before its surface meets the near face of object ``k``."""
     o = st.spec.objects[k]
     u = np.asarray(u, float)
-    if o.shape == "box":
-        c, s = math.cos(o.yaw), math.sin(o.yaw)
-        half = 0.5 * (abs(c * u[0] + s * u[1]) * o.size[0] + abs(-s * u[0] + c * u[1]) * o.size[1])
-    else:
-        half = 0.5 * o.size[0]
+    half = float(footprint_extent(_SHAPE_CODE.get(o.shape, CYLINDER), 0.5 * np.asarray(o.size[:2], float), o.yaw,
+                                  u))
     face = float(np.dot(np.asarray(o.center[:2]), u)) - half
     return max(face - float(np.dot(np.asarray(st.push.probe_pos[:2]), u)) - st.push.probe_radius, 0.0)
 
