@@ -111,6 +111,9 @@ class PushBatch(NamedTuple):
     push: PushInfo
 
 
+_SHAPE_CODE = {"box": BOX, "cylinder": CYLINDER, "sphere": SPHERE}  # SceneSpec shape -> device code
+
+
 def rolling_mu(p) -> float:
     """Sliding friction between the probe and what it rolls on: PhysX's default combine, the average of the two
     dynamic coefficients (0 where the stimulus has no floor pad: no loss)."""
@@ -123,8 +126,8 @@ def approach_distance(st: PhysionStimulus, k: int, u) -> float:
     """How far the ball's centre travels along ``u`` before its surface meets the near face of object ``k``."""
     o = st.spec.objects[k]
     u = np.asarray(u, float)
-    half = float(footprint_extent(_SHAPE_CODE.get(o.shape, CYLINDER), 0.5 * np.asarray(o.size[:2], float), o.yaw,
-                                  u))
+    code = _SHAPE_CODE.get(o.shape, CYLINDER)
+    half = float(footprint_extent(code, 0.5 * np.asarray(o.size[:2], float), o.yaw, u))
     face = float(np.dot(np.asarray(o.center[:2]), u)) - half
     return max(face - float(np.dot(np.asarray(st.push.probe_pos[:2]), u)) - st.push.probe_radius, 0.0)
 
@@ -140,9 +143,6 @@ def impact_speed(v0: float, mu: float, dist: float, g: float = 9.81) -> float:
     if dist >= ball_slide_distance(v0, mu, g):
         return ball_rolling_speed(v0)
     return math.sqrt(max(v0 * v0 - 2.0 * mu * g * dist, 0.0))
-
-
-_SHAPE_CODE = {"box": BOX, "cylinder": CYLINDER, "sphere": SPHERE}
 
 
 @jax.jit
@@ -214,9 +214,8 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     # edge, back (-u) and forward (+u) from U_i's COM; one engine call for all (object, point) queries
     q_obj = list(range(n)) + [s if s is not None else i for i, s in enumerate(sups)]
     q_pt = np.array(coms + coms)[:, :2]
-    ex = np.asarray(_exits(code[q_obj], half[q_obj, :2], yaw[q_obj], q_pt - np.array([objs[j].center[:2]
-                                                                                       for j in q_obj]),
-                           np.array([-u, u])))
+    centres = np.array([objs[j].center[:2] for j in q_obj])
+    ex = np.asarray(_exits(code[q_obj], half[q_obj, :2], yaw[q_obj], q_pt - centres, np.array([-u, u])))
     for i, (sup, C, js) in enumerate(zip(sups, coms, groups)):
         db, dfw = ex[i]
         if sup is not None:
