@@ -7,7 +7,7 @@ import pytest
 
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.perception.io import PointCloud, load_input
-from fallrisk_jax.perception.perceive import perceive
+from fallrisk_jax.perception import perceive
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -113,7 +113,7 @@ def test_single_plane_is_an_input_error():
 def test_completion_of_a_cylinder_seen_from_one_side():
     """The front half of a vertical cylinder's wall, seen from -y, a few points per column at random heights: the
     completed volume reaches the top and extends behind the seen half (COM at the axis, half way up)."""
-    from fallrisk_jax.perception.perceive import _complete
+    from fallrisk_jax.perception.complete import _complete
 
     rng = np.random.default_rng(1)
     r, h, n = 0.05, 0.30, 150  # ~5 points per 5 mm column
@@ -131,7 +131,7 @@ def test_completion_discounts_the_depth_noise_smear():
     the rest hidden at the grazing angle), each point scattered along its ray by 1.2 cm of depth noise: the smear
     makes the seen footprint look deeper than it is, and an extrusion that took that at face value would stop
     short of the hidden back half; discounting the noise brings the COM a third nearer the axis."""
-    from fallrisk_jax.perception.perceive import _complete
+    from fallrisk_jax.perception.complete import _complete
 
     rng = np.random.default_rng(3)
     r, h, z0, sig = 0.05, 0.20, 0.72, 0.012
@@ -154,7 +154,9 @@ def test_completion_discounts_the_depth_noise_smear():
 def _noisy_layers(tilt: float, laptop: bool, sigma: float = 0.010, seed: int = 0):
     """A 0.43 m chair seat at 0.445 m (14 points per 3 cm cell) seen with ``sigma`` depth noise, optionally tilted by ``tilt`` (m over its
     width) and with a 0.35 x 0.23 m laptop lying on it (top 2.05 cm higher): returns the seat's _Region."""
-    from fallrisk_jax.perception.perceive import PerceptionConfig, _hull, _Region
+    from fallrisk_jax.perception import PerceptionConfig
+    from fallrisk_jax.perception.geometry import _hull
+    from fallrisk_jax.perception.supports import _Region
 
     rng = np.random.default_rng(seed)
     seat = _plane(0.0, 0.43, 0.0, 0.43, 0.445, step=0.008)
@@ -172,7 +174,7 @@ def test_flat_object_layer_is_split_from_its_support_but_a_tilted_board_is_not()
     """A laptop 2 cm thick on a seat seen with 1 cm depth noise is inside the seat's height band; the cell
     medians show two layers and the support is the lower one. A seat tilted by as much (a ramp, one layer) and
     a plain seat keep their region."""
-    from fallrisk_jax.perception.perceive import _lower_layer
+    from fallrisk_jax.perception.supports import _lower_layer
 
     p, reg, cfg = _noisy_layers(0.0, True)
     out = _lower_layer(p, reg, cfg)
@@ -250,7 +252,8 @@ def test_long_component_along_the_outline_is_split_from_what_lies_against_it():
     (longer than any object): the book comes off as a piece of its own and the rail stays furniture-long; a
     long component away from the outline, a stray noise cluster beside the rail and a short component stay
     as they are."""
-    from fallrisk_jax.perception.perceive import PerceptionConfig, _split_rim
+    from fallrisk_jax.perception import PerceptionConfig
+    from fallrisk_jax.perception.furniture import _split_rim
 
     cfg = PerceptionConfig()
     hull = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.3], [0.0, 0.3]])
@@ -283,7 +286,8 @@ def test_what_sits_above_a_board_on_a_face_climbing_to_it_is_lifted_onto_the_boa
     lifted onto the board (the far part because the near part shows the board goes on there) and the faces
     are the board's furniture. A lamp as tall standing across the board (0.3 m off its long side) and a ball
     with no face reaching the board stay whole."""
-    from fallrisk_jax.perception.perceive import PerceptionConfig, _lift_onto_boards
+    from fallrisk_jax.perception import PerceptionConfig
+    from fallrisk_jax.perception.furniture import _lift_onto_boards
 
     cfg = PerceptionConfig()
     hull = np.array([[0.0, 0.0], [0.6, 0.0], [0.6, 0.3], [0.0, 0.3]])
@@ -307,7 +311,8 @@ def test_a_flat_thing_of_another_hue_on_a_support_is_an_object():
     """A 25 x 20 cm purple sheet lying on a beige top (in the top's height band: the depth cannot tell it),
     beside a highlight (the top's colour washed out towards white) and a shadow (the top's colour darker): the
     sheet is an object, the highlight and the shadow are not; without colour nothing is."""
-    from fallrisk_jax.perception.perceive import PerceptionConfig, _colour_objects
+    from fallrisk_jax.perception import PerceptionConfig
+    from fallrisk_jax.perception.segment import _colour_objects
 
     cfg = PerceptionConfig()
     p = _plane(0.0, 1.0, 0.0, 0.6, 0.72)

@@ -1,0 +1,191 @@
+"""Stage 5, completion: an object's footprint filled in columns, the ball fit, the view direction, and the
+support grown under an object's centre of mass."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.perception.config import PerceptionConfig
+from fallrisk_jax.perception.furniture import _edge_blocked
+from fallrisk_jax.perception.geometry import (
+    _hull,
+    _inside_convex,
+    _principal_extents,
+    _replace,
+    _simplify_convex,
+)
+
+
+def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col: float,
+              top_radius: float = 0.02, noise: float = 0.0):
+    """Fill an object's footprint in columns from ``z_base`` to its observed top.
+
+    ``view_dir``: the horizontal direction the sensor(s) that saw the object looked along (unit xy), or None;
+    the far side is hidden: the seen footprint is extruded along it until it is as deep as it is wide
+    (round/boxy objects). A column's top is the highest point within ``top_radius`` of it (a wall seen from the
+    side leaves a few points per column at random heights, whose maximum underestimates the top).
+
+    Returns (volume m^3, com [3], footprint xy points [M, 2], top z).
+    """
+    from scipy import ndimage
+
+    xy = p_obj[:, :2]
+    foot = xy
+    if view_dir is not None:
+        d = np.asarray(view_dir[:2], float)
+        top_seen = bool(view_dir[2])
+        perp = np.array([-d[1], d[0]])
+        lo_d, hi_d = np.percentile(xy @ d, [2, 98])
+        lo_w, hi_w = np.percentile(xy @ perp, [2, 98])
+        # the 2nd-98th percentile spread of a surface smeared along the rays by noise sigma is ~4 sigma wider
+        depth, width = max(hi_d - lo_d - 4.0 * noise, 0.0), hi_w - lo_w
+        # seen from above, the top face shows the depth; seen only from the side, the points lie on the near
+        # half (at least half a width is hidden behind them; depth noise along the rays inflates the seen depth)
+        ext = width - depth if top_seen else max(width - depth, 0.5 * width)
+        if ext > 0.1 * width:
+            steps = np.linspace(0.0, ext, 6)
+            foot = np.concatenate([xy + s * d for s in steps])
+    try:
+        hull = _hull(foot)
+    except InputError:
+        hull = None
+    lo = foot.min(axis=0) - col
+    hi = foot.max(axis=0) + col
+    gx = np.arange(lo[0], hi[0] + col, col)
+    gy = np.arange(lo[1], hi[1] + col, col)
+    cx, cy = np.meshgrid(gx + col / 2, gy + col / 2, indexing="ij")
+    cells = np.stack([cx.ravel(), cy.ravel()], axis=1)
+    inside = _inside_convex(hull, cells, margin=0.0) if hull is not None else np.zeros(len(cells), bool)
+    # observed tops per column, then the highest within top_radius
+    q = np.floor((xy - lo) / col).astype(np.int64)
+    key = np.clip(q[:, 0], 0, len(gx) - 1) * len(gy) + np.clip(q[:, 1], 0, len(gy) - 1)
+    tops = np.full(len(cells), -np.inf)
+    np.maximum.at(tops, key, p_obj[:, 2])
+    seen = np.isfinite(tops)
+    rr = round(top_radius / col)
+    if rr > 0:
+        yy, xx = np.mgrid[-rr:rr + 1, -rr:rr + 1]
+        disk = xx ** 2 + yy ** 2 <= rr ** 2
+        img = np.where(seen, tops, -1e9).reshape(len(gx), len(gy))
+        dil = ndimage.maximum_filter(img, footprint=disk, mode="constant", cval=-1e9).ravel()
+        tops = np.where(seen, dil, tops)
+    inside |= seen
+    if not inside.any():
+        inside = seen
+    if (inside & ~seen).any():
+        t = cKDTree(cells[seen])
+        _, j = t.query(cells[inside & ~seen])
+        tops[inside & ~seen] = tops[seen][j]
+    cc = cells[inside]
+    hgt = np.maximum(tops[inside] - z_base, col)
+    vol_c = hgt * col * col
+    vol = float(vol_c.sum())
+    com = np.array([(cc[:, 0] * vol_c).sum() / vol, (cc[:, 1] * vol_c).sum() / vol,
+                    z_base + float((0.5 * hgt * vol_c).sum() / vol)])
+    return vol, com, cc, float(z_base + hgt.max())
+
+
+def _ball(q: np.ndarray, z_base: float, view_dir: np.ndarray | None, noise: float, support: np.ndarray | None,
+          cfg: PerceptionConfig) -> tuple[float, float, float] | None:
+    """(cx, cy, r) of the sphere resting on the surface at ``z_base`` that the object's points ``q`` lie on, or
+    None when they do not show a ball.
+
+    The sphere touches the support (centre z = z_base + r): the algebraic fit, linear in (cx, cy, r,
+    k = cx^2 + cy^2), |p - (cx, cy, z_base)|^2 = 2 x cx + 2 y cy + 2 (z - z_base) r - k, is refined by Gauss-Newton
+    on the distances to the sphere (the algebraic fit weighs the far points more: on the TUM globe it gives
+    r = 0.197 m at RMS 2.25 cm, the distance fit r = 0.204 m at 1.21 cm). It is a ball when the RMS residual is
+    small for r and for the depth noise ``noise`` (sigma, m), the seen top is about 2r above the support, the
+    extent across the view ``view_dir`` (the larger horizontal extent without one) is about 2r (only the near
+    half is seen along it), the points are spread over the sphere (not a flat patch) and the centre is over
+    ``support`` (polygon, with ``cfg.support_margin``; None: anywhere): the outline as it reaches under the
+    object (``_reach_under``), since a ball hides the board behind it (the TUM globe's centre is 0.15 m past the
+    seen end of the cabinet top it stands on)."""
+    if len(q) < cfg.min_object_points:
+        return None
+    x, y, z = q[:, 0], q[:, 1], q[:, 2] - z_base
+    a = np.stack([2.0 * x, 2.0 * y, 2.0 * z, -np.ones(len(q))], axis=1)
+    sol = np.linalg.lstsq(a, x * x + y * y + z * z, rcond=None)[0]
+    cx, cy, r = (float(v) for v in sol[:3])
+    for _ in range(10):
+        if not 2.0 * cfg.voxel < r < cfg.max_object_extent:
+            return None
+        v = q - np.array([cx, cy, z_base + r])
+        d = np.linalg.norm(v, axis=1)
+        u = v / np.maximum(d, 1e-9)[:, None]
+        step = np.linalg.lstsq(np.stack([u[:, 0], u[:, 1], u[:, 2] + 1.0], axis=1), d - r, rcond=None)[0]
+        cx, cy, r = cx + float(step[0]), cy + float(step[1]), r + float(step[2])
+        if np.abs(step).max() < 1e-5:
+            break
+    if not 2.0 * cfg.voxel < r < cfg.max_object_extent:
+        return None
+    v = q - np.array([cx, cy, z_base + r])
+    d = np.linalg.norm(v, axis=1)
+    rms = float(np.sqrt(np.mean((d - r) ** 2)))
+    if rms > cfg.ball_rms * r or rms > cfg.ball_rms_noise * noise + cfg.ball_rms_floor:
+        return None
+    lo, hi = cfg.ball_height
+    if not lo <= (float(q[:, 2].max()) - z_base) / (2.0 * r) <= hi:
+        return None
+    if view_dir is not None:
+        across = float(np.ptp(q[:, :2] @ np.array([-view_dir[1], view_dir[0]])))
+    else:
+        across = float(_principal_extents(q).max())
+    lo, hi = cfg.ball_width
+    if not lo <= across / (2.0 * r) <= hi:
+        return None
+    if float(np.linalg.norm((v / np.maximum(d, 1e-9)[:, None]).mean(axis=0))) > cfg.ball_coverage:
+        return None
+    if support is not None and not _inside_convex(support, np.array([[cx, cy]]), -cfg.support_margin)[0]:
+        return None
+    return cx, cy, r
+
+
+def _reach_under(surfaces: list, si: int, panels: list, foot: np.ndarray, com: np.ndarray, rad: float,
+                 cfg: PerceptionConfig) -> None:
+    """Support ``si`` (``surfaces[1 + si]``; none below 0) grown, in place, under the centre of mass ``com`` of an
+    object resting on it where its outline misses it, with the object's footprint ``foot`` within ``rad``."""
+    if si < 0:
+        return
+    poly = np.asarray(surfaces[1 + si].polygon)
+    if _inside_convex(poly, com[None, :2], margin=0.0)[0]:
+        return
+    under = foot[np.linalg.norm(foot - com[:2], axis=1) <= rad]
+    grown = _simplify_convex(_hull(np.concatenate([poly, under, com[None, :2]])), cfg.max_support_vertices)
+    surfaces[1 + si] = _replace(surfaces[1 + si], polygon=grown, blocked=_edge_blocked(grown, panels))
+
+
+def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None,
+                    noise_k: float = 0.0) -> np.ndarray | None:
+    """(dx, dy, top seen) or None: the unit horizontal direction along which the sensors that saw the points
+    ``q`` looked at them, and 1.0 when one of them was above the object's top (it saw the top face).
+
+    An eye saw the object when the segment from it to the object's centroid passes no other scan point
+    (stopping short of the object); views from opposite sides cancel (then nothing is hidden behind)."""
+    if eyes is None or len(eyes) == 0:
+        return None
+    c = q.mean(axis=0)
+    r = 0.5 * float(np.ptp(q[:, :2], axis=0).max()) + 0.04
+    dirs, top_z = [], []
+    for e in eyes:
+        v = c - e
+        L = float(np.linalg.norm(v))
+        h = np.linalg.norm(v[:2])
+        if L < 1e-6 or h < 1e-6:
+            continue
+        stop = r + 3.0 * noise_k * L ** 2  # the object's own points scatter along the ray by the depth noise
+        if len(eyes) > 1 and tree is not None and L > stop + 0.05:
+            t = np.arange(0.3, L - stop, 0.015)
+            if len(t):
+                d, _ = tree.query(e + t[:, None] * (v / L), distance_upper_bound=0.012)
+                if np.isfinite(d).any():
+                    continue
+        dirs.append(v[:2] / h)
+        top_z.append(e[2])
+    if not dirs:
+        return None
+    s = np.sum(dirs, axis=0)
+    n = float(np.linalg.norm(s))
+    if n < 0.5 * len(dirs):
+        return None
+    return np.array([s[0] / n, s[1] / n, float(any(ez > q[:, 2].max() + 0.01 for ez in top_z))])

@@ -1,0 +1,256 @@
+"""Stage 4b, furniture or object: panels, walls, rims, structures passing a board, boards a component climbs,
+hidden tops, blocked support edges."""
+from __future__ import annotations
+
+import numpy as np
+
+from fallrisk_jax.perception.clean import voxel_downsample
+from fallrisk_jax.perception.config import PerceptionConfig
+from fallrisk_jax.perception.geometry import (
+    _clusters,
+    _hull,
+    _inside_convex,
+    _min_area_rect,
+    _outline_distance,
+    _principal_extents,
+)
+from fallrisk_jax.scene.spec import rect_polygon
+
+
+def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> np.ndarray:
+    """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
+    shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
+    rising to the next board, seen only from the front (the board hides it below)."""
+    if len(cand) == 0:
+        return np.zeros(0, bool)
+    kc = np.floor(p[cand, :2] / cs).astype(np.int64)
+    keys, inv = np.unique(kc, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    top = np.full(len(keys), -np.inf)
+    np.maximum.at(top, inv, p[cand, 2])
+    rim = ~_inside_convex(r.hull, (keys + 0.5) * cs, margin=0.03)
+    return (rim & (top > z_high))[inv]
+
+
+def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: float,
+                head: float | None = None) -> np.ndarray:
+    """[len(cand)] bool: candidates in ``cs`` xy cells that a vertical structure runs through, i.e. cells with
+    points both just below the support's board (under its noise band) and just above it: side and back panels
+    pass the boards, an object standing on a board has only the board (and empty space) below it.
+
+    ``head``: the clearance to the board above (None: nothing above). A panel runs on up to that board; the
+    front face of a counter or table under an object standing at its edge stops at the top, so without a board
+    above nothing is a wall, and a line of such cells is one only where the structure reaches the board above."""
+    if head is None:
+        return np.zeros(len(cand), bool)
+    z = p[:, 2]
+    lo = np.flatnonzero((z < z0 - band - 0.012) & (z > z0 - band - 0.06))
+    if len(lo) == 0 or len(cand) == 0:
+        return np.zeros(len(cand), bool)
+    zc = z[cand]
+    hi = cand[(zc > z0 + band + 0.012) & (zc < z0 + band + 0.06)]
+    if len(hi) == 0:
+        return np.zeros(len(cand), bool)
+    k_lo = set(map(tuple, np.floor(p[lo, :2] / cs).astype(np.int64).tolist()))
+    k_hi = set(map(tuple, np.floor(p[hi, :2] / cs).astype(np.int64).tolist())) & k_lo
+    if not k_hi:
+        return np.zeros(len(cand), bool)
+    # a panel is a line of such cells; a support's edge face under an object at the edge is as short as the object
+    from scipy import ndimage
+
+    kk = np.array(sorted(k_hi), np.int64)
+    g = kk - kk.min(axis=0)
+    img = np.zeros(tuple(g.max(axis=0) + 1), bool)
+    img[g[:, 0], g[:, 1]] = True
+    lab, n = ndimage.label(img, structure=np.ones((3, 3)))
+    lk = lab[g[:, 0], g[:, 1]]
+    kc = np.floor(p[cand, :2] / cs).astype(np.int64)
+    # the highest candidate per line cell: a panel reaches the board above
+    cell_of = {tuple(k): lk[i] for i, k in enumerate(kk.tolist())}
+    ln = np.fromiter((cell_of.get(tuple(k), 0) for k in kc.tolist()), np.int64, len(cand))
+    ztop = np.full(n + 1, -np.inf)
+    np.maximum.at(ztop, ln, zc)
+    long_ = [j for j in range(1, n + 1) if np.ptp(g[lk == j], axis=0).max() * cs + cs >= 0.15
+             and ztop[j] > z0 + head - 0.05]
+    return np.isin(ln, long_) & (ln > 0)
+
+
+def _cells_with_points_between(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: float, cs: float) -> float:
+    """Share of the ``cs`` xy cells of the points ``q`` that hold a scan point ``p`` with ``z_lo < z < z_hi``."""
+    kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
+    lo_q, hi_q = kq.min(axis=0), kq.max(axis=0)
+    z = p[:, 2]
+    m = (z < z_hi) & (z > z_lo)
+    m &= (p[:, 0] >= lo_q[0] * cs) & (p[:, 0] < (hi_q[0] + 1) * cs) & (p[:, 1] >= lo_q[1] * cs) & \
+        (p[:, 1] < (hi_q[1] + 1) * cs)
+    if not m.any():
+        return 0.0
+    kb = set(map(tuple, np.floor(p[m, :2] / cs).astype(np.int64).tolist()))
+    return float(np.mean([tuple(k) in kb for k in kq.tolist()]))
+
+
+def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float, depth: float = 0.2) -> float:
+    """Share of the ``cs`` xy cells of the points ``q`` under which scan points continue below the support's
+    board (between ``band`` + 1.5 cm and ``depth`` under its height): a structure passing the board level."""
+    depth = min(depth, z0 - 0.03)  # not the floor under a bottom board
+    return _cells_with_points_between(p, q, z0 - depth, z0 - band - 0.015, cs)
+
+
+def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
+    """Too few points for its extent: seen from the side (the vertical plane through its longest horizontal
+    axis), an object's surface covers most of its bounding box; fragments of panels, legs and backrests seen
+    through gaps between other things cover little of theirs."""
+    cs = cfg.voxel
+    xy = q[:, :2] - q[:, :2].mean(axis=0)
+    if len(q) < 3:
+        return True
+    _, vec = np.linalg.eigh(np.cov(xy.T))
+    u = xy @ vec[:, 1]
+    cells = np.unique(np.stack([np.floor(u / cs), np.floor(q[:, 2] / cs)], axis=1), axis=0)
+    box = (np.ptp(u) / cs + 1.0) * (np.ptp(q[:, 2]) / cs + 1.0)
+    return len(cells) / box < cfg.min_side_coverage
+
+
+def _is_panel(q: np.ndarray, z0: float) -> bool:
+    """A thin vertical slab: a panel, or a backrest (wide, thin for its width, tall)."""
+    e = _principal_extents(q)
+    h = q[:, 2].max() - z0
+    return bool((e[0] < 0.07 and e[1] > 0.25 and h > 0.2) or (e[0] < 0.25 * e[1] and e[1] > 0.3 and h > 0.3))
+
+
+def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
+    """Edge i of ``poly`` is blocked when panel points lie along more than half of it (within 6 cm)."""
+    out = np.zeros(len(poly), bool)
+    if not panel_xy:
+        return out
+    xy = np.concatenate(panel_xy)
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        e = b - a
+        L = float(np.linalg.norm(e))
+        if L < 0.1:
+            continue
+        t = (xy - a) @ e / L
+        d = np.abs((xy - a) @ np.array([-e[1], e[0]]) / L)
+        m = (d < 0.06) & (t >= 0) & (t <= L)
+        if m.any():
+            cov = len(np.unique(np.floor(t[m] / 0.02))) * 0.02 / L
+            out[i] = cov > 0.5
+    return out
+
+
+def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConfig, d_max: float = 0.03) -> list:
+    """A component longer than any object (``cfg.max_object_extent``) that runs along the support's outline (the
+    foot of a back panel, a board's noisy edge) with something attached to it (a book lying against the back) is
+    split: the clusters (``cfg.cluster_radius``) of its points farther than ``d_max`` from the outline that are
+    large enough to be something in their own right (>= 4 x ``cfg.min_object_points``: what is left of a panel's
+    noise is not) become components of their own, judged like any other; the rest stays one piece."""
+    out = []
+    for c in comps:
+        q = p[c]
+        if np.ptp(q[:, :2], axis=0).max() <= cfg.max_object_extent:
+            out.append(c)
+            continue
+        rim = _outline_distance(q, hull) < d_max
+        if rim.mean() < 0.2 or (~rim).sum() < cfg.min_object_points:
+            out.append(c)
+            continue
+        rest = c[~rim]
+        lab = _clusters(p[rest], cfg.cluster_radius)
+        pieces = [rest[lab == j] for j in np.unique(lab)]
+        big = [x for x in pieces if len(x) >= 4 * cfg.min_object_points]
+        out.append(np.concatenate([c[rim]] + [x for x in pieces if len(x) < 4 * cfg.min_object_points]))
+        out += big
+    return out
+
+
+def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: PerceptionConfig,
+                      touch: float = 0.05) -> tuple[list, list, list]:
+    """A component on a lower support that climbs a board's front and goes on above the board (a cabinet's
+    front face with a globe on the cabinet's top, where the globe hides the top so that the board's seen
+    outline stops short of it) is two things: what lies above the board rests on the board, and the face
+    below, reaching the board's height and carrying what lies on it, is the board's furniture (its front or
+    side). ``boards``: (support index, height, hull, band) of the higher supports, lowest first. A component
+    is cut at a board when it has points well below the board (``cfg.min_object_points`` or more), at least
+    as many above it, a top edge at the board's height (``cfg.min_object_points`` points in its band: the
+    face reaching the board), and the lowest of those above it lie where the board is: on its rectangle
+    continued in line past its seen ends by up to half the largest object extent (the board goes on under
+    what hides it; across the board only ``touch``), or within ``touch`` of the footprint of what was lifted
+    onto it already (the board goes on under that too). Returns (the components left whole, [(points lifted,
+    support index)], [the faces below the cuts])."""
+    left, lifted, faces = list(comps), [], []
+    regions = {}
+    for si, zb, hull, band in boards:
+        cx, cy, sx, sy, yaw = _min_area_rect(hull)
+        reach = 0.5 * cfg.max_object_extent  # what hides the board's end hides at most its own extent
+        sx, sy = (sx + 2 * reach, sy + 2 * touch) if sx >= sy else (sx + 2 * touch, sy + 2 * reach)
+        regions[si] = [(rect_polygon(cx, cy, sx, sy, yaw), 0.0)]
+    n_min = cfg.min_object_points
+
+    def above_board(c, si, zb, band):  # the points of c above board si when c is cut there, else None
+        zc = p[c, 2]
+        up = zc > zb + band
+        if zb < z0 + 0.15 or up.sum() < n_min or (zc < zb - band).sum() < n_min:
+            return None
+        foot = up & (zc < zb + band + 0.05)
+        if not foot.any() or (np.abs(zc - zb) < band).sum() < n_min:
+            return None  # nothing above, or no top edge of a face reaching the board
+        fxy = p[c[foot], :2]
+        return up if any(_inside_convex(poly, fxy, margin=m).any() for poly, m in regions[si]) else None
+
+    def first_cut():
+        for k, c in enumerate(left):
+            for si, zb, _, band in boards:
+                up = above_board(c, si, zb, band)
+                if up is not None:
+                    return k, si, up
+        return None
+
+    # a cut widens the board's region, so the components checked before it are checked again
+    while (cut := first_cut()) is not None:
+        k, si, up = cut
+        c = left.pop(k)
+        lifted.append((c[up], si))
+        regions[si].append((_hull(p[c[up], :2]), -touch))
+        faces.append(c[~up])
+    return left, lifted, faces
+
+
+def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig, max_height: float = 0.35) -> bool:
+    """Whether the points ``q`` (lowest at ``base``) look like an object resting on a top the scan does not
+    show, not like the upper part of furniture whose lower part is hidden: at least 5 cm across both ways (not a
+    leg, a post or a panel's edge), at most ``max_height`` seen, and a top face seen (>= 30 % of the points within
+    2 cm of the highest), as any object under a sensor above it shows; a few points are not evidence enough
+    (the caller asks for 4 x ``cfg.min_object_points``)."""
+    e = _principal_extents(q)
+    zmax = float(q[:, 2].max())
+    return bool(e[0] >= 0.05 and e[1] <= cfg.max_object_extent and zmax - base <= max_height
+                and np.mean(q[:, 2] > zmax - 0.02) >= 0.3 and not _sparse(q, cfg))
+
+
+def _nothing_below(p: np.ndarray, q: np.ndarray, band: float, base: float, cs: float, share: float = 0.1) -> bool:
+    """True when the scan shows nothing under the points ``q`` (whose lowest points are at ``base``): fewer than
+    ``share`` of their ``cs`` xy cells hold a point between the floor band and 3 cm under ``base``."""
+    return _cells_with_points_between(p, q, band + 0.01, base - 0.03, cs) < share
+
+
+def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
+    """Connected structures above the floor band on a 3 cm grid (gaps under 4.5 cm bridged): the top height and
+    the xy extent of each, and each point's structure (-1: in the floor band or above ``cfg.max_headroom``)."""
+    m = np.flatnonzero((p[:, 2] > band) & (p[:, 2] < cfg.max_headroom))
+    lab = -np.ones(len(p), np.int64)
+    if len(m) == 0:
+        return np.zeros(1), lab
+    cen, inv = voxel_downsample(p[m], 0.03)
+    cl = _clusters(cen, 0.045)
+    k = cl.max() + 1
+    top = np.full(k + 1, -np.inf)  # index -1 (no structure) -> -inf, extent 0
+    np.maximum.at(top, cl, cen[:, 2])
+    lo = np.full((k + 1, 2), np.inf)
+    hi = np.full((k + 1, 2), -np.inf)
+    for a in range(2):
+        np.minimum.at(lo[:, a], cl, cen[:, a])
+        np.maximum.at(hi[:, a], cl, cen[:, a])
+    ext = np.where(np.isfinite(lo).all(axis=1), (hi - lo).max(axis=1), 0.0)
+    lab[m] = cl[inv]
+    return top, ext, lab

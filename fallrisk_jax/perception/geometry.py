@@ -1,0 +1,190 @@
+"""Geometry helpers shared by the perception stages: hulls, rectangles, polygons, clustering, cells."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.scene.spec import Surface
+
+
+def _find(parent, x):
+    """Union-find root of ``x`` in the forest ``parent`` (list or int array, edited in place: path halving)."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+def _hull(xy: np.ndarray) -> np.ndarray:
+    """Convex hull [P, 2] CCW of [N, 2] points (scipy/Qhull); ``InputError`` when degenerate."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    xy = np.asarray(xy, float)
+    if len(xy) < 3:
+        raise InputError("a polygon needs at least 3 distinct points")
+    try:
+        h = ConvexHull(xy)
+    except (QhullError, ValueError):
+        raise InputError("degenerate outline (all points on a line)") from None
+    return xy[h.vertices]  # 2-D hulls come counter-clockwise
+
+
+def _simplify_convex(poly: np.ndarray, kmax: int) -> np.ndarray:
+    """Drop the vertices that lose the least area until at most ``kmax`` remain (stays convex, CCW)."""
+    poly = np.asarray(poly, float)
+    while len(poly) > kmax:
+        prev, nxt = np.roll(poly, 1, axis=0), np.roll(poly, -1, axis=0)
+        tri = 0.5 * np.abs((poly[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1])
+                           - (nxt[:, 0] - prev[:, 0]) * (poly[:, 1] - prev[:, 1]))
+        poly = np.delete(poly, int(np.argmin(tri)), axis=0)
+    return poly
+
+
+def _min_area_rect(pts2: np.ndarray) -> tuple[float, float, float, float, float]:
+    """(cx, cy, sx, sy, yaw) of the smallest-area rectangle around ``pts2`` [N, 2]."""
+    try:
+        hull = _hull(pts2)
+    except InputError:
+        c = pts2.mean(axis=0)
+        ext = np.ptp(pts2, axis=0) + 1e-3
+        return float(c[0]), float(c[1]), float(ext[0]), float(ext[1]), 0.0
+    best = None
+    for i in range(len(hull)):
+        e = hull[(i + 1) % len(hull)] - hull[i]
+        yaw = math.atan2(e[1], e[0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        loc = hull @ np.array([[c, -s], [s, c]])
+        lo, hi = loc.min(axis=0), loc.max(axis=0)
+        area = float(np.prod(hi - lo))
+        if best is None or area < best[0]:
+            mid = 0.5 * (lo + hi)
+            cen = np.array([[c, -s], [s, c]]) @ mid
+            best = (area, float(cen[0]), float(cen[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]), yaw)
+    _, cx, cy, sx, sy, yaw = best
+    yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2  # a rectangle's yaw is defined modulo pi
+    return cx, cy, max(sx, 1e-3), max(sy, 1e-3), yaw
+
+
+def _inside_convex(poly: np.ndarray, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """[M] bool: points inside the CCW convex polygon shrunk by ``margin`` (negative margin grows it)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    e = b - a
+    ln = np.linalg.norm(e, axis=1) + 1e-12
+    cross = (e[None, :, 0] * (xy[:, None, 1] - a[None, :, 1]) - e[None, :, 1] * (xy[:, None, 0] - a[None, :, 0]))
+    return (cross / ln[None, :] >= margin).all(axis=1)
+
+
+def _clusters(pts: np.ndarray, radius: float) -> np.ndarray:
+    """Euclidean clustering: connected components of the ``radius`` graph. Labels [N]."""
+    if len(pts) == 0:
+        return np.zeros(0, int)
+    tree = cKDTree(pts)
+    pairs = tree.query_pairs(radius, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
+    return connected_components(g, directed=False)[1]
+
+
+def _outline(xy: np.ndarray, grid: float) -> np.ndarray:
+    """Non-convex outline [P, 2] of a set of xy points (boundary of its rasterised mask, simplified)."""
+    import contourpy
+
+    q = np.floor(xy / grid).astype(np.int64)
+    q0 = q.min(axis=0) - 1
+    q -= q0
+    img = np.zeros(tuple(q.max(axis=0) + 2), float)
+    img[q[:, 0], q[:, 1]] = 1.0
+    lines = contourpy.contour_generator(z=img.T).lines(0.5)
+    if not lines:
+        return _hull(xy)
+    ln = max(lines, key=len)
+    pts = (ln + q0 + 0.5) * grid  # contour coords are (col=x index, row=y index)
+    return _douglas_peucker(pts[:-1] if np.allclose(pts[0], pts[-1]) else pts, grid)
+
+
+def _douglas_peucker(p: np.ndarray, tol: float) -> np.ndarray:
+    if len(p) < 4:
+        return p
+    keep = np.zeros(len(p), bool)
+    keep[0] = keep[-1] = True
+    stack = [(0, len(p) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        a, b = p[i], p[j]
+        ab = b - a
+        n = np.linalg.norm(ab) + 1e-12
+        d = np.abs(ab[0] * (p[i + 1:j, 1] - a[1]) - ab[1] * (p[i + 1:j, 0] - a[0])) / n
+        k = int(np.argmax(d))
+        if d[k] > tol:
+            keep[i + 1 + k] = True
+            stack += [(i, i + 1 + k), (i + 1 + k, j)]
+    return p[keep]
+
+
+def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
+    """Per occupied ``cs`` cell: keys [C, 2], point->cell index [N], count, median z, 90th-percentile z."""
+    q = np.floor(xy / cs).astype(np.int64)
+    keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    order = np.lexsort((z, inv))
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    zs = z[order]
+    med = 0.5 * (zs[start + (cnt - 1) // 2] + zs[start + cnt // 2])
+    p90 = zs[start + np.floor(0.9 * (cnt - 1)).astype(np.int64)]
+    return keys, inv, cnt, med, p90
+
+
+def _poly_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _outline_distance(xy: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """[N] distance of the points ``xy`` (first two columns used) to the closed polygon ``hull``'s edges."""
+    a, b = hull, np.roll(hull, -1, axis=0)
+    e = b - a
+    l2 = (e ** 2).sum(axis=1) + 1e-12
+    x = xy[:, None, :2]
+    t = np.clip(((x - a[None]) * e[None]).sum(axis=2) / l2[None], 0.0, 1.0)
+    return np.linalg.norm(x - (a[None] + t[..., None] * e[None]), axis=2).min(axis=1)
+
+
+def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:
+    """Share of the points ``q`` within ``d_max`` of the support outline ``hull`` (either side)."""
+    return float(np.mean(_outline_distance(q, hull) < d_max))
+
+
+def _principal_extents(q: np.ndarray) -> np.ndarray:
+    """[2] sorted horizontal extents of the points ``q`` along their principal axes (axis-aligned below 3)."""
+    xy = q[:, :2] - q[:, :2].mean(axis=0)
+    if len(q) < 3:
+        return np.sort(np.ptp(q[:, :2], axis=0))
+    _, vec = np.linalg.eigh(np.cov(xy.T))
+    return np.sort(np.ptp(xy @ vec, axis=0))
+
+
+def _replace(o, **kw):
+    from dataclasses import replace
+
+    return replace(o, **kw)
+
+
+def _replace_owner(s: Surface, owner: str) -> Surface:
+    return _replace(s, owner=owner)
+
+
+def _to_input_list(pe: np.ndarray, to_input: np.ndarray) -> list:
+    h = np.concatenate([pe, np.ones((len(pe), 1))], axis=1) @ to_input.T
+    return [[round(float(v), 5) for v in row[:3]] for row in h]
+
+
+def _stem(src: str) -> str:
+    from pathlib import Path
+
+    return Path(src).stem or "scan"

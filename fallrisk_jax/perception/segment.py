@@ -1,0 +1,296 @@
+"""Stage 4, segmentation: objects on every support (top down) and on the floor, flat things by colour; labels."""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fallrisk_jax.perception.config import PerceptionConfig
+from fallrisk_jax.perception.furniture import (
+    _below_share,
+    _high_rim,
+    _is_panel,
+    _lift_onto_boards,
+    _nothing_below,
+    _resting_shape,
+    _sparse,
+    _split_rim,
+    _structure_tops,
+    _wall_cells,
+)
+from fallrisk_jax.perception.geometry import (
+    _clusters,
+    _edge_hugging,
+    _inside_convex,
+    _min_area_rect,
+    _poly_area,
+)
+from fallrisk_jax.perception.heightmap import _height_objects, _merge_fragments
+from fallrisk_jax.perception.supports import _top_board_outline
+from fallrisk_jax.scene.spec import rect_polygon
+
+log = logging.getLogger(__name__)
+
+
+FURNITURE_LABEL = -1
+
+
+FLOOR_LABEL = -2
+
+
+UNSEEN_SUPPORT = -2  # support index of an object held by something the scan does not show (-1: the floor)
+
+
+INVALID_LABEL = -3
+
+
+@dataclass
+class Segmentation:
+    """Per-point labels of the input cloud: object index (into ``SceneSpec.objects``) >= 0, -1 furniture/other,
+    -2 floor, -3 invalid (NaN). ``names[i]`` is object i's name; ``engine_points`` the cloud in the engine frame."""
+
+    labels: np.ndarray  # [N] int32
+    names: list
+    engine_points: np.ndarray | None = None  # [N, 3] float32 (NaN where invalid)
+    timings: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+
+def _continue_into(p: np.ndarray, c: np.ndarray, extra: np.ndarray, radius: float) -> np.ndarray:
+    """The object ``c`` (point indices) with the points of ``extra`` that connect to it through chains of points
+    closer than ``radius`` and lie no higher than its own top: the rest of an object that the search region cut
+    off."""
+    if len(extra) == 0:
+        return c
+    extra = extra[p[extra, 2] <= p[c, 2].max() + 0.01]
+    if len(extra) == 0:
+        return c
+    allp = np.concatenate([c, extra])
+    lab = _clusters(p[allp], radius)
+    keep = np.isin(lab[len(c):], np.unique(lab[: len(c)]))
+    return np.concatenate([c, extra[keep]])
+
+
+def _chroma(col: np.ndarray) -> np.ndarray:
+    """[N, 2] chromaticity (r, g over r + g + b): colour without brightness, so that a shadow on a support
+    reads as the support's colour."""
+    return col[:, :2] / np.maximum(col.sum(axis=1, keepdims=True), 1e-3)
+
+
+def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg: PerceptionConfig,
+                    min_chroma: float = 0.06, min_area: float = 0.01, min_fill: float = 0.5) -> list:
+    """Flat things lying on a support (a magazine, a sheet of paper): too thin for the depth noise to tell
+    from the support's top, but of a clearly different colour. Among the support's points (``sup``, in its
+    height band), those whose chromaticity is more than ``min_chroma`` off the support's saturation axis (the
+    line from grey through the support's median chromaticity: shade, highlights and a fabric's sheen change
+    the saturation of the support's own colour, not its hue; an orange thing on a beige top goes unseen),
+    clustered (``cfg.cluster_radius``), become objects when a cluster is of object size: a footprint of
+    at least ``min_area`` and at most ``cfg.max_object_extent`` across, filling at least ``min_fill`` of its
+    rectangle (a compact sheet, not a stripe of edge colour or a scatter of pattern). Nothing without colour.
+    Returns [point indices]."""
+    if col is None or len(sup) < 4 * cfg.min_object_points:
+        return []
+    ch = _chroma(col[sup])
+    med = np.median(ch, axis=0)
+    axis = med - 1.0 / 3.0  # the support's saturation axis: from grey through its own chromaticity
+    axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-3 else np.array([1.0, 0.0])
+    d = ch - med
+    off = np.abs(d @ np.array([-axis[1], axis[0]])) > min_chroma  # across the axis: another hue
+    cand = sup[off]
+    if len(cand) < 4 * cfg.min_object_points:
+        return []
+    lab = _clusters(p[cand], cfg.cluster_radius)
+    out = []
+    for j in np.unique(lab):
+        c = cand[lab == j]
+        if len(c) < 4 * cfg.min_object_points:
+            continue
+        _, _, sx, sy, _ = _min_area_rect(p[c, :2])
+        cells = len(np.unique(np.floor(p[c, :2] / cfg.obj_cell).astype(np.int64), axis=0)) * cfg.obj_cell ** 2
+        if max(sx, sy) > cfg.max_object_extent or min(sx, sy) < cfg.min_object_extent or cells < min_area or \
+                cells < min_fill * sx * sy:
+            continue
+        out.append(c)
+    return out
+
+
+def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: np.ndarray | None = None,
+             col: np.ndarray | None = None):
+    """Objects on every support (top down) and on the floor; returns (objects [(idx, si)], support mask,
+    floor mask, panel xy per support). ``eyes``: sensor positions (engine frame) when known; ``col``: the
+    points' colours (0-1) when the cloud has them."""
+    nv = len(p)
+    taken = np.zeros(nv, bool)
+    support_pt = np.zeros(nv, bool)
+    objects_pts: list = []
+    panels: list = [[] for _ in supports]
+    z = p[:, 2]
+    order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
+    boards: list = []  # the supports done so far (higher ones): (index, height, hull, band)
+    head = []
+    for i, r in enumerate(supports):
+        hz = cfg.max_headroom
+        for s in supports:
+            if s.z > r.z + 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
+                                     or _inside_convex(r.hull, s.hull, margin=-0.02).any()
+                                     or _inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
+                                                       margin=0.02).any()):
+                hz = min(hz, s.z - r.z - 0.06)  # below the board above (thickness + noise)
+        head.append(hz)
+    outline = [_top_board_outline(p, supports, i) if head[i] >= cfg.max_headroom else r.hull
+               for i, r in enumerate(supports)]
+    for si in order:
+        r = supports[si]
+        band = max(cfg.plane_tol, 3.0 * r.sigma)
+        below_only = eyes is not None and len(eyes) > 0 and bool((eyes[:, 2] < r.z).all())
+        zl = z > r.z - band
+        pool = np.flatnonzero(zl & (z < r.z + head[si]) & ~taken)
+        cand = pool
+        # the support's seen outline misses what objects hide (an object at a corner cuts the corner off the
+        # hull): look a little wider, and accept a component outside the outline only when nothing of the
+        # furniture continues below it (a neighbouring chair back or panel does)
+        # an open top (nothing above it: a table, a counter) is rectangular more often than not: an object
+        # hiding a whole corner of it lies within the rectangle of the seen outline even where it is beyond the
+        # search margin of the outline (in a shelf the panels bound the boards)
+        rect = rect_polygon(*_min_area_rect(r.hull)) if head[si] >= cfg.max_headroom else r.hull
+        in_search = _inside_convex(outline[si], p[cand, :2], margin=-cfg.support_search) | \
+            _inside_convex(rect, p[cand, :2], margin=-cfg.support_margin)
+        cand = cand[in_search]
+        # just past the search region, above the band: where an object accepted on an open top continues (it
+        # overhangs the hidden edge)
+        past = pool[~in_search & (z[pool] > r.z + band)] if head[si] >= cfg.max_headroom else pool[:0]
+        past = past[_inside_convex(rect, p[past, :2], margin=-cfg.support_search)]
+        inside = _inside_convex(r.hull, p[cand, :2], margin=-0.02)
+        sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
+        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None)
+        if head[si] < cfg.max_headroom:
+            wall |= _high_rim(p, cand, r, r.z + head[si] - 0.02, cfg.obj_cell)
+        comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
+        comps = _split_rim(p, comps, r.hull, cfg)
+        comps, lifted, faces = _lift_onto_boards(p, comps, r.z, boards, cfg)
+        for c in faces:  # the front or side of the furniture holding the board
+            taken[c] = True
+        for sj in sorted({sj for _, sj in lifted}):  # the pieces lifted onto one board, clustered afresh
+            pts_l = np.concatenate([x for x, sk in lifted if sk == sj])
+            lab_l = _clusters(p[pts_l], cfg.cluster_radius)
+            for j in np.unique(lab_l):
+                c = pts_l[lab_l == j]
+                q = p[c]
+                if len(c) < cfg.min_object_points or np.ptp(q[:, :2], axis=0).max() > cfg.max_object_extent \
+                        or _sparse(q, cfg) or _is_panel(q, supports[sj].z):
+                    taken[c] = True
+                    continue
+                objects_pts.append((c, sj))
+                taken[c] = True
+        in_obj = np.zeros(nv, bool)
+        for c in comps:
+            q = p[c]
+            ext = np.ptp(q[:, :2], axis=0).max()
+            if len(c) < cfg.min_object_points:
+                continue
+            # footprint: cells holding a few points (depth noise scatters single points far along the rays)
+            _, fc = np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0, return_counts=True)
+            foot = int((fc >= 3).sum()) * cfg.grid ** 2
+            big = foot > 0.5 * max(r.area, _poly_area(r.hull)) or (ext > 0.45 and q[:, 2].max() > r.z + head[si] - 0.03)
+            # a piece of a back or side panel: reaching up to the board above, along the board's outline or
+            # outside it
+            hug = _edge_hugging(q, r.hull)
+            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - 0.04 and \
+                (hug > 0.6 or _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < 0.5)
+            # the board's own front edge (a board seen from below and above at once reads a little low), or on
+            # a board that every sensor saw from below, its underside's noise reaching into the board
+            edge = q[:, 2].max() - r.z < 0.03 and hug > 0.7 or \
+                (below_only and q[:, 2].max() - r.z < cfg.min_height_seen_from_below)
+            # in a shelf (a board above), something the scan shows continuing under the board (a panel, a post)
+            # passes the board level
+            through = head[si] < cfg.max_headroom and _below_share(p, q, r.z, band + 0.015, cfg.obj_cell) > 0.5
+            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge \
+                    or through:
+                if log.isEnabledFor(logging.DEBUG):
+                    log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s sparse %s "
+                              "wall %s edge %s through %s foot %.3f area %.3f", si, len(c), np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(),
+                              q[:, 2].max(), _is_panel(q, r.z), ext, big, _sparse(q, cfg), wallpiece, edge, through, foot,
+                              max(r.area, _poly_area(r.hull)))
+                if _is_panel(q, r.z):
+                    panels[si].append(q[:, :2])
+                taken[c] = True
+                continue
+            # an object mostly outside the support is something else (a neighbouring piece of furniture), unless
+            # it reaches over the outline and nothing continues below it
+            near_m = _inside_convex(outline[si], q[:, :2], margin=-cfg.support_margin) | \
+                _inside_convex(rect, q[:, :2], margin=-cfg.support_margin)
+            near = float(near_m.mean())
+            ins = (_inside_convex(r.hull, q[near_m, :2], margin=0.0) | _inside_convex(rect, q[near_m, :2], 0.0)).mean() \
+                if near_m.any() else 0.0
+            # on an open top, something with its centre over the top's rectangle (within the margin by which the
+            # seen outline falls short of the edges) rests there, over a corner it hides or overhanging an edge
+            # (the top's side face or a leg continues below that part), unless it runs along the outline (a
+            # backrest) or the scan shows a structure continuing below nearly all of it
+            below = _below_share(p, q, r.z, band, cfg.obj_cell) if ins < 0.4 else 0.0
+            over = head[si] >= cfg.max_headroom and below < 0.75 and _edge_hugging(q, r.hull) < 0.3 and \
+                _inside_convex(rect, q[:, :2].mean(axis=0)[None], margin=-cfg.support_margin)[0]
+            if ins < 0.4 and not over and (near < 0.05 or below > 0.25):
+                log.debug("reject on support %d: n %d xy %s mostly outside", si, len(c),
+                          np.round(q[:, :2].mean(axis=0), 2))
+                continue
+            if len(past):
+                c = _continue_into(p, c, past[~taken[past]], cfg.cluster_radius)
+            objects_pts.append((c, si))
+            taken[c] = True
+            in_obj[c] = True
+        sup = sup[~in_obj[sup]]
+        for c in _colour_objects(p, sup, col, cfg):
+            objects_pts.append((c, si))
+            taken[c] = True
+            in_obj[c] = True
+        sup = sup[~in_obj[sup]]
+        support_pt[sup] = True
+        taken[sup] = True
+        boards.append((si, r.z, r.hull, band))
+        boards.sort(key=lambda b: b[1])
+    # the floor
+    floor_sigma = floor.sigma
+    band = max(cfg.plane_tol, 3.0 * floor_sigma)
+    cand = np.flatnonzero(~taken & (z > -band) & (z < cfg.max_headroom))
+    comps = _height_objects(p, cand, 0.0, floor_sigma, floor.ref, cfg)
+    in_obj = np.zeros(nv, bool)
+    struct_top = _structure_tops(p, band, cfg) if comps else None
+    for c in comps:
+        q = p[c]
+        if len(c) < cfg.min_object_points:
+            continue
+        ext = np.ptp(q[:, :2], axis=0).max()
+        zmax = q[:, 2].max()
+        # a part of something taller or much larger it is joined to: a table's feet, a chair's star base and
+        # casters
+        base = float(np.percentile(q[:, 2], 2))
+        if base > cfg.min_unseen_support_height and len(c) >= 4 * cfg.min_object_points and \
+                _resting_shape(q, base, cfg) and _nothing_below(p, q, band, base, cfg.obj_cell):
+            # held above the floor by something the scan does not show (a table hidden behind other furniture)
+            in_obj[c] = True
+            objects_pts.append((c, UNSEEN_SUPPORT))
+            continue
+        lab, cnt = np.unique(struct_top[2][c], return_counts=True)
+        main = lab[np.argmax(np.where(lab >= 0, cnt, 0))]
+        tall = bool(struct_top[0][main] > zmax + 0.15 or
+                    (struct_top[1][main] > 0.45 and ext < 0.5 * struct_top[1][main]))
+        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0) \
+                or _sparse(q, cfg) or tall:
+            in_obj[c] = True  # furniture
+            continue
+        under = False
+        for r in supports:  # under a table or in a shelf: a leg or furniture part (a narrow one, further down)
+            reach = 0.3 if ext < 0.15 else 0.2
+            if zmax > r.z - reach and _inside_convex(r.hull, q[:, :2], margin=-0.03).mean() > 0.2:
+                under = True
+                break
+        in_obj[c] = True
+        if not under:
+            objects_pts.append((c, -1))
+    is_floor = np.zeros(nv, bool)
+    is_floor[cand[~in_obj[cand] & (np.abs(z[cand]) < band)]] = True
+    if eyes is not None and len(eyes):  # beyond the sensor's useful range the depth noise makes shapes up
+        objects_pts = [(c, si) for c, si in objects_pts
+                       if np.linalg.norm(eyes - p[c].mean(axis=0), axis=1).min() <= cfg.max_object_range]
+    return objects_pts, support_pt, is_floor, panels

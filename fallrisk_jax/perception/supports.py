@@ -1,0 +1,176 @@
+"""Stage 3, horizontal surfaces: height-histogram peaks split into xy regions, merged, their lower layer."""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.perception.config import PerceptionConfig
+from fallrisk_jax.perception.geometry import _cell_stats, _hull, _inside_convex, _min_area_rect
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Region:
+    z: float
+    idx: np.ndarray  # indices into the downsampled cloud
+    area: float
+    hull: np.ndarray  # convex CCW xy
+    extent: float
+    sigma: float = 0.003  # measured spread (1.4826 MAD) of its inlier heights
+    ref: np.ndarray | None = None  # the inliers of its own height band (before merging), for the noise map
+
+
+def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg: PerceptionConfig) -> list[_Region]:
+    """Large flat upward-facing regions (engine frame ``p``).
+
+    Peaks of the height histogram of upward-facing points; each peak's band half-width follows the measured
+    spread of its inlier heights (robust MAD), not a range noise model; a band is split into xy-connected
+    regions (``cfg.grid`` raster, closed by one cell) and regions of at least ``cfg.min_support_area`` kept.
+    ``tol`` is unused (kept for the call signature).
+    """
+    from scipy import ndimage
+
+    z = p[:, 2]
+    cand = np.flatnonzero(up_mask)
+    if len(cand) == 0:
+        return []
+    zc = z[cand]
+    bw = 0.005
+    bins = np.arange(zc.min() - 0.01, zc.max() + 0.015, bw)
+    min_pts = 40
+    out: list[_Region] = []
+    cell_area = cfg.grid ** 2
+    for _ in range(60):
+        if len(cand) < min_pts:
+            break
+        hist, edges = np.histogram(zc, bins=bins)
+        hist = ndimage.gaussian_filter1d(hist.astype(float), 1.0)
+        if hist.max() < 4:
+            break
+        k = int(np.argmax(hist))
+        z0 = 0.5 * (edges[k] + edges[k + 1])
+        w = 0.02
+        for _it in range(4):
+            band = np.abs(zc - z0) < w
+            if not band.any():
+                break
+            z0 = float(np.median(zc[band]))
+            s = 1.4826 * float(np.median(np.abs(zc[band] - z0)))
+            w = float(np.clip(3.0 * s, 0.008, 0.035))
+        band = np.abs(zc - z0) < w
+        band |= np.abs(zc - 0.5 * (edges[k] + edges[k + 1])) < 0.6 * bw
+        sel = cand[band]
+        cand, zc = cand[~band], zc[~band]
+        if len(sel) < 10:
+            continue
+        q = np.floor(p[sel, :2] / cfg.grid).astype(np.int64)
+        q0 = q.min(axis=0)
+        q -= q0
+        img = np.zeros(tuple(q.max(axis=0) + 1), bool)
+        img[q[:, 0], q[:, 1]] = True
+        closed = ndimage.binary_closing(np.pad(img, 2), structure=np.ones((3, 3)))[2:-2, 2:-2] | img
+        lab_img, nlab = ndimage.label(closed, structure=np.ones((3, 3)))
+        lab = lab_img[q[:, 0], q[:, 1]] - 1
+        for r in range(nlab):
+            m = lab == r
+            if m.sum() < min_pts:
+                continue
+            ri = sel[m]
+            area = float((lab_img == r + 1).sum()) * cell_area
+            if area < cfg.min_support_area:
+                continue
+            try:
+                hull = _hull(p[ri, :2])
+            except InputError:
+                continue
+            _, _, sx, sy, _ = _min_area_rect(p[ri, :2])
+            zr = float(np.median(z[ri]))
+            sr = 1.4826 * float(np.median(np.abs(z[ri] - zr)))
+            reg = _Region(zr, ri, area, hull, max(sx, sy))
+            reg.sigma = max(sr, 0.002)
+            reg.ref = ri
+            out.append(reg)
+    return [_lower_layer(p, r, cfg) for r in _merge_regions(p, out, cfg)]
+
+
+def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
+    """A region lying over a larger one within a few noise widths of its height is the same surface (its noisy
+    tail, or thin objects on it): merge it into the larger one (which keeps its height)."""
+    regs = sorted(regs, key=lambda r: -len(r.idx))
+    out: list = []
+    for r in regs:
+        for b in out:
+            if abs(r.z - b.z) < max(0.035, 4.0 * b.sigma, 4.0 * r.sigma) and \
+                    _inside_convex(b.hull, p[r.idx[:: max(1, len(r.idx) // 300)], :2], margin=-0.03).mean() > 0.5:
+                b.idx = np.concatenate([b.idx, r.idx])
+                break
+        else:
+            out.append(r)
+    for b in out:
+        b.hull = _hull(p[b.idx, :2])
+        cells = np.unique(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64), axis=0)
+        b.area = max(b.area, len(cells) * cfg.grid ** 2)
+    return out
+
+
+def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig, min_cells: int = 6) -> _Region:
+    """A flat object lying on a support (a laptop on a chair seat, a book flat on a board) is a second layer of
+    upward-facing points 1-3 cm above it, inside the support's height band when the depth noise is about as
+    large as the object is thick; the support is the lower layer.
+
+    The per-cell median heights (``cfg.grid`` cells with >= 4 points: precise to sigma / 2 where one point is
+    not) are split in two at the best 1-D two-means threshold. Two layers of >= ``min_cells`` cells each, more
+    than 1.2 cm apart and by more than 4 times the larger layer's spread of cell medians (a tilted or ramped
+    surface gives about 2.7), are a support and what lies on it: the region keeps the lower layer's points,
+    height, spread and noise reference (its outline and area stay those of both: the support runs on under the
+    object), so the upper layer is searched for objects like anything else standing on the support."""
+    xy, z = p[reg.idx, :2], p[reg.idx, 2]
+    keys, inv, cnt, med, _ = _cell_stats(xy, z, cfg.grid)
+    ok = np.flatnonzero(cnt >= 4)
+    if len(ok) < 2 * min_cells:
+        return reg
+    m = np.sort(med[ok])
+    n = len(m)
+    c1, c2 = np.cumsum(m), np.cumsum(m ** 2)
+    t = np.arange(min_cells, n - min_cells + 1)  # lower layer: m[:t]
+    within = (c2[t - 1] - c1[t - 1] ** 2 / t) + (c2[-1] - c2[t - 1] - (c1[-1] - c1[t - 1]) ** 2 / (n - t))
+    k = int(t[np.argmin(within)])
+    lo, hi = m[:k], m[k:]
+
+    def spread(a):
+        return 1.4826 * float(np.median(np.abs(a - np.median(a))))
+
+    sep = float(np.median(hi) - np.median(lo))
+    if sep <= 0.012 or sep <= 4.0 * max(spread(lo), spread(hi), 1e-4):
+        return reg
+    z_mid = float(np.median(lo)) + 0.5 * sep
+    keep = med[inv] < z_mid  # points of lower-layer cells (cells with < 4 points by their own median)
+    if keep.sum() < 10:
+        return reg
+    ri = reg.idx[keep]
+    zr = float(np.median(p[ri, 2]))
+    out = _Region(zr, ri, reg.area, reg.hull, reg.extent)
+    out.sigma = max(1.4826 * float(np.median(np.abs(p[ri, 2] - zr))), 0.002)
+    out.ref = ri
+    log.debug("support at %.3f: lower layer %.3f (%d cells) under a layer %.1f cm higher (%d cells)", reg.z, zr,
+              len(lo), 100 * sep, len(hi))
+    return out
+
+
+def _top_board_outline(p: np.ndarray, supports: list, i: int) -> np.ndarray:
+    """The outline (convex, CCW) that the top board ``i`` of a piece of furniture (nothing above it) reaches: its
+    seen hull grown to the hulls of the boards below it (lower, overlapping in xy). A shelf's boards share one
+    footprint; its top board, about as high as the sensors, is seen at a grazing angle and, where objects stand
+    on it, shows only its front strip, while the boards below, seen into from the front (each in part: objects
+    hide their backs), together show how wide and deep the shelf is. Under a board above, what lies past a
+    board's seen outline is bounded by the compartment (panels, the back) and the outline stays the seen one."""
+    r = supports[i]
+    low = [s.hull for s in supports if s.z < r.z - 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
+                                                             or _inside_convex(r.hull, s.hull, margin=-0.02).any())]
+    if not low:
+        return r.hull
+    return _hull(np.concatenate([r.hull] + low))
