@@ -59,7 +59,7 @@ def load_any(path: Path, cfg):
         return obj, None, None
     from fallrisk_jax.perception.perceive import perceive
 
-    spec, seg = perceive(obj)
+    spec, seg = perceive(obj, cfg)
     for w in list(getattr(obj, "warnings", [])) + list(getattr(seg, "warnings", [])):
         print(f"warning: {path.name}: {w}", file=sys.stderr)
     return spec, obj, seg

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.perception.config import PerceptionConfig
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,7 @@ class Config:
     earthquake: EarthquakeConfig = field(default_factory=EarthquakeConfig)
     wind: WindConfig = field(default_factory=WindConfig)
     human: HumanConfig = field(default_factory=HumanConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)  # scans -> SceneSpec (its own module)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

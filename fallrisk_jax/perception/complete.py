@@ -1,20 +1,31 @@
-"""Stage 5, completion: an object's footprint filled in columns, the ball fit, the view direction, and the
-support grown under an object's centre of mass."""
+"""Stage 5, completion: each object's footprint filled in columns from its support to its observed top (the
+ball fit: a sphere), the view direction, the support grown under an object's centre of mass; the ObjectSpecs."""
 from __future__ import annotations
+
+import logging
+import math
+from functools import partial
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.furniture import _edge_blocked
+from fallrisk_jax.perception.furniture import SceneParts, _edge_blocked
 from fallrisk_jax.perception.geometry import (
     _hull,
     _inside_convex,
+    _min_area_rect,
+    _poly_area,
     _principal_extents,
     _replace,
     _simplify_convex,
+    _to_input_list,
 )
+from fallrisk_jax.perception.segment import UNSEEN_SUPPORT
+from fallrisk_jax.scene.spec import FLOOR, Furniture, ObjectSpec, Solid, Surface, rect_polygon
+
+log = logging.getLogger(__name__)
 
 
 def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col: float,
@@ -124,14 +135,14 @@ def _ball(q: np.ndarray, z_base: float, view_dir: np.ndarray | None, noise: floa
     rms = float(np.sqrt(np.mean((d - r) ** 2)))
     if rms > cfg.ball_rms * r or rms > cfg.ball_rms_noise * noise + cfg.ball_rms_floor:
         return None
-    lo, hi = cfg.ball_height
+    lo, hi = cfg.ball_height_min, cfg.ball_height_max
     if not lo <= (float(q[:, 2].max()) - z_base) / (2.0 * r) <= hi:
         return None
     if view_dir is not None:
         across = float(np.ptp(q[:, :2] @ np.array([-view_dir[1], view_dir[0]])))
     else:
         across = float(_principal_extents(q).max())
-    lo, hi = cfg.ball_width
+    lo, hi = cfg.ball_width_min, cfg.ball_width_max
     if not lo <= across / (2.0 * r) <= hi:
         return None
     if float(np.linalg.norm((v / np.maximum(d, 1e-9)[:, None]).mean(axis=0))) > cfg.ball_coverage:
@@ -152,11 +163,11 @@ def _reach_under(surfaces: list, si: int, panels: list, foot: np.ndarray, com: n
         return
     under = foot[np.linalg.norm(foot - com[:2], axis=1) <= rad]
     grown = _simplify_convex(_hull(np.concatenate([poly, under, com[None, :2]])), cfg.max_support_vertices)
-    surfaces[1 + si] = _replace(surfaces[1 + si], polygon=grown, blocked=_edge_blocked(grown, panels))
+    surfaces[1 + si] = _replace(surfaces[1 + si], polygon=grown, blocked=_edge_blocked(grown, panels, cfg))
 
 
 def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None,
-                    noise_k: float = 0.0) -> np.ndarray | None:
+                    cfg: PerceptionConfig) -> np.ndarray | None:
     """(dx, dy, top seen) or None: the unit horizontal direction along which the sensors that saw the points
     ``q`` looked at them, and 1.0 when one of them was above the object's top (it saw the top face).
 
@@ -164,8 +175,9 @@ def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None
     (stopping short of the object); views from opposite sides cancel (then nothing is hidden behind)."""
     if eyes is None or len(eyes) == 0:
         return None
+    noise_k = cfg.noise_k
     c = q.mean(axis=0)
-    r = 0.5 * float(np.ptp(q[:, :2], axis=0).max()) + 0.04
+    r = 0.5 * float(np.ptp(q[:, :2], axis=0).max()) + cfg.view_clearance
     dirs, top_z = [], []
     for e in eyes:
         v = c - e
@@ -174,10 +186,10 @@ def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None
         if L < 1e-6 or h < 1e-6:
             continue
         stop = r + 3.0 * noise_k * L ** 2  # the object's own points scatter along the ray by the depth noise
-        if len(eyes) > 1 and tree is not None and L > stop + 0.05:
-            t = np.arange(0.3, L - stop, 0.015)
+        if len(eyes) > 1 and tree is not None and L > stop + cfg.view_min_gap:
+            t = np.arange(cfg.view_start, L - stop, cfg.view_step)
             if len(t):
-                d, _ = tree.query(e + t[:, None] * (v / L), distance_upper_bound=0.012)
+                d, _ = tree.query(e + t[:, None] * (v / L), distance_upper_bound=cfg.view_block_radius)
                 if np.isfinite(d).any():
                     continue
         dirs.append(v[:2] / h)
@@ -188,4 +200,63 @@ def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None
     n = float(np.linalg.norm(s))
     if n < 0.5 * len(dirs):
         return None
-    return np.array([s[0] / n, s[1] / n, float(any(ez > q[:, 2].max() + 0.01 for ez in top_z))])
+    return np.array([s[0] / n, s[1] / n, float(any(ez > q[:, 2].max() + cfg.top_seen_margin for ez in top_z))])
+
+
+def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: SceneParts, panels: list,
+                     eyes: np.ndarray | None, to_input: np.ndarray, lab_v: np.ndarray, warnings: list, src: str,
+                     cfg: PerceptionConfig, density: float, friction: float) -> list:
+    """One ``ObjectSpec`` per segmented object (``objects_pts``: (point indices, support index)), completed in
+    columns from its support up (or as a ball), of the material ``density`` (kg/m^3) and ``friction``; labels
+    its points ``k`` in ``lab_v``. An object held by a top the
+    scan does not show gets a hidden top and furniture of its own (and a warning). Supports grow under the
+    objects' centres of mass (``parts`` edited in place)."""
+    surfaces, furniture, info_supports, sup_ids = parts.surfaces, parts.furniture, parts.info_supports, parts.sup_ids
+    tree_all = cKDTree(p) if eyes is not None and len(eyes) > 1 else None
+    objects: list[ObjectSpec] = []
+    for k, (idx, si) in enumerate(objects_pts):
+        q = p[idx]
+        if si == UNSEEN_SUPPORT:  # a hidden top at the object's lowest seen points, under its footprint
+            sid = f"unseen_{k}"
+            z_base = float(np.percentile(q[:, 2], 2))
+            cx, cy, sx, sy, yaw = _min_area_rect(q[:, :2])
+            pad = cfg.hidden_top_pad
+            poly = rect_polygon(cx, cy, sx + pad, sy + pad, yaw)
+            surfaces.append(Surface(sid, sid, z_base, poly, np.zeros(4, bool), (cx, cy, yaw), None))
+            furniture.append(Furniture(sid, "scan", (Solid(sid, "box", (cx, cy, z_base / 2),
+                                                           (sx + pad, sy + pad, z_base), yaw),),
+                                       (sid,), poly, ("-y", "+x", "+y", "-x"), z_base))
+            info_supports.append({"id": sid, "height_above_floor": round(z_base, 4),
+                                  "area_m2": round(_poly_area(poly), 4),
+                                  "outline": _to_input_list(np.c_[poly, np.full(4, z_base)], to_input),
+                                  "owner": sid, "seen": False})
+            warnings.append(f"{src}: object_{k} rests on a surface the scan does not show; assumed at its lowest "
+                            f"seen point, {z_base:.2f} m above the floor")
+            log.warning(warnings[-1])
+        else:
+            z_base = 0.0 if si < 0 else supports[si].z
+            sid = FLOOR if si < 0 else sup_ids[si]
+        noise = cfg.noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1))) if eyes is not None \
+            and len(eyes) else 0.0
+        view = _view_direction(q, eyes, tree_all, cfg)
+        vol, com, foot, top = _complete(q, z_base, view, cfg.column, top_radius=cfg.top_radius, noise=noise)
+        cx, cy, sx, sy, yaw = _min_area_rect(foot)
+        hz = top - z_base
+        name = f"object_{k}"
+        obj = ObjectSpec(name, "box", (sx, sy, hz), (cx, cy, z_base + hz / 2), tuple(map(float, com)), yaw, sid,
+                         vol, density, None, friction, cfg.cd, "scan")
+        # an object at rest has its centre of mass over its support: where the seen outline misses it (the
+        # object hides the board's corner or back), the support reaches under it
+        reach_under = partial(_reach_under, surfaces, si, panels[si] if si >= 0 else [], foot, cfg=cfg)
+        reach_under(com, 0.5 * min(sx, sy))
+        ball = _ball(q, z_base, view, noise, np.asarray(surfaces[1 + si].polygon) if si >= 0 else None, cfg)
+        if ball is not None:  # the whole sphere, seen side and hidden side: its volume and centre of mass
+            bx, by, br = ball
+            c = (bx, by, z_base + br)
+            obj = ObjectSpec(name, "sphere", (2 * br, 2 * br, 2 * br), c, c, 0.0, sid, 4.0 / 3.0 * math.pi * br ** 3,
+                             density, None, friction, cfg.ball_cd, "scan")
+            reach_under(np.array(c), br)
+            log.info("%s: %s is a ball, r %.3f m, centre (%.3f, %.3f, %.3f)", src, name, br, *c)
+        objects.append(obj)
+        lab_v[idx] = k
+    return objects

@@ -1,7 +1,19 @@
-"""``PerceptionConfig``: the settings of every perception stage (host only, no heavy imports)."""
+"""``PerceptionConfig``: the settings of every perception stage (host only, no heavy imports).
+
+The ``[perception]`` section of the run config (``fallrisk_jax.config``; TOML ``[perception]``, ``--set
+perception.key=value``). Lengths in metres, areas in m^2, angles in degrees, counts of downsampled points
+unless a field says otherwise. Scanned objects' and the floor's material: the config's ``[material]``.
+"""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
+
+from fallrisk_jax.errors import InputError
+
+# fields that must be > 0 (sizes of grids and cells, radii, counts); the others must be finite and >= 0
+_POSITIVE = ("voxel", "normal_voxel", "normal_radius", "normal_nn", "grid", "obj_cell", "cluster_radius",
+             "min_object_points", "column", "max_support_vertices")
 
 
 @dataclass(frozen=True)
@@ -35,7 +47,6 @@ class PerceptionConfig:
     min_object_points: int = 15  # downsampled points
     min_object_extent: float = 0.04  # m, a smaller footprint is noise or a leg
     min_side_coverage: float = 0.15  # share of its side-view bounding box an object's points cover (_sparse)
-    object_clearance: float = 0.004  # m above the support band
     max_object_extent: float = 0.65  # m, a larger cluster is furniture
     max_floor_object_height: float = 0.65  # m
     min_unseen_support_height: float = 0.3  # m: a cluster this high with nothing seen below it rests on a hidden top
@@ -47,15 +58,169 @@ class PerceptionConfig:
     ball_rms: float = 0.08  # the fit's RMS residual is at most this share of r ...
     ball_rms_noise: float = 2.5  # ... and at most this many depth-noise sigmas at the cluster's range ...
     ball_rms_floor: float = 0.005  # m, ... plus this (half a voxel: centroids and surface texture)
-    ball_height: tuple = (0.85, 1.15)  # the seen top's height above the support, as a share of 2r
-    ball_width: tuple = (0.7, 1.15)  # the seen extent across the view, as a share of 2r (a neighbour may hide
-    #                                  a side: the globe's is 0.86; more than 1 is something wider than a ball)
+    ball_height_min: float = 0.85  # the seen top's height above the support, as a share of 2r, at least this ...
+    ball_height_max: float = 1.15  # ... and at most this
+    ball_width_min: float = 0.7  # the seen extent across the view, as a share of 2r (a neighbour may hide
+    #                                a side: the globe's is 0.86; more than 1 is something wider than a ball)
+    ball_width_max: float = 1.15
     ball_coverage: float = 0.85  # the unit directions from the centre to the points average to at most this
     #                              length: not a flat patch (a cap of 46 deg half-angle; a hemisphere seen from
     #                              its pole, foreshortened, is 0.67)
     ball_cd: float = 0.47  # drag coefficient of a sphere
     max_support_vertices: int = 16
-    density: float = 700.0
-    friction: float = 0.6
-    cd: float = 1.05
-    up_hint: tuple | None = None  # force the up direction (input frame), e.g. (0, 0, 1)
+    # gravity and floor (gravity.py)
+    up_min_normals: int = 50  # fewer upward-facing normals: "no horizontal surface found"
+    up_samples: int = 20000  # normals sampled for the up vote ...
+    up_seeds: int = 1500  # ... and candidate directions among them
+    up_vote_deg: float = 8.0  # deg, a normal within this of a candidate votes for it
+    up_refine_deg: float = 4.0  # deg, the winner is re-averaged over the normals within up_vote_deg, then this
+    up_min_votes: int = 30  # fewer votes for the winner (or under up_min_vote_share of them): no surface
+    up_min_vote_share: float = 0.02
+    up_hist_bin: float = 0.01  # m, height bins of upward-facing points (where the floor is, no prior)
+    floor_refit_deg: float = 0.3  # deg, a floor plane fit this far from the normals' up: a second pass
+    floor_band_sigmas: float = 3.0  # the floor height: re-centred on points within this many sigmas ...
+    floor_band_min: float = 0.01  # m, ... but at least this ...
+    floor_band_max: float = 0.06  # m, ... and at most this
+    below_floor_depth: float = 0.05  # m, points this far under the floor ...
+    max_below_floor_share: float = 0.03  # ... more than this share of them: it is not the floor (a warning)
+    # horizontal regions (supports.py)
+    height_bin: float = 0.005  # m, bins of the height histogram of upward-facing points
+    max_height_peaks: int = 60  # at most this many histogram peaks are taken as surfaces
+    min_peak_count: float = 4.0  # a smoothed histogram peak under this many points ends the search
+    min_region_points: int = 40  # points of a surface's xy region (and the fewest left to search)
+    min_band_points: int = 10  # points in a peak's height band
+    peak_band_init: float = 0.02  # m, first half-width of a peak's height band ...
+    peak_band_sigmas: float = 3.0  # ... then this many robust sigmas of its heights ...
+    peak_band_min: float = 0.008  # m, ... clipped to [peak_band_min, peak_band_max]
+    peak_band_max: float = 0.035  # m
+    min_surface_sigma: float = 0.002  # m, floor of a surface's measured height spread
+    merge_dz: float = 0.035  # m, a region over a larger one within max(this, merge_sigmas sigma) ...
+    merge_sigmas: float = 4.0
+    merge_margin: float = 0.03  # m, ... with over merge_inside_share of it in the larger one's hull grown by
+    merge_inside_share: float = 0.5  # this, is the same surface
+    layer_cell_points: int = 4  # lower layer (_lower_layer): cells with this many points have a median height
+    layer_min_cells: int = 6  # cells of each layer
+    layer_min_sep: float = 0.012  # m, the layers' medians at least this far apart ...
+    layer_sep_spreads: float = 4.0  # ... and more than this many times the larger layer's spread
+    layer_min_points: int = 10  # points of the lower layer
+    board_gap: float = 0.08  # m, a board this much higher (overlapping in xy) is the board above
+    board_overlap_margin: float = 0.02  # m, boards overlap when one's outline grown by this reaches the other
+    board_thickness: float = 0.06  # m, the search under a board above stops this far under it
+    stack_dz: float = 0.03  # m, an object whose base is this close to another's top rests on it (stacks.py)
+    # object search on a support (heightmap.py)
+    noise_block: float = 0.15  # m, xy blocks of the support's noise map (robust spread of its heights) ...
+    noise_block_points: int = 8  # ... measured where a block holds this many of its points
+    raise_sigmas: float = 3.0  # a cell is raised: its median this many noise sigmas up (>= min_object_height)
+    raise_min_points: int = 2  # ... holding this many points
+    raise_tall: float = 0.05  # m, or its 90th percentile above max(this, raise_tall_sigmas sigma) ...
+    raise_tall_sigmas: float = 4.0
+    raise_tall_points: int = 3  # ... holding this many points
+    split_rel: float = 0.35  # neighbouring tops may also differ by this share of the lower one's height
+    gap_dz_share: float = 0.5  # across an unseen cell, tops within this share of split_dz join
+    object_significance: float = 8.0  # mean height x sqrt(points) at least this many noise sigmas
+    min_top_heights: float = 1.5  # the top at least this many min_object_height above the support
+    support_band_sigmas: float = 2.0  # points within max(min_object_height, this many sigmas): the support's
+    tall_bands: float = 4.0  # a component taller than this many of those bands drops its support points
+    thin_height: float = 0.06  # m, components under this mean height are thin (they grow, _grow_thin)
+    grow_min_height: float = 0.004  # m, a cell a thin object grows into is at least this high ...
+    grow_slack: float = 0.01  # m, ... and under 1.5 x its level + this
+    # furniture or object (furniture.py, segment.py)
+    band_sigmas: float = 3.0  # a support's band half-width: max(plane_tol, this many of its height sigmas)
+    rim_width: float = 0.03  # m, points this close to a support's outline are on its rim
+    rim_min_share: float = 0.2  # a long component with this share on the rim runs along it (_split_rim)
+    piece_factor: int = 4  # a piece in its own right has this many times min_object_points
+    wall_gap: float = 0.012  # m, a wall cell has points this far past the board's band (below and above) ...
+    wall_reach: float = 0.06  # m, ... up to this far
+    wall_min_length: float = 0.15  # m, a line of wall cells this long is a panel ...
+    wall_top_gap: float = 0.05  # m, ... reaching this close to the board above
+    high_rim_gap: float = 0.02  # m, a rim cell reaching this close to the board above is a back or side panel
+    below_depth: float = 0.2  # m, a structure passing a board: points down to this far under it ...
+    below_gap: float = 0.015  # m, ... from this far under its band ...
+    below_floor_clearance: float = 0.03  # m, ... not lower than this above the floor
+    panel_thickness: float = 0.07  # m, a panel: thinner than this, wider than panel_width, taller than
+    panel_width: float = 0.25  # m
+    panel_height: float = 0.2  # m, panel_height
+    backrest_aspect: float = 0.25  # a backrest: thinner than this share of its width, wider and taller than
+    backrest_width: float = 0.3  # m
+    backrest_height: float = 0.3  # m
+    blocked_min_edge: float = 0.1  # m, a support edge this long is blocked by panel points within ...
+    blocked_dist: float = 0.06  # m, this of it ...
+    blocked_bin: float = 0.02  # m, ... along more than blocked_cover of it (in bins of this)
+    blocked_cover: float = 0.5
+    lift_touch: float = 0.05  # m, _lift_onto_boards: a board's region reaches this far across it ...
+    lift_min_rise: float = 0.15  # m, ... boards this much above the component's support ...
+    lift_foot_band: float = 0.05  # m, ... its lowest points above the board within this of the band
+    hidden_top_min_width: float = 0.05  # m, on a hidden top (_resting_shape): this wide both ways ...
+    hidden_top_max_height: float = 0.35  # m, ... at most this tall ...
+    hidden_top_face_band: float = 0.02  # m, ... hidden_top_face_share of its points this close to its top
+    hidden_top_face_share: float = 0.3
+    hidden_top_below_share: float = 0.1  # ... and points below in under this share of its cells
+    hidden_top_pad: float = 0.06  # m, a hidden top is the object's footprint rectangle grown by this
+    structure_cell: float = 0.03  # m, structures above the floor: cells of this ...
+    structure_gap: float = 0.045  # m, ... joined across gaps under this
+    furniture_overlap: float = 0.05  # m, supports overlapping by this in xy are one piece of furniture
+    colour_min_chroma: float = 0.06  # flat objects by colour: chromaticity this far off the support's hue ...
+    colour_min_area: float = 0.01  # m^2, ... a footprint of at least this ...
+    colour_min_fill: float = 0.5  # ... filling this share of its rectangle
+    big_share: float = 0.5  # a component covering this share of its support is furniture ...
+    big_extent: float = 0.45  # m, ... as is one this wide reaching within big_top_gap of the board above
+    big_top_gap: float = 0.03  # m
+    wallpiece_top_gap: float = 0.04  # m, a wall piece reaches this close to the board above ...
+    wallpiece_hug: float = 0.6  # ... with this share on the rim, or under wallpiece_inside inside the outline
+    wallpiece_inside: float = 0.5
+    edge_height: float = 0.03  # m, a board's front edge: under this high with edge_hug of it on the rim
+    edge_hug: float = 0.7
+    through_gap: float = 0.015  # m, in a shelf, structure passing the board below its band + this ...
+    through_share: float = 0.5  # ... under this share of the cells: furniture
+    inside_share: float = 0.4  # a component with less inside the support is judged as outside it ...
+    near_share: float = 0.05  # ... rejected when under this share is near the support ...
+    outside_below_share: float = 0.25  # ... or structure continues below this share of it ...
+    over_below_share: float = 0.75  # ... unless it is over an open top: structure below under this share ...
+    over_hug: float = 0.3  # ... and under this share on the rim
+    tall_structure_rise: float = 0.15  # m, on the floor: part of a structure reaching this much higher ...
+    tall_structure_extent: float = 0.45  # m, ... or this wide and ...
+    tall_structure_share: float = 0.5  # ... the component under this share of its width: furniture
+    under_narrow: float = 0.15  # m, on the floor under a support: narrower than this ...
+    under_reach_narrow: float = 0.3  # m, ... reaching within this under the support (else under_reach) ...
+    under_reach: float = 0.2  # m
+    under_margin: float = 0.03  # m, ... with under_share of it in the support's outline shrunk by this: a leg
+    under_share: float = 0.2
+    # completion (complete.py)
+    top_radius: float = 0.02  # m, a column's top is the highest point within this
+    view_clearance: float = 0.04  # m, the sight line stops this far (plus half its width) short of an object
+    view_min_gap: float = 0.05  # m, ... checked for blocking points when longer than this ...
+    view_start: float = 0.3  # m, ... from this far from the sensor ...
+    view_step: float = 0.015  # m, ... in steps of this ...
+    view_block_radius: float = 0.012  # m, ... a scan point within this blocks the view
+    top_seen_margin: float = 0.01  # m, a sensor this far above an object's top saw its top face
+    cd: float = 1.05  # drag coefficient of a scanned object completed as a box
+    up_hint: str = "auto"  # the up direction (input frame): "auto" (estimate it) or "x,y,z", e.g. "0,0,1"
+
+    def __post_init__(self):
+        """``InputError`` for a value no stage can use (one line naming the key)."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, str):
+                continue
+            if not math.isfinite(v) or v < 0 or (f.name in _POSITIVE and v <= 0):
+                need = "> 0" if f.name in _POSITIVE else "finite and >= 0"
+                raise InputError(f"perception.{f.name} must be {need}, got {v!r}")
+        for lo, hi in (("ball_height_min", "ball_height_max"), ("ball_width_min", "ball_width_max")):
+            if getattr(self, lo) > getattr(self, hi):
+                raise InputError(f"perception.{lo} must be <= perception.{hi}, got {getattr(self, lo)} > "
+                                 f"{getattr(self, hi)}")
+        self.up_vector()
+
+    def up_vector(self) -> tuple | None:
+        """``up_hint`` as a unit (x, y, z), or None for "auto"."""
+        if self.up_hint.strip().lower() == "auto":
+            return None
+        try:
+            u = [float(x) for x in self.up_hint.split(",")]
+        except ValueError:
+            u = []
+        n = math.sqrt(sum(x * x for x in u))
+        if len(u) != 3 or not math.isfinite(n) or n == 0:
+            raise InputError(f"perception.up_hint must be auto or three numbers x,y,z not all 0 (e.g. 0,0,1), "
+                             f"got {self.up_hint!r}")
+        return tuple(x / n for x in u)

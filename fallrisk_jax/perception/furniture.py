@@ -2,22 +2,30 @@
 hidden tops, blocked support edges."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import partial
+
 import numpy as np
 
 from fallrisk_jax.perception.clean import voxel_downsample
 from fallrisk_jax.perception.config import PerceptionConfig
 from fallrisk_jax.perception.geometry import (
     _clusters,
+    _find,
     _hull,
     _inside_convex,
     _min_area_rect,
+    _outline,
     _outline_distance,
     _principal_extents,
+    _replace_owner,
+    _simplify_convex,
+    _to_input_list,
 )
-from fallrisk_jax.scene.spec import rect_polygon
+from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, Solid, Surface, rect_polygon
 
 
-def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> np.ndarray:
+def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float, rim_width: float = 0.03) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
     shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
     rising to the next board, seen only from the front (the board hides it below)."""
@@ -28,12 +36,12 @@ def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float) -> n
     inv = inv.ravel()
     top = np.full(len(keys), -np.inf)
     np.maximum.at(top, inv, p[cand, 2])
-    rim = ~_inside_convex(r.hull, (keys + 0.5) * cs, margin=0.03)
+    rim = ~_inside_convex(r.hull, (keys + 0.5) * cs, margin=rim_width)
     return (rim & (top > z_high))[inv]
 
 
-def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: float,
-                head: float | None = None) -> np.ndarray:
+def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: float, head: float | None,
+                cfg: PerceptionConfig) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` xy cells that a vertical structure runs through, i.e. cells with
     points both just below the support's board (under its noise band) and just above it: side and back panels
     pass the boards, an object standing on a board has only the board (and empty space) below it.
@@ -44,11 +52,11 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
     if head is None:
         return np.zeros(len(cand), bool)
     z = p[:, 2]
-    lo = np.flatnonzero((z < z0 - band - 0.012) & (z > z0 - band - 0.06))
+    lo = np.flatnonzero((z < z0 - band - cfg.wall_gap) & (z > z0 - band - cfg.wall_reach))
     if len(lo) == 0 or len(cand) == 0:
         return np.zeros(len(cand), bool)
     zc = z[cand]
-    hi = cand[(zc > z0 + band + 0.012) & (zc < z0 + band + 0.06)]
+    hi = cand[(zc > z0 + band + cfg.wall_gap) & (zc < z0 + band + cfg.wall_reach)]
     if len(hi) == 0:
         return np.zeros(len(cand), bool)
     k_lo = set(map(tuple, np.floor(p[lo, :2] / cs).astype(np.int64).tolist()))
@@ -70,8 +78,8 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
     ln = np.fromiter((cell_of.get(tuple(k), 0) for k in kc.tolist()), np.int64, len(cand))
     ztop = np.full(n + 1, -np.inf)
     np.maximum.at(ztop, ln, zc)
-    long_ = [j for j in range(1, n + 1) if np.ptp(g[lk == j], axis=0).max() * cs + cs >= 0.15
-             and ztop[j] > z0 + head - 0.05]
+    long_ = [j for j in range(1, n + 1) if np.ptp(g[lk == j], axis=0).max() * cs + cs >= cfg.wall_min_length
+             and ztop[j] > z0 + head - cfg.wall_top_gap]
     return np.isin(ln, long_) & (ln > 0)
 
 
@@ -89,11 +97,12 @@ def _cells_with_points_between(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: 
     return float(np.mean([tuple(k) in kb for k in kq.tolist()]))
 
 
-def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float, depth: float = 0.2) -> float:
+def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float, cfg: PerceptionConfig) -> float:
     """Share of the ``cs`` xy cells of the points ``q`` under which scan points continue below the support's
-    board (between ``band`` + 1.5 cm and ``depth`` under its height): a structure passing the board level."""
-    depth = min(depth, z0 - 0.03)  # not the floor under a bottom board
-    return _cells_with_points_between(p, q, z0 - depth, z0 - band - 0.015, cs)
+    board (between ``band`` + ``cfg.below_gap`` and ``cfg.below_depth`` under its height): a structure passing the
+    board level."""
+    depth = min(cfg.below_depth, z0 - cfg.below_floor_clearance)  # not the floor under a bottom board
+    return _cells_with_points_between(p, q, z0 - depth, z0 - band - cfg.below_gap, cs)
 
 
 def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
@@ -111,15 +120,17 @@ def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
     return len(cells) / box < cfg.min_side_coverage
 
 
-def _is_panel(q: np.ndarray, z0: float) -> bool:
+def _is_panel(q: np.ndarray, z0: float, cfg: PerceptionConfig) -> bool:
     """A thin vertical slab: a panel, or a backrest (wide, thin for its width, tall)."""
     e = _principal_extents(q)
     h = q[:, 2].max() - z0
-    return bool((e[0] < 0.07 and e[1] > 0.25 and h > 0.2) or (e[0] < 0.25 * e[1] and e[1] > 0.3 and h > 0.3))
+    return bool((e[0] < cfg.panel_thickness and e[1] > cfg.panel_width and h > cfg.panel_height) or
+                (e[0] < cfg.backrest_aspect * e[1] and e[1] > cfg.backrest_width and h > cfg.backrest_height))
 
 
-def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
-    """Edge i of ``poly`` is blocked when panel points lie along more than half of it (within 6 cm)."""
+def _edge_blocked(poly: np.ndarray, panel_xy: list, cfg: PerceptionConfig) -> np.ndarray:
+    """Edge i of ``poly`` (at least ``cfg.blocked_min_edge`` long) is blocked when panel points lie along more than
+    ``cfg.blocked_cover`` of it (within ``cfg.blocked_dist``, in ``cfg.blocked_bin`` bins)."""
     out = np.zeros(len(poly), bool)
     if not panel_xy:
         return out
@@ -128,22 +139,22 @@ def _edge_blocked(poly: np.ndarray, panel_xy: list) -> np.ndarray:
         a, b = poly[i], poly[(i + 1) % len(poly)]
         e = b - a
         L = float(np.linalg.norm(e))
-        if L < 0.1:
+        if L < cfg.blocked_min_edge:
             continue
         t = (xy - a) @ e / L
         d = np.abs((xy - a) @ np.array([-e[1], e[0]]) / L)
-        m = (d < 0.06) & (t >= 0) & (t <= L)
+        m = (d < cfg.blocked_dist) & (t >= 0) & (t <= L)
         if m.any():
-            cov = len(np.unique(np.floor(t[m] / 0.02))) * 0.02 / L
-            out[i] = cov > 0.5
+            cov = len(np.unique(np.floor(t[m] / cfg.blocked_bin))) * cfg.blocked_bin / L
+            out[i] = cov > cfg.blocked_cover
     return out
 
 
-def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConfig, d_max: float = 0.03) -> list:
+def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConfig) -> list:
     """A component longer than any object (``cfg.max_object_extent``) that runs along the support's outline (the
     foot of a back panel, a board's noisy edge) with something attached to it (a book lying against the back) is
-    split: the clusters (``cfg.cluster_radius``) of its points farther than ``d_max`` from the outline that are
-    large enough to be something in their own right (>= 4 x ``cfg.min_object_points``: what is left of a panel's
+    split: the clusters (``cfg.cluster_radius``) of its points farther than ``cfg.rim_width`` from the outline that
+    are large enough to be something in their own right (>= ``cfg.piece_factor`` x ``cfg.min_object_points``: what is left of a panel's
     noise is not) become components of their own, judged like any other; the rest stays one piece."""
     out = []
     for c in comps:
@@ -151,21 +162,21 @@ def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConf
         if np.ptp(q[:, :2], axis=0).max() <= cfg.max_object_extent:
             out.append(c)
             continue
-        rim = _outline_distance(q, hull) < d_max
-        if rim.mean() < 0.2 or (~rim).sum() < cfg.min_object_points:
+        rim = _outline_distance(q, hull) < cfg.rim_width
+        if rim.mean() < cfg.rim_min_share or (~rim).sum() < cfg.min_object_points:
             out.append(c)
             continue
         rest = c[~rim]
         lab = _clusters(p[rest], cfg.cluster_radius)
         pieces = [rest[lab == j] for j in np.unique(lab)]
-        big = [x for x in pieces if len(x) >= 4 * cfg.min_object_points]
-        out.append(np.concatenate([c[rim]] + [x for x in pieces if len(x) < 4 * cfg.min_object_points]))
+        big = [x for x in pieces if len(x) >= cfg.piece_factor * cfg.min_object_points]
+        out.append(np.concatenate([c[rim]] + [x for x in pieces if len(x) < cfg.piece_factor * cfg.min_object_points]))
         out += big
     return out
 
 
-def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: PerceptionConfig,
-                      touch: float = 0.05) -> tuple[list, list, list]:
+def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list,
+                      cfg: PerceptionConfig) -> tuple[list, list, list]:
     """A component on a lower support that climbs a board's front and goes on above the board (a cabinet's
     front face with a globe on the cabinet's top, where the globe hides the top so that the board's seen
     outline stops short of it) is two things: what lies above the board rests on the board, and the face
@@ -175,10 +186,11 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: 
     as many above it, a top edge at the board's height (``cfg.min_object_points`` points in its band: the
     face reaching the board), and the lowest of those above it lie where the board is: on its rectangle
     continued in line past its seen ends by up to half the largest object extent (the board goes on under
-    what hides it; across the board only ``touch``), or within ``touch`` of the footprint of what was lifted
+    what hides it; across the board only ``cfg.lift_touch``), or within ``cfg.lift_touch`` of the footprint of what was lifted
     onto it already (the board goes on under that too). Returns (the components left whole, [(points lifted,
     support index)], [the faces below the cuts])."""
     left, lifted, faces = list(comps), [], []
+    touch = cfg.lift_touch
     regions = {}
     for si, zb, hull, band in boards:
         cx, cy, sx, sy, yaw = _min_area_rect(hull)
@@ -190,9 +202,9 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: 
     def above_board(c, si, zb, band):  # the points of c above board si when c is cut there, else None
         zc = p[c, 2]
         up = zc > zb + band
-        if zb < z0 + 0.15 or up.sum() < n_min or (zc < zb - band).sum() < n_min:
+        if zb < z0 + cfg.lift_min_rise or up.sum() < n_min or (zc < zb - band).sum() < n_min:
             return None
-        foot = up & (zc < zb + band + 0.05)
+        foot = up & (zc < zb + band + cfg.lift_foot_band)
         if not foot.any() or (np.abs(zc - zb) < band).sum() < n_min:
             return None  # nothing above, or no top edge of a face reaching the board
         fxy = p[c[foot], :2]
@@ -216,16 +228,19 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list, cfg: 
     return left, lifted, faces
 
 
-def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig, max_height: float = 0.35) -> bool:
+def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig) -> bool:
     """Whether the points ``q`` (lowest at ``base``) look like an object resting on a top the scan does not
-    show, not like the upper part of furniture whose lower part is hidden: at least 5 cm across both ways (not a
-    leg, a post or a panel's edge), at most ``max_height`` seen, and a top face seen (>= 30 % of the points within
-    2 cm of the highest), as any object under a sensor above it shows; a few points are not evidence enough
-    (the caller asks for 4 x ``cfg.min_object_points``)."""
+    show, not like the upper part of furniture whose lower part is hidden: at least ``cfg.hidden_top_min_width``
+    across both ways (not a leg, a post or a panel's edge), at most ``cfg.hidden_top_max_height`` seen, and a top
+    face seen (>= ``cfg.hidden_top_face_share`` of the points within ``cfg.hidden_top_face_band`` of the highest), as
+    any object under a sensor above it shows; a few points are not evidence enough (the caller asks for
+    ``cfg.piece_factor`` x ``cfg.min_object_points``)."""
     e = _principal_extents(q)
     zmax = float(q[:, 2].max())
-    return bool(e[0] >= 0.05 and e[1] <= cfg.max_object_extent and zmax - base <= max_height
-                and np.mean(q[:, 2] > zmax - 0.02) >= 0.3 and not _sparse(q, cfg))
+    return bool(e[0] >= cfg.hidden_top_min_width and e[1] <= cfg.max_object_extent
+                and zmax - base <= cfg.hidden_top_max_height
+                and np.mean(q[:, 2] > zmax - cfg.hidden_top_face_band) >= cfg.hidden_top_face_share
+                and not _sparse(q, cfg))
 
 
 def _nothing_below(p: np.ndarray, q: np.ndarray, band: float, base: float, cs: float, share: float = 0.1) -> bool:
@@ -241,8 +256,8 @@ def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
     lab = -np.ones(len(p), np.int64)
     if len(m) == 0:
         return np.zeros(1), lab
-    cen, inv = voxel_downsample(p[m], 0.03)
-    cl = _clusters(cen, 0.045)
+    cen, inv = voxel_downsample(p[m], cfg.structure_cell)
+    cl = _clusters(cen, cfg.structure_gap)
     k = cl.max() + 1
     top = np.full(k + 1, -np.inf)  # index -1 (no structure) -> -inf, extent 0
     np.maximum.at(top, cl, cen[:, 2])
@@ -254,3 +269,85 @@ def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
     ext = np.where(np.isfinite(lo).all(axis=1), (hi - lo).max(axis=1), 0.0)
     lab[m] = cl[inv]
     return top, ext, lab
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the SceneSpec's surfaces and furniture
+# ----------------------------------------------------------------------------------------------------------
+
+@dataclass
+class SceneParts:
+    """The SceneSpec's surfaces (the floor, then one per support, then hidden tops and object tops), its
+    furniture, the support ids and the supports' report entries (input frame); completion appends to them."""
+
+    surfaces: list
+    sup_ids: list
+    info_supports: list
+    furniture: list
+
+
+def scene_parts(p: np.ndarray, supports: list, panels: list, to_input: np.ndarray, cfg: PerceptionConfig,
+                floor_friction: float) -> SceneParts:
+    """The supports' surfaces and report entries, and the furniture that holds them."""
+    surfaces, sup_ids, info_supports = support_surfaces(p, supports, panels, to_input, cfg, floor_friction)
+    furniture = group_furniture(p, supports, sup_ids, surfaces, info_supports, cfg)
+    return SceneParts(surfaces, sup_ids, info_supports, furniture)
+
+
+def support_surfaces(p: np.ndarray, supports: list, panels: list, to_input: np.ndarray, cfg: PerceptionConfig,
+                     floor_friction: float) -> tuple[list, list, list]:
+    """(surfaces: the floor then one per support, support ids, the supports' report entries (input frame)).
+    A support's polygon is its hull simplified to ``cfg.max_support_vertices``; edges along panels are blocked."""
+    surfaces: list[Surface] = [Surface(FLOOR, FLOOR, 0.0, rect_polygon(0, 0, 2 * FLOOR_HALF_EXTENT,
+                                                                       2 * FLOOR_HALF_EXTENT, 0.0),
+                                       np.zeros(4, bool), (0.0, 0.0, 0.0), floor_friction, unbounded=True)]
+    sup_ids = []
+    info_supports = []
+    for k, r in enumerate(supports):
+        sid = f"support_{k}"
+        sup_ids.append(sid)
+        poly = _simplify_convex(r.hull, cfg.max_support_vertices)
+        cx, cy, _, _, yaw = _min_area_rect(p[r.idx, :2])
+        surfaces.append(Surface(sid, "", float(r.z), poly, _edge_blocked(poly, panels[k], cfg), (cx, cy, yaw), None))
+        outl = _outline(p[r.idx, :2], cfg.grid)
+        o3 = np.concatenate([outl, np.full((len(outl), 1), r.z)], axis=1)
+        info_supports.append({"id": sid, "height_above_floor": round(float(r.z), 4),
+                              "area_m2": round(float(r.area), 4),
+                              "outline": _to_input_list(o3, to_input), "owner": None, "seen": True})
+    return surfaces, sup_ids, info_supports
+
+
+def group_furniture(p: np.ndarray, supports: list, sup_ids: list, surfaces: list, info_supports: list,
+                    cfg: PerceptionConfig) -> list:
+    """Furniture: supports that overlap in xy (shelf boards) belong to one piece, a box per board from the floor
+    up. Sets each support surface's and report entry's owner (in place); returns [Furniture]."""
+    parent = list(range(len(supports)))
+    find = partial(_find, parent)
+
+    for i in range(len(supports)):
+        for j in range(i + 1, len(supports)):
+            a, b = supports[i], supports[j]
+            m = -cfg.furniture_overlap
+            if _inside_convex(a.hull, b.hull, margin=m).any() or _inside_convex(b.hull, a.hull, m).any() \
+                    or _inside_convex(a.hull, p[b.idx[:: max(1, len(b.idx) // 200)], :2], 0.0).any():
+                parent[find(i)] = find(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(len(supports)):
+        groups.setdefault(find(i), []).append(i)
+    furniture: list[Furniture] = []
+    for gi, (_, members) in enumerate(sorted(groups.items(), key=lambda kv: min(kv[1]))):
+        name = f"furniture_{gi}"
+        solids = []
+        allxy = []
+        for si in members:
+            r = supports[si]
+            cx, cy, sx, sy, yaw = _min_area_rect(p[r.idx, :2])
+            solids.append(Solid(name, "box", (cx, cy, r.z / 2), (sx, sy, r.z), yaw))
+            allxy.append(p[r.idx, :2])
+            surfaces[1 + si] = _replace_owner(surfaces[1 + si], name)
+            info_supports[si]["owner"] = name
+        cx, cy, sx, sy, yaw = _min_area_rect(np.concatenate(allxy))
+        furniture.append(Furniture(name, "scan", tuple(solids), tuple(sup_ids[si] for si in members),
+                                   rect_polygon(cx, cy, sx, sy, yaw), ("-y", "+x", "+y", "-x"),
+                                   float(max(supports[si].z for si in members))))
+    return furniture

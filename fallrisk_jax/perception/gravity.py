@@ -1,14 +1,118 @@
-"""Stage 2, gravity: normals (Open3D) and the up direction (the densest normal direction near the frame's
-prior up)."""
+"""Stage 2, gravity and floor: normals (Open3D) and the depth-noise model, the up direction (the densest normal
+direction near the frame's prior up), refined by a least-squares fit to the floor; the engine frame (z up, floor
+at z = 0) and the horizontal regions in it."""
 from __future__ import annotations
 
+import logging
 import math
+from typing import NamedTuple
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.perception.clean import Cleaned, voxel_downsample
 from fallrisk_jax.perception.config import PerceptionConfig
 from fallrisk_jax.perception.io import PointCloud
+from fallrisk_jax.perception.supports import _horizontal_regions, _Region
+
+log = logging.getLogger(__name__)
+
+
+class Normals(NamedTuple):
+    """Normals and the depth-noise model of the voxels (input frame, metres)."""
+
+    coarse: np.ndarray  # [C, 3] the voxels downsampled to cfg.normal_voxel
+    nrm_c: np.ndarray  # [C, 3] their normals
+    nrm: np.ndarray  # [M, 3] each voxel's normal (its nearest coarse point's)
+    sigma: np.ndarray  # [M] depth noise sigma (m) from the nearest known sensor; 0 without one
+
+
+class Frame(NamedTuple):
+    """The engine frame: p_e = R (s p_in) - t, z up, floor at 0."""
+
+    R: np.ndarray  # [3, 3] rotation input (metres) -> engine
+    t_vec: np.ndarray  # [3] (0, 0, floor height)
+    p: np.ndarray  # [M, 3] the voxels in the engine frame
+    up_mask: np.ndarray  # [M] bool: upward-facing voxels
+    regions: list  # [_Region] horizontal regions, heights above the floor
+    floor_region: _Region
+    floor_visible: bool
+    eyes: np.ndarray | None  # [E, 3] sensor positions in the engine frame, when known
+
+
+def normals(cl: Cleaned, cfg: PerceptionConfig) -> Normals:
+    """Normals on the coarse grid, copied to the voxels, and the depth noise sigma = noise_k * range^2 from the
+    nearest known sensor position."""
+    vox = cl.vox
+    coarse, _ = voxel_downsample(vox, cfg.normal_voxel)
+    nrm_c = _normals(coarse, cfg)
+    nrm = nrm_c[cKDTree(coarse).query(vox, workers=-1)[1]]
+    if cl.cloud.viewpoints is not None and len(cl.cloud.viewpoints):
+        vp = np.asarray(cl.cloud.viewpoints, float) * cl.scale
+        rng_ = np.min(np.linalg.norm(vox[:, None, :] - vp[None, :, :], axis=2), axis=1)
+        sigma = cfg.noise_k * rng_ ** 2
+    else:
+        sigma = np.zeros(len(vox))
+    return Normals(coarse, nrm_c, nrm, sigma)
+
+
+def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
+    """Up from the normals, the floor (the lowest large horizontal region; a second pass when the floor's plane
+    fit disagrees with the normals by more than ``cfg.floor_refit_deg``), its height re-centred on all points near it, and the
+    engine frame. Appends the "no floor visible" warning to ``cl.warnings`` when the floor is small or points
+    lie below it."""
+    src, vox, sigma, nrm = cl.src, cl.vox, nr.sigma, nr.nrm
+    warnings = cl.warnings
+    up = _estimate_up(nr.coarse, nr.nrm_c, cl.cloud, cfg)
+    cos_h = math.cos(math.radians(cfg.horizontal_deg))
+    floor_region = None
+    floor_visible = True
+    for _pass in range(2):
+        R = _rotation_to_z(up)
+        p = vox @ R.T
+        up_mask = np.abs(nrm @ up) > cos_h
+        regions = _horizontal_regions(p, up_mask, cfg)
+        big = [r for r in regions if r.area >= cfg.min_floor_area]
+        if not big and regions:  # nothing floor-sized: fall back on the largest horizontal surface
+            big = [max(regions, key=lambda r: r.area)]
+        if not big:
+            raise InputError(f"{src}: no horizontal surface found (no floor, table or shelf facing up); scan a "
+                             f"scene that shows the floor or a support surface")
+        floor_region = min(big, key=lambda r: r.z)
+        fp = p[floor_region.idx]
+        # refine up with a least-squares plane through the floor region (engine frame), then back
+        c = fp.mean(axis=0)
+        _, _, vt = np.linalg.svd(fp - c, full_matrices=False)
+        nz = vt[2] if vt[2][2] > 0 else -vt[2]
+        up_new = R.T @ nz
+        up_new /= np.linalg.norm(up_new)
+        if _pass == 0:
+            if float(up_new @ up) > math.cos(math.radians(cfg.floor_refit_deg)):
+                break  # the floor fit agrees with the normals: the regions of this pass stand
+            up = up_new
+    z_floor = floor_region.z
+    zt = np.clip(cfg.floor_band_sigmas * sigma, cfg.floor_band_min, cfg.floor_band_max)
+    in_floor = np.zeros(len(p), bool)
+    in_floor[floor_region.idx] = True
+    for _it in range(3):  # re-centre the floor height on all points near it (noise is symmetric)
+        m = (np.abs(p[:, 2] - z_floor) < zt) & (up_mask | in_floor)
+        z_floor = float(np.median(p[m, 2]))
+    below = float(np.mean(p[:, 2] < z_floor - cfg.below_floor_depth))
+    if floor_region.area < cfg.floor_visible_area or below > cfg.max_below_floor_share:
+        floor_visible = False
+        warnings.append(f"{src}: no floor visible; using the lowest large horizontal surface "
+                        f"({floor_region.area:.2f} m^2) as the floor, heights are relative to it")
+        log.warning(warnings[-1])
+    # engine frame: rotate up to z, floor at 0
+    t_vec = np.array([0.0, 0.0, z_floor])
+    p = p - t_vec
+    for r in regions:
+        r.z -= z_floor
+    eyes = None
+    if cl.cloud.viewpoints is not None and len(cl.cloud.viewpoints):
+        eyes = (np.asarray(cl.cloud.viewpoints, float) * cl.scale) @ R.T - t_vec
+    return Frame(R, t_vec, p, up_mask, regions, floor_region, floor_visible, eyes)
 
 
 def _normals(pts: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
@@ -35,8 +139,8 @@ PRIORS = {"camera": (0.0, -1.0, 0.0), "z_up": (0.0, 0.0, 1.0), "y_up": (0.0, 1.0
 
 
 def _estimate_up(pts: np.ndarray, nrm: np.ndarray, cloud: PointCloud, cfg: PerceptionConfig) -> np.ndarray:
-    if cfg.up_hint is not None:
-        u = np.asarray(cfg.up_hint, float)
+    if cfg.up_vector() is not None:
+        u = np.asarray(cfg.up_vector(), float)
         return u / np.linalg.norm(u)
     prior = PRIORS.get(cloud.frame_hint)
     rng = np.random.default_rng(0)
@@ -46,20 +150,20 @@ def _estimate_up(pts: np.ndarray, nrm: np.ndarray, cloud: PointCloud, cfg: Perce
         d = n @ prior
         n = n * np.sign(d)[:, None]
         n = n[np.abs(d) > math.cos(math.radians(cfg.up_cone_deg))]
-    if len(n) < 50:
+    if len(n) < cfg.up_min_normals:
         raise InputError(f"{cloud.source or 'the cloud'}: no horizontal surface found (no floor, table or shelf "
                          f"facing up); scan a scene that shows the floor or a support surface")
-    sub = n[rng.choice(len(n), min(len(n), 20000), replace=False)]
-    seeds = sub[rng.choice(len(sub), min(len(sub), 1500), replace=False)]
-    cos8 = math.cos(math.radians(8.0))
+    sub = n[rng.choice(len(n), min(len(n), cfg.up_samples), replace=False)]
+    seeds = sub[rng.choice(len(sub), min(len(sub), cfg.up_seeds), replace=False)]
+    cos8 = math.cos(math.radians(cfg.up_vote_deg))
     score = (np.abs(seeds @ sub.T) > cos8).sum(axis=1)
     best = seeds[int(np.argmax(score))]
-    for deg in (8.0, 4.0):
+    for deg in (cfg.up_vote_deg, cfg.up_refine_deg):
         d = sub @ best
         m = np.abs(d) > math.cos(math.radians(deg))
         best = (sub[m] * np.sign(d[m])[:, None]).mean(axis=0)
         best /= np.linalg.norm(best)
-    if score.max() < max(30, 0.02 * len(sub)):
+    if score.max() < max(cfg.up_min_votes, cfg.up_min_vote_share * len(sub)):
         raise InputError(f"{cloud.source or 'the cloud'}: no horizontal surface found (no floor, table or shelf "
                          f"facing up); scan a scene that shows the floor or a support surface")
     if prior is not None:
@@ -67,7 +171,7 @@ def _estimate_up(pts: np.ndarray, nrm: np.ndarray, cloud: PointCloud, cfg: Perce
     # no prior: the floor (the most populated upward-facing height) lies low in the scan
     h = pts @ best
     hz = h[np.abs(nrm @ best) > cos8]
-    hist, edges = np.histogram(hz, bins=max(10, int((hz.max() - hz.min()) / 0.01) + 1))
+    hist, edges = np.histogram(hz, bins=max(10, int((hz.max() - hz.min()) / cfg.up_hist_bin) + 1))
     peak = edges[int(np.argmax(hist))]
     lo, hi = np.percentile(h, [1, 99])
     return best if (peak - lo) < (hi - peak) else -best

@@ -15,10 +15,10 @@ from fallrisk_jax.perception.geometry import _cell_stats, _find
 
 
 def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: float, block: float,
-                 fallback: float) -> np.ndarray:
+                 fallback: float, min_points: int = 8) -> np.ndarray:
     """Robust spread (1.4826 MAD) of the support's own inlier heights ``ref_z`` per ``block`` xy block, at each
     point ``xy`` (blocks without inliers, e.g. under an object, take the nearest measured block)."""
-    if len(ref_z) < 8:
+    if len(ref_z) < min_points:
         return np.full(len(xy), fallback)
     q = np.floor(ref_xy / block).astype(np.int64)
     keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
@@ -27,7 +27,7 @@ def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: floa
     order = np.lexsort((d, inv))
     st = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     md = d[order][st + (cnt - 1) // 2]
-    ok = cnt >= 8
+    ok = cnt >= min_points
     if not ok.any():
         return np.full(len(xy), fallback)
     sig = np.maximum(1.4826 * md[ok], 0.5 * fallback)
@@ -49,13 +49,13 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     if len(idx) == 0:
         return []
     xy, z = p[idx, :2], p[idx, 2]
-    sig = _local_sigma(xy, p[ref, :2], p[ref, 2], z0, 0.15, sigma0)
+    sig = _local_sigma(xy, p[ref, :2], p[ref, 2], z0, cfg.noise_block, sigma0, cfg.noise_block_points)
     keys, inv, cnt, med, p90 = _cell_stats(xy, z, cfg.obj_cell)
     sig_c = np.zeros(len(keys))
     np.maximum.at(sig_c, inv, sig)
-    thr = np.maximum(cfg.min_object_height, 3.0 * 1.25 * sig_c / np.sqrt(cnt))
-    raised = (med - z0 > thr) & (cnt >= 2)
-    raised |= (p90 - z0 > np.maximum(0.05, 4 * sig_c)) & (cnt >= 3)
+    thr = np.maximum(cfg.min_object_height, cfg.raise_sigmas * 1.25 * sig_c / np.sqrt(cnt))
+    raised = (med - z0 > thr) & (cnt >= cfg.raise_min_points)
+    raised |= (p90 - z0 > np.maximum(cfg.raise_tall, cfg.raise_tall_sigmas * sig_c)) & (cnt >= cfg.raise_tall_points)
     if not raised.any():
         return []
     rk = keys[raised]
@@ -77,13 +77,13 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         i = np.flatnonzero(ok)
         j = j[ok]
         dz = np.abs(top[i] - top[j])
-        tol = np.maximum(cfg.split_dz, 0.35 * (np.minimum(top[i], top[j]) - z0))
+        tol = np.maximum(cfg.split_dz, cfg.split_rel * (np.minimum(top[i], top[j]) - z0))
         keep = dz < tol
         if (dx, dy) in gap:  # across one unseen cell (a sparsely seen object): only at the same top height, and
             # not where the support itself is seen between them (two objects side by side)
             mid = rk[i] + np.array([dx // 2, dy // 2])
             seen_mid = np.fromiter((tuple(m) in observed for m in mid.tolist()), bool, len(i))
-            keep = (dz < 0.5 * cfg.split_dz) & ~seen_mid
+            keep = (dz < cfg.gap_dz_share * cfg.split_dz) & ~seen_mid
         rows.append(i[keep])
         cols.append(j[keep])
     rows, cols = np.concatenate(rows), np.concatenate(cols)
@@ -91,7 +91,8 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     ncomp, comp = connected_components(gm, directed=False)
     cell_comp = -np.ones(len(keys), np.int64)
     cell_comp[np.flatnonzero(raised)] = comp
-    _grow_thin(keys, med - z0, thr, cell_comp, ncomp, cfg.grow_rings, p90 - z0)
+    _grow_thin(keys, med - z0, thr, cell_comp, ncomp, cfg.grow_rings, p90 - z0, cfg.thin_height, cfg.grow_min_height,
+               cfg.grow_slack)
     pc = cell_comp[inv]
     out = []
     order = np.argsort(pc, kind="stable")
@@ -107,14 +108,15 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
             continue
         # significance: the mean height above the support against the support's noise (sigma / sqrt(n))
         s_m = float(np.median(sig[members]))
-        if (q[:, 2].mean() - z0) * math.sqrt(len(c)) < 8.0 * s_m or hgt < 1.5 * cfg.min_object_height:
+        if (q[:, 2].mean() - z0) * math.sqrt(len(c)) < cfg.object_significance * s_m or \
+                hgt < cfg.min_top_heights * cfg.min_object_height:
             continue
         # points at the support's own height in the border cells belong to the support (not for thin objects,
         # whose points reach down into the support's noise band); a component reaching high with too few points
         # above that band is the support's noise and a few stray points (depth noise scatters a neighbour's points
         # along the rays over the support), not an object
-        low = q[:, 2] - z0 < np.maximum(cfg.min_object_height, 2.0 * sig[members])
-        if hgt > 4.0 * max(cfg.min_object_height, 2.0 * s_m):
+        low = q[:, 2] - z0 < np.maximum(cfg.min_object_height, cfg.support_band_sigmas * sig[members])
+        if hgt > cfg.tall_bands * max(cfg.min_object_height, cfg.support_band_sigmas * s_m):
             if (~low).sum() < cfg.min_object_points:
                 continue
             c = c[~low]
@@ -124,7 +126,7 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
 
 
 def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.ndarray, ncomp: int,
-               rings: int, top: np.ndarray, thin: float = 0.06) -> None:
+               rings: int, top: np.ndarray, thin: float = 0.06, min_h: float = 0.004, slack: float = 0.01) -> None:
     """Grow the components (``cell_comp`` >= 0, in place) into neighbouring unraised cells whose median height
     ``h`` above the support is nearer the component's level than the support's: a thin object (plate, book,
     laptop) is sparsely seen and noisy, and its border cells or cells with one point miss the noise threshold
@@ -158,7 +160,7 @@ def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.n
             prop = np.where((prop < 0) & (lab >= 0), lab, prop)
         ok = prop >= 0
         hf, lv = h[free[ok]], lvl[prop[ok]]
-        ok[ok] = (hf > np.minimum(0.5 * lv, thr[free[ok]])) & (hf > 0.004) & (hf < 1.5 * lv + 0.01) & (lv < thin)
+        ok[ok] = (hf > np.minimum(0.5 * lv, thr[free[ok]])) & (hf > min_h) & (hf < 1.5 * lv + slack) & (lv < thin)
         if not ok.any():
             break
         cell_comp[free[ok]] = prop[ok]
@@ -208,7 +210,7 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
         rx, ry = find(x), find(y)
         if rx == ry:
             continue
-        if abs(top[x] - top[y]) > max(cfg.split_dz, 0.35 * min(top[x], top[y])) and \
+        if abs(top[x] - top[y]) > max(cfg.split_dz, cfg.split_rel * min(top[x], top[y])) and \
                 abs(peak[x] - peak[y]) > cfg.split_dz:
             continue
         xy = p[np.concatenate([comps[k] for k in members[rx] + members[ry]]), :2]

@@ -78,8 +78,7 @@ def _chroma(col: np.ndarray) -> np.ndarray:
     return col[:, :2] / np.maximum(col.sum(axis=1, keepdims=True), 1e-3)
 
 
-def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg: PerceptionConfig,
-                    min_chroma: float = 0.06, min_area: float = 0.01, min_fill: float = 0.5) -> list:
+def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg: PerceptionConfig) -> list:
     """Flat things lying on a support (a magazine, a sheet of paper): too thin for the depth noise to tell
     from the support's top, but of a clearly different colour. Among the support's points (``sup``, in its
     height band), those whose chromaticity is more than ``min_chroma`` off the support's saturation axis (the
@@ -88,8 +87,10 @@ def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg:
     clustered (``cfg.cluster_radius``), become objects when a cluster is of object size: a footprint of
     at least ``min_area`` and at most ``cfg.max_object_extent`` across, filling at least ``min_fill`` of its
     rectangle (a compact sheet, not a stripe of edge colour or a scatter of pattern). Nothing without colour.
-    Returns [point indices]."""
-    if col is None or len(sup) < 4 * cfg.min_object_points:
+    Returns [point indices]. (``min_chroma`` etc. are ``cfg.colour_min_chroma``, ``colour_min_area``,
+    ``colour_min_fill``.)"""
+    min_chroma, min_area, min_fill = cfg.colour_min_chroma, cfg.colour_min_area, cfg.colour_min_fill
+    if col is None or len(sup) < cfg.piece_factor * cfg.min_object_points:
         return []
     ch = _chroma(col[sup])
     med = np.median(ch, axis=0)
@@ -98,13 +99,13 @@ def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg:
     d = ch - med
     off = np.abs(d @ np.array([-axis[1], axis[0]])) > min_chroma  # across the axis: another hue
     cand = sup[off]
-    if len(cand) < 4 * cfg.min_object_points:
+    if len(cand) < cfg.piece_factor * cfg.min_object_points:
         return []
     lab = _clusters(p[cand], cfg.cluster_radius)
     out = []
     for j in np.unique(lab):
         c = cand[lab == j]
-        if len(c) < 4 * cfg.min_object_points:
+        if len(c) < cfg.piece_factor * cfg.min_object_points:
             continue
         _, _, sx, sy, _ = _min_area_rect(p[c, :2])
         cells = len(np.unique(np.floor(p[c, :2] / cfg.obj_cell).astype(np.int64), axis=0)) * cfg.obj_cell ** 2
@@ -132,17 +133,17 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     for i, r in enumerate(supports):
         hz = cfg.max_headroom
         for s in supports:
-            if s.z > r.z + 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
-                                     or _inside_convex(r.hull, s.hull, margin=-0.02).any()
+            if s.z > r.z + cfg.board_gap and (_inside_convex(s.hull, r.hull, margin=-cfg.board_overlap_margin).any()
+                                     or _inside_convex(r.hull, s.hull, margin=-cfg.board_overlap_margin).any()
                                      or _inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
-                                                       margin=0.02).any()):
-                hz = min(hz, s.z - r.z - 0.06)  # below the board above (thickness + noise)
+                                                       margin=cfg.board_overlap_margin).any()):
+                hz = min(hz, s.z - r.z - cfg.board_thickness)  # below the board above (thickness + noise)
         head.append(hz)
-    outline = [_top_board_outline(p, supports, i) if head[i] >= cfg.max_headroom else r.hull
+    outline = [_top_board_outline(p, supports, i, cfg) if head[i] >= cfg.max_headroom else r.hull
                for i, r in enumerate(supports)]
     for si in order:
         r = supports[si]
-        band = max(cfg.plane_tol, 3.0 * r.sigma)
+        band = max(cfg.plane_tol, cfg.band_sigmas * r.sigma)
         below_only = eyes is not None and len(eyes) > 0 and bool((eyes[:, 2] < r.z).all())
         zl = z > r.z - band
         pool = np.flatnonzero(zl & (z < r.z + head[si]) & ~taken)
@@ -161,11 +162,11 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         # overhangs the hidden edge)
         past = pool[~in_search & (z[pool] > r.z + band)] if head[si] >= cfg.max_headroom else pool[:0]
         past = past[_inside_convex(rect, p[past, :2], margin=-cfg.support_search)]
-        inside = _inside_convex(r.hull, p[cand, :2], margin=-0.02)
+        inside = _inside_convex(r.hull, p[cand, :2], margin=-cfg.board_overlap_margin)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
-        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None)
+        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None, cfg)
         if head[si] < cfg.max_headroom:
-            wall |= _high_rim(p, cand, r, r.z + head[si] - 0.02, cfg.obj_cell)
+            wall |= _high_rim(p, cand, r, r.z + head[si] - cfg.high_rim_gap, cfg.obj_cell, cfg.rim_width)
         comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
         comps = _split_rim(p, comps, r.hull, cfg)
         comps, lifted, faces = _lift_onto_boards(p, comps, r.z, boards, cfg)
@@ -178,7 +179,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 c = pts_l[lab_l == j]
                 q = p[c]
                 if len(c) < cfg.min_object_points or np.ptp(q[:, :2], axis=0).max() > cfg.max_object_extent \
-                        or _sparse(q, cfg) or _is_panel(q, supports[sj].z):
+                        or _sparse(q, cfg) or _is_panel(q, supports[sj].z, cfg):
                     taken[c] = True
                     continue
                 objects_pts.append((c, sj))
@@ -192,27 +193,29 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             # footprint: cells holding a few points (depth noise scatters single points far along the rays)
             _, fc = np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0, return_counts=True)
             foot = int((fc >= 3).sum()) * cfg.grid ** 2
-            big = foot > 0.5 * max(r.area, _poly_area(r.hull)) or (ext > 0.45 and q[:, 2].max() > r.z + head[si] - 0.03)
+            big = foot > cfg.big_share * max(r.area, _poly_area(r.hull)) or \
+                (ext > cfg.big_extent and q[:, 2].max() > r.z + head[si] - cfg.big_top_gap)
             # a piece of a back or side panel: reaching up to the board above, along the board's outline or
             # outside it
-            hug = _edge_hugging(q, r.hull)
-            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - 0.04 and \
-                (hug > 0.6 or _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < 0.5)
+            hug = _edge_hugging(q, r.hull, cfg.rim_width)
+            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - cfg.wallpiece_top_gap and \
+                (hug > cfg.wallpiece_hug or _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < cfg.wallpiece_inside)
             # the board's own front edge (a board seen from below and above at once reads a little low), or on
             # a board that every sensor saw from below, its underside's noise reaching into the board
-            edge = q[:, 2].max() - r.z < 0.03 and hug > 0.7 or \
+            edge = q[:, 2].max() - r.z < cfg.edge_height and hug > cfg.edge_hug or \
                 (below_only and q[:, 2].max() - r.z < cfg.min_height_seen_from_below)
             # in a shelf (a board above), something the scan shows continuing under the board (a panel, a post)
             # passes the board level
-            through = head[si] < cfg.max_headroom and _below_share(p, q, r.z, band + 0.015, cfg.obj_cell) > 0.5
-            if _is_panel(q, r.z) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge \
+            through = head[si] < cfg.max_headroom and _below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > \
+                cfg.through_share
+            if _is_panel(q, r.z, cfg) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge \
                     or through:
                 if log.isEnabledFor(logging.DEBUG):
                     log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s sparse %s "
                               "wall %s edge %s through %s foot %.3f area %.3f", si, len(c), np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(),
-                              q[:, 2].max(), _is_panel(q, r.z), ext, big, _sparse(q, cfg), wallpiece, edge, through, foot,
+                              q[:, 2].max(), _is_panel(q, r.z, cfg), ext, big, _sparse(q, cfg), wallpiece, edge, through, foot,
                               max(r.area, _poly_area(r.hull)))
-                if _is_panel(q, r.z):
+                if _is_panel(q, r.z, cfg):
                     panels[si].append(q[:, :2])
                 taken[c] = True
                 continue
@@ -227,10 +230,11 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             # seen outline falls short of the edges) rests there, over a corner it hides or overhanging an edge
             # (the top's side face or a leg continues below that part), unless it runs along the outline (a
             # backrest) or the scan shows a structure continuing below nearly all of it
-            below = _below_share(p, q, r.z, band, cfg.obj_cell) if ins < 0.4 else 0.0
-            over = head[si] >= cfg.max_headroom and below < 0.75 and _edge_hugging(q, r.hull) < 0.3 and \
+            below = _below_share(p, q, r.z, band, cfg.obj_cell, cfg) if ins < cfg.inside_share else 0.0
+            over = head[si] >= cfg.max_headroom and below < cfg.over_below_share and \
+                _edge_hugging(q, r.hull, cfg.rim_width) < cfg.over_hug and \
                 _inside_convex(rect, q[:, :2].mean(axis=0)[None], margin=-cfg.support_margin)[0]
-            if ins < 0.4 and not over and (near < 0.05 or below > 0.25):
+            if ins < cfg.inside_share and not over and (near < cfg.near_share or below > cfg.outside_below_share):
                 log.debug("reject on support %d: n %d xy %s mostly outside", si, len(c),
                           np.round(q[:, :2].mean(axis=0), 2))
                 continue
@@ -251,7 +255,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         boards.sort(key=lambda b: b[1])
     # the floor
     floor_sigma = floor.sigma
-    band = max(cfg.plane_tol, 3.0 * floor_sigma)
+    band = max(cfg.plane_tol, cfg.band_sigmas * floor_sigma)
     cand = np.flatnonzero(~taken & (z > -band) & (z < cfg.max_headroom))
     comps = _height_objects(p, cand, 0.0, floor_sigma, floor.ref, cfg)
     in_obj = np.zeros(nv, bool)
@@ -265,24 +269,25 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         # a part of something taller or much larger it is joined to: a table's feet, a chair's star base and
         # casters
         base = float(np.percentile(q[:, 2], 2))
-        if base > cfg.min_unseen_support_height and len(c) >= 4 * cfg.min_object_points and \
-                _resting_shape(q, base, cfg) and _nothing_below(p, q, band, base, cfg.obj_cell):
+        if base > cfg.min_unseen_support_height and len(c) >= cfg.piece_factor * cfg.min_object_points and \
+                _resting_shape(q, base, cfg) and _nothing_below(p, q, band, base, cfg.obj_cell, cfg.hidden_top_below_share):
             # held above the floor by something the scan does not show (a table hidden behind other furniture)
             in_obj[c] = True
             objects_pts.append((c, UNSEEN_SUPPORT))
             continue
         lab, cnt = np.unique(struct_top[2][c], return_counts=True)
         main = lab[np.argmax(np.where(lab >= 0, cnt, 0))]
-        tall = bool(struct_top[0][main] > zmax + 0.15 or
-                    (struct_top[1][main] > 0.45 and ext < 0.5 * struct_top[1][main]))
-        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0) \
+        tall = bool(struct_top[0][main] > zmax + cfg.tall_structure_rise or
+                    (struct_top[1][main] > cfg.tall_structure_extent
+                     and ext < cfg.tall_structure_share * struct_top[1][main]))
+        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0, cfg) \
                 or _sparse(q, cfg) or tall:
             in_obj[c] = True  # furniture
             continue
         under = False
         for r in supports:  # under a table or in a shelf: a leg or furniture part (a narrow one, further down)
-            reach = 0.3 if ext < 0.15 else 0.2
-            if zmax > r.z - reach and _inside_convex(r.hull, q[:, :2], margin=-0.03).mean() > 0.2:
+            reach = cfg.under_reach_narrow if ext < cfg.under_narrow else cfg.under_reach
+            if zmax > r.z - reach and _inside_convex(r.hull, q[:, :2], margin=-cfg.under_margin).mean() > cfg.under_share:
                 under = True
                 break
         in_obj[c] = True

@@ -22,7 +22,7 @@ def _stacks(objects, surfaces, p, objects_pts, lab_v, cfg):
             if i == j or b.support != o.support or b.shape == "sphere":  # a ball has no top face to hold things
                 continue
             btop = b.center[2] + b.size[2] / 2
-            if abs(base - btop) < 0.03 and base > b.center[2]:
+            if abs(base - btop) < cfg.stack_dz and base > b.center[2]:
                 poly = rect_polygon(b.center[0], b.center[1], b.size[0], b.size[1], b.yaw)
                 if _inside_convex(poly, np.array([o.com[:2]]), 0.0).all():
                     out[i] = _replace(o, support=b.name)

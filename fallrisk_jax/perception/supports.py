@@ -24,13 +24,12 @@ class _Region:
     ref: np.ndarray | None = None  # the inliers of its own height band (before merging), for the noise map
 
 
-def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg: PerceptionConfig) -> list[_Region]:
+def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfig) -> list[_Region]:
     """Large flat upward-facing regions (engine frame ``p``).
 
     Peaks of the height histogram of upward-facing points; each peak's band half-width follows the measured
     spread of its inlier heights (robust MAD), not a range noise model; a band is split into xy-connected
     regions (``cfg.grid`` raster, closed by one cell) and regions of at least ``cfg.min_support_area`` kept.
-    ``tol`` is unused (kept for the call signature).
     """
     from scipy import ndimage
 
@@ -39,33 +38,33 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg
     if len(cand) == 0:
         return []
     zc = z[cand]
-    bw = 0.005
+    bw = cfg.height_bin
     bins = np.arange(zc.min() - 0.01, zc.max() + 0.015, bw)
-    min_pts = 40
+    min_pts = cfg.min_region_points
     out: list[_Region] = []
     cell_area = cfg.grid ** 2
-    for _ in range(60):
+    for _ in range(cfg.max_height_peaks):
         if len(cand) < min_pts:
             break
         hist, edges = np.histogram(zc, bins=bins)
         hist = ndimage.gaussian_filter1d(hist.astype(float), 1.0)
-        if hist.max() < 4:
+        if hist.max() < cfg.min_peak_count:
             break
         k = int(np.argmax(hist))
         z0 = 0.5 * (edges[k] + edges[k + 1])
-        w = 0.02
+        w = cfg.peak_band_init
         for _it in range(4):
             band = np.abs(zc - z0) < w
             if not band.any():
                 break
             z0 = float(np.median(zc[band]))
             s = 1.4826 * float(np.median(np.abs(zc[band] - z0)))
-            w = float(np.clip(3.0 * s, 0.008, 0.035))
+            w = float(np.clip(cfg.peak_band_sigmas * s, cfg.peak_band_min, cfg.peak_band_max))
         band = np.abs(zc - z0) < w
         band |= np.abs(zc - 0.5 * (edges[k] + edges[k + 1])) < 0.6 * bw
         sel = cand[band]
         cand, zc = cand[~band], zc[~band]
-        if len(sel) < 10:
+        if len(sel) < cfg.min_band_points:
             continue
         q = np.floor(p[sel, :2] / cfg.grid).astype(np.int64)
         q0 = q.min(axis=0)
@@ -91,7 +90,7 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, tol: np.ndarray, cfg
             zr = float(np.median(z[ri]))
             sr = 1.4826 * float(np.median(np.abs(z[ri] - zr)))
             reg = _Region(zr, ri, area, hull, max(sx, sy))
-            reg.sigma = max(sr, 0.002)
+            reg.sigma = max(sr, cfg.min_surface_sigma)
             reg.ref = ri
             out.append(reg)
     return [_lower_layer(p, r, cfg) for r in _merge_regions(p, out, cfg)]
@@ -104,8 +103,8 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
     out: list = []
     for r in regs:
         for b in out:
-            if abs(r.z - b.z) < max(0.035, 4.0 * b.sigma, 4.0 * r.sigma) and \
-                    _inside_convex(b.hull, p[r.idx[:: max(1, len(r.idx) // 300)], :2], margin=-0.03).mean() > 0.5:
+            if abs(r.z - b.z) < max(cfg.merge_dz, cfg.merge_sigmas * b.sigma, cfg.merge_sigmas * r.sigma) and \
+                    _inside_convex(b.hull, p[r.idx[:: max(1, len(r.idx) // 300)], :2], margin=-cfg.merge_margin).mean() > cfg.merge_inside_share:
                 b.idx = np.concatenate([b.idx, r.idx])
                 break
         else:
@@ -117,20 +116,21 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
     return out
 
 
-def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig, min_cells: int = 6) -> _Region:
+def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig) -> _Region:
     """A flat object lying on a support (a laptop on a chair seat, a book flat on a board) is a second layer of
     upward-facing points 1-3 cm above it, inside the support's height band when the depth noise is about as
     large as the object is thick; the support is the lower layer.
 
-    The per-cell median heights (``cfg.grid`` cells with >= 4 points: precise to sigma / 2 where one point is
-    not) are split in two at the best 1-D two-means threshold. Two layers of >= ``min_cells`` cells each, more
-    than 1.2 cm apart and by more than 4 times the larger layer's spread of cell medians (a tilted or ramped
+    The per-cell median heights (``cfg.grid`` cells with >= ``cfg.layer_cell_points`` points: precise to sigma / 2 where one point is
+    not) are split in two at the best 1-D two-means threshold. Two layers of >= ``cfg.layer_min_cells`` cells
+    each, more than ``cfg.layer_min_sep`` apart and by more than ``cfg.layer_sep_spreads`` (4) times the larger layer's spread of cell medians (a tilted or ramped
     surface gives about 2.7), are a support and what lies on it: the region keeps the lower layer's points,
     height, spread and noise reference (its outline and area stay those of both: the support runs on under the
     object), so the upper layer is searched for objects like anything else standing on the support."""
     xy, z = p[reg.idx, :2], p[reg.idx, 2]
-    keys, inv, cnt, med, _ = _cell_stats(xy, z, cfg.grid)
-    ok = np.flatnonzero(cnt >= 4)
+    _, inv, cnt, med, _ = _cell_stats(xy, z, cfg.grid)
+    min_cells = cfg.layer_min_cells
+    ok = np.flatnonzero(cnt >= cfg.layer_cell_points)
     if len(ok) < 2 * min_cells:
         return reg
     m = np.sort(med[ok])
@@ -145,23 +145,23 @@ def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig, min_cells: 
         return 1.4826 * float(np.median(np.abs(a - np.median(a))))
 
     sep = float(np.median(hi) - np.median(lo))
-    if sep <= 0.012 or sep <= 4.0 * max(spread(lo), spread(hi), 1e-4):
+    if sep <= cfg.layer_min_sep or sep <= cfg.layer_sep_spreads * max(spread(lo), spread(hi), 1e-4):
         return reg
     z_mid = float(np.median(lo)) + 0.5 * sep
-    keep = med[inv] < z_mid  # points of lower-layer cells (cells with < 4 points by their own median)
-    if keep.sum() < 10:
+    keep = med[inv] < z_mid  # points of lower-layer cells (sparser cells by their own median)
+    if keep.sum() < cfg.layer_min_points:
         return reg
     ri = reg.idx[keep]
     zr = float(np.median(p[ri, 2]))
     out = _Region(zr, ri, reg.area, reg.hull, reg.extent)
-    out.sigma = max(1.4826 * float(np.median(np.abs(p[ri, 2] - zr))), 0.002)
+    out.sigma = max(1.4826 * float(np.median(np.abs(p[ri, 2] - zr))), cfg.min_surface_sigma)
     out.ref = ri
     log.debug("support at %.3f: lower layer %.3f (%d cells) under a layer %.1f cm higher (%d cells)", reg.z, zr,
               len(lo), 100 * sep, len(hi))
     return out
 
 
-def _top_board_outline(p: np.ndarray, supports: list, i: int) -> np.ndarray:
+def _top_board_outline(p: np.ndarray, supports: list, i: int, cfg: PerceptionConfig) -> np.ndarray:
     """The outline (convex, CCW) that the top board ``i`` of a piece of furniture (nothing above it) reaches: its
     seen hull grown to the hulls of the boards below it (lower, overlapping in xy). A shelf's boards share one
     footprint; its top board, about as high as the sensors, is seen at a grazing angle and, where objects stand
@@ -169,8 +169,18 @@ def _top_board_outline(p: np.ndarray, supports: list, i: int) -> np.ndarray:
     hide their backs), together show how wide and deep the shelf is. Under a board above, what lies past a
     board's seen outline is bounded by the compartment (panels, the back) and the outline stays the seen one."""
     r = supports[i]
-    low = [s.hull for s in supports if s.z < r.z - 0.08 and (_inside_convex(s.hull, r.hull, margin=-0.02).any()
-                                                             or _inside_convex(r.hull, s.hull, margin=-0.02).any())]
+    m = -cfg.board_overlap_margin
+    low = [s.hull for s in supports if s.z < r.z - cfg.board_gap and (_inside_convex(s.hull, r.hull, margin=m).any()
+                                                                   or _inside_convex(r.hull, s.hull, margin=m).any())]
     if not low:
         return r.hull
     return _hull(np.concatenate([r.hull] + low))
+
+
+def select_supports(regions: list, floor_region: _Region, cfg: PerceptionConfig) -> list:
+    """The support surfaces: the horizontal regions other than the floor that are large and long enough and above
+    the floor by ``cfg.min_support_height``, lowest first (then largest first)."""
+    supports = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
+                and r.area >= cfg.min_support_area and r.z > cfg.min_support_height]
+    supports.sort(key=lambda r: (r.z, -r.area))
+    return supports
