@@ -574,3 +574,18 @@ def test_dev_benchmark():
     p = sum(r["pred"] for r in rows)
     errs = [e for r in rows for e in r["com_errs"]]
     assert m / g >= 0.9 and m / p >= 0.9 and np.median(errs) <= 0.02
+
+
+def test_no_floor_warning_stays_the_floors_when_an_object_rests_on_a_hidden_top():
+    """A 1 x 1 m lowest surface (under floor_visible_area: "no floor visible") and a flat box held 0.5 m above it
+    by nothing the scan shows: the floor's warning in the report is the no-floor one, not the hidden top's (the
+    last warning, which it used to be)."""
+    plane = _plane(-0.5, 0.5, -0.5, 0.5, 0.0)
+    box = _box_surface((0.0, 0.0, 0.53), (0.25, 0.25, 0.06))
+    box = box[box[:, 2] > 0.5 + 1e-3]
+    spec, seg = perceive(PointCloud(np.concatenate([plane, box]), frame_hint="z_up"))
+    assert not spec.info["floor"]["visible"]
+    assert "no floor visible" in spec.info["floor"]["warning"], spec.info["floor"]["warning"]
+    assert any("does not show" in w for w in seg.warnings), seg.warnings
+    held = [o for o in spec.objects if o.support.startswith("unseen_")]
+    assert len(held) == 1 and abs(held[0].com[2] - 0.53) < 0.02, spec.objects

@@ -38,6 +38,7 @@ class Frame(NamedTuple):
     regions: list  # [_Region] horizontal regions, heights above the floor
     floor_region: _Region
     floor_visible: bool
+    floor_warning: str | None  # the "no floor visible" warning, when the floor is not visible
     eyes: np.ndarray | None  # [E, 3] sensor positions in the engine frame, when known
 
 
@@ -68,6 +69,7 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
     cos_h = math.cos(math.radians(cfg.horizontal_deg))
     floor_region = None
     floor_visible = True
+    floor_warning = None
     for _pass in range(2):
         R = _rotation_to_z(up)
         p = vox @ R.T
@@ -103,7 +105,8 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
         floor_visible = False
         warnings.append(f"{src}: no floor visible; using the lowest large horizontal surface "
                         f"({floor_region.area:.2f} m^2) as the floor, heights are relative to it")
-        log.warning(warnings[-1])
+        floor_warning = warnings[-1]
+        log.warning(floor_warning)
     # engine frame: rotate up to z, floor at 0
     t_vec = np.array([0.0, 0.0, z_floor])
     p = p - t_vec
@@ -112,7 +115,7 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
     eyes = None
     if cl.cloud.viewpoints is not None and len(cl.cloud.viewpoints):
         eyes = (np.asarray(cl.cloud.viewpoints, float) * cl.scale) @ R.T - t_vec
-    return Frame(R, t_vec, p, up_mask, regions, floor_region, floor_visible, eyes)
+    return Frame(R, t_vec, p, up_mask, regions, floor_region, floor_visible, floor_warning, eyes)
 
 
 def _normals(pts: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:

@@ -128,7 +128,7 @@ def _report_info(cl: Cleaned, fr: Frame, to_input: np.ndarray, info_supports: li
         "floor": {"visible": fr.floor_visible, "point": fpt, "normal": [round(float(x), 6) for x in up_in],
                   "plane": [round(float(x), 6) for x in (*up_in, d)],
                   "area_m2": round(float(fr.floor_region.area), 3),
-                  "warning": None if fr.floor_visible else warnings[-1]},
+                  "warning": fr.floor_warning},
         "supports": info_supports,
         "units": cl.cloud.units, "scale_to_metres": cl.scale, "warnings": warnings,
         "points": {"input": int(cl.n_in), "valid": int(cl.valid.sum()), "downsampled": len(fr.p)},
