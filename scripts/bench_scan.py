@@ -58,8 +58,8 @@ def synthetic_cloud(n: int, seed: int = 0) -> np.ndarray:
 def run_big(n: int) -> dict:
     import resource
 
+    from fallrisk_jax.perception import perceive
     from fallrisk_jax.perception.io import PointCloud
-    from fallrisk_jax.perception.perceive import perceive
 
     pts = synthetic_cloud(n)
     t0 = time.perf_counter()
@@ -80,8 +80,8 @@ def main(argv=None) -> int:
     from fallrisk_jax.engine.fields import get_field
     from fallrisk_jax.perception.io import load_input
     from fallrisk_jax.engine.params import init_params
-    from fallrisk_jax.perception.perceive import perceive
     from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.perception import perceive
     from fallrisk_jax.report.risk_json import build_report, write_json_atomic
     from fallrisk_jax.scene.device import build_scene
 
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             cloud = load_input(a.path)
             t1 = time.perf_counter()
-            spec, seg = perceive(cloud)
+            spec, seg = perceive(cloud, cfg)  # as fallrisk score does: [perception] and [material]
             t2 = time.perf_counter()
             scene = build_scene(spec, cfg)
             jax.block_until_ready(scene)

@@ -38,7 +38,7 @@ def match(gt: np.ndarray, pred: np.ndarray, thr: float = 0.5):
 
 def evaluate(name: str, cfg=None, score: bool = True) -> dict:
     from fallrisk_jax.perception.io import load_input
-    from fallrisk_jax.perception.perceive import perceive
+    from fallrisk_jax.perception import perceive
     from fallrisk_jax.scene.spec import load_scene_json
 
     truth = load_scene_json(SHARED / "scenes" / f"{name}.json")

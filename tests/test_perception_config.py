@@ -1,5 +1,6 @@
-"""Perception settings from the run config: ``[perception]`` / ``--set perception.key=value`` reach the stages, the
-``[material]`` reaches scanned objects, the TOML section round-trips, bad keys and values are one-line errors."""
+"""Perception settings from the run config: ``[perception]`` / ``--set perception.key=value`` reach the
+stages, the ``[material]`` reaches scanned objects, the TOML section round-trips, bad keys and values are
+one-line errors."""
 import dataclasses
 
 import numpy as np
@@ -17,7 +18,7 @@ UP = {"perception.up_hint": "0,0,1"}  # a .npy cloud has no frame; the scene is 
 
 @pytest.fixture(scope="module")
 def scan(tmp_path_factory):
-    """The synthetic room (table with two boxes, a box on the floor) plus a 6 cm cube on the table, as .npy."""
+    """The synthetic room (a table with two boxes, a box on the floor) and a 6 cm cube on the table, .npy."""
     pts, boxes = _synthetic()
     cube = _box_surface(CUBE_C, CUBE_S)
     cube = cube[cube[:, 2] > 0.72 + 1e-3]
@@ -28,13 +29,14 @@ def scan(tmp_path_factory):
 
 def _near(spec, c, tol=0.03):
     """Objects whose centre of mass (input frame) is within ``tol`` of ``c`` in xy."""
-    return [o for o in spec.objects if np.linalg.norm(spec.to_input(np.array(o.com))[0][:2] - np.array(c[:2])) < tol]
+    return [o for o in spec.objects
+            if np.linalg.norm(spec.to_input(np.array(o.com))[0][:2] - np.array(c[:2])) < tol]
 
 
 def test_min_object_points_from_the_config_drops_the_small_cube(scan):
     """Default settings find the cube and the three boxes; a minimum cluster size above the cube's point count
-    (twice its ~170 voxels of 1 cm) and below the boxes' (the smallest, 16 x 12 x 8 cm: ~620) drops the cube and
-    only the cube."""
+    (twice its ~170 voxels of 1 cm) and below the boxes' (the smallest, 16 x 12 x 8 cm: ~620) drops the cube
+    and only the cube."""
     path, boxes, cube_voxels = scan
     spec, _, _ = load_any(path, load_config(None, UP))
     assert len(_near(spec, CUBE_C)) == 1, [o.com for o in spec.objects]
@@ -55,8 +57,8 @@ def test_up_hint_forces_the_up_direction(scan):
 
 
 def test_material_reaches_scanned_objects_and_the_floor(scan):
-    """``material.friction`` and ``material.density_kg_m3`` are the scanned objects' (box and ball completion) and
-    the floor's; the defaults are the paper's 0.6 and 700 kg/m^3."""
+    """``material.friction`` and ``material.density_kg_m3`` are the scanned objects' (box and ball completion)
+    and the floor's; the defaults are the paper's 0.6 and 700 kg/m^3."""
     path, _, _ = scan
     spec, _, _ = load_any(path, load_config(None, UP))
     assert spec.objects and all(o.friction == 0.6 and o.density == 700.0 for o in spec.objects)
@@ -72,9 +74,9 @@ def test_material_reaches_scanned_objects_and_the_floor(scan):
 
 
 def test_perception_toml_section_round_trips(tmp_path):
-    """Every PerceptionConfig field written to a TOML ``[perception]`` section (changed values) loads back equal."""
-    changed = dataclasses.replace(PerceptionConfig(), min_object_points=40, cluster_radius=0.03, up_hint="0,0,1",
-                                  ball_height_max=1.2)
+    """Every PerceptionConfig field written to a TOML ``[perception]`` section (some changed) loads back."""
+    changed = dataclasses.replace(PerceptionConfig(), min_object_points=40, cluster_radius=0.03,
+                                  up_hint="0,0,1", ball_height_max=1.2)
 
     def toml(v):
         return f'"{v}"' if isinstance(v, str) else repr(v)
@@ -83,8 +85,9 @@ def test_perception_toml_section_round_trips(tmp_path):
     (tmp_path / "p.toml").write_text(text)
     cfg = load_config(tmp_path / "p.toml")
     assert cfg.perception == changed
-    assert load_config(None, {"perception.min_object_points": "40", "perception.cluster_radius": "0.03",
-                              "perception.up_hint": "0,0,1", "perception.ball_height_max": "1.2"}).perception == changed
+    sets = {"perception.min_object_points": "40", "perception.cluster_radius": "0.03",
+            "perception.up_hint": "0,0,1", "perception.ball_height_max": "1.2"}
+    assert load_config(None, sets).perception == changed
 
 
 @pytest.mark.parametrize("key, value, match", [

@@ -1,5 +1,5 @@
 """Stage 5, completion: each object's footprint filled in columns from its support to its observed top (the
-ball fit: a sphere), the view direction, the support grown under an object's centre of mass; the ObjectSpecs."""
+ball fit: a sphere), the view direction, the support grown under an object's centre of mass; ObjectSpecs."""
 from __future__ import annotations
 
 import logging
@@ -200,18 +200,20 @@ def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None
     n = float(np.linalg.norm(s))
     if n < 0.5 * len(dirs):
         return None
-    return np.array([s[0] / n, s[1] / n, float(any(ez > q[:, 2].max() + cfg.top_seen_margin for ez in top_z))])
+    top_seen = any(ez > q[:, 2].max() + cfg.top_seen_margin for ez in top_z)
+    return np.array([s[0] / n, s[1] / n, float(top_seen)])
 
 
 def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: SceneParts, panels: list,
-                     eyes: np.ndarray | None, to_input: np.ndarray, lab_v: np.ndarray, warnings: list, src: str,
-                     cfg: PerceptionConfig, density: float, friction: float) -> list:
+                     eyes: np.ndarray | None, to_input: np.ndarray, lab_v: np.ndarray, warnings: list,
+                     src: str, cfg: PerceptionConfig, density: float, friction: float) -> list:
     """One ``ObjectSpec`` per segmented object (``objects_pts``: (point indices, support index)), completed in
     columns from its support up (or as a ball), of the material ``density`` (kg/m^3) and ``friction``; labels
     its points ``k`` in ``lab_v``. An object held by a top the
     scan does not show gets a hidden top and furniture of its own (and a warning). Supports grow under the
     objects' centres of mass (``parts`` edited in place)."""
-    surfaces, furniture, info_supports, sup_ids = parts.surfaces, parts.furniture, parts.info_supports, parts.sup_ids
+    surfaces, furniture = parts.surfaces, parts.furniture
+    info_supports, sup_ids = parts.info_supports, parts.sup_ids
     tree_all = cKDTree(p) if eyes is not None and len(eyes) > 1 else None
     objects: list[ObjectSpec] = []
     for k, (idx, si) in enumerate(objects_pts):

@@ -13,7 +13,7 @@ from fallrisk_jax.errors import InputError
 
 # fields that must be > 0 (sizes of grids and cells, radii, counts); the others must be finite and >= 0
 _POSITIVE = ("voxel", "normal_voxel", "normal_radius", "normal_nn", "grid", "obj_cell", "cluster_radius",
-             "min_object_points", "column", "max_support_vertices")
+             "min_object_points", "column", "max_support_vertices", "seen_step")
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ class PerceptionConfig:
     ball_rms: float = 0.08  # the fit's RMS residual is at most this share of r ...
     ball_rms_noise: float = 2.5  # ... and at most this many depth-noise sigmas at the cluster's range ...
     ball_rms_floor: float = 0.005  # m, ... plus this (half a voxel: centroids and surface texture)
-    ball_height_min: float = 0.85  # the seen top's height above the support, as a share of 2r, at least this ...
+    ball_height_min: float = 0.85  # the seen top's height over the support, as a share of 2r: at least ...
     ball_height_max: float = 1.15  # ... and at most this
     ball_width_min: float = 0.7  # the seen extent across the view, as a share of 2r (a neighbour may hide
     #                                a side: the globe's is 0.86; more than 1 is something wider than a ball)
@@ -73,7 +73,7 @@ class PerceptionConfig:
     up_samples: int = 20000  # normals sampled for the up vote ...
     up_seeds: int = 1500  # ... and candidate directions among them
     up_vote_deg: float = 8.0  # deg, a normal within this of a candidate votes for it
-    up_refine_deg: float = 4.0  # deg, the winner is re-averaged over the normals within up_vote_deg, then this
+    up_refine_deg: float = 4.0  # deg, the winner: re-averaged over the normals within up_vote_deg, then this
     up_min_votes: int = 30  # fewer votes for the winner (or under up_min_vote_share of them): no surface
     up_min_vote_share: float = 0.02
     up_hist_bin: float = 0.01  # m, height bins of upward-facing points (where the floor is, no prior)
@@ -193,6 +193,9 @@ class PerceptionConfig:
     view_step: float = 0.015  # m, ... in steps of this ...
     view_block_radius: float = 0.012  # m, ... a scan point within this blocks the view
     top_seen_margin: float = 0.01  # m, a sensor this far above an object's top saw its top face
+    # coverage (coverage.py): the share of an object's completed surface that the scan saw
+    seen_radius: float = 0.02  # m, a surface sample this close to one of the object's points was seen
+    seen_step: float = 0.01  # m, spacing of the surface samples
     cd: float = 1.05  # drag coefficient of a scanned object completed as a box
     up_hint: str = "auto"  # the up direction (input frame): "auto" (estimate it) or "x,y,z", e.g. "0,0,1"
 
@@ -221,6 +224,6 @@ class PerceptionConfig:
             u = []
         n = math.sqrt(sum(x * x for x in u))
         if len(u) != 3 or not math.isfinite(n) or n == 0:
-            raise InputError(f"perception.up_hint must be auto or three numbers x,y,z not all 0 (e.g. 0,0,1), "
+            raise InputError(f"perception.up_hint must be auto or three numbers x,y,z, not all 0 (0,0,1), "
                              f"got {self.up_hint!r}")
         return tuple(x / n for x in u)

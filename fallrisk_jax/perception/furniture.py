@@ -25,7 +25,8 @@ from fallrisk_jax.perception.geometry import (
 from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, Solid, Surface, rect_polygon
 
 
-def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float, rim_width: float = 0.03) -> np.ndarray:
+def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float,
+              rim_width: float = 0.03) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
     shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
     rising to the next board, seen only from the front (the board hides it below)."""
@@ -97,7 +98,8 @@ def _cells_with_points_between(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: 
     return float(np.mean([tuple(k) in kb for k in kq.tolist()]))
 
 
-def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float, cfg: PerceptionConfig) -> float:
+def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float,
+                 cfg: PerceptionConfig) -> float:
     """Share of the ``cs`` xy cells of the points ``q`` under which scan points continue below the support's
     board (between ``band`` + ``cfg.below_gap`` and ``cfg.below_depth`` under its height): a structure passing the
     board level."""
@@ -170,7 +172,8 @@ def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConf
         lab = _clusters(p[rest], cfg.cluster_radius)
         pieces = [rest[lab == j] for j in np.unique(lab)]
         big = [x for x in pieces if len(x) >= cfg.piece_factor * cfg.min_object_points]
-        out.append(np.concatenate([c[rim]] + [x for x in pieces if len(x) < cfg.piece_factor * cfg.min_object_points]))
+        small = [x for x in pieces if len(x) < cfg.piece_factor * cfg.min_object_points]
+        out.append(np.concatenate([c[rim]] + small))
         out += big
     return out
 
@@ -308,7 +311,8 @@ def support_surfaces(p: np.ndarray, supports: list, panels: list, to_input: np.n
         sup_ids.append(sid)
         poly = _simplify_convex(r.hull, cfg.max_support_vertices)
         cx, cy, _, _, yaw = _min_area_rect(p[r.idx, :2])
-        surfaces.append(Surface(sid, "", float(r.z), poly, _edge_blocked(poly, panels[k], cfg), (cx, cy, yaw), None))
+        blocked = _edge_blocked(poly, panels[k], cfg)
+        surfaces.append(Surface(sid, "", float(r.z), poly, blocked, (cx, cy, yaw), None))
         outl = _outline(p[r.idx, :2], cfg.grid)
         o3 = np.concatenate([outl, np.full((len(outl), 1), r.z)], axis=1)
         info_supports.append({"id": sid, "height_above_floor": round(float(r.z), 4),

@@ -55,7 +55,8 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     np.maximum.at(sig_c, inv, sig)
     thr = np.maximum(cfg.min_object_height, cfg.raise_sigmas * 1.25 * sig_c / np.sqrt(cnt))
     raised = (med - z0 > thr) & (cnt >= cfg.raise_min_points)
-    raised |= (p90 - z0 > np.maximum(cfg.raise_tall, cfg.raise_tall_sigmas * sig_c)) & (cnt >= cfg.raise_tall_points)
+    tall = np.maximum(cfg.raise_tall, cfg.raise_tall_sigmas * sig_c)
+    raised |= (p90 - z0 > tall) & (cnt >= cfg.raise_tall_points)
     if not raised.any():
         return []
     rk = keys[raised]
@@ -91,8 +92,8 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     ncomp, comp = connected_components(gm, directed=False)
     cell_comp = -np.ones(len(keys), np.int64)
     cell_comp[np.flatnonzero(raised)] = comp
-    _grow_thin(keys, med - z0, thr, cell_comp, ncomp, cfg.grow_rings, p90 - z0, cfg.thin_height, cfg.grow_min_height,
-               cfg.grow_slack)
+    _grow_thin(keys, med - z0, thr, cell_comp, ncomp, cfg.grow_rings, p90 - z0, cfg.thin_height,
+               cfg.grow_min_height, cfg.grow_slack)
     pc = cell_comp[inv]
     out = []
     order = np.argsort(pc, kind="stable")
@@ -126,7 +127,8 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
 
 
 def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.ndarray, ncomp: int,
-               rings: int, top: np.ndarray, thin: float = 0.06, min_h: float = 0.004, slack: float = 0.01) -> None:
+               rings: int, top: np.ndarray, thin: float = 0.06, min_h: float = 0.004,
+               slack: float = 0.01) -> None:
     """Grow the components (``cell_comp`` >= 0, in place) into neighbouring unraised cells whose median height
     ``h`` above the support is nearer the component's level than the support's: a thin object (plate, book,
     laptop) is sparsely seen and noisy, and its border cells or cells with one point miss the noise threshold
@@ -160,7 +162,8 @@ def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.n
             prop = np.where((prop < 0) & (lab >= 0), lab, prop)
         ok = prop >= 0
         hf, lv = h[free[ok]], lvl[prop[ok]]
-        ok[ok] = (hf > np.minimum(0.5 * lv, thr[free[ok]])) & (hf > min_h) & (hf < 1.5 * lv + slack) & (lv < thin)
+        ok[ok] = (hf > np.minimum(0.5 * lv, thr[free[ok]])) & (hf > min_h) & (hf < 1.5 * lv + slack) & \
+            (lv < thin)
         if not ok.any():
             break
         cell_comp[free[ok]] = prop[ok]

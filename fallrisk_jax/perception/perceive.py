@@ -1,8 +1,8 @@
-"""From a scan (``PointCloud``) to a ``SceneSpec``: gravity, floor, support surfaces, objects, completed volumes.
+"""From a scan (``PointCloud``) to a ``SceneSpec``: gravity, floor, supports, objects, completed volumes.
 
 Host only (numpy/scipy/Open3D). Stages of :func:`perceive`:
 
-1. clean + units: drop NaN/inf, rescale millimetres (``io.to_metres``), voxel-downsample early (``cfg.voxel``),
+1. clean + units: drop NaN/inf, rescale millimetres (``io.to_metres``), voxel-downsample (``cfg.voxel``),
    keeping the voxel index of every input point so that labels go back to the full cloud;
 2. gravity: normals (Open3D), the densest normal direction (within 50 deg of the frame's prior "up" when the
    frame is known: camera clouds y down, ``z up`` PLY); refined by a least-squares fit to the floor;
@@ -14,7 +14,15 @@ Host only (numpy/scipy/Open3D). Stages of :func:`perceive`:
    reaching below the support are furniture, from which the parts standing on a support are cut out again;
 5. completion: each object's xy footprint (convex hull of its points, extruded away from a single sensor) is
    filled in columns from the surface it rests on up to the observed top; volume and centre of mass are sums
-   over those columns. A cluster whose points fit a sphere resting on its support (``_ball``) is that sphere.
+   over those columns. A cluster whose points fit a sphere resting on its support (``_ball``) is that sphere;
+6. stacks: an object resting on another's top is re-based there;
+7. coverage: per object, its input points (``Segmentation.n_points``) and the share of its completed surface
+   the scan saw (``Segmentation.seen_fraction``, ``coverage.py``).
+
+Modules: ``clean`` (1), ``gravity`` (2), ``supports`` (3), ``segment`` with ``heightmap`` and ``furniture``
+(4; the SceneSpec's support surfaces and furniture too), ``complete`` (5), ``stacks`` (6), ``coverage`` (7);
+``geometry`` holds the shared helpers, ``config`` the settings (``PerceptionConfig``: the config's
+``[perception]``).
 
 The engine frame: metres, z up, floor at z = 0; ``SceneSpec.to_input_frame`` maps it back to the input frame.
 """
@@ -28,6 +36,7 @@ from fallrisk_jax.errors import InputError
 from fallrisk_jax.perception.clean import Cleaned, clean
 from fallrisk_jax.perception.complete import complete_objects
 from fallrisk_jax.perception.config import PerceptionConfig
+from fallrisk_jax.perception.coverage import seen_fraction
 from fallrisk_jax.perception.furniture import scene_parts
 from fallrisk_jax.perception.geometry import _stem, _to_input_list
 from fallrisk_jax.perception.gravity import Frame, gravity_and_floor, normals
@@ -48,7 +57,7 @@ def perceive(cloud: PointCloud, cfg=None) -> tuple[SceneSpec, Segmentation]:
     """Scan -> (``SceneSpec`` in the engine frame, per-point ``Segmentation`` of the input cloud).
 
     ``cfg``: the run ``Config`` (its ``perception`` section, and its ``material`` for the objects' density and
-    friction and the floor's friction), a ``PerceptionConfig`` (with the default material), or None (defaults).
+    friction and the floor's friction), a ``PerceptionConfig`` (with the default material), or None.
     """
     cfg, density, friction = _settings(cfg)
     timings: dict = {}
@@ -80,24 +89,29 @@ def perceive(cloud: PointCloud, cfg=None) -> tuple[SceneSpec, Segmentation]:
                                cl.src, cfg, density, friction)
     objects, surfaces = _stacks(objects, parts.surfaces, p, objects_pts, lab_v, cfg)
     if not objects and not supports and np.mean(lab_v == FLOOR_LABEL) > 0.95:
-        raise InputError(f"{cl.src}: the scan is a single flat plane with nothing on it; scan the furniture and "
-                         f"the objects to assess, not only the floor")
+        raise InputError(f"{cl.src}: the scan is a single flat plane with nothing on it; scan the furniture "
+                         f"and the objects to assess, not only the floor")
     timings["complete_s"] = time.perf_counter() - t1
 
     info = _report_info(cl, fr, to_input, parts.info_supports)
     spec = SceneSpec(name=_stem(cl.src), surfaces=surfaces, furniture=parts.furniture, objects=objects,
-                     room_size=None, floor_friction=friction, to_input_frame=to_input, info=info, source=cl.src)
+                     room_size=None, floor_friction=friction, to_input_frame=to_input, info=info,
+                     source=cl.src)
     labels = np.full(cl.n_in, INVALID_LABEL, np.int32)
     labels[cl.valid] = lab_v[cl.inv]
     eng = np.full((cl.n_in, 3), np.nan, np.float32)
     eng[cl.valid] = (cl.pts @ fr.R.T - fr.t_vec).astype(np.float32)
+    n_points = np.bincount(labels[labels >= 0], minlength=len(objects))[:len(objects)]
+    seen = [seen_fraction(o.shape, o.size, o.center, o.yaw, p[idx], cfg.seen_radius, cfg.seen_step)
+            for o, (idx, _) in zip(objects, objects_pts)]
     timings["total_s"] = time.perf_counter() - t0
-    seg = Segmentation(labels, [o.name for o in objects], eng, timings, cl.warnings)
+    seg = Segmentation(labels, [o.name for o in objects], eng, timings, cl.warnings,
+                       [int(n) for n in n_points], [round(s, 4) for s in seen])
     return spec, seg
 
 
 def _settings(cfg) -> tuple[PerceptionConfig, float, float]:
-    """(perception settings, object density kg/m^3, friction) from a ``Config``, a ``PerceptionConfig`` or None."""
+    """(perception settings, density kg/m^3, friction) from a ``Config``, a ``PerceptionConfig`` or None."""
     from fallrisk_jax.config import Config  # not at import time: fallrisk_jax.config imports this package
 
     if cfg is None:
@@ -105,7 +119,7 @@ def _settings(cfg) -> tuple[PerceptionConfig, float, float]:
     if isinstance(cfg, PerceptionConfig):
         cfg = Config(perception=cfg)
     if not isinstance(cfg, Config):
-        raise TypeError(f"perceive: cfg must be a Config, a PerceptionConfig or None, not {type(cfg).__name__}")
+        raise TypeError(f"perceive: cfg must be a Config, PerceptionConfig or None, not {type(cfg).__name__}")
     return cfg.perception, cfg.material.density_kg_m3, cfg.material.friction
 
 
@@ -118,7 +132,7 @@ def _to_input_frame(cl: Cleaned, fr: Frame) -> np.ndarray:
 
 
 def _report_info(cl: Cleaned, fr: Frame, to_input: np.ndarray, info_supports: list) -> dict:
-    """``SceneSpec.info``: up, the floor plane, the supports, units and warnings, point counts (input frame)."""
+    """``SceneSpec.info``: up, the floor plane, the supports, units, warnings, point counts (input frame)."""
     warnings = cl.warnings
     up_in = fr.R.T @ np.array([0.0, 0.0, 1.0])
     fpt = _to_input_list(np.array([[0.0, 0.0, 0.0]]), to_input)[0]

@@ -55,6 +55,8 @@ class Segmentation:
     engine_points: np.ndarray | None = None  # [N, 3] float32 (NaN where invalid)
     timings: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    n_points: list = field(default_factory=list)  # [K] input points labelled with object i
+    seen_fraction: list = field(default_factory=list)  # [K] share of object i's completed surface seen
 
 
 def _continue_into(p: np.ndarray, c: np.ndarray, extra: np.ndarray, radius: float) -> np.ndarray:
@@ -133,8 +135,9 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     for i, r in enumerate(supports):
         hz = cfg.max_headroom
         for s in supports:
-            if s.z > r.z + cfg.board_gap and (_inside_convex(s.hull, r.hull, margin=-cfg.board_overlap_margin).any()
-                                     or _inside_convex(r.hull, s.hull, margin=-cfg.board_overlap_margin).any()
+            m = cfg.board_overlap_margin
+            if s.z > r.z + cfg.board_gap and (_inside_convex(s.hull, r.hull, margin=-m).any()
+                                     or _inside_convex(r.hull, s.hull, margin=-m).any()
                                      or _inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
                                                        margin=cfg.board_overlap_margin).any()):
                 hz = min(hz, s.z - r.z - cfg.board_thickness)  # below the board above (thickness + noise)
@@ -164,7 +167,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         past = past[_inside_convex(rect, p[past, :2], margin=-cfg.support_search)]
         inside = _inside_convex(r.hull, p[cand, :2], margin=-cfg.board_overlap_margin)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
-        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None, cfg)
+        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None,
+                           cfg)
         if head[si] < cfg.max_headroom:
             wall |= _high_rim(p, cand, r, r.z + head[si] - cfg.high_rim_gap, cfg.obj_cell, cfg.rim_width)
         comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
@@ -198,16 +202,18 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             # a piece of a back or side panel: reaching up to the board above, along the board's outline or
             # outside it
             hug = _edge_hugging(q, r.hull, cfg.rim_width)
-            wallpiece = head[si] < cfg.max_headroom and q[:, 2].max() > r.z + head[si] - cfg.wallpiece_top_gap and \
-                (hug > cfg.wallpiece_hug or _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < cfg.wallpiece_inside)
+            wallpiece = head[si] < cfg.max_headroom and \
+                q[:, 2].max() > r.z + head[si] - cfg.wallpiece_top_gap and \
+                (hug > cfg.wallpiece_hug or
+                 _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < cfg.wallpiece_inside)
             # the board's own front edge (a board seen from below and above at once reads a little low), or on
             # a board that every sensor saw from below, its underside's noise reaching into the board
             edge = q[:, 2].max() - r.z < cfg.edge_height and hug > cfg.edge_hug or \
                 (below_only and q[:, 2].max() - r.z < cfg.min_height_seen_from_below)
             # in a shelf (a board above), something the scan shows continuing under the board (a panel, a post)
             # passes the board level
-            through = head[si] < cfg.max_headroom and _below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > \
-                cfg.through_share
+            through = head[si] < cfg.max_headroom and \
+                _below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > cfg.through_share
             if _is_panel(q, r.z, cfg) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge \
                     or through:
                 if log.isEnabledFor(logging.DEBUG):
@@ -234,7 +240,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             over = head[si] >= cfg.max_headroom and below < cfg.over_below_share and \
                 _edge_hugging(q, r.hull, cfg.rim_width) < cfg.over_hug and \
                 _inside_convex(rect, q[:, :2].mean(axis=0)[None], margin=-cfg.support_margin)[0]
-            if ins < cfg.inside_share and not over and (near < cfg.near_share or below > cfg.outside_below_share):
+            if ins < cfg.inside_share and not over and \
+                    (near < cfg.near_share or below > cfg.outside_below_share):
                 log.debug("reject on support %d: n %d xy %s mostly outside", si, len(c),
                           np.round(q[:, :2].mean(axis=0), 2))
                 continue
@@ -270,7 +277,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         # casters
         base = float(np.percentile(q[:, 2], 2))
         if base > cfg.min_unseen_support_height and len(c) >= cfg.piece_factor * cfg.min_object_points and \
-                _resting_shape(q, base, cfg) and _nothing_below(p, q, band, base, cfg.obj_cell, cfg.hidden_top_below_share):
+                _resting_shape(q, base, cfg) and \
+                _nothing_below(p, q, band, base, cfg.obj_cell, cfg.hidden_top_below_share):
             # held above the floor by something the scan does not show (a table hidden behind other furniture)
             in_obj[c] = True
             objects_pts.append((c, UNSEEN_SUPPORT))
@@ -287,7 +295,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         under = False
         for r in supports:  # under a table or in a shelf: a leg or furniture part (a narrow one, further down)
             reach = cfg.under_reach_narrow if ext < cfg.under_narrow else cfg.under_reach
-            if zmax > r.z - reach and _inside_convex(r.hull, q[:, :2], margin=-cfg.under_margin).mean() > cfg.under_share:
+            if zmax > r.z - reach and \
+                    _inside_convex(r.hull, q[:, :2], margin=-cfg.under_margin).mean() > cfg.under_share:
                 under = True
                 break
         in_obj[c] = True

@@ -103,8 +103,9 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
     out: list = []
     for r in regs:
         for b in out:
+            sub = p[r.idx[:: max(1, len(r.idx) // 300)], :2]
             if abs(r.z - b.z) < max(cfg.merge_dz, cfg.merge_sigmas * b.sigma, cfg.merge_sigmas * r.sigma) and \
-                    _inside_convex(b.hull, p[r.idx[:: max(1, len(r.idx) // 300)], :2], margin=-cfg.merge_margin).mean() > cfg.merge_inside_share:
+                    _inside_convex(b.hull, sub, margin=-cfg.merge_margin).mean() > cfg.merge_inside_share:
                 b.idx = np.concatenate([b.idx, r.idx])
                 break
         else:
@@ -170,8 +171,8 @@ def _top_board_outline(p: np.ndarray, supports: list, i: int, cfg: PerceptionCon
     board's seen outline is bounded by the compartment (panels, the back) and the outline stays the seen one."""
     r = supports[i]
     m = -cfg.board_overlap_margin
-    low = [s.hull for s in supports if s.z < r.z - cfg.board_gap and (_inside_convex(s.hull, r.hull, margin=m).any()
-                                                                   or _inside_convex(r.hull, s.hull, margin=m).any())]
+    low = [s.hull for s in supports if s.z < r.z - cfg.board_gap and
+           (_inside_convex(s.hull, r.hull, margin=m).any() or _inside_convex(r.hull, s.hull, margin=m).any())]
     if not low:
         return r.hull
     return _hull(np.concatenate([r.hull] + low))
