@@ -1,50 +1,64 @@
 """``fallrisk``: the command line. Thin: parse, load, call the pipeline, write reports.
 
-Every user error is one line on stderr and exit code 2; nothing is written unless every input parsed.
+Every user error is one line on stderr (``error: ...``) and exit code 2, and nothing is written unless every
+input parsed; ``score --keep-going`` scores what it can instead and exits 3 (see ``commands.output``).
+The subcommands ``fit``, ``sensitivity`` and ``validate`` live in ``fallrisk_jax.commands``.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import logging
 import sys
 import time
 from importlib import resources
 from pathlib import Path
 
+from fallrisk_jax.commands.fieldspec import parse_fields, variants
+from fallrisk_jax.commands.output import (
+    BAD_INPUT,
+    EXIT_CODES,
+    FIELD_HELP,
+    INPUT_HELP,
+    OK,
+    SOME_FAILED,
+    Parser,
+    add_config_args,
+    format_rows,
+    ranked_rows,
+)
 from fallrisk_jax.errors import InputError
 
-FIELD_CHOICES = ("earthquake", "wind", "human", "all")
 SCENE_EXT = {".json"}
 
 
-def _fields(arg: str) -> tuple[str, ...]:
-    from fallrisk_jax.engine.fields import get_field
-
-    if arg == "all":
-        return ("earthquake", "wind", "human")
-    try:
-        get_field(arg)
-    except KeyError as e:
-        raise InputError(f"field {arg!r} is not available ({e.args[0]}); use earthquake, wind, human or all") from None
-    return (arg,)
-
-
-def _expand_inputs(items: list[str]) -> list[Path]:
+def _expand_one(item: str) -> list[Path]:
     from fallrisk_jax.perception import io as fio
 
+    p = Path(item)
+    if not p.exists():
+        raise InputError(f"{p}: no such file or folder; check the path")
+    if p.is_dir() and not (p / "depth.png").exists():
+        found = sorted(q for q in p.iterdir() if q.is_file() and (
+            q.suffix.lower() in SCENE_EXT | fio.CLOUD_EXT | fio.MESH_EXT) and not q.name.startswith("."))
+        found += sorted(q for q in p.iterdir() if q.is_dir() and (q / "depth.png").exists())
+        if not found:
+            raise InputError(f"{p}: folder holds no scene, scan or RGB-D frame; "
+                             f"give files or a folder of them")
+        return found
+    return [p]
+
+
+def _expand_inputs(items: list[str], failed: list | None = None) -> list[Path]:
+    """Files and folders -> input paths; with ``failed`` (--keep-going) a bad item is logged there."""
     out: list[Path] = []
     for it in items:
-        p = Path(it)
-        if not p.exists():
-            raise InputError(f"{p}: no such file or folder; check the path")
-        if p.is_dir() and not (p / "depth.png").exists():
-            found = sorted(q for q in p.iterdir() if q.is_file() and (
-                q.suffix.lower() in SCENE_EXT | fio.CLOUD_EXT | fio.MESH_EXT) and not q.name.startswith("."))
-            found += sorted(q for q in p.iterdir() if q.is_dir() and (q / "depth.png").exists())
-            if not found:
-                raise InputError(f"{p}: folder holds no scene, scan or RGB-D frame; give files or a folder of them")
-            out.extend(found)
-        else:
-            out.append(p)
+        try:
+            out.extend(_expand_one(it))
+        except InputError as e:
+            if failed is None:
+                raise
+            failed.append({"input": str(it), "error": str(e)})
     return out
 
 
@@ -71,63 +85,165 @@ def _config(args):
     return load_config(args.config, parse_set(args.set))
 
 
-def _params(args, cfg):
-    from fallrisk_jax.engine.params import init_params
+def _one_line(e: BaseException) -> str:
+    msg = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
+    return " ".join(msg.split())
 
-    params = init_params(cfg)
-    if getattr(args, "params", None):
-        from fallrisk_jax.fit.calibrate import load_params_json
 
-        params = load_params_json(args.params, cfg)
-    return params
+def _attempt(failed: list | None, name: str, fn):
+    """``fn()``; with --keep-going (``failed`` a list) a failing input is logged there and None returned."""
+    if failed is None:
+        return fn()
+    try:
+        return fn()
+    except Exception as e:  # noqa: BLE001 - any failure of one input is that input's failure
+        failed.append({"input": name, "error": _one_line(e)})
+        return None
+
+
+def _walkable(spec, scene, cfg):
+    from fallrisk_jax.human.field import check_walkable
+
+    try:
+        check_walkable(scene, cfg)
+    except InputError as e:
+        raise InputError(f"{spec.name}: {e}".replace(f"{spec.name}: the scene: ", f"{spec.name}: ")) from None
+    return scene
+
+
+def _prepare(paths: list[Path], vs, failed, quiet: bool) -> list[tuple]:
+    """Load, size and voxelise every input: ``[(path, (spec, cloud, seg), scene)]`` of those that worked."""
+    from tqdm import tqdm
+
+    from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
+
+    cfg = vs[0].cfg
+    bar = {"disable": len(paths) < 2 or quiet, "file": sys.stderr}
+    items = []
+    for p in tqdm(paths, desc="loading", **bar):
+        x = _attempt(failed, str(p), lambda p=p: (load_any(p, cfg), ))
+        sh = x and _attempt(failed, str(p), lambda x=x: needed_shapes(x[0][0], cfg))
+        if sh:
+            items.append((p, x[0], sh))
+    shapes = None if len(items) == 1 and len(paths) == 1 else (
+        common_shapes([sh for _, _, sh in items]) if items else None)
+    out = []
+    for p, x, _ in tqdm(items, desc="voxelising", **bar):
+        sc = _attempt(failed, str(p), lambda x=x: build_scene(x[0], cfg, shapes))
+        for v in vs if sc is not None else ():
+            if "human" in v.fields:
+                sc = _attempt(failed, str(p), lambda x=x, sc=sc, v=v: _walkable(x[0], sc, v.cfg))
+                if sc is None:
+                    break
+        if sc is not None:
+            out.append((p, x, sc))
+    return out
+
+
+def _scorer(scenes):
+    """``run(variant, params) -> [{field: FieldRisk}]`` per scene (one scene: score_jit, else one batch)."""
+    import jax
+
+    from fallrisk_jax.engine.pipeline import score_batch, score_jit, stack_scenes
+
+    stacked = stack_scenes(scenes) if len(scenes) > 1 else None
+
+    def run(v, params):
+        if stacked is None:
+            return [score_jit(scenes[0], params, v.cfg, v.fields)]
+        batch = score_batch(stacked, params, v.cfg, v.fields)
+        return [jax.tree_util.tree_map(lambda x, i=i: x[i], batch) for i in range(len(scenes))]
+
+    return run
+
+
+def _nothing_note(vs, run, i: int, spec, result: dict) -> str | None:
+    """One line when no object of scene ``i`` is flagged under any field, naming a stronger setting."""
+    import numpy as np
+
+    from fallrisk_jax.commands.fieldspec import STRONGER, nothing_at_risk, stronger
+    from fallrisk_jax.engine.params import to_physical
+
+    thr = vs[0].cfg.risk.flag_p_fall
+    K = len(spec.objects)
+    p_now = {lab: np.asarray(r.p_fall)[:K] for lab, r in result.items()}
+    if not K or any(float(p.max()) >= thr for p in p_now.values()):
+        return None
+    best: dict = {}  # per field name its strongest variant
+    for v in vs:
+        for f, lab in zip(v.fields, v.labels):
+            s = to_physical(v.params)[STRONGER[f][1]] if f in STRONGER else 0.0
+            if f not in best or s > best[f][0]:
+                best[f] = (s, v, lab)
+    found = {lab: stronger(f, v.params, lambda p, v=v, f=f: np.asarray(run(v, p)[i][f].p_fall)[:K], thr)
+             for f, (_, v, lab) in best.items()}
+    return nothing_at_risk(list(result), [o.name for o in spec.objects], p_now, found, thr)
+
+
+def _write_errors(out: Path, failed: list[dict]) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "errors.jsonl"
+    path.write_text("".join(json.dumps(f) + "\n" for f in failed))
+    return path
 
 
 def cmd_score(args) -> int:
     import jax
     from tqdm import tqdm
 
-    from fallrisk_jax.engine.pipeline import score_batch, score_jit, stack_scenes
+    from fallrisk_jax.config import parse_set
     from fallrisk_jax.report.risk_json import build_report, ranked_table, write_json_atomic
-    from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
-    cfg = _config(args)
-    fields = _fields(args.field)
-    params = _params(args, cfg)
-    paths = _expand_inputs(args.inputs)
+    _config(args)  # --config / --set problems first, named as such
+    vs = variants(parse_fields(args.field), args.config, parse_set(args.set), args.params)
+    failed = [] if getattr(args, "keep_going", False) else None
+    paths = _expand_inputs(args.inputs, failed)
+    many = len(paths) + len(failed or []) > 1
     stems = [p.stem if p.is_file() else p.name for p in paths]
     if len(set(stems)) != len(stems):
         raise InputError("two inputs share a name; their reports would collide in --out; rename one")
-    loaded = [load_any(p, cfg) for p in tqdm(paths, desc="loading", disable=len(paths) < 2 or args.quiet,
-                                                  file=sys.stderr)]
-    specs = [x[0] for x in loaded]
-    shapes = None if len(specs) == 1 else common_shapes([needed_shapes(s, cfg) for s in specs])
-    scenes = [build_scene(s, cfg, shapes) for s in tqdm(specs, desc="voxelising", file=sys.stderr,
-                                                          disable=len(specs) < 2 or args.quiet)]
-    if "human" in fields:
-        from fallrisk_jax.human.field import check_walkable
-
-        for sc, spec in zip(scenes, specs):
-            try:
-                check_walkable(sc, cfg)
-            except InputError as e:
-                raise InputError(f"{spec.name}: {e}".replace(f"{spec.name}: the scene: ", f"{spec.name}: ")) from None
-    if len(specs) == 1:
-        results = [score_jit(scenes[0], params, cfg, fields)]
-    else:
-        batch = score_batch(stack_scenes(scenes), params, cfg, fields)
-        results = [jax.tree_util.tree_map(lambda x, i=i: x[i], batch) for i in range(len(specs))]
-    jax.block_until_ready(results)
+    ready = _prepare(paths, vs, failed, args.quiet)
     out = Path(args.out)
-    for i, (spec, cloud, seg) in enumerate(tqdm(loaded, desc="writing", disable=len(loaded) < 2 or args.quiet,
-                                                file=sys.stderr)):
-        target = out if len(loaded) == 1 else out / stems[i]
-        report = build_report(spec, results[i], params, cfg)
+    if not ready:
+        print(f"error: every input failed; see {_write_errors(out, failed)}", file=sys.stderr)
+        return SOME_FAILED
+    run = _scorer([sc for _, _, sc in ready])
+    results: list[dict] = [{} for _ in ready]
+    for v in vs:
+        for i, r in enumerate(run(v, v.params)):
+            results[i].update({lab: r[f] for f, lab in zip(v.fields, v.labels)})
+    jax.block_until_ready(results)
+    labels = list(results[0])
+    rows, notes = [], []
+    for i, (p, (spec, cloud, seg), _) in enumerate(tqdm(ready, desc="writing", file=sys.stderr,
+                                                          disable=len(ready) < 2 or args.quiet)):
+        target = out / (p.stem if p.is_file() else p.name) if many else out
+        report = build_report(spec, results[i], vs[0].params, vs[0].cfg)
         write_json_atomic(target / "risk.json", report)
-        if not args.quiet:
-            print(ranked_table(report, list(fields)))
         if args.figures:
-            _figures(target, spec, report, list(fields), cloud, seg, results[i], cfg, params)
-    return 0
+            _figures(target, spec, report, labels, cloud, seg, results[i], vs[0].cfg, vs[0].params)
+        note = None if args.quiet else _nothing_note(vs, run, i, spec, results[i])
+        if note:
+            notes.append(f"{spec.name}: {note}" if many else note)
+        if args.quiet:
+            continue
+        if args.format == "table":
+            print(ranked_table(report, labels))
+            if note:
+                print(notes[-1])
+        else:
+            rows.extend(ranked_rows(report, labels))
+    if rows:
+        print(format_rows(rows, labels, args.format))
+        for n in notes:
+            print(n, file=sys.stderr)
+    if failed:
+        path = _write_errors(out, failed)
+        for f in failed:
+            print(f"failed: {f['input']}: {f['error']}", file=sys.stderr)
+        print(f"{len(failed)} of {len(failed) + len(ready)} inputs failed; listed in {path}", file=sys.stderr)
+        return SOME_FAILED
+    return OK
 
 
 def _figures(target: Path, spec, report, fields, cloud, seg, result, cfg, params) -> None:
@@ -145,7 +261,7 @@ def _figures(target: Path, spec, report, fields, cloud, seg, result, cfg, params
 
         write_risk_cloud(target / "risk_cloud.ply", cloud, seg, risks)
         plot_scan_risk(target / "risk_scan.png", cloud, seg, spec, risks)
-    if "human" in fields:
+    if any(f.split(":")[0] == "human" for f in fields):
         from fallrisk_jax.human.field import write_figures
 
         write_figures(target, spec, cfg, params)
@@ -158,12 +274,25 @@ def demo_scene_path() -> Path:
 def cmd_demo(args) -> int:
     args.inputs = [str(demo_scene_path())]
     args.figures = True
+    args.keep_going = False
     t0 = time.perf_counter()
     rc = cmd_score(args)
     if not args.quiet:
         print(f"wrote {Path(args.out) / 'risk.json'} and {Path(args.out) / 'risk_top.png'} "
-              f"({time.perf_counter() - t0:.1f} s)")
+              f"({time.perf_counter() - t0:.1f} s)",
+              file=sys.stdout if args.format == "table" else sys.stderr)
     return rc
+
+
+SUBCOMMANDS = {
+    "fit": ("commands.fit", "fit_main", "fit Params to human rankings or judgments"),
+    "sensitivity": ("commands.sensitivity", "sensitivity_main",
+                    "gradients of risk and where to move flagged objects"),
+    "validate": ("commands.validate", "validate_main",
+                 "simulate a scene in MuJoCo and compare with the model"),
+    "mocap": ("human.mocap", "mocap_main", "derive the body-part motion model from a motion-capture file"),
+    "physion": ("physion.fit", "physion_main", "fit and predict the Physion towers human judgments"),
+}
 
 
 def _delegate(module: str, func: str, argv: list[str]) -> int:
@@ -177,100 +306,74 @@ def _delegate(module: str, func: str, argv: list[str]) -> int:
     return int(getattr(mod, func)(argv) or 0)
 
 
-def model_p_fall(scene_path: str, sim_field: str, argv_sets: list[str] | None = None) -> dict[str, float]:
-    """The engine's p_fall per object for a validator field name (``earthquake_0.5g``, ``wind_12``, ``human``)."""
-    import re
-
-    from fallrisk_jax.config import load_config, parse_set
-    from fallrisk_jax.engine.params import init_params
-    from fallrisk_jax.engine.pipeline import score_jit
-    from fallrisk_jax.scene.device import build_scene
-
-    sets = parse_set(argv_sets)
-    m = re.fullmatch(r"earthquake(?:_([0-9.]+)g)?", sim_field)
-    w = re.fullmatch(r"wind(?:_([0-9.]+))?", sim_field)
-    if m:
-        field = "earthquake"
-        sets.setdefault("earthquake.pga_g", m.group(1) or "0.5")
-    elif w:
-        field = "wind"
-        sets.setdefault("wind.speed_ms", w.group(1) or "12")
-    else:
-        field = sim_field
-    cfg = load_config(None, sets)
-    (fld,) = _fields(field)
-    spec, _, _ = load_any(Path(scene_path), cfg)
-    out = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, (fld,))[fld]
-    return {o.name: float(out.p_fall[i]) for i, o in enumerate(spec.objects)}
-
-
-def cmd_validate(argv: list[str]) -> int:
-    """``fallrisk validate SCENE --field F --trials N ...``: MuJoCo Monte Carlo beside the model's p_fall."""
-    from fallrisk_jax.validate.sim import validate_main
-
-    pos = [a for a in argv if not a.startswith("-")]
-    field = None
-    if "--field" in argv and argv.index("--field") + 1 < len(argv):
-        field = argv[argv.index("--field") + 1]
-    model = None
-    if pos and field and "-h" not in argv and "--help" not in argv:
-        model = model_p_fall(pos[0], field)
-    return int(validate_main(argv, model_p=model) or 0)
-
-
-SUBCOMMANDS = {
-    "mocap": ("human.mocap", "mocap_main", "derive the body-part motion model from a motion-capture file"),
-    "validate": (None, cmd_validate, "simulate a scene in MuJoCo and compare with the model"),
-    "fit": ("fit.calibrate", "fit_main", "fit Params to human rankings or judgments"),
-    "physion": ("physion.fit", "physion_main", "fit and predict the Physion towers human judgments"),
-    "sensitivity": ("fit.sensitivity", "sensitivity_main", "gradients of risk and where to move flagged objects"),
-}
-
-
 def _score_args(p: argparse.ArgumentParser, need_inputs: bool) -> None:
     if need_inputs:
-        p.add_argument("inputs", nargs="+", help="scene .json, scan (PLY/PCD/XYZ/NPY/mesh), RGB-D folder, or a folder")
+        p.add_argument("inputs", nargs="+", help=INPUT_HELP + ", or a folder of them")
     p.add_argument("--out", required=need_inputs, default="demo_out", help="output folder")
-    p.add_argument("--field", default="all", choices=FIELD_CHOICES)
-    p.add_argument("--config", help="TOML config (see configs/default.toml)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. wind.speed_ms=15")
+    p.add_argument("--field", default="all", help=FIELD_HELP + "; several settings of one field give one "
+                   "column each (earthquake:pga_g=0.3,earthquake:pga_g=0.5)")
+    add_config_args(p)
     p.add_argument("--params", help="params.json from `fallrisk fit`")
-    p.add_argument("--figures", action="store_true", help="also write PNG figures (and a coloured cloud for scans)")
+    p.add_argument("--format", choices=("table", "json", "csv"), default="table",
+                   help="the ranked table's form")
+    p.add_argument("--figures", action="store_true",
+                   help="also write PNG figures (and a coloured cloud for scans)")
     p.add_argument("--quiet", action="store_true", help="no table, no progress bars")
+    if need_inputs:
+        p.add_argument("--keep-going", action="store_true",
+                       help="score the inputs that work; log each failed one in OUT/errors.jsonl; exit 3")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fallrisk_jax")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="fallrisk", description="Which objects in a room may fall, and why.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    _score_args(sub.add_parser("score", help="score scenes or scans; writes DIR/risk.json"), True)
-    _score_args(sub.add_parser("demo", help="score the built-in demo room"), False)
+    ap = Parser(prog="fallrisk", description="Which objects in a room may fall, and why.")
+    ap.add_argument("--version", action="version", version=f"fallrisk {_version()}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    _score_args(sub.add_parser("score", help="score scenes or scans; writes OUT/risk.json",
+                               epilog=EXIT_CODES), True)
+    _score_args(sub.add_parser("demo", help="score the built-in demo room", epilog=EXIT_CODES), False)
     for name, (_, _, helptext) in SUBCOMMANDS.items():
         sub.add_parser(name, help=helptext, add_help=False)
     return ap
 
 
+def _library_logging() -> None:
+    """The library logs its warnings and the CLI prints them (``warning: ...``): keep Python's last-resort
+    handler from printing each a second time."""
+    lg = logging.getLogger("fallrisk_jax")
+    if not any(isinstance(h, logging.NullHandler) for h in lg.handlers):
+        lg.addHandler(logging.NullHandler())
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    _library_logging()
     try:
         if argv and argv[0] in SUBCOMMANDS:
             module, func, _ = SUBCOMMANDS[argv[0]]
-            if module is None:
-                return func(argv[1:])
             return _delegate(module, func, argv[1:])
         args = build_parser().parse_args(argv)
-        if args.cmd == "score":
-            return cmd_score(args)
-        if args.cmd == "demo":
-            return cmd_demo(args)
+        return cmd_score(args) if args.cmd == "score" else cmd_demo(args)
     except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return BAD_INPUT
+    except OSError as e:  # unreadable file, a folder where a file was meant, disk full
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        print(f"error: {where}{e.strerror or e}; check the path and its permissions", file=sys.stderr)
+        return BAD_INPUT
+    except SystemExit as e:  # --help / --version, and the delegated commands' argparse
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else BAD_INPUT)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

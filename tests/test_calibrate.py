@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fallrisk_jax.fit import calibrate
+from fallrisk_jax.commands.fit import fit_main
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.engine.params import from_physical, init_params, to_physical
@@ -165,7 +166,7 @@ def test_fit_main_cli(tmp_path, setup):
     for i in range(4):
         (sd / f"syn{i}.json").write_text(json.dumps(_scene_dict(i)))
     (tmp_path / "fast.toml").write_text(FAST_TOML)
-    rc = calibrate.fit_main([str(tmp_path / "j.csv"), "--scenes", str(sd), "--out", str(tmp_path / "o" / "params.json"),
+    rc = fit_main([str(tmp_path / "j.csv"), "--scenes", str(sd), "--out", str(tmp_path / "o" / "params.json"),
                              "--config", str(tmp_path / "fast.toml"),
                              "--fit", "friction_scale", "--field", "wind", "--folds", "2", "--steps", "15",
                              "--method", "adam", "--lr", "0.1"])
@@ -183,4 +184,4 @@ def test_fit_main_cli(tmp_path, setup):
     for name, (text, msg) in bad.items():
         (tmp_path / f"{name}.csv").write_text(text)
         with pytest.raises(InputError, match=msg):
-            calibrate.fit_main([str(tmp_path / f"{name}.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
+            fit_main([str(tmp_path / f"{name}.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from fallrisk_jax import cli
+from fallrisk_jax.commands.sensitivity import sensitivity_main
 from fallrisk_jax.fit import sensitivity
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
@@ -176,7 +177,7 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, args, match):
     argv = [a.format(scene=s, empty=str(empty)) for a in args]
     argv = [str(tmp_path / a) if a == "missing.json" else a for a in argv]
     with pytest.raises(InputError, match=match) as e:
-        sensitivity.sensitivity_main(argv)
+        sensitivity_main(argv)
     assert "\n" not in str(e.value)
     assert cli.main(["sensitivity"] + argv) == 2
     err = capsys.readouterr().err.strip()

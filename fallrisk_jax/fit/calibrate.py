@@ -19,7 +19,6 @@ and ``vmap``-s ``pipeline.score`` over the padded, stacked scenes; ``TRACE_COUNT
 """
 from __future__ import annotations
 
-import argparse
 import json
 from functools import lru_cache
 from pathlib import Path
@@ -31,11 +30,11 @@ import numpy as np
 import optax
 
 from fallrisk_jax.fit import metrics
-from fallrisk_jax.config import Config, load_config
+from fallrisk_jax.config import Config
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.engine.params import BOUNDS, PHYSICAL, Params, from_physical, init_params, to_physical
 from fallrisk_jax.engine.pipeline import score, stack_scenes
-from fallrisk_jax.fit.rankings import Judgment, Pair, load_choices, load_judgments, scenes_index
+from fallrisk_jax.fit.rankings import Judgment, Pair, load_choices, load_judgments
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
 TRACE_COUNT = 0  # incremented each time the loss is traced (tests assert one trace per fit setting)
@@ -320,85 +319,3 @@ def _read_data(path: Path, index: dict):
     if "p_yes" in {c.strip() for c in first.split(",")}:
         return [], load_judgments(path, index)
     return load_choices(path, index), []
-
-
-def fit_main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="fallrisk fit", description="fit model parameters to rankings/judgments")
-    ap.add_argument("data", help="rankings, pairwise choices or judgments CSV (calib/README.md)")
-    ap.add_argument("--out", required=True, help="params.json to write (figures/cv.json go beside it)")
-    ap.add_argument("--fit", default="friction_scale,motion_scale", help="comma-separated physical names")
-    ap.add_argument("--scenes", default=None, help="folder of scene .json files (default: DATA's folder)")
-    ap.add_argument("--field", default="earthquake", help="field(s), comma-separated")
-    ap.add_argument("--folds", type=int, default=1)
-    ap.add_argument("--steps", type=int, default=60)
-    ap.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs")
-    ap.add_argument("--lr", type=float, default=0.05)
-    ap.add_argument("--temperature", type=float, default=1.0, help="pairwise logistic temperature (logit units)")
-    ap.add_argument("--config", default=None)
-    a = ap.parse_args(argv)
-    cfg = load_config(a.config)
-    from fallrisk_jax.engine.fields import FIELDS
-    fields = tuple(f.strip() for f in a.field.split(",") if f.strip())
-    for f in fields:
-        if f not in FIELDS:
-            raise InputError(f"--field: unknown field {f!r}; known: {', '.join(sorted(FIELDS))}")
-    names = [n.strip() for n in a.fit.split(",") if n.strip()]
-    fit_mask(names)
-    if a.steps < 1 or a.folds < 1:
-        raise InputError("--steps and --folds must be >= 1")
-    data_path = Path(a.data)
-    specs = _load_scene_dir(Path(a.scenes) if a.scenes else data_path.parent)
-    index = scenes_index(specs)
-    pairs, juds = _read_data(data_path, index)
-    scene_names = [s.name for s in specs]
-    data = encode(pairs, juds, scene_names, index)
-    scenes = batch_scenes(specs, cfg)
-    p0 = init_params(cfg)
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    n_p, n_j = len(pairs), len(juds)
-    pair_scene = np.asarray(data.pair_scene)[:max(n_p, 1)]
-    jud_scene = np.asarray(data.jud_scene)[:max(n_j, 1)]
-    real_p = np.arange(len(pair_scene)) < n_p
-    real_j = np.arange(len(jud_scene)) < n_j
-    cv = {}
-    if a.folds > 1:
-        used = sorted(set(pair_scene[real_p].tolist()) | set(jud_scene[real_j].tolist()))
-        if len(used) < a.folds:
-            raise InputError(f"--folds {a.folds}: only {len(used)} scene(s) carry data; use fewer folds")
-        f_used = fold_of([scene_names[i] for i in used], a.folds)
-        fold = np.full(len(scene_names), -1)
-        fold[used] = f_used
-        pj_all = np.zeros(len(jud_scene))
-        folds_out = []
-        for k in range(a.folds):
-            tp, tj = real_p & (fold[pair_scene] != k), real_j & (fold[jud_scene] != k)
-            hp, hj = real_p & (fold[pair_scene] == k), real_j & (fold[jud_scene] == k)
-            pk, _ = fit(p0, scenes, with_weights(data, tp, tj), cfg, fields, names, a.steps, a.lr,
-                        a.temperature, progress=True, desc=f"fold {k + 1}/{a.folds}", method=a.method)
-            pred = predictions(pk, scenes, data, cfg, fields)
-            pj_all[hj] = pred["p_judgment"][hj]
-            m = heldout_metrics(pred, data, hp, hj)
-            m["params"] = {n: to_physical(pk)[n] for n in names}
-            folds_out.append(m)
-            print(f"fold {k + 1}: " + ", ".join(f"{kk}={v:.3f}" for kk, v in m.items()
-                                                if isinstance(v, float)))
-        pooled = heldout_metrics({"p_judgment": pj_all, "pair_margin": np.zeros(len(pair_scene))}, data,
-                                 np.zeros(len(pair_scene), bool), real_j)
-        accs = [m["pair_accuracy"] for m in folds_out if "pair_accuracy" in m]
-        if accs:
-            pooled["pair_accuracy_mean"] = float(np.mean(accs))
-        cv = {"folds": folds_out, "pooled": pooled}
-        print("held-out: " + ", ".join(f"{kk}={v:.3f}" for kk, v in pooled.items() if isinstance(v, float)))
-        if n_j >= 3:
-            from fallrisk_jax.report.figures import scatter_model_human
-            scatter_model_human(pj_all[real_j], np.asarray(data.jud_k / data.jud_n)[real_j],
-                                out.parent / "fit_heldout_scatter.png", "held-out model p vs share yes")
-    pf, losses = fit(p0, scenes, data, cfg, fields, names, a.steps, a.lr, a.temperature, progress=True,
-                     desc="fit (all data)", method=a.method)
-    write_params_json(out, pf, names, {"fields": list(fields), "final_loss": losses[-1]})
-    if cv:
-        (out.parent / "cv.json").write_text(json.dumps(cv, indent=2) + "\n")
-    print(f"wrote {out}: " + ", ".join(f"{n}={to_physical(pf)[n]:.4g}" for n in names)
-          + f" (loss {losses[0]:.4f} -> {losses[-1]:.4f})")
-    return 0

@@ -22,8 +22,6 @@
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
 from functools import partial
 from pathlib import Path
@@ -32,11 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fallrisk_jax.config import Config, load_config
-from fallrisk_jax.errors import InputError
-from fallrisk_jax.engine.params import Params, init_params
+from fallrisk_jax.config import Config
+from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.pipeline import score
-from fallrisk_jax.scene.device import BOX, EMPTY, Scene, build_scene
+from fallrisk_jax.scene.device import BOX, EMPTY, Scene
 
 ADVICE_MARGIN = 0.9  # advise places with p_fall < 0.9 x threshold (not on the knife edge)
 GRID_N = 24  # lattice of candidate places per axis (honest search)
@@ -325,63 +322,3 @@ def _bar_plot(grads: dict, names: list[str], path: Path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def sensitivity_main(argv=None) -> int:
-    from fallrisk_jax.engine.fields import FIELDS
-    from fallrisk_jax.scene.spec import load_scene_json
-    ap = argparse.ArgumentParser(prog="fallrisk sensitivity",
-                                 description="gradients of the risk and where to move flagged objects")
-    ap.add_argument("input", help="primitive scene .json")
-    ap.add_argument("--field", default="earthquake", help="field(s), comma-separated")
-    ap.add_argument("--out", default=None, help="folder for sensitivity.json, sensitivity.csv and the bar plot")
-    ap.add_argument("--config", default=None)
-    ap.add_argument("--params", default=None, help="params.json from `fallrisk fit`")
-    a = ap.parse_args(argv)
-    fields = tuple(f.strip() for f in a.field.split(",") if f.strip())
-    if not fields:
-        raise InputError("--field: name at least one field, e.g. --field earthquake")
-    for f in fields:
-        if f not in FIELDS or f == "push":
-            known = ", ".join(sorted(x for x in FIELDS if x != "push"))
-            raise InputError(f"--field: unknown field {f!r} for a scene file; known: {known}")
-    cfg = load_config(a.config)
-    spec = load_scene_json(a.input)
-    if not spec.objects:
-        raise InputError(f"{a.input}: the scene has no objects; nothing to analyse")
-    scene = build_scene(spec, cfg)
-    if a.params:
-        from fallrisk_jax.fit.calibrate import load_params_json
-        params = load_params_json(a.params, cfg)
-    else:
-        params = init_params(cfg)
-    names = [o.name for o in spec.objects]
-    K = len(names)
-    grads = {k: v[:K] for k, v in param_gradients(scene, params, cfg, fields).items()}
-    gp, gr = position_gradients(scene, params, cfg, fields)
-    p = np.asarray(p_obj_jit(params, scene, cfg, fields))[:K]
-    print(f"fields: {', '.join(fields)}; d risk_J / d leaf (J per unit of the unconstrained leaf)")
-    print("object".ljust(16) + "p_fall".rjust(8) + "".join(k[:14].rjust(15) for k in grads))
-    for j, n in enumerate(names):
-        print(n[:16].ljust(16) + f"{p[j]:8.3f}" + "".join(f"{grads[k][j]:15.4g}" for k in grads))
-    adv = advise(spec, scene, params, cfg, fields)
-    for a_ in adv:
-        print(a_["advice"])
-    if not adv:
-        print(f"no object has p_fall >= {cfg.risk.flag_p_fall}")
-    if a.out:
-        out = Path(a.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "sensitivity.json").write_text(json.dumps(
-            {"fields": list(fields), "objects": names, "p_fall": p.tolist(),
-             "param_gradients": {k: v.tolist() for k, v in grads.items()},
-             "d_p_fall_d_xy": gp[:K].tolist(), "d_risk_J_d_xy": gr[:K].tolist(),
-             "flag_p_fall": cfg.risk.flag_p_fall, "advice": adv}, indent=2) + "\n")
-        rows = ["object,p_fall," + ",".join(grads) + ",dp_dx,dp_dy"]
-        for j, n in enumerate(names):
-            rows.append(f"{n},{p[j]:.6g}," + ",".join(f"{grads[k][j]:.6g}" for k in grads)
-                        + f",{gp[j, 0]:.6g},{gp[j, 1]:.6g}")
-        (out / "sensitivity.csv").write_text("\n".join(rows) + "\n")
-        _bar_plot(grads, names, out / "param_gradients.png")
-        print(f"wrote {out / 'sensitivity.json'}, {out / 'sensitivity.csv'}, {out / 'param_gradients.png'}")
-    return 0

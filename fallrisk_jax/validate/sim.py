@@ -36,13 +36,10 @@ Fields (``field`` string, extra keyword parameters override the defaults):
 """
 from __future__ import annotations
 
-import argparse
 import csv
-import json
 import math
 import multiprocessing as mp
 import re
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,7 +47,7 @@ import numpy as np
 
 from fallrisk_jax.config import PhysicsConfig
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.scene.spec import SceneSpec, circle_polygon, load_scene_json, rect_polygon
+from fallrisk_jax.scene.spec import SceneSpec, circle_polygon, rect_polygon
 
 G = 9.81
 DT = 0.002
@@ -569,81 +566,3 @@ def write_calib(sim: dict, scene: str, field: str, trials: int, out: Path) -> li
                 if pa != pb:  # a tie is no choice
                     w.writerow([f"sim_{field}", scene, a, b, a if pa > pb else b])
     return [jp, pp]
-
-
-def validate_main(argv=None, model_p: dict | None = None) -> int:
-    """``fallrisk validate SCENE --field F --trials N [--seed S] [--out DIR] [--workers W] [--truth FILE]``.
-
-    ``model_p`` (object name -> model P(fall)) is printed beside the simulation, with Spearman and AUC
-    (label: simulated p_fall >= 0.2) when given.
-    """
-    ap = argparse.ArgumentParser(prog="fallrisk validate", description="Monte-Carlo MuJoCo P(fall) of a scene")
-    ap.add_argument("scene")
-    ap.add_argument("--field", required=True)
-    ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--truth", default=None, help="stored truth JSON to compare with (oracle format)")
-    ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
-    try:
-        spec = load_scene_json(a.scene)
-        res = simulate(spec, a.field, a.trials, a.seed, workers=a.workers, progress=not a.no_progress)
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    truth = None
-    if a.truth:
-        t = json.loads(Path(a.truth).read_text())
-        truth = t["fields"].get(a.field)
-        if truth is None:
-            print(f"error: {a.truth} has no field {a.field!r}", file=sys.stderr)
-            return 2
-    hdr = f"{'object':<16} {'p_fall':>7} {'ci95':>15} {'p_topple':>8}"
-    if model_p is not None:
-        hdr += f" {'model':>7}"
-    if truth is not None:
-        hdr += f" {'stored':>7} {'in CI':>5}"
-    print(f"{spec.name}  field={a.field}  trials={a.trials}  seed={a.seed}")
-    print(hdr)
-    for name, (p, lo, hi, pt) in res.items():
-        line = f"{name:<16} {p:7.3f} [{lo:6.3f},{hi:6.3f}] {pt:8.3f}"
-        if model_p is not None:
-            line += f" {model_p.get(name, float('nan')):7.3f}"
-        if truth is not None and name in truth:
-            tp = truth[name]["p_fall"]
-            line += f" {tp:7.3f} {'yes' if lo <= tp <= hi else 'NO':>5}"
-        print(line)
-    summary = {}
-    if model_p is not None:
-        from fallrisk_jax.fit import metrics  # noqa: PLC0415
-        names = [n for n in res if n in model_p]
-        sp = np.array([res[n][0] for n in names])
-        mp_ = np.array([model_p[n] for n in names])
-        summary["spearman"] = metrics.spearman(mp_, sp) if len(names) > 2 else float("nan")
-        lab = sp >= 0.2
-        summary["auc"] = metrics.auc(lab, mp_) if 0 < lab.sum() < len(lab) else float("nan")
-        print(f"model vs simulation: Spearman {summary['spearman']:.3f}  AUC(p>=0.2) {summary['auc']:.3f}")
-    if truth is not None:
-        ag = agreement(res, truth)
-        summary["agreement"] = {k: v for k, v in ag.items() if k != "rows"}
-        print(f"stored p_fall inside simulated CI: {ag['truth_in_sim_ci']:.0%} of {ag['n']}; "
-              f"CIs overlap: {ag['ci_overlap']:.0%}")
-    if a.out:
-        out = Path(a.out)
-        out.mkdir(parents=True, exist_ok=True)
-        doc = {"scene": spec.name, "field": a.field, "trials": a.trials, "seed": a.seed,
-               "objects": {n: {"p_fall": v[0], "ci95": [v[1], v[2]], "p_topple": v[3]} for n, v in res.items()},
-               **summary}
-        if model_p is not None:
-            for n in doc["objects"]:
-                doc["objects"][n]["model_p_fall"] = model_p.get(n)
-        (out / f"sim_{a.field}.json").write_text(json.dumps(doc, indent=1))
-        write_calib(res, spec.name, a.field, a.trials, out)
-        print(f"wrote {out}/sim_{a.field}.json, judgments_{a.field}.csv, pairs_{a.field}.csv")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(validate_main())

@@ -1,0 +1,78 @@
+"""What every command shares: the argument parser (a usage error is one ``error:`` line, exit 2), the exit
+codes, and the ranked table in table / JSON / CSV form."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+
+from fallrisk_jax.errors import InputError
+
+OK, BAD_INPUT, SOME_FAILED = 0, 2, 3
+EXIT_CODES = (
+    "exit codes: 0 ok; 2 bad input (one 'error:' line on stderr, nothing written); "
+    "3 some inputs failed (score --keep-going: the rest were scored, OUT/errors.jsonl lists the failed "
+    "ones); 130 interrupted"
+)
+FIELD_HELP = (
+    "comma list of field[:key=value[:key=value]]: earthquake, wind, human or all; key=value sets that "
+    "field's config section, e.g. earthquake:pga_g=0.5,wind:speed_ms=12"
+)
+INPUT_HELP = "scene .json, scan (PLY/PCD/XYZ/NPY/mesh) or RGB-D folder"
+
+
+class Parser(argparse.ArgumentParser):
+    """``argparse`` whose usage errors are ``InputError`` (printed as one line by ``cli.main``)."""
+
+    def __init__(self, *a, **kw):
+        kw.setdefault("epilog", EXIT_CODES)
+        super().__init__(*a, **kw)
+
+    def error(self, message: str):
+        raise InputError(f"{self.prog}: {message}; see {self.prog} --help")
+
+
+def add_config_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--config", help="TOML config (see configs/default.toml)")
+    ap.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. wind.speed_ms=15"
+    )
+
+
+def ranked_rows(report: dict, labels: list[str]) -> list[dict]:
+    """The objects of one report, ranked by their largest risk_J over ``labels`` (as ``ranked_table``)."""
+    objs = sorted(report["objects"], key=lambda o: -max((o["risk_J"][f] for f in labels), default=0.0))
+    return [
+        {
+            "scene": report["scene"]["name"],
+            "rank": r,
+            "object": o["id"],
+            "support": o["support"],
+            "mass_kg": o["mass_kg"],
+            "p_fall": {f: o["p_fall"][f] for f in labels},
+            "risk_J": {f: o["risk_J"][f] for f in labels},
+            "flagged": {f: o["flagged"][f] for f in labels},
+        }
+        for r, o in enumerate(objs, 1)
+    ]
+
+
+def format_rows(rows: list[dict], labels: list[str], fmt: str) -> str:
+    """``json``: one array of rows; ``csv``: one header, a ``p_fall[label]``, ``risk_J[label]`` and
+    ``flagged[label]`` column per field."""
+    if fmt == "json":
+        return json.dumps(rows, indent=1)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(
+        ["scene", "rank", "object", "support", "mass_kg"]
+        + [f"{k}[{f}]" for f in labels for k in ("p_fall", "risk_J", "flagged")]
+    )
+    for r in rows:
+        w.writerow(
+            [r["scene"], r["rank"], r["object"], r["support"], r["mass_kg"]]
+            + [r[k][f] for f in labels for k in ("p_fall", "risk_J", "flagged")]
+        )
+    return buf.getvalue().rstrip("\n")

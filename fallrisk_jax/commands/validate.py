@@ -1,0 +1,163 @@
+"""``fallrisk validate INPUT --field F --trials N``: MuJoCo Monte Carlo (``validate.sim``) beside the model.
+
+``--field`` takes the same syntax as ``score`` (one field): ``earthquake:pga_g=0.5`` simulates the validator's
+``earthquake_0.5g`` and scores the model at the same strength; the validator's names (``earthquake_0.5g``,
+``wind_12``) are aliases.  Without a setting the strength is the config's (``earthquake.pga_g``,
+``wind.speed_ms``) for both.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fallrisk_jax.commands.fieldspec import parse_fields, variants
+from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args
+from fallrisk_jax.errors import InputError
+
+
+def build_parser() -> Parser:
+    ap = Parser(
+        prog="fallrisk validate", description="Monte-Carlo MuJoCo P(fall) of a scene beside the model's"
+    )
+    ap.add_argument("scene", help=INPUT_HELP)
+    ap.add_argument(
+        "--field",
+        required=True,
+        help=FIELD_HELP + " (one field: earthquake, wind or human); "
+        "the validator's names earthquake_0.5g, wind_12 also work",
+    )
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--truth", default=None, help="stored truth JSON to compare with (oracle format)")
+    ap.add_argument("--no-progress", action="store_true")
+    add_config_args(ap)
+    return ap
+
+
+def sim_field(name: str, params) -> tuple[str, dict]:
+    """The validator's field name and extra parameters for the engine's field at ``params``' strength."""
+    from fallrisk_jax.engine.params import to_physical
+
+    phys = to_physical(params)
+    if name == "earthquake":
+        return f"earthquake_{phys['pga_g']:.4g}g", {}
+    if name == "wind":
+        return f"wind_{phys['wind_speed_ms']:.4g}", {}
+    if name == "human":
+        m = phys["motion_scale"]
+        return "human", (
+            {}
+            if abs(m - 1.0) < 1e-6
+            else {"hand_speed": (1.0 * m, 2.0 * m), "foot_speed": (1.0 * m, 3.0 * m)}
+        )
+    raise InputError(f"--field {name}: the validator simulates earthquake, wind or human")
+
+
+def _truth(path: str, field: str) -> dict:
+    p = Path(path)
+    try:
+        t = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(f"--truth {p}: no such file; check the path") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"--truth {p}: not valid JSON ({e}); give the oracle's truth file") from None
+    if not isinstance(t, dict) or not isinstance(t.get("fields"), dict):
+        raise InputError(
+            f"--truth {p}: no 'fields' object; give the oracle's truth file (truth/scene_XX.json)"
+        )
+    truth = t["fields"].get(field)
+    if not isinstance(truth, dict):
+        raise InputError(f"--truth {p} has no field {field!r}; it has {', '.join(sorted(t['fields']))}")
+    return truth
+
+
+def _model_p(spec, v) -> dict[str, float]:
+    from fallrisk_jax.cli import _walkable
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.scene.device import build_scene
+
+    scene = build_scene(spec, v.cfg)
+    if "human" in v.fields:
+        _walkable(spec, scene, v.cfg)
+    (f,) = v.fields
+    out = score_jit(scene, v.params, v.cfg, v.fields)[f]
+    return {o.name: float(out.p_fall[i]) for i, o in enumerate(spec.objects)}
+
+
+def _print_table(spec, field, a, res, model_p, truth) -> dict:
+    from fallrisk_jax.fit import metrics
+    from fallrisk_jax.validate.sim import agreement
+
+    hdr = f"{'object':<16} {'p_fall':>7} {'ci95':>15} {'p_topple':>8} {'model':>7}"
+    if truth is not None:
+        hdr += f" {'stored':>7} {'in CI':>5}"
+    print(f"{spec.name}  field={field}  trials={a.trials}  seed={a.seed}")
+    print(hdr)
+    for name, (p, lo, hi, pt) in res.items():
+        line = f"{name:<16} {p:7.3f} [{lo:6.3f},{hi:6.3f}] {pt:8.3f} {model_p.get(name, float('nan')):7.3f}"
+        if truth is not None and name in truth:
+            tp = truth[name]["p_fall"]
+            line += f" {tp:7.3f} {'yes' if lo <= tp <= hi else 'NO':>5}"
+        print(line)
+    names = [n for n in res if n in model_p]
+    sp = np.array([res[n][0] for n in names])
+    mp_ = np.array([model_p[n] for n in names])
+    summary = {"spearman": metrics.spearman(mp_, sp) if len(names) > 2 else float("nan")}
+    lab = sp >= 0.2
+    summary["auc"] = metrics.auc(lab, mp_) if 0 < lab.sum() < len(lab) else float("nan")
+    print(f"model vs simulation: Spearman {summary['spearman']:.3f}  AUC(p>=0.2) {summary['auc']:.3f}")
+    if truth is not None:
+        ag = agreement(res, truth)
+        summary["agreement"] = {k: v for k, v in ag.items() if k != "rows"}
+        print(
+            f"stored p_fall inside simulated CI: {ag['truth_in_sim_ci']:.0%} of {ag['n']}; "
+            f"CIs overlap: {ag['ci_overlap']:.0%}"
+        )
+    return summary
+
+
+def validate_main(argv=None) -> int:
+    from fallrisk_jax.cli import load_any
+    from fallrisk_jax.config import parse_set
+    from fallrisk_jax.validate.sim import simulate, write_calib
+
+    a = build_parser().parse_args(argv)
+    specs_f = parse_fields(a.field, allow_all=False)
+    if len(specs_f) != 1:
+        raise InputError(
+            "--field: the validator simulates one field per run, e.g. --field earthquake:pga_g=0.5"
+        )
+    if a.trials < 1 or a.workers < 1:
+        raise InputError("--trials and --workers must be >= 1")
+    (v,) = variants(specs_f, a.config, parse_set(a.set))
+    field, extra = sim_field(v.fields[0], v.params)
+    truth = _truth(a.truth, field) if a.truth else None
+    spec, _, _ = load_any(Path(a.scene), v.cfg)
+    if not spec.objects:
+        raise InputError(f"{a.scene}: the scene has no objects; nothing to simulate")
+    model_p = _model_p(spec, v)
+    res = simulate(spec, field, a.trials, a.seed, workers=a.workers, progress=not a.no_progress, **extra)
+    summary = _print_table(spec, field, a, res, model_p, truth)
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        doc = {
+            "scene": spec.name,
+            "field": field,
+            "trials": a.trials,
+            "seed": a.seed,
+            "objects": {
+                n: {"p_fall": r[0], "ci95": [r[1], r[2]], "p_topple": r[3], "model_p_fall": model_p.get(n)}
+                for n, r in res.items()
+            },
+            **summary,
+        }
+        (out / f"sim_{field}.json").write_text(json.dumps(doc, indent=1))
+        write_calib(res, spec.name, field, a.trials, out)
+        print(f"wrote {out}/sim_{field}.json, judgments_{field}.csv, pairs_{field}.csv")
+    return 0
