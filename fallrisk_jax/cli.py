@@ -25,6 +25,7 @@ from fallrisk_jax.commands.output import (
     Parser,
     add_config_args,
     format_rows,
+    out_folder,
     ranked_rows,
 )
 from fallrisk_jax.errors import InputError
@@ -195,6 +196,7 @@ def cmd_score(args) -> int:
     from fallrisk_jax.report.risk_json import build_report, ranked_table, write_json_atomic
 
     _config(args)  # --config / --set problems first, named as such
+    out_folder(args.out)
     vs = variants(parse_fields(args.field), args.config, parse_set(args.set), args.params)
     failed = [] if getattr(args, "keep_going", False) else None
     paths = _expand_inputs(args.inputs, failed)

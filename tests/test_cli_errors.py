@@ -3,6 +3,7 @@ an uncaught exception fails the test), and nothing is written."""
 
 import json
 
+import numpy as np
 import pytest
 
 from fallrisk_jax.cli import main
@@ -37,6 +38,14 @@ CASES = [
     (["sensitivity", "{room}", "--out", "{out}", "--config", "{broken}"], "not valid TOML"),
     (["validate", "{tmp}/missing.json", "--field", "wind"], "no such file"),
     (["validate", "{room}"], "required: --field"),
+    (["score", "{room}", "--out", "{out}", "--field", "push"], "Physion"),
+    (["score", "{room}", "--out", "{room}"], "is a file"),
+    (["sensitivity", "{room}", "--out", "{room}"], "is a file"),
+    (["fit", "{data}", "--scenes", "{tmp}/sc", "--out", "{tmp}/sc"], "is a folder"),
+    # sensitivity and validate read scans through score's loader (same message)
+    (["score", "{nan}", "--out", "{out}"], "are NaN/inf"),
+    (["sensitivity", "{nan}"], "are NaN/inf"),
+    (["validate", "{nan}", "--field", "wind"], "are NaN/inf"),
 ]
 
 
@@ -53,8 +62,10 @@ def test_bad_input_is_one_error_line(tmp_path, capsys, argv, needle):
     (tmp_path / "sc" / "s0.json").write_text(json.dumps(dict(ROOM, name="s0")))
     data = tmp_path / "sc" / "j.csv"
     data.write_text("scene,object,p_yes,n_raters\ns0,bottle,0.8,10\n")
+    nan = tmp_path / "scan.npy"
+    np.save(nan, np.full((100, 3), np.nan))
     out = tmp_path / "out"
-    argv = [a.format(tmp=tmp_path, room=room, broken=broken, data=data, out=out) for a in argv]
+    argv = [a.format(tmp=tmp_path, room=room, broken=broken, data=data, out=out, nan=nan) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and needle in err and "Traceback" not in err, err

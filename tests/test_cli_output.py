@@ -5,6 +5,7 @@ setting that does move something, checked by scoring at it), --version, exit cod
 import csv
 import io
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -113,8 +114,11 @@ def test_keep_going_scores_the_rest_and_exits_3(tmp_path, room, capsys):
     assert not (out / "bad").exists()
 
 
-def test_each_warning_prints_once(tmp_path, capsys):
+def test_each_warning_prints_once(tmp_path, capsys, monkeypatch):
     from .test_perception import _synthetic
+
+    # as in a plain interpreter: no root handler (pytest's log capture would hide Python's last-resort print)
+    monkeypatch.setattr(logging.root, "handlers", [])
 
     pts, _ = _synthetic()
     pts = pts[np.random.default_rng(0).choice(len(pts), 40000, replace=False)]

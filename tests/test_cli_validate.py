@@ -74,3 +74,51 @@ def test_bad_input_one_line(tmp_path, scene, capsys, extra, needle):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and needle in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.slow  # perception of a 20k-point scan, then MuJoCo
+def test_validate_takes_a_scan_like_score(tmp_path, capsys):
+    import numpy as np
+
+    from .test_perception import _synthetic
+
+    pts, _ = _synthetic()
+    pts = pts[np.random.default_rng(0).choice(len(pts), 40000, replace=False)]
+    np.save(tmp_path / "scan.npy", pts)
+    assert (
+        main(
+            [
+                "score",
+                str(tmp_path / "scan.npy"),
+                "--out",
+                str(tmp_path / "s"),
+                "--field",
+                "wind:speed_ms=12",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    r = json.loads((tmp_path / "s" / "risk.json").read_text())
+    assert (
+        main(
+            [
+                "validate",
+                str(tmp_path / "scan.npy"),
+                "--field",
+                "wind_12",
+                "--trials",
+                "1",
+                "--workers",
+                "1",
+                "--no-progress",
+                "--out",
+                str(tmp_path / "v"),
+            ]
+        )
+        == 0
+    )
+    v = json.loads((tmp_path / "v" / "sim_wind_12.json").read_text())
+    assert set(v["objects"]) == {o["id"] for o in r["objects"]} and len(v["objects"]) == 3
+    for o in r["objects"]:
+        assert v["objects"][o["id"]]["model_p_fall"] == pytest.approx(o["p_fall"]["wind"], abs=1e-5)

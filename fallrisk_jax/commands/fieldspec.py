@@ -35,6 +35,8 @@ STRONGER = {
     "wind": ("speed_ms", "wind_speed_ms", (15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0)),
     "human": ("motion_scale", "motion_scale", (1.5, 2.0, 3.0, 5.0, 10.0)),
 }
+# registered fields that do not apply to a room (their own command scores them)
+NOT_ROOM_FIELDS = {"push": "the Physion towers' field (fallrisk physion), not a room's"}
 _ALIASES = (
     (re.compile(r"earthquake_([0-9.]+)g"), "earthquake", "pga_g"),
     (re.compile(r"wind_([0-9.]+)"), "wind", "speed_ms"),
@@ -61,13 +63,17 @@ def _one(item: str, option: str) -> FieldSpec:
             return FieldSpec(name, ((key, m.group(1)),))
     name, *rest = item.split(":")
     name = name.strip()
-    from fallrisk_jax.engine.fields import get_field
+    from fallrisk_jax.engine.fields import FIELDS, PLUGINS, get_field
 
+    if name in NOT_ROOM_FIELDS:
+        raise InputError(f"{option}: {name} is {NOT_ROOM_FIELDS[name]}; use earthquake, wind or human")
     try:
         get_field(name)
-    except KeyError as e:
+    except KeyError:
+        known = ", ".join(sorted((set(FIELDS) | set(PLUGINS)) - set(NOT_ROOM_FIELDS)))
         raise InputError(
-            f"{option}: {e.args[0]}; write field[:key=value], e.g. earthquake:pga_g=0.5, or all"
+            f"{option}: unknown field {name!r}; known: {known}; write field[:key=value], "
+            f"e.g. earthquake:pga_g=0.5, or all"
         ) from None
     except ImportError as e:
         raise InputError(f"{option}: field {name!r} failed to import ({e}); reinstall the package") from None

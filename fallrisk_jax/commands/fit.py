@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.commands.fieldspec import one_each, params_read, parse_fields, variants
-from fallrisk_jax.commands.output import FIELD_HELP, Parser
+from fallrisk_jax.commands.output import FIELD_HELP, Parser, out_file
 from fallrisk_jax.errors import InputError
 
 DEFAULT_FIT = ("friction_scale", "motion_scale")  # those of them that the chosen fields read
@@ -79,6 +79,7 @@ def fit_main(argv=None) -> int:
     from fallrisk_jax.fit.rankings import scenes_index
 
     a = build_parser().parse_args(argv)
+    out_file(a.out)
     specs_f = parse_fields(a.field)
     one_each(specs_f)
     (v,) = variants(specs_f, a.config, {})

@@ -76,3 +76,19 @@ def format_rows(rows: list[dict], labels: list[str], fmt: str) -> str:
             + [r[k][f] for f in labels for k in ("p_fall", "risk_J", "flagged")]
         )
     return buf.getvalue().rstrip("\n")
+
+
+def out_folder(path: str | None, option: str = "--out") -> None:
+    """Refuse an ``--out`` folder that is an existing file, before any work."""
+    from pathlib import Path
+
+    if path is not None and Path(path).exists() and not Path(path).is_dir():
+        raise InputError(f"{option} {path}: is a file; give a folder (new or existing)")
+
+
+def out_file(path: str, option: str = "--out") -> None:
+    """Refuse an ``--out`` file that is an existing folder, before any work."""
+    from pathlib import Path
+
+    if Path(path).is_dir():
+        raise InputError(f"{option} {path}: is a folder; give the file to write, e.g. {Path(path) / 'params.json'}")

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.commands.fieldspec import nothing_at_risk, one_each, parse_fields, stronger, variants
-from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args
+from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args, out_folder
 from fallrisk_jax.errors import InputError
 
 
@@ -68,13 +68,9 @@ def sensitivity_main(argv=None) -> int:
     from fallrisk_jax.scene.device import build_scene
 
     a = build_parser().parse_args(argv)
+    out_folder(a.out)
     specs_f = parse_fields(a.field)
     one_each(specs_f)
-    if any(s.name == "push" for s in specs_f):
-        raise InputError(
-            "--field push is the Physion towers' field (fallrisk physion), not a room's; "
-            "use earthquake, wind or human"
-        )
     (v,) = variants(specs_f, a.config, parse_set(a.set), a.params)
     cfg, fields, params = v.cfg, v.fields, v.params
     spec, _, _ = load_any(Path(a.input), cfg)

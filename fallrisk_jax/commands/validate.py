@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.commands.fieldspec import parse_fields, variants
-from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args
+from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args, out_folder
 from fallrisk_jax.errors import InputError
 
 
@@ -127,6 +127,7 @@ def validate_main(argv=None) -> int:
     from fallrisk_jax.validate.sim import simulate, write_calib
 
     a = build_parser().parse_args(argv)
+    out_folder(a.out)
     specs_f = parse_fields(a.field, allow_all=False)
     if len(specs_f) != 1:
         raise InputError(
