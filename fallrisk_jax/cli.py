@@ -25,6 +25,7 @@ from fallrisk_jax.commands.output import (
     Parser,
     add_config_args,
     format_rows,
+    format_table,
     out_folder,
     ranked_rows,
 )
@@ -193,7 +194,7 @@ def cmd_score(args) -> int:
     from tqdm import tqdm
 
     from fallrisk_jax.config import parse_set
-    from fallrisk_jax.report.risk_json import build_report, ranked_table, write_json_atomic
+    from fallrisk_jax.report.risk_json import build_report, write_json_atomic
 
     _config(args)  # --config / --set problems first, named as such
     out_folder(args.out)
@@ -230,7 +231,7 @@ def cmd_score(args) -> int:
         if args.quiet:
             continue
         if args.format == "table":
-            print(ranked_table(report, labels))
+            print(format_table(ranked_rows(report, labels), labels, vs[0].cfg.risk.flag_p_fall))
             if note:
                 print(notes[-1])
         else:

@@ -32,7 +32,7 @@ def _score(path, out, *extra):
     return {o["id"]: o for o in json.loads((out / "risk.json").read_text())["objects"]}
 
 
-def test_field_settings_equal_config_overrides_and_variants_are_columns(tmp_path, room):
+def test_field_settings_equal_config_overrides_and_variants_are_columns(tmp_path, room, capsys):
     by_set = _score(room, tmp_path / "a", "--field", "earthquake", "--set", "earthquake.pga_g=0.5")
     by_field = _score(room, tmp_path / "b", "--field", "earthquake:pga_g=0.5")
     alias = _score(room, tmp_path / "c", "--field", "earthquake_0.5g")
@@ -42,9 +42,22 @@ def test_field_settings_equal_config_overrides_and_variants_are_columns(tmp_path
     r = json.loads((tmp_path / "b" / "risk.json").read_text())
     assert r["params"]["pga_g"] == pytest.approx(0.5, rel=1e-5)
     # two strengths of one field in one call: one column each, each equal to its own run
-    both = _score(
-        room, tmp_path / "d", "--field", "earthquake:pga_g=0.3,earthquake:pga_g=0.5,wind:speed_ms=12"
-    )
+    capsys.readouterr()
+    spec = "earthquake:pga_g=0.3,earthquake:pga_g=0.5,wind:speed_ms=12"
+    assert main(["score", str(room), "--out", str(tmp_path / "d"), "--field", spec]) == 0
+    head = capsys.readouterr().out.splitlines()[1].split()
+    assert head[4:] == [
+        "earthquake:pga_g=0.3",
+        "p",
+        "risk_J",
+        "earthquake:pga_g=0.5",
+        "p",
+        "risk_J",
+        "wind",
+        "p",
+        "risk_J",
+    ]
+    both = {o["id"]: o for o in json.loads((tmp_path / "d" / "risk.json").read_text())["objects"]}
     lo = _score(room, tmp_path / "e", "--field", "earthquake")
     wind = _score(room, tmp_path / "f", "--field", "wind")
     for name in ROOM_NAMES:

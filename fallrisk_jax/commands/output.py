@@ -92,3 +92,23 @@ def out_file(path: str, option: str = "--out") -> None:
 
     if Path(path).is_dir():
         raise InputError(f"{option} {path}: is a folder; give the file to write, e.g. {Path(path) / 'params.json'}")
+
+
+def format_table(rows: list[dict], labels: list[str], flag_p: float) -> str:
+    """The ranked table of one scene's rows, one line per object, a ``p_fall`` and ``risk_J`` column pair per
+    field (headed by its full label, so variants of one field stay apart)."""
+    name_w = max([len(r["object"]) for r in rows] + [6])
+    sup_w = max([len(r["support"]) for r in rows] + [7])
+    col_w = [max(len(f) + 2, 12) for f in labels]
+    head = f"{'rank':>4}  {'object':<{name_w}}  {'support':<{sup_w}}  {'mass_kg':>7}"
+    head += "".join(f"  {f + ' p':>{w}}  {'risk_J':>8}" for f, w in zip(labels, col_w))
+    scene = rows[0]["scene"] if rows else ""
+    lines = [f"scene {scene}: {len(rows)} objects", head]
+    for r in rows:
+        line = f"{r['rank']:>4}  {r['object']:<{name_w}}  {r['support']:<{sup_w}}  {r['mass_kg']:>7.3f}"
+        for f, w in zip(labels, col_w):
+            flag = "*" if r["flagged"][f] else " "
+            line += f"  {r['p_fall'][f]:>{w - 1}.3f}{flag}  {r['risk_J'][f]:>8.3f}"
+        lines.append(line)
+    lines.append(f"(* flagged: p_fall >= {flag_p:.2f})")
+    return "\n".join(lines)
