@@ -306,7 +306,13 @@ def _delegate(module: str, func: str, argv: list[str]) -> int:
     except ImportError as e:
         raise InputError(f"this command needs fallrisk_jax.{module}, which failed to import ({e}); "
                          f"reinstall with pip install -e '.[dev,sim,mocap]'") from None
-    return int(getattr(mod, func)(argv) or 0)
+    # their argparse parsers too: a usage error is one `error:` line (``Parser.error``), not usage + message
+    plain = argparse.ArgumentParser.error
+    argparse.ArgumentParser.error = Parser.error
+    try:
+        return int(getattr(mod, func)(argv) or 0)
+    finally:
+        argparse.ArgumentParser.error = plain
 
 
 def _score_args(p: argparse.ArgumentParser, need_inputs: bool) -> None:

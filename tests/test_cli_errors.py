@@ -39,6 +39,8 @@ CASES = [
     (["validate", "{tmp}/missing.json", "--field", "wind"], "no such file"),
     (["validate", "{room}"], "required: --field"),
     (["score", "{room}", "--out", "{out}", "--field", "push"], "Physion"),
+    (["mocap"], "required: file"),
+    (["physion", "--bogus"], "required: --out"),
     (["score", "{room}", "--out", "{room}"], "is a file"),
     (["sensitivity", "{room}", "--out", "{room}"], "is a file"),
     (["fit", "{data}", "--scenes", "{tmp}/sc", "--out", "{tmp}/sc"], "is a folder"),

@@ -19,11 +19,13 @@ ROOM = scene_dict(
 )
 
 
-@pytest.fixture
-def room(tmp_path):
+def room_file(tmp_path):
     p = tmp_path / "room.json"
     p.write_text(json.dumps(ROOM))
     return p
+
+
+room = pytest.fixture(room_file, name="room")
 
 
 def _score(path, out, *extra):

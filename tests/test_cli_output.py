@@ -12,14 +12,9 @@ import pytest
 
 from fallrisk_jax.cli import main
 
-from .test_cli_fields import ROOM, ROOM_NAMES
+from .test_cli_fields import ROOM_NAMES, room_file
 
-
-@pytest.fixture
-def room(tmp_path):
-    p = tmp_path / "room.json"
-    p.write_text(json.dumps(ROOM))
-    return p
+room = pytest.fixture(room_file, name="room")  # the same scene file as test_cli_fields
 
 
 def test_formats_rank_the_same_objects(tmp_path, room, capsys):

@@ -104,6 +104,23 @@ def fit_main(argv=None) -> int:
     jud_scene = np.asarray(data.jud_scene)[: max(n_j, 1)]
     real_p = np.arange(len(pair_scene)) < n_p
     real_j = np.arange(len(jud_scene)) < n_j
+
+    def run(d, desc):
+        return fit(
+            p0,
+            scenes,
+            d,
+            cfg,
+            fields,
+            names,
+            a.steps,
+            a.lr,
+            a.temperature,
+            progress=True,
+            desc=desc,
+            method=a.method,
+        )
+
     cv = {}
     if a.folds > 1:
         used = sorted(set(pair_scene[real_p].tolist()) | set(jud_scene[real_j].tolist()))
@@ -118,20 +135,7 @@ def fit_main(argv=None) -> int:
         for k in range(a.folds):
             tp, tj = real_p & (fold[pair_scene] != k), real_j & (fold[jud_scene] != k)
             hp, hj = real_p & (fold[pair_scene] == k), real_j & (fold[jud_scene] == k)
-            pk, _ = fit(
-                p0,
-                scenes,
-                with_weights(data, tp, tj),
-                cfg,
-                fields,
-                names,
-                a.steps,
-                a.lr,
-                a.temperature,
-                progress=True,
-                desc=f"fold {k + 1}/{a.folds}",
-                method=a.method,
-            )
+            pk, _ = run(with_weights(data, tp, tj), f"fold {k + 1}/{a.folds}")
             pred = predictions(pk, scenes, data, cfg, fields)
             pj_all[hj] = pred["p_judgment"][hj]
             m = heldout_metrics(pred, data, hp, hj)
@@ -160,20 +164,7 @@ def fit_main(argv=None) -> int:
                 out.parent / "fit_heldout_scatter.png",
                 "held-out model p vs share yes",
             )
-    pf, losses = fit(
-        p0,
-        scenes,
-        data,
-        cfg,
-        fields,
-        names,
-        a.steps,
-        a.lr,
-        a.temperature,
-        progress=True,
-        desc="fit (all data)",
-        method=a.method,
-    )
+    pf, losses = run(data, "fit (all data)")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_params_json(out, pf, names, {"fields": list(fields), "final_loss": losses[-1]})
     if cv:
