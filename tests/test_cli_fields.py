@@ -179,3 +179,33 @@ def test_fit_and_sensitivity_take_plugin_fields(tmp_path, fit_data, room, capsys
     )  # past the field, to the scene
     err = capsys.readouterr().err
     assert "unknown field" not in err and "no objects" in err
+
+
+def test_params_read_matches_the_gradient():
+    """The structural read set (jaxpr dead-code elimination) against jax.grad at a point where p_fall is
+    mid-range: every leaf outside it has an exactly zero gradient, pga_g inside it does not."""
+    import jax
+    import jax.numpy as jnp
+
+    from fallrisk_jax.commands.fieldspec import params_read
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import PHYSICAL, from_physical, init_params
+    from fallrisk_jax.engine.pipeline import score
+    from fallrisk_jax.scene.device import build_scene
+    from fallrisk_jax.scene.spec import parse_scene
+
+    cfg = load_config()
+    scene = build_scene(parse_scene(ROOM), cfg)
+    params = from_physical({"pga_g": 0.5}, base=init_params(cfg))
+    read = params_read(scene, params, cfg, ("earthquake",))
+    assert {"pga_g", "friction_scale"} <= read and not read & {
+        "motion_scale",
+        "wind_speed_ms",
+        "hand_mass_kg",
+    }
+    g = jax.grad(lambda p: jnp.sum(score(scene, p, cfg, ("earthquake",))["earthquake"].p_fall))(params)
+    for name, (leaf, _, _) in PHYSICAL.items():
+        if name not in read:
+            assert float(getattr(g, leaf)) == 0.0, name
+    assert abs(float(g.log_pga_g)) > 1e-3  # (friction's is 0 here: the bottle tips before it slides, which is
+    # why the read set is structural and not a gradient that happens to be 0)

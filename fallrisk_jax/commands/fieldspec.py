@@ -217,8 +217,6 @@ def nothing_at_risk(labels, names: list[str], p_now: dict[str, np.ndarray], foun
             tips.append(f"--field {base}:{key}={v:g} would flag {names[k]} (p_fall {p:.2f})")
     top = np.max(np.stack([np.asarray(p, float) for p in p_now.values()]), axis=0)
     k = int(np.argmax(top))
-    line = (
-        f"nothing at risk under {', '.join(labels)}: every p_fall < {thr:g} (highest {top[k]:.2f}, "
-        f"{names[k]})"
-    )
+    where = f", {names[k]}" if top[k] >= 0.005 else ""
+    line = f"nothing at risk under {', '.join(labels)}: every p_fall < {thr:g} (highest {top[k]:.2f}{where})"
     return line + ("; " + "; ".join(tips) if tips else "")
