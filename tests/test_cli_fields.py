@@ -87,6 +87,7 @@ ROOM_NAMES = [o["name"] for o in ROOM["objects"]]
         ("earthquake:pga_g=-1", "must be > 0"),
         (",", "name at least one field"),
         ("wind,wind", "named twice"),
+        ("all:pga_g=0.5", "all takes no settings"),
     ],
 )
 def test_bad_field_spec_is_one_line(tmp_path, room, capsys, spec, needle):

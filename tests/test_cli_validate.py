@@ -57,6 +57,7 @@ def test_field_before_scene_alias_and_syntax_agree(tmp_path, scene, capsys):
         (["--trials", "many"], "invalid int value"),
         (["--field", "lava"], "unknown field 'lava'"),
         (["--field", "earthquake,wind"], "one field per run"),
+        (["--field", "human_x100_derived"], "derived from human"),
     ],
 )
 def test_bad_input_one_line(tmp_path, scene, capsys, extra, needle):

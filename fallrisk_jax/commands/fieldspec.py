@@ -61,6 +61,12 @@ def _one(item: str, option: str) -> FieldSpec:
         m = rx.fullmatch(item)
         if m:
             return FieldSpec(name, ((key, m.group(1)),))
+    if item.split(":")[0].strip() == "all":
+        raise InputError(
+            f"{option}: {item!r}: all takes no settings; name the field, e.g. earthquake:pga_g=0.5"
+        )
+    if re.fullmatch(r"human_x\d+_derived", item):
+        raise InputError(f"{option}: {item} is derived from human (1-(1-p)^N), not a field; use human")
     name, *rest = item.split(":")
     name = name.strip()
     from fallrisk_jax.engine.fields import FIELDS, PLUGINS, get_field
