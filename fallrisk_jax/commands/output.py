@@ -91,7 +91,9 @@ def out_file(path: str, option: str = "--out") -> None:
     from pathlib import Path
 
     if Path(path).is_dir():
-        raise InputError(f"{option} {path}: is a folder; give the file to write, e.g. {Path(path) / 'params.json'}")
+        raise InputError(
+            f"{option} {path}: is a folder; give the file to write, e.g. {Path(path) / 'params.json'}"
+        )
 
 
 def format_table(rows: list[dict], labels: list[str], flag_p: float) -> str:
