@@ -9,10 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fallrisk_jax.fit import calibrate
+from fallrisk_jax.commands.fit import fit_main
 from fallrisk_jax.config import load_config
 from fallrisk_jax.engine.params import PARAMS, Joint, Space, from_physical, init_params, to_physical
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.fit import calibrate
 from fallrisk_jax.fit.rankings import Judgment, Pair, scenes_index
 from fallrisk_jax.scene.spec import parse_scene
 
@@ -170,7 +171,7 @@ def test_fit_main_cli(tmp_path, setup):
     for i in range(4):
         (sd / f"syn{i}.json").write_text(json.dumps(_scene_dict(i)))
     (tmp_path / "fast.toml").write_text(FAST_TOML)
-    rc = calibrate.fit_main([str(tmp_path / "j.csv"), "--scenes", str(sd), "--out", str(tmp_path / "o" / "params.json"),
+    rc = fit_main([str(tmp_path / "j.csv"), "--scenes", str(sd), "--out", str(tmp_path / "o" / "params.json"),
                              "--config", str(tmp_path / "fast.toml"),
                              "--fit", "friction_scale", "--field", "wind", "--folds", "2", "--steps", "15",
                              "--method", "adam", "--lr", "0.1"])
@@ -188,7 +189,7 @@ def test_fit_main_cli(tmp_path, setup):
     for name, (text, msg) in bad.items():
         (tmp_path / f"{name}.csv").write_text(text)
         with pytest.raises(InputError, match=msg):
-            calibrate.fit_main([str(tmp_path / f"{name}.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
+            fit_main([str(tmp_path / f"{name}.csv"), "--scenes", str(sd), "--out", str(tmp_path / "x.json")])
 
 
 def test_any_of_is_the_union_of_independent_events():
