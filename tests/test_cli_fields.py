@@ -155,7 +155,7 @@ def test_fit_default_set_is_what_the_field_reads(tmp_path, fit_data, capsys):
 
 def test_fit_and_sensitivity_take_plugin_fields(tmp_path, fit_data, room, capsys):
     # the human field registers on first use: fit resolves it and reads its parameters (it reads
-    # motion_scale, not the Physion observer's speed_noise)
+    # motion_scale, not the earthquake's pga_g)
     assert (
         main(
             [
@@ -164,7 +164,7 @@ def test_fit_and_sensitivity_take_plugin_fields(tmp_path, fit_data, room, capsys
                 "--field",
                 "human",
                 "--fit",
-                "speed_noise",
+                "pga_g",
                 "--out",
                 str(tmp_path / "x.json"),
             ]
