@@ -14,25 +14,8 @@ It reproduces the oracle of ``../shared/data/oracle_dev`` (see its SUMMARY.md):
   surface polygon; for a stack, the supporting object's final top face; never for the floor);
   topple = tilt > 45 deg and not fell. Wilson 95 % intervals.
 
-Fields (``field`` string, extra keyword parameters override the defaults):
-
-* ``earthquake_<a>g``: Kanai-Tajimi filtered noise (ground frequency U(1.5, 5) Hz per trial, damping 0.6),
-  band 0.2-25 Hz, independent x / y, envelope: linear ramp 0-0.4 s, strong to 2 s, linear decay to 3 s, scaled
-  so that the peak horizontal magnitude is a*g. Furniture is anchored, so it is applied in the ground frame as a
-  time-varying gravity vector (exact). Params: ``pga_g``, ``f_lo``, ``f_hi``, ``zeta``.
-* ``wind_<U>``: drag 0.5 rho Cd A |v_rel| v_rel at the COM, A the area normal to the wind at the current pose,
-  times an exposure factor = share of 5 upwind rays (``mj_ray``, from the COM and +-40 % across / up) not
-  blocked by other geometry (updated every 20 ms); speed U (12) with Ornstein-Uhlenbeck gusts (std 12.5 %,
-  clipped +-25 %, tau 0.4 s) for 3 s; direction uniform per trial with OU jitter (std 7.5 deg, clipped +-15 deg).
-  rho = 1.2 kg/m^3. Params: ``speed``, ``duration``, ``gust``, ``tau``, ``jitter_deg``.
-* ``human``: per trial one passer-by at every piece of furniture with an open side: a random point on a random
-  open edge of its footprint, offset outward U(0.1, 0.3) m; a hand (vertical capsule r 4 cm, half-length
-  5 cm, 0.5 kg, U(1, 2) m/s, centre at U(0.7, 1.1) m) and a foot (horizontal capsule r 4.5 cm, half-length 10 cm
-  along its motion, 1 kg, U(1, 3) m/s, at U(0.05, 0.15) m), each moving along the edge (random sense) turned
-  inward by U(0, 45) deg, for 0.5 s, then removed. Limbs are gravity-compensated bodies on slide joints driven by
-  velocity servos limited to +-300 N; they collide with objects only. A trial in which no limb's swept
-  capsule comes within reach of any object's bounding sphere is not simulated: its outcome is exactly the
-  undisturbed outcome (computed once). Params: ``hand_speed``, ``foot_speed`` ((lo, hi) m/s).
+Fields (``field`` string, extra keyword parameters override the defaults): ``fallrisk_jax.validate.quake``
+(field strings, quake records, gusts); the MuJoCo model: ``fallrisk_jax.validate.model``.
 """
 from __future__ import annotations
 
@@ -41,179 +24,32 @@ import csv
 import json
 import math
 import multiprocessing as mp
-import re
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fallrisk_jax.config import PhysicsConfig
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.scene.spec import SceneSpec, circle_polygon, load_scene_json, rect_polygon
+from fallrisk_jax.validate.model import (
+    FOOT_HALF,
+    FOOT_R,
+    HAND_HALF,
+    HAND_R,
+    PARK,
+    _mujoco,
+    build_mjcf,
+    passer_furniture,
+)
+from fallrisk_jax.validate.quake import DT, FieldConfig, G, _ou, parse_field, quake_accel
 
-G = 9.81
-DT = 0.002
+__all__ = ["DT", "FieldConfig", "SceneSim", "agreement", "build_mjcf", "parse_field", "quake_accel", "simulate",
+           "validate_main", "wilson", "write_calib"]
+
 SETTLE_S = 0.5
 POST_S = 1.5
-RHO_AIR = 1.2
 FALL_DROP = 0.2
 TOPPLE_DEG = 45.0
-
-
-def _mujoco():
-    try:
-        import mujoco  # noqa: PLC0415
-    except ImportError:  # pragma: no cover - depends on the install
-        raise InputError("the validator needs MuJoCo: pip install 'fallrisk_jax[sim]' (or pip install mujoco)") \
-            from None
-    return mujoco
-
-
-# ----------------------------------------------------------------------------------------------------------
-# fields
-# ----------------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class FieldConfig:
-    kind: str  # earthquake | wind | human
-    params: dict
-
-
-def parse_field(field: str, **overrides) -> FieldConfig:
-    m = re.fullmatch(r"earthquake(?:_([0-9.]+)g)?", field)
-    if m:
-        p = {"pga_g": float(m.group(1)) if m.group(1) else 0.5, "f_lo": 1.5, "f_hi": 5.0, "zeta": 0.6,
-             "ramp": 0.4, "strong": 2.0, "duration": 3.0}
-        p.update(overrides)
-        return FieldConfig("earthquake", p)
-    m = re.fullmatch(r"wind(?:_([0-9.]+))?", field)
-    if m:
-        p = {"speed": float(m.group(1)) if m.group(1) else 12.0, "duration": 3.0, "gust": 0.25, "tau": 0.4,
-             "jitter_deg": 15.0, "rho": RHO_AIR}
-        p.update(overrides)
-        return FieldConfig("wind", p)
-    m = re.fullmatch(r"human(?:_x\d+_derived)?", field)
-    if m:
-        if field != "human":
-            raise InputError(f"field {field!r} is derived (1-(1-p)^N), not simulated; validate 'human' instead")
-        p = {"hand_speed": (1.0, 2.0), "foot_speed": (1.0, 3.0), "hand_z": (0.7, 1.1), "foot_z": (0.05, 0.15),
-             "offset": (0.1, 0.3), "swing_deg": (0.0, 45.0), "duration": 0.5, "force": 300.0}
-        p.update(overrides)
-        return FieldConfig("human", p)
-    raise InputError(f"unknown field {field!r}; use earthquake_<a>g (e.g. earthquake_0.5g), wind_<speed> "
-                     f"(e.g. wind_12) or human")
-
-
-def quake_accel(rng: np.random.Generator, pga_g: float, dt: float = DT, duration: float = 3.0,
-                f_lo: float = 1.5, f_hi: float = 5.0, zeta: float = 0.6, ramp: float = 0.4,
-                strong: float = 2.0) -> np.ndarray:
-    """Horizontal ground acceleration ``[n, 2]`` (m/s^2): Kanai-Tajimi filtered band-limited noise."""
-    n = int(round(duration / dt))
-    t = np.arange(n) * dt
-    fg = rng.uniform(f_lo, f_hi)
-    wg = 2 * np.pi * fg
-    spec = np.fft.rfft(rng.standard_normal((2, n)), axis=1)
-    f = np.fft.rfftfreq(n, dt)
-    w = 2 * np.pi * f
-    H = (wg ** 2 + 2j * zeta * wg * w) / (wg ** 2 - w ** 2 + 2j * zeta * wg * w)
-    band = (f >= 0.2) & (f <= 25.0)
-    a = np.fft.irfft(spec * H * band, n, axis=1)
-    env = np.clip(t / ramp, 0, 1) * np.where(t <= strong, 1.0, np.clip((duration - t) / (duration - strong), 0, 1))
-    a = a * env
-    peak = np.hypot(a[0], a[1]).max()
-    return (a * (pga_g * G / peak)).T
-
-
-def _ou(rng: np.random.Generator, n: int, dt: float, tau: float, std: float) -> np.ndarray:
-    phi = math.exp(-dt / tau)
-    s = std * math.sqrt(1 - phi * phi)
-    x = np.empty(n)
-    x[0] = rng.normal(0, std)
-    e = rng.standard_normal(n)
-    for k in range(1, n):
-        x[k] = phi * x[k - 1] + s * e[k]
-    return x
-
-
-# ----------------------------------------------------------------------------------------------------------
-# MJCF
-# ----------------------------------------------------------------------------------------------------------
-HAND_R, HAND_HALF, HAND_MASS = 0.04, 0.05, 0.5
-FOOT_R, FOOT_HALF, FOOT_MASS = 0.045, 0.10, 1.0
-PARK = 1000.0  # limbs wait far away
-
-
-def _quat_yaw(yaw: float) -> str:
-    return f"{math.cos(yaw / 2):.9g} 0 0 {math.sin(yaw / 2):.9g}"
-
-
-def passer_furniture(spec: SceneSpec) -> list:
-    return [f for f in spec.furniture if f.open_sides]
-
-
-def build_mjcf(spec: SceneSpec, limbs: bool = False,
-               rolling_resistance: float = PhysicsConfig.rolling_resistance) -> str:
-    """MJCF text for ``spec`` (objects are bodies ``obj_<i>``; limbs ``hand_<k>``/``foot_<k>`` if asked).
-
-    A sphere rolls against ``rolling_resistance`` (force / weight), the engine's ``physics.rolling_resistance``."""
-    lo, hi = spec.bounds()
-    if spec.room_size is not None:
-        hx, hy = spec.room_size[0] / 2 + 2.0, spec.room_size[1] / 2 + 2.0
-    else:
-        hx = hy = max(abs(lo[0]), abs(hi[0]), abs(lo[1]), abs(hi[1]), 3.0) + 5.0
-    out = ['<mujoco model="fallrisk_sim">',
-           f'  <option timestep="{DT}" integrator="implicitfast" cone="elliptic" impratio="3" iterations="50">',
-           '    <flag multiccd="enable"/>', '  </option>',
-           '  <default><geom solref="0.004 1" solimp="0.95 0.99 0.001" condim="3"/></default>',
-           '  <worldbody>',
-           f'    <geom name="floor" type="box" pos="0 0 -0.05" size="{hx:.6g} {hy:.6g} 0.05" '
-           f'friction="{spec.floor_friction:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>']
-    for fi, f in enumerate(spec.furniture):
-        sf = [spec.surface(s).friction for s in f.surfaces]
-        fr = next((x for x in sf if x is not None), 0.6)
-        for si, s in enumerate(f.solids):
-            c, sz = s.center, s.size
-            out.append(f'    <geom name="f{fi}_{si}" type="box" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" '
-                       f'quat="{_quat_yaw(s.yaw)}" size="{sz[0] / 2:.9g} {sz[1] / 2:.9g} {sz[2] / 2:.9g}" '
-                       f'friction="{fr:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>')
-    for i, o in enumerate(spec.objects):
-        mass = o.mass if o.mass is not None else o.density * o.volume
-        friction = f"{o.friction:.6g} 0.005 0.0001"
-        if o.shape == "box":
-            geom = f'type="box" size="{o.size[0] / 2:.9g} {o.size[1] / 2:.9g} {o.size[2] / 2:.9g}"'
-        elif o.shape == "sphere":
-            # condim 6 adds rolling friction, a torque of (coefficient, in metres) x normal force: c_rr r
-            r = o.size[0] / 2
-            geom = f'type="sphere" size="{r:.9g}" condim="6"'
-            friction = f"{o.friction:.6g} 0.005 {rolling_resistance * r:.6g}"
-        else:
-            geom = f'type="cylinder" size="{o.size[0] / 2:.9g} {o.size[2] / 2:.9g}"'
-        c = o.center
-        out.append(f'    <body name="obj_{i}" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" quat="{_quat_yaw(o.yaw)}">')
-        out.append('      <freejoint/>')
-        out.append(f'      <geom name="og_{i}" {geom} mass="{mass:.9g}" friction="{friction}" '
-                   f'priority="1" contype="3" conaffinity="3"/>')
-        out.append('    </body>')
-    acts = []
-    if limbs:
-        for k, _ in enumerate(passer_furniture(spec)):
-            for limb, r, half, mass in (("hand", HAND_R, HAND_HALF, HAND_MASS), ("foot", FOOT_R, FOOT_HALF, FOOT_MASS)):
-                nm = f"{limb}_{k}"
-                quat = "1 0 0 0" if limb == "hand" else "0.70710678 0 0.70710678 0"  # foot along x
-                out.append(f'    <body name="{nm}" pos="0 0 0" gravcomp="1">')
-                for ax, v in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")):
-                    out.append(f'      <joint name="{nm}_{ax}" type="slide" axis="{v}" damping="0"/>')
-                out.append(f'      <geom name="{nm}_g" type="capsule" size="{r} {half}" quat="{quat}" '
-                           f'mass="{mass}" contype="2" conaffinity="0"/>')
-                out.append('    </body>')
-                for ax in "xyz":
-                    acts.append(f'    <velocity name="{nm}_{ax}_v" joint="{nm}_{ax}" kv="{400 * mass:.6g}" '
-                                f'forcelimited="true" forcerange="-300 300"/>')
-    out.append('  </worldbody>')
-    if acts:
-        out += ['  <actuator>'] + acts + ['  </actuator>']
-    out.append('</mujoco>')
-    return "\n".join(out)
 
 
 # ----------------------------------------------------------------------------------------------------------
