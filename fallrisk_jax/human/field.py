@@ -321,7 +321,7 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     def furniture(ax):
         for f in spec.furniture:
             for s in f.solids:
-                from fallrisk_jax.scene.spec import rect_polygon
+                from fallrisk_jax.geom2d import rect_polygon
 
                 p = rect_polygon(s.center[0], s.center[1], s.size[0], s.size[1], s.yaw)
                 ax.fill(p[:, 0], p[:, 1], facecolor="none", edgecolor="0.3", lw=0.6)

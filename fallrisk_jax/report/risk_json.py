@@ -11,7 +11,8 @@ import numpy as np
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params, to_physical
 from fallrisk_jax.engine.risk import FieldRisk
-from fallrisk_jax.scene.spec import SceneSpec, polygon_area
+from fallrisk_jax.geom2d import polygon_area
+from fallrisk_jax.scene.spec import SceneSpec
 
 
 def _scene_block(spec: SceneSpec) -> dict:

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fallrisk_jax.config import Config
+from fallrisk_jax.geom2d import halfplanes
 from fallrisk_jax.scene.spec import SceneSpec
 
 Array = jax.Array
@@ -93,14 +94,11 @@ class Shapes(NamedTuple):
 
 
 def _halfplanes(poly: np.ndarray, P: int) -> tuple[np.ndarray, np.ndarray]:
-    v = np.asarray(poly, float)
-    e = np.roll(v, -1, axis=0) - v
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    b = np.einsum("ij,ij->i", n, v)
-    if len(v) > P:
-        raise ValueError(f"support polygon has {len(v)} edges > P={P}")
-    pad = P - len(v)
+    """``geom2d.halfplanes`` padded to ``P`` edges (the last edge repeated)."""
+    n, b = halfplanes(poly)
+    if len(n) > P:
+        raise ValueError(f"support polygon has {len(n)} edges > P={P}")
+    pad = P - len(n)
     return (np.concatenate([n, np.repeat(n[-1:], pad, 0)]), np.concatenate([b, np.repeat(b[-1:], pad)]))
 
 

@@ -26,57 +26,13 @@ from typing import Any
 import numpy as np
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.geom2d import circle_polygon, polygon_area, rect_polygon
+
+__all__ = ["FLOOR", "SIDES", "Furniture", "ObjectSpec", "SceneSpec", "Solid", "Surface", "circle_polygon",
+           "load_scene_json", "parse_scene", "polygon_area", "rect_polygon"]
 
 FLOOR = "floor"
 FLOOR_HALF_EXTENT = 50.0  # metres: the floor "polygon" when no room size is given (never left)
-CYLINDER_SIDES = 24  # polygon used for a cylinder's top face when something is stacked on it
-
-
-def rect_polygon(cx: float, cy: float, sx: float, sy: float, yaw: float) -> np.ndarray:
-    """Corners ``[4, 2]`` (CCW) of an ``sx x sy`` rectangle centred at (cx, cy), turned by ``yaw`` rad.
-
-    Edge order: -y side, +x side, +y side, -x side (in the rectangle's own frame).
-    """
-    c, s = math.cos(yaw), math.sin(yaw)
-    local = np.array([[-sx / 2, -sy / 2], [sx / 2, -sy / 2], [sx / 2, sy / 2], [-sx / 2, sy / 2]])
-    rot = np.array([[c, -s], [s, c]])
-    return local @ rot.T + np.array([cx, cy])
-
-
-def circle_polygon(cx: float, cy: float, r: float, n: int = CYLINDER_SIDES) -> np.ndarray:
-    t = np.arange(n) * 2 * np.pi / n
-    return np.stack([cx + r * np.cos(t), cy + r * np.sin(t)], axis=1)
-
-
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Convex hull ``[P, 2]`` (CCW, no repeated vertex) of ``[N, 2]`` points (Andrew's monotone chain)."""
-    pts = np.unique(np.asarray(points, dtype=float), axis=0)
-    if len(pts) < 3:
-        raise InputError("a polygon needs at least 3 distinct points; give a support outline with 3+ corners")
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower: list = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-12:
-            lower.pop()
-        lower.append(p)
-    upper: list = []
-    for p in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-12:
-            upper.pop()
-        upper.append(p)
-    hull = np.array(lower[:-1] + upper[:-1])
-    if len(hull) < 3:
-        raise InputError("a support outline is degenerate (all points on a line); give a polygon with area")
-    return hull
-
-
-def polygon_area(poly: np.ndarray) -> float:
-    x, y = poly[:, 0], poly[:, 1]
-    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.scene.spec import SceneSpec, circle_polygon, load_scene_json, rect_polygon
+from fallrisk_jax.geom2d import circle_polygon, inside_convex, rect_polygon
+from fallrisk_jax.scene.spec import SceneSpec, load_scene_json
 from fallrisk_jax.validate.model import (
     FOOT_HALF,
     FOOT_R,
@@ -55,12 +56,6 @@ TOPPLE_DEG = 45.0
 # ----------------------------------------------------------------------------------------------------------
 # a simulator for one scene (one per worker process)
 # ----------------------------------------------------------------------------------------------------------
-def _in_convex(poly: np.ndarray, p: np.ndarray) -> bool:
-    e = np.roll(poly, -1, axis=0) - poly
-    q = p[None, :] - poly
-    return bool(np.all(e[:, 0] * q[:, 1] - e[:, 1] * q[:, 0] >= 0.0))
-
-
 class SceneSim:
     def __init__(self, spec: SceneSpec, field: FieldConfig):
         mj = _mujoco()
@@ -156,7 +151,7 @@ class SceneSim:
                         else circle_polygon(cx, cy, so.size[0] / 2)
                 else:
                     poly = s.polygon
-                off = not _in_convex(poly, com[i, :2])
+                off = not inside_convex(poly, com[i, :2])[0]
             fell[i] = drop >= FALL_DROP or off
             cz = float(np.clip(d.xmat[self.bid[i]][8], -1, 1))
             topple[i] = (not fell[i]) and math.degrees(math.acos(cz)) > TOPPLE_DEG
