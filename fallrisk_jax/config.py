@@ -24,10 +24,15 @@ class GridConfig:
     max_height_m: float = 2.5  # the grid reaches at least this high (head room for walkers)
 
 
+# the one source of the material defaults (scene JSON, scans and the validator fall back to these)
+DEFAULT_DENSITY_KG_M3 = 700.0  # the paper's wood-like default, for objects without density/mass
+DEFAULT_FRICTION = 0.6  # the paper's default, for objects (and surfaces) without friction
+
+
 @dataclass(frozen=True)
 class MaterialConfig:
-    density_kg_m3: float = 700.0  # the paper's wood-like default, for objects without density/mass
-    friction: float = 0.6  # the paper's default, for objects without friction
+    density_kg_m3: float = DEFAULT_DENSITY_KG_M3
+    friction: float = DEFAULT_FRICTION
 
 
 @dataclass(frozen=True)

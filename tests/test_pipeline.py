@@ -148,3 +148,27 @@ def test_params_round_trip_and_bounds():
     with pytest.raises(InputError, match="outside its bounds"):
         from_physical({"friction_scale": 100.0}, base=p)
     assert isinstance(p, Params)
+
+
+def test_the_reports_masses_and_field_strengths_are_the_engines():
+    """risk.json's mass_kg is physics.object_mass (density x volume or the given mass, times mass_scale), and
+    its config block's quake and wind strengths are the params block's (to_physical), not recomputed."""
+    from fallrisk_jax.engine.params import from_physical
+    from fallrisk_jax.engine.physics import object_mass
+    from fallrisk_jax.report.risk_json import build_report
+
+    cfg = load_config()
+    d = scene_dict([cup("cup", (0.2, 0.0), r=0.04, h=0.1),
+                    box("heavy", [0.1, 0.2, 0.3], at=(-0.3, 0.1), mass=2.5), ball("ball", (0.0, 0.25), r=0.05, density=300.0)], defaults={"density": 900.0})
+    spec = parse_scene(d)
+    scene = build_scene(spec, cfg)
+    params = from_physical({"mass_scale": 1.7, "pga_g": 0.45, "wind_speed_ms": 9.0}, base=init_params(cfg))
+    res = score_jit(scene, params, cfg, ("earthquake", "wind"))
+    rep = build_report(spec, res, params, cfg)
+    want = 1.7 * np.array([900.0 * math.pi * 0.04 ** 2 * 0.1, 2.5, 300.0 * 4 / 3 * math.pi * 0.05 ** 3])
+    got = np.array([o["mass_kg"] for o in rep["objects"]])
+    np.testing.assert_allclose(got, np.round(want, 4), atol=1e-4)
+    engine = np.asarray(object_mass(scene.objects, params))[:3]
+    np.testing.assert_allclose(got, np.round(engine, 4), atol=1e-12)
+    assert rep["config"]["earthquake"]["pga_g"] == rep["params"]["pga_g"] == pytest.approx(0.45, rel=1e-6)
+    assert rep["config"]["wind"]["speed_ms"] == rep["params"]["wind_speed_ms"] == pytest.approx(9.0, rel=1e-6)

@@ -88,3 +88,20 @@ def test_a_sphere_rests_on_its_support_and_holds_nothing():
     with pytest.raises(InputError) as e:
         parse_scene(d)
     assert "a sphere" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_material_defaults_come_from_the_config():
+    """Objects and the floor without their own density / friction take the config's material defaults (the
+    one source); a scene's "defaults" or the loader's material values override them."""
+    from fallrisk_jax.config import Config
+
+    mat = Config().material
+    spec = parse_scene(scene_dict([cup("c"), box("b", [0.1, 0.1, 0.1], at=(0.3, 0.0), friction=0.3)]))
+    c, b = spec.objects
+    assert (c.density, c.friction, b.friction) == (mat.density_kg_m3, mat.friction, 0.3)
+    assert spec.floor_friction == mat.friction == spec.surface("floor").friction
+    assert c.base_mass == pytest.approx(mat.density_kg_m3 * math.pi * 0.04 ** 2 * 0.1)
+    spec = parse_scene(scene_dict([cup("c")]), material_density=250.0, material_friction=0.9)
+    assert (spec.objects[0].density, spec.objects[0].friction, spec.floor_friction) == (250.0, 0.9, 0.9)
+    spec = parse_scene(scene_dict([cup("c", mass=0.4)], defaults={"density": 100.0}), material_density=250.0)
+    assert spec.objects[0].density == 100.0 and spec.objects[0].base_mass == 0.4

@@ -160,8 +160,8 @@ def landing_height(surfaces: Surfaces, own: Array, below: Array, pts: Array) -> 
 
 
 def object_mass(obj: Objects, params: Params) -> Array:
-    base = jnp.where(obj.has_mass, obj.mass_given, obj.density * obj.volume)
-    return base * params.mass_scale
+    """``[K]`` kg: the scene's masses (``ObjectSpec.base_mass``) times ``Params.mass_scale``."""
+    return obj.mass * params.mass_scale
 
 
 def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, friction: Array,

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from fallrisk_jax.engine.fields import Load
-from fallrisk_jax.engine.physics import Barriers, Release
+from fallrisk_jax.engine.physics import Barriers, Geometry, Release
 
 Array = jax.Array
 TINY = 1e-30
@@ -33,6 +33,7 @@ class FieldRisk(NamedTuple):
     p_fall: Array  # [K] expected indicator of leaving the support
     risk_J: Array  # [K] expected released energy (J): the paper's risk
     p_topple: Array  # [K] expected indicator of toppling without leaving
+    mass_kg: Array  # [K] the mass the engine used (``physics.object_mass``), for the report
 
 
 def soft_indicator(work: Array, barrier: Array, tau: Array, mode: str = "ratio") -> Array:
@@ -44,11 +45,13 @@ def soft_indicator(work: Array, barrier: Array, tau: Array, mode: str = "ratio")
     return jax.nn.sigmoid((jnp.log(w) - jnp.log(b)) / tau)
 
 
-def evaluate(load: Load, bar: Barriers, rel: Release, wall: Array, tau: Array, mode: str = "ratio",
+def evaluate(load: Load, bar: Barriers, rel: Release, geom: Geometry, tau: Array, mode: str = "ratio",
              valid: Array | None = None) -> FieldRisk:
-    """``Load [K, D, S]`` against ``Barriers``/``Release`` ``[K, D]`` -> ``FieldRisk [K]``."""
+    """``Load [K, D, S]`` against ``Barriers``/``Release`` ``[K, D]`` -> ``FieldRisk [K]``.
+
+    ``geom`` gives the walls (no sliding through them) and the masses (reported as ``mass_kg``)."""
     i_s = soft_indicator(load.w_slide, bar.slide[..., None], tau, mode)
-    i_s = i_s * (1.0 - wall.astype(i_s.dtype))[..., None]
+    i_s = i_s * (1.0 - geom.wall.astype(i_s.dtype))[..., None]
     i_t = soft_indicator(load.w_tip, bar.tip[..., None], tau, mode)
     agitation = jnp.asarray(load.agitation)
     agitation = agitation[:, None] if agitation.ndim == 1 else agitation
@@ -58,7 +61,7 @@ def evaluate(load: Load, bar: Barriers, rel: Release, wall: Array, tau: Array, m
     energy = leaves * rel.fall[..., None] + topples * rel.topple[..., None]
     w = load.weight
     out = FieldRisk(jnp.sum(w * leaves, axis=(1, 2)), jnp.sum(w * energy, axis=(1, 2)),
-                    jnp.sum(w * topples, axis=(1, 2)))
+                    jnp.sum(w * topples, axis=(1, 2)), geom.mass)
     if valid is not None:
         out = FieldRisk(*(jnp.where(valid, x, 0.0) for x in out))
     return out

@@ -35,9 +35,8 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
     """The ``risk.json`` document for one scene (``results`` leaves ``[K_padded]``)."""
     objs = []
     host = {f: {k: np.asarray(getattr(r, k)) for k in FieldRisk._fields} for f, r in results.items()}
-    scale = float(np.exp(params.log_mass_scale))
+    mass = next(iter(host.values()))["mass_kg"] if host else None  # the same in every field
     for i, o in enumerate(spec.objects):
-        mass = (o.mass if o.mass is not None else o.density * o.volume) * scale
         entry = {
             "id": o.name,
             "kind": o.kind,
@@ -45,19 +44,20 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
             "centroid": np.round(spec.to_input(np.asarray(o.com))[0], 4).tolist(),
             "extent": [round(float(s), 4) for s in o.size],
             "support": o.support,
-            "mass_kg": round(float(mass), 4),
+            "mass_kg": None if mass is None else round(float(mass[i]), 4),
             "p_fall": {f: round(float(h["p_fall"][i]), 6) for f, h in host.items()},
             "risk_J": {f: round(float(h["risk_J"][i]), 6) for f, h in host.items()},
             "p_topple": {f: round(float(h["p_topple"][i]), 6) for f, h in host.items()},
             "flagged": {f: bool(h["p_fall"][i] >= cfg.risk.flag_p_fall) for f, h in host.items()},
         }
         objs.append(entry)
+    phys = to_physical(params)
     return {
         "scene": _scene_block(spec),
-        "params": to_physical(params),
+        "params": phys,
         "config": {"fields": list(results), "voxel_size_m": cfg.grid.voxel_size_m,
-                   "earthquake": {"pga_g": float(np.exp(params.log_pga_g)), "strong_s": cfg.earthquake.strong_s},
-                   "wind": {"speed_ms": float(np.exp(params.log_wind_speed)),
+                   "earthquake": {"pga_g": phys["pga_g"], "strong_s": cfg.earthquake.strong_s},
+                   "wind": {"speed_ms": phys["wind_speed_ms"],
                             "direction_deg": cfg.wind.direction_deg},
                    "risk": {"indicator": cfg.risk.indicator, "flag_p_fall": cfg.risk.flag_p_fall}},
         "objects": objs,

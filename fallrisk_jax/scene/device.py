@@ -36,10 +36,7 @@ class Objects(NamedTuple):
     center: Array  # [K, 3] primitive centre
     com: Array  # [K, 3] centre of mass
     base_z: Array  # [K] height of the resting face
-    volume: Array  # [K] m^3
-    density: Array  # [K] kg/m^3
-    mass_given: Array  # [K] kg (used where has_mass)
-    has_mass: Array  # [K] bool
+    mass: Array  # [K] kg, ``ObjectSpec.base_mass`` (``physics.object_mass`` applies Params.mass_scale)
     friction: Array  # [K]
     cd: Array  # [K] drag coefficient
     support: Array  # [K] int32 index into Surfaces
@@ -170,11 +167,8 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
         center=jnp.asarray(arr([x.center for x in o], [0.0, 0.0, 0.05]), dtype),
         com=jnp.asarray(arr([x.com for x in o], [0.0, 0.0, 0.05]), dtype),
         base_z=jnp.asarray(arr([x.center[2] - x.size[2] / 2 for x in o], 0.0), dtype),
-        volume=jnp.asarray(arr([x.volume for x in o], 1e-3), dtype),
-        density=jnp.asarray(arr([x.density for x in o], 700.0), dtype),
-        mass_given=jnp.asarray(arr([x.mass if x.mass is not None else 0.0 for x in o], 0.0), dtype),
-        has_mass=jnp.asarray(arr([x.mass is not None for x in o], False, bool)),
-        friction=jnp.asarray(arr([x.friction for x in o], 0.6), dtype),
+        mass=jnp.asarray(arr([x.base_mass for x in o], 1e-3 * cfg.material.density_kg_m3), dtype),  # pad: 1 l
+        friction=jnp.asarray(arr([x.friction for x in o], cfg.material.friction), dtype),
         cd=jnp.asarray(arr([x.cd for x in o], 1.0), dtype),
         support=jnp.asarray(arr([sid[x.support] for x in o], 0, np.int32)),
         support_label=jnp.asarray(arr([owner_label(spec.surface(x.support).owner) for x in o], -2, np.int32)),

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from fallrisk_jax.config import DEFAULT_DENSITY_KG_M3, DEFAULT_FRICTION
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import circle_polygon, polygon_area, rect_polygon
 
@@ -90,6 +91,11 @@ class ObjectSpec:
     cd: float  # drag coefficient
     kind: str | None = None
 
+    @property
+    def base_mass(self) -> float:
+        """kg: ``mass`` when given, else ``density x volume`` (before ``Params.mass_scale``)."""
+        return self.mass if self.mass is not None else self.density * self.volume
+
 
 @dataclass
 class SceneSpec:
@@ -98,7 +104,7 @@ class SceneSpec:
     furniture: list[Furniture]
     objects: list[ObjectSpec]
     room_size: tuple[float, float] | None = None
-    floor_friction: float = 0.6
+    floor_friction: float = DEFAULT_FRICTION
     # engine frame -> input frame (4x4); identity for primitive scenes
     to_input_frame: np.ndarray = field(default_factory=lambda: np.eye(4))
     info: dict = field(default_factory=dict)  # extra report fields (perception: up, floor, supports)
@@ -282,8 +288,8 @@ def _object_top(o: ObjectSpec) -> Surface:
                    on_object=True)
 
 
-def parse_scene(data: Any, source: str = "", material_density: float = 700.0,
-                material_friction: float = 0.6) -> SceneSpec:
+def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_DENSITY_KG_M3,
+                material_friction: float = DEFAULT_FRICTION) -> SceneSpec:
     """Primitive scene JSON (a dict) -> ``SceneSpec``. Raises ``InputError`` with a one-line message."""
     if not isinstance(data, dict):
         raise InputError("a scene file must hold a JSON object with \"furniture\" and \"objects\"")

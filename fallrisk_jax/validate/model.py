@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from fallrisk_jax.config import PhysicsConfig
+from fallrisk_jax.config import DEFAULT_FRICTION, PhysicsConfig
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.scene.spec import SceneSpec
 from fallrisk_jax.validate.quake import DT
@@ -50,14 +50,14 @@ def build_mjcf(spec: SceneSpec, limbs: bool = False,
            f'friction="{spec.floor_friction:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>']
     for fi, f in enumerate(spec.furniture):
         sf = [spec.surface(s).friction for s in f.surfaces]
-        fr = next((x for x in sf if x is not None), 0.6)
+        fr = next((x for x in sf if x is not None), DEFAULT_FRICTION)
         for si, s in enumerate(f.solids):
             c, sz = s.center, s.size
             out.append(f'    <geom name="f{fi}_{si}" type="box" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" '
                        f'quat="{_quat_yaw(s.yaw)}" size="{sz[0] / 2:.9g} {sz[1] / 2:.9g} {sz[2] / 2:.9g}" '
                        f'friction="{fr:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>')
     for i, o in enumerate(spec.objects):
-        mass = o.mass if o.mass is not None else o.density * o.volume
+        mass = o.base_mass
         friction = f"{o.friction:.6g} 0.005 0.0001"
         if o.shape == "box":
             geom = f'type="box" size="{o.size[0] / 2:.9g} {o.size[1] / 2:.9g} {o.size[2] / 2:.9g}"'
