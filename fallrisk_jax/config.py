@@ -40,7 +40,6 @@ class PhysicsConfig:
     n_directions: int = 16  # horizontal push directions, evenly spaced from +x toward +y
     gravity: float = 9.81
     restitution: float = 0.5  # initial value of Params.restitution (1 = the paper's elastic collision)
-    exit_margin_m: float = 0.0  # an object leaves its support when its centre of mass passes the edge
     rolling_resistance: float = 0.01  # a ball's c_rr (force / weight): firm ball on wood; steel ~0.001, rubber ~0.03
 
 

@@ -2,7 +2,13 @@ import numpy as np
 import jax
 from scipy import ndimage
 
-from fallrisk_jax.human.walkable import connected_components, erode_disk, sittable_mask, walkable_mask
+from fallrisk_jax.human.walkable import erode_disk, free_columns
+
+
+def walkable_mask(occ, vs, floor_index, person_height=1.8, body_radius=0.2, floor_clearance=0.05):
+    """Free columns eroded by the body radius, outside the grid blocked (walkable_grid's two steps)."""
+    free = free_columns(occ, vs, floor_index, person_height, floor_clearance)
+    return erode_disk(free, body_radius / vs, outside=False)
 
 
 def _room():
@@ -37,29 +43,3 @@ def test_erosion_radius_zero_and_float_occupancy():
     occ, vs = _room()
     np.testing.assert_array_equal(np.asarray(walkable_mask(occ.astype(np.float32), vs, 1)),
                                   np.asarray(walkable_mask(occ, vs, 1)))
-
-
-def test_connected_components_split_area():
-    m = np.ones((10, 10), bool)
-    m[:, 4] = False
-    m[5, 4] = True                                  # doorway: one part
-    lab, n = connected_components(m)
-    assert n == 1
-    m[5, 4] = False
-    m[0:3, 7] = False
-    m[2, 5:7] = False                               # closes a 3x2 pocket diagonally only -> separate part
-    lab, n = connected_components(m)
-    ref, nref = ndimage.label(m)                    # 4-connectivity
-    assert n == nref == 3
-    sizes = [np.sum(lab == i) for i in range(1, n + 1)]
-    assert sizes == sorted(sizes, reverse=True) and np.all((lab > 0) == m)
-
-
-def test_sittable_cells_next_to_seat():
-    walk = np.ones((12, 12), bool)
-    seat = np.zeros((12, 12), bool)
-    seat[5:7, 5:7] = True
-    walk[seat] = False
-    s = np.asarray(sittable_mask(seat[None], walk, 0.1, reach=0.15))
-    assert s[4, 5] and s[7, 6] and not s[5, 5] and not s[0, 0]
-    assert np.all(s <= walk)

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["BodyKernel", "BodyModel", "default_body_model", "kernel_from_stats", "N_SWING_BINS"]
+__all__ = ["BodyKernel", "BodyModel", "default_body_model", "N_SWING_BINS"]
 
 N_SWING_BINS = 8
 _DEFAULTS = Path(__file__).resolve().parents[1] / "data" / "body_defaults.json"
@@ -59,15 +59,6 @@ def _kernel(d) -> BodyKernel:
                       f(0.5 * (e[:-1] + e[1:])), f(w / w.sum()),
                       f(np.arange(N_SWING_BINS) * 2 * np.pi / N_SWING_BINS), f(sw / sw.sum()),
                       f(d["mass"]), f(d["effective_mass"]))
-
-
-def kernel_from_stats(part_stats, mass, effective_mass=None) -> BodyKernel:
-    """BodyKernel from a ``mocap.PartStats`` (e.g. from a user's own trial)."""
-    return _kernel({"lateral_offset": part_stats.lateral_offset,
-                    "height_band": [part_stats.height_band[0], part_stats.height_band[2]],
-                    "speed_edges": part_stats.speed_edges, "speed_weights": part_stats.speed_weights,
-                    "swing_weights": part_stats.swing_weights, "mass": mass,
-                    "effective_mass": mass if effective_mass is None else effective_mass})
 
 
 def default_body_model(path=None) -> BodyModel:

@@ -1,4 +1,4 @@
-"""Walkable and sittable floor cells from an occupancy grid.
+"""Walkable floor cells from an occupancy grid: free columns and a body-radius erosion (``human.field``).
 
 Conventions: occupancy is [X, Y, Z] (z up), ``voxel_size`` metres per voxel, ``floor_index`` = the z index of
 the first voxel layer above the floor surface. Outside the grid counts as blocked (a scan ends at walls).
@@ -9,9 +9,8 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
-import numpy as np
 
-__all__ = ["free_columns", "erode_disk", "walkable_mask", "connected_components", "sittable_mask"]
+__all__ = ["free_columns", "erode_disk"]
 
 
 def free_columns(occupancy, voxel_size, floor_index, person_height=1.8, floor_clearance=0.05):
@@ -48,40 +47,3 @@ def erode_disk(mask, radius_cells, outside=False):
     for i, j in offs:
         out = out & p[r + i:r + i + X, r + j:r + j + Y]
     return out
-
-
-def walkable_mask(occupancy, voxel_size, floor_index, person_height=1.8, body_radius=0.2, floor_clearance=0.05,
-                  outside_blocked=True):
-    """Cells where a standing person fits: free columns eroded by the body radius. Returns [X, Y] bool."""
-    free = free_columns(occupancy, voxel_size, floor_index, person_height, floor_clearance)
-    return erode_disk(free, body_radius / voxel_size, outside=not outside_blocked)
-
-
-def connected_components(mask):
-    """Label the walkable parts (4-connectivity = 8-connected moves without corner cutting).
-
-    Returns (labels [X, Y] int, 0 = not walkable, parts numbered 1..n by decreasing size; n)."""
-    from scipy import ndimage
-
-    mask = np.asarray(mask, bool)
-    lab, n = ndimage.label(mask)
-    if n == 0:
-        return lab, 0
-    sizes = np.bincount(lab.ravel())[1:]
-    order = np.argsort(-sizes, kind="stable")
-    remap = np.zeros(n + 1, int)
-    remap[order + 1] = np.arange(1, n + 1)
-    return remap[lab], int(n)
-
-
-def sittable_mask(seat_mask, walk, voxel_size, reach=0.45):
-    """Walkable cells from which a person sits down on a seat: within ``reach`` metres of a seat cell.
-
-    seat_mask: [X, Y] or [K, X, Y] bool footprints of seats (chairs, sofas, beds). Returns [X, Y] bool (jnp).
-    These are trip destinations/sources for the primary field.
-    """
-    seat = jnp.asarray(seat_mask).astype(bool)
-    if seat.ndim == 3:
-        seat = jnp.any(seat, axis=0)
-    near = ~erode_disk(~seat, reach / voxel_size, outside=True)     # dilation of the seats
-    return near & jnp.asarray(walk).astype(bool) & ~seat

@@ -221,12 +221,6 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
     return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
 
 
-def voxel_centers(origin: Array, voxel_size: Array, dims: tuple[int, int, int]) -> Array:
-    """``[X, Y, Z, 3]`` world coordinates of voxel centres."""
-    axes = [origin[i] + (jnp.arange(dims[i], dtype=origin.dtype) + 0.5) * voxel_size for i in range(3)]
-    return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
-
-
 def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
     """``[X, Y]``: does the voxel column's square (half-size ``pad``) overlap the solid's footprint?"""
     dx = xs[:, None] - solid_center[0]
