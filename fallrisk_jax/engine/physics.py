@@ -99,11 +99,15 @@ class Geometry(NamedTuple):
     mobility: Array  # [K] share of a push's kinetic energy that moves the COM along the support (ball 5/7)
 
 
+def to_local(yaw: Array, x: Array, y: Array) -> tuple[Array, Array]:
+    """World components ``(x, y)`` in the frame turned by ``yaw`` (an object's own axes)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return c * x + s * y, -s * x + c * y
+
+
 def footprint_support(shape: Array, half: Array, yaw: Array, u: Array) -> Array:
     """Support function of the object's base about its centre, ``[D]`` for one object: ``max_p p . u``."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    ux = c * u[:, 0] + s * u[:, 1]  # u in the object's frame
-    uy = -s * u[:, 0] + c * u[:, 1]
+    ux, uy = to_local(yaw, u[:, 0], u[:, 1])
     box = half[0] * smooth_abs(ux) + half[1] * smooth_abs(uy)
     return jnp.where(shape == BOX, box, half[0] * jnp.ones_like(ux))
 
@@ -111,11 +115,8 @@ def footprint_support(shape: Array, half: Array, yaw: Array, u: Array) -> Array:
 def footprint_exit(shape: Array, half: Array, yaw: Array, offset: Array, u: Array) -> Array:
     """``[D]`` distance from a point ``offset`` (relative to the base's centre, inside it) along each ``u``
     to the boundary of the object's base (rectangle ``2 half[0] x 2 half[1]`` turned by ``yaw``, or a disc)."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    ux = c * u[:, 0] + s * u[:, 1]
-    uy = -s * u[:, 0] + c * u[:, 1]
-    px = c * offset[0] + s * offset[1]
-    py = -s * offset[0] + c * offset[1]
+    ux, uy = to_local(yaw, u[:, 0], u[:, 1])
+    px, py = to_local(yaw, offset[0], offset[1])
 
     def axis(h, p, ui):
         big = jnp.abs(ui) < 1e-6

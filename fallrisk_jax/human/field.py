@@ -306,6 +306,7 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from fallrisk_jax.geom2d import rect_polygon
     from fallrisk_jax.scene.device import build_scene
 
     check_walkable(spec, cfg)
@@ -318,11 +319,14 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     target.mkdir(parents=True, exist_ok=True)
     out = []
 
+    def save(fig, name):
+        out.append(target / name)
+        fig.savefig(out[-1], dpi=120, bbox_inches="tight")
+        plt.close(fig)
+
     def furniture(ax):
         for f in spec.furniture:
             for s in f.solids:
-                from fallrisk_jax.geom2d import rect_polygon
-
                 p = rect_polygon(s.center[0], s.center[1], s.size[0], s.size[1], s.yaw)
                 ax.fill(p[:, 0], p[:, 1], facecolor="none", edgecolor="0.3", lw=0.6)
         for o in spec.objects:
@@ -348,10 +352,7 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     ax.set_title(f"{spec.name}: primary motion (T = {float(params.path_temperature):.3g})")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    p = target / "human_primary.png"
-    fig.savefig(p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    out.append(p)
+    save(fig, "human_primary.png")
 
     h = cfg.human
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
@@ -363,8 +364,5 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
         furniture(ax)
         ax.set_title(f"{name} at {float(k.height_lo):.2f}-{float(k.height_hi):.2f} m")
         ax.set_xlabel("x (m)")
-    p = target / "human_limbs.png"
-    fig.savefig(p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    out.append(p)
+    save(fig, "human_limbs.png")
     return out

@@ -70,6 +70,17 @@ def _source_costs(shape, sources, dtype):
     return jnp.where(onehot, 0.0, BIG).astype(dtype)
 
 
+def _soft_from_sources(c, sources, T, tol, max_rounds):
+    """``(c, T, srcc, V, sched)``: the inputs as arrays, the source term, the soft distances from ``sources``
+    and the schedule of their last pass."""
+    c = jnp.asarray(c)
+    T = jnp.asarray(T, c.dtype)
+    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
+    srcc = _source_costs(c.shape[1:], sources, c.dtype)
+    V, sched = _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), int(max_rounds))
+    return c, T, srcc, V, sched
+
+
 @partial(jax.jit, static_argnames=("tol", "max_rounds"))
 def soft_distances_from_costs(c, sources, T, tol=1e-4, max_rounds=100):
     """Soft distances from per-direction costs.
@@ -79,11 +90,7 @@ def soft_distances_from_costs(c, sources, T, tol=1e-4, max_rounds=100):
     cells hold values >= BIG / 2 and get zero gradient. Differentiable in c and T (implicit, at the fixed
     point). Jit- and vmap-compatible.
     """
-    c = jnp.asarray(c)
-    T = jnp.asarray(T, c.dtype)
-    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
-    srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    return _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), int(max_rounds))[0]
+    return _soft_from_sources(c, sources, T, tol, max_rounds)[3]
 
 
 def soft_distances(grid: FloorGrid, sources, T, tol=1e-4, max_rounds=100):
@@ -94,11 +101,7 @@ def soft_distances(grid: FloorGrid, sources, T, tol=1e-4, max_rounds=100):
 def _flows(c, sources, T, targets, tol, lin_rtol, half=False):
     """(visits, inflow, V, g) as in ``edge_flows``; half=True: targets weighted g_t = 1 / V_s(t) (t != s), for
     the half-trip estimator of ``primary_field``."""
-    c = jnp.asarray(c)
-    T = jnp.asarray(T, c.dtype)
-    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
-    srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    V, sched = _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), 100)
+    c, T, srcc, V, sched = _soft_from_sources(c, sources, T, tol, 100)
     reach = V < BIG / 2
     if half:
         ok = reach & (srcc > 0) & (V > 0)

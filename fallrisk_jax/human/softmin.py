@@ -27,16 +27,23 @@ from jax import lax
 from fallrisk_jax.human.grid import BIG, OFFSETS, OPPOSITE, _shift, _shifted_all
 
 
-def _softmin_list(terms, T):
-    """Elementwise soft-min of a list of equally shaped arrays (fuses into one loop; much faster on CPU
-    than stacking and reducing along an axis)."""
+def _softmin_exps(terms, T):
+    """``(m, [exp((m - a) / T) for a in terms], their sum)`` for equally shaped arrays, ``m`` their elementwise
+    minimum (no gradient through it). Lists, not a stacked axis: fuses into one loop, much faster on CPU."""
     m = terms[0]
     for a in terms[1:]:
         m = jnp.minimum(m, a)
     m = lax.stop_gradient(m)
-    s = jnp.exp((m - terms[0]) / T)
-    for a in terms[1:]:
-        s = s + jnp.exp((m - a) / T)
+    e = [jnp.exp((m - a) / T) for a in terms]
+    s = e[0]
+    for x in e[1:]:
+        s = s + x
+    return m, e, s
+
+
+def _softmin_list(terms, T):
+    """Elementwise soft-min of a list of equally shaped arrays."""
+    m, _, s = _softmin_exps(terms, T)
     return m - T * jnp.log(s)
 
 
@@ -248,15 +255,7 @@ def _pred_weights(V, c, T, srcc):
 
     Returns [8, S, X, Y]. Differentiable in V, c, T. With the source term, weights sum to 1 on reachable cells.
     """
-    terms = _terms(V, c, srcc)
-    m = terms[0]
-    for a in terms[1:]:
-        m = jnp.minimum(m, a)
-    m = lax.stop_gradient(m)
-    e = [jnp.exp((m - a) / T) for a in terms]
-    s = e[0]
-    for x in e[1:]:
-        s = s + x
+    _, e, s = _softmin_exps(_terms(V, c, srcc), T)
     reach = V < BIG / 2
     inv = jnp.where(reach, 1.0 / s, 0.0)
     return jnp.stack([x * inv for x in e[1:]])

@@ -15,22 +15,32 @@ def _plt():
     return plt
 
 
-def scatter_model_human(p_model, p_human, path: str | Path, title: str = "model vs human") -> Path:
-    plt = _plt()
-    x, y = np.asarray(p_model, float), np.asarray(p_human, float)
-    fig, ax = plt.subplots(figsize=(4, 4))
-    ax.scatter(x, y, s=12, alpha=0.7)
-    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
-    r = metrics.pearson(x, y) if x.size > 1 else float("nan")
-    ax.set_xlabel("model p")
-    ax.set_ylabel("human share yes")
-    ax.set_title(f"{title}\nPearson r = {r:.3f}", fontsize=9)
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
+def _save(plt, fig, path: str | Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def _diagonal_scatter(plt, x, y, xlabel: str, ylabel: str, title: str):
+    """A 4 x 4 inch scatter of shares against shares with the y = x line."""
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.scatter(x, y, s=12, alpha=0.7)
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    return fig, ax
+
+
+def scatter_model_human(p_model, p_human, path: str | Path, title: str = "model vs human") -> Path:
+    plt = _plt()
+    x, y = np.asarray(p_model, float), np.asarray(p_human, float)
+    r = metrics.pearson(x, y) if x.size > 1 else float("nan")
+    fig, ax = _diagonal_scatter(plt, x, y, "model p", "human share yes", f"{title}\nPearson r = {r:.3f}")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    return _save(plt, fig, path)
 
 
 def roc_figure(labels, curves: dict, path: str | Path) -> Path:
@@ -44,10 +54,7 @@ def roc_figure(labels, curves: dict, path: str | Path) -> Path:
     ax.set_xlabel("false positive rate")
     ax.set_ylabel("true positive rate")
     ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(plt, fig, path)
 
 
 def split_half_figure(p_yes, n_raters, path: str | Path, seed: int = 0) -> Path:
@@ -60,13 +67,6 @@ def split_half_figure(p_yes, n_raters, path: str | Path, seed: int = 0) -> Path:
     h = n // 2
     ka = rng.hypergeometric(k, n - k, h)
     pa, pb = ka / h, (k - ka) / (n - h)
-    fig, ax = plt.subplots(figsize=(4, 4))
-    ax.scatter(pa, pb, s=12, alpha=0.7)
-    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
-    ax.set_xlabel("share yes, half A")
-    ax.set_ylabel("share yes, half B")
-    ax.set_title(f"split-half r = {metrics.pearson(pa, pb):.3f}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    fig, _ = _diagonal_scatter(plt, pa, pb, "share yes, half A", "share yes, half B",
+                               f"split-half r = {metrics.pearson(pa, pb):.3f}")
+    return _save(plt, fig, path)

@@ -44,34 +44,34 @@ class FieldConfig:
     params: dict
 
 
+# the oracle's disturbances (``quake_accel``'s defaults are the same numbers)
+QUAKE = {"pga_g": 0.5, "f_lo": 1.5, "f_hi": 5.0, "zeta": 0.6, "ramp": 0.4, "strong": 2.0, "duration": 3.0}
+WIND = {"speed": 12.0, "duration": 3.0, "gust": 0.25, "tau": 0.4, "jitter_deg": 15.0, "rho": RHO_AIR}
+HUMAN = {"hand_speed": (1.0, 2.0), "foot_speed": (1.0, 3.0), "hand_z": (0.7, 1.1), "foot_z": (0.05, 0.15),
+         "offset": (0.1, 0.3), "swing_deg": (0.0, 45.0), "duration": 0.5, "force": 300.0}
+
+
 def parse_field(field: str, **overrides) -> FieldConfig:
     m = re.fullmatch(r"earthquake(?:_([0-9.]+)g)?", field)
     if m:
-        p = {"pga_g": float(m.group(1)) if m.group(1) else 0.5, "f_lo": 1.5, "f_hi": 5.0, "zeta": 0.6,
-             "ramp": 0.4, "strong": 2.0, "duration": 3.0}
-        p.update(overrides)
-        return FieldConfig("earthquake", p)
+        strength = {"pga_g": float(m.group(1))} if m.group(1) else {}
+        return FieldConfig("earthquake", {**QUAKE, **strength, **overrides})
     m = re.fullmatch(r"wind(?:_([0-9.]+))?", field)
     if m:
-        p = {"speed": float(m.group(1)) if m.group(1) else 12.0, "duration": 3.0, "gust": 0.25, "tau": 0.4,
-             "jitter_deg": 15.0, "rho": RHO_AIR}
-        p.update(overrides)
-        return FieldConfig("wind", p)
+        strength = {"speed": float(m.group(1))} if m.group(1) else {}
+        return FieldConfig("wind", {**WIND, **strength, **overrides})
     m = re.fullmatch(r"human(?:_x\d+_derived)?", field)
     if m:
         if field != "human":
             raise InputError(f"field {field!r} is derived (1-(1-p)^N), not simulated; validate 'human' instead")
-        p = {"hand_speed": (1.0, 2.0), "foot_speed": (1.0, 3.0), "hand_z": (0.7, 1.1), "foot_z": (0.05, 0.15),
-             "offset": (0.1, 0.3), "swing_deg": (0.0, 45.0), "duration": 0.5, "force": 300.0}
-        p.update(overrides)
-        return FieldConfig("human", p)
+        return FieldConfig("human", {**HUMAN, **overrides})
     raise InputError(f"unknown field {field!r}; use earthquake_<a>g (e.g. earthquake_0.5g), wind_<speed> "
                      f"(e.g. wind_12) or human")
 
 
-def quake_accel(rng: np.random.Generator, pga_g: float, dt: float = DT, duration: float = 3.0,
-                f_lo: float = 1.5, f_hi: float = 5.0, zeta: float = 0.6, ramp: float = 0.4,
-                strong: float = 2.0) -> np.ndarray:
+def quake_accel(rng: np.random.Generator, pga_g: float, dt: float = DT, duration: float = QUAKE["duration"],
+                f_lo: float = QUAKE["f_lo"], f_hi: float = QUAKE["f_hi"], zeta: float = QUAKE["zeta"],
+                ramp: float = QUAKE["ramp"], strong: float = QUAKE["strong"]) -> np.ndarray:
     """Horizontal ground acceleration ``[n, 2]`` (m/s^2): Kanai-Tajimi filtered band-limited noise."""
     n = int(round(duration / dt))
     t = np.arange(n) * dt
