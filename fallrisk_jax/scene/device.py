@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fallrisk_jax.config import Config
+from fallrisk_jax.geom2d import halfplanes
 from fallrisk_jax.scene.spec import SceneSpec
 
 Array = jax.Array
@@ -35,10 +36,7 @@ class Objects(NamedTuple):
     center: Array  # [K, 3] primitive centre
     com: Array  # [K, 3] centre of mass
     base_z: Array  # [K] height of the resting face
-    volume: Array  # [K] m^3
-    density: Array  # [K] kg/m^3
-    mass_given: Array  # [K] kg (used where has_mass)
-    has_mass: Array  # [K] bool
+    mass: Array  # [K] kg, ``ObjectSpec.base_mass`` (``physics.object_mass`` applies Params.mass_scale)
     friction: Array  # [K]
     cd: Array  # [K] drag coefficient
     support: Array  # [K] int32 index into Surfaces
@@ -93,14 +91,11 @@ class Shapes(NamedTuple):
 
 
 def _halfplanes(poly: np.ndarray, P: int) -> tuple[np.ndarray, np.ndarray]:
-    v = np.asarray(poly, float)
-    e = np.roll(v, -1, axis=0) - v
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    b = np.einsum("ij,ij->i", n, v)
-    if len(v) > P:
-        raise ValueError(f"support polygon has {len(v)} edges > P={P}")
-    pad = P - len(v)
+    """``geom2d.halfplanes`` padded to ``P`` edges (the last edge repeated)."""
+    n, b = halfplanes(poly)
+    if len(n) > P:
+        raise ValueError(f"support polygon has {len(n)} edges > P={P}")
+    pad = P - len(n)
     return (np.concatenate([n, np.repeat(n[-1:], pad, 0)]), np.concatenate([b, np.repeat(b[-1:], pad)]))
 
 
@@ -172,11 +167,8 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
         center=jnp.asarray(arr([x.center for x in o], [0.0, 0.0, 0.05]), dtype),
         com=jnp.asarray(arr([x.com for x in o], [0.0, 0.0, 0.05]), dtype),
         base_z=jnp.asarray(arr([x.center[2] - x.size[2] / 2 for x in o], 0.0), dtype),
-        volume=jnp.asarray(arr([x.volume for x in o], 1e-3), dtype),
-        density=jnp.asarray(arr([x.density for x in o], 700.0), dtype),
-        mass_given=jnp.asarray(arr([x.mass if x.mass is not None else 0.0 for x in o], 0.0), dtype),
-        has_mass=jnp.asarray(arr([x.mass is not None for x in o], False, bool)),
-        friction=jnp.asarray(arr([x.friction for x in o], 0.6), dtype),
+        mass=jnp.asarray(arr([x.base_mass for x in o], 1e-3 * cfg.material.density_kg_m3), dtype),  # pad: 1 l
+        friction=jnp.asarray(arr([x.friction for x in o], cfg.material.friction), dtype),
         cd=jnp.asarray(arr([x.cd for x in o], 1.0), dtype),
         support=jnp.asarray(arr([sid[x.support] for x in o], 0, np.int32)),
         support_label=jnp.asarray(arr([owner_label(spec.surface(x.support).owner) for x in o], -2, np.int32)),
@@ -227,12 +219,6 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
     vs = jnp.asarray(cfg.grid.voxel_size_m, dtype)
     occ, labels = occupancy_from_solids(sol, origin, vs, shapes.grid)
     return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
-
-
-def voxel_centers(origin: Array, voxel_size: Array, dims: tuple[int, int, int]) -> Array:
-    """``[X, Y, Z, 3]`` world coordinates of voxel centres."""
-    axes = [origin[i] + (jnp.arange(dims[i], dtype=origin.dtype) + 0.5) * voxel_size for i in range(3)]
-    return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
 
 
 def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
