@@ -35,7 +35,7 @@ _EXPORTS = {
     "Config": "fallrisk_jax.config",
     "load_scene": "fallrisk_jax.inputs",
     "read_input": "fallrisk_jax.inputs",
-    "perceive": "fallrisk_jax.perception.perceive",
+    "perceive": "fallrisk_jax.perception.pipeline",
     "build_scene": "fallrisk_jax.scene.device",
     "score": "fallrisk_jax.engine.pipeline",
     "score_jit": "fallrisk_jax.engine.pipeline",
@@ -43,7 +43,7 @@ _EXPORTS = {
     "stack_scenes": "fallrisk_jax.engine.pipeline",
     "Params": "fallrisk_jax.engine.params",
     "init_params": "fallrisk_jax.engine.params",
-    "fit": "fallrisk_jax.fit.calibrate",
+    "fit": "fallrisk_jax.fitting.calibrate",
     "InputError": "fallrisk_jax.errors",
 }
 __all__ = sorted(_EXPORTS) + ["__version__"]
@@ -66,7 +66,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from fallrisk_jax.engine.params import Params, init_params
     from fallrisk_jax.engine.pipeline import score, score_batch, score_jit, stack_scenes
     from fallrisk_jax.errors import InputError
-    from fallrisk_jax.fit.calibrate import fit
+    from fallrisk_jax.fitting.calibrate import fit
     from fallrisk_jax.inputs import load_scene, read_input
-    from fallrisk_jax.perception.perceive import perceive
+    from fallrisk_jax.perception.pipeline import perceive
     from fallrisk_jax.scene.device import build_scene

@@ -73,7 +73,7 @@ def load_any(path: Path, cfg):
                          material_friction=cfg.material.friction)
     if isinstance(obj, SceneSpec):
         return obj, None, None
-    from fallrisk_jax.perception.perceive import perceive
+    from fallrisk_jax.perception.pipeline import perceive
 
     spec, seg = perceive(obj, cfg)
     for w in list(getattr(obj, "warnings", [])) + list(getattr(seg, "warnings", [])):

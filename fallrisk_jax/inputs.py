@@ -34,7 +34,7 @@ def read_input(path: str | Path, cfg: Config | None = None) -> Input:
                          material_friction=cfg.material.friction)
     if isinstance(obj, SceneSpec):
         return Input(obj, None, None, ())
-    from fallrisk_jax.perception.perceive import perceive
+    from fallrisk_jax.perception.pipeline import perceive
 
     spec, seg = perceive(obj, cfg)
     warns = tuple(getattr(obj, "warnings", [])) + tuple(getattr(seg, "warnings", []))

@@ -9,10 +9,10 @@ import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from fallrisk_jax.fit import calibrate  # noqa: E402
+from fallrisk_jax.fitting import calibrate  # noqa: E402
 from fallrisk_jax.config import load_config  # noqa: E402
 from fallrisk_jax.engine.params import init_params  # noqa: E402
-from fallrisk_jax.fit.rankings import Judgment, scenes_index  # noqa: E402
+from fallrisk_jax.fitting.rankings import Judgment, scenes_index  # noqa: E402
 from test_calibrate import synthetic_scene  # noqa: E402
 
 FIELDS = ("earthquake", "wind")

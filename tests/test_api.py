@@ -30,8 +30,8 @@ def test_readme_example_matches_the_modules(tmp_path):
 
 def test_exports_are_the_real_objects():
     from fallrisk_jax.engine.params import Params
-    from fallrisk_jax.fit.calibrate import fit
-    from fallrisk_jax.perception.perceive import perceive
+    from fallrisk_jax.fitting.calibrate import fit
+    from fallrisk_jax.perception.pipeline import perceive
 
     assert fr.Params is Params and fr.fit is fit and fr.perceive is perceive
     assert set(fr.__all__) <= set(dir(fr))

@@ -9,12 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax.fit import calibrate
+from fallrisk_jax.fitting import calibrate
 from fallrisk_jax.commands.fit import fit_main
 from fallrisk_jax.config import load_config
 from fallrisk_jax.engine.params import PARAMS, Joint, Space, from_physical, init_params, to_physical
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.fit.rankings import Judgment, Pair, scenes_index
+from fallrisk_jax.fitting.rankings import Judgment, Pair, scenes_index
 from fallrisk_jax.scene.spec import parse_scene
 
 FIELDS = ("wind",)

@@ -13,7 +13,7 @@ from fallrisk_jax.human import field as human
 from fallrisk_jax.human.body import DEFAULT as BODY
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.fit.metrics import auc, spearman
+from fallrisk_jax.fitting.metrics import auc, spearman
 from fallrisk_jax.engine.params import init_params
 from fallrisk_jax.engine.physics import object_geometry
 from fallrisk_jax.engine.pipeline import score_jit

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fallrisk_jax.fit import metrics as M
+from fallrisk_jax.fitting import metrics as M
 
 
 def test_roc_hand_computed():

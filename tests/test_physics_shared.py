@@ -94,7 +94,7 @@ def test_footprint_extent_is_the_farthest_point_of_the_base():
 
 def test_engine_and_fitting_do_not_import_the_physion_experiment():
     code = ("import sys; import fallrisk_jax.engine.pipeline, fallrisk_jax.engine.fields, "
-            "fallrisk_jax.engine.params, fallrisk_jax.fit.calibrate, fallrisk_jax.fit.sensitivity; "
+            "fallrisk_jax.engine.params, fallrisk_jax.fitting.calibrate, fallrisk_jax.fitting.sensitivity; "
             "from fallrisk_jax.engine.fields import get_field; get_field('earthquake'); "
             "print([m for m in sys.modules if m.startswith('fallrisk_jax.physion')])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fallrisk_jax.fit import calibrate
+from fallrisk_jax.fitting import calibrate
 from fallrisk_jax.physion.push import SPACE, Perception, PushModel, init_theta
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human" / "physion_towers"

@@ -2,7 +2,7 @@
 import pytest
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.fit.rankings import (Pair, load_choices, load_judgments, load_pairs, load_rankings,
+from fallrisk_jax.fitting.rankings import (Pair, load_choices, load_judgments, load_pairs, load_rankings,
                                    rankings_to_pairs, scenes_index)
 from fallrisk_jax.scene.spec import parse_scene
 
@@ -117,7 +117,7 @@ def test_calib_rankings_recipe_loads_and_fits(tmp_path):
     from pathlib import Path
 
     from fallrisk_jax.engine.params import BOUNDS
-    from fallrisk_jax.fit.calibrate import fit_main
+    from fallrisk_jax.fitting.calibrate import fit_main
     from fallrisk_jax.scene.spec import load_scene_json
 
     demo = Path(__file__).resolve().parents[1] / "calib" / "rankings_demo"

@@ -9,7 +9,7 @@ import pytest
 
 from fallrisk_jax import cli
 from fallrisk_jax.commands.sensitivity import sensitivity_main
-from fallrisk_jax.fit import sensitivity
+from fallrisk_jax.fitting import sensitivity
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.engine.params import Params, from_physical, init_params

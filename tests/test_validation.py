@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from fallrisk_jax.fit import metrics
+from fallrisk_jax.fitting import metrics
 from fallrisk_jax.config import load_config
 from fallrisk_jax.engine.params import from_physical, init_params
 from fallrisk_jax.engine.pipeline import score_batch, stack_scenes

@@ -151,7 +151,7 @@ def variants(
         load_config(config, {**sets, **over})  # validates every value (bounds, types) with the config's rules
         cfg = load_config(config, {**sets, **{k: v for k, v in over.items() if k not in PARAM_KEYS}})
         if params_path:
-            from fallrisk_jax.fit.calibrate import load_params_json
+            from fallrisk_jax.fitting.calibrate import load_params_json
 
             base = load_params_json(params_path, cfg)
         else:

@@ -1,4 +1,4 @@
-"""``fallrisk fit``: fit Params leaves to rankings, pairwise choices or judgments (``fit.calibrate``)."""
+"""``fallrisk fit``: fit Params leaves to rankings, pairwise choices or judgments (``fitting.calibrate``)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def build_parser() -> Parser:
 
 def fit_set(requested: str | None, read: set[str], fields) -> list[str]:
     """The leaves to fit: the requested ones (each must be read by a chosen field) or the default."""
-    from fallrisk_jax.fit.calibrate import fit_mask
+    from fallrisk_jax.fitting.calibrate import fit_mask
 
     if requested is None:
         names = [n for n in DEFAULT_FIT if n in read]
@@ -64,7 +64,7 @@ def fit_main(argv=None) -> int:
     import jax
 
     from fallrisk_jax.engine.params import to_physical
-    from fallrisk_jax.fit.calibrate import (
+    from fallrisk_jax.fitting.calibrate import (
         _load_scene_dir,
         _read_data,
         batch_scenes,
@@ -76,7 +76,7 @@ def fit_main(argv=None) -> int:
         with_weights,
         write_params_json,
     )
-    from fallrisk_jax.fit.rankings import scenes_index
+    from fallrisk_jax.fitting.rankings import scenes_index
 
     a = build_parser().parse_args(argv)
     out_file(a.out)

@@ -1,4 +1,4 @@
-"""``fallrisk sensitivity``: gradients of the risk and where to move flagged objects (``fit.sensitivity``)."""
+"""``fallrisk sensitivity``: gradients of the risk and where to move flagged objects (``fitting.sensitivity``)."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def build_parser() -> Parser:
 
 
 def _write(out: Path, names, fields, p, grads, gp, gr, adv, thr) -> None:
-    from fallrisk_jax.fit.sensitivity import _bar_plot
+    from fallrisk_jax.fitting.sensitivity import _bar_plot
 
     K = len(names)
     out.mkdir(parents=True, exist_ok=True)
@@ -64,7 +64,7 @@ def _write(out: Path, names, fields, p, grads, gp, gr, adv, thr) -> None:
 def sensitivity_main(argv=None) -> int:
     from fallrisk_jax.cli import _walkable, load_any
     from fallrisk_jax.config import parse_set
-    from fallrisk_jax.fit.sensitivity import advise, p_obj_jit, param_gradients, position_gradients
+    from fallrisk_jax.fitting.sensitivity import advise, p_obj_jit, param_gradients, position_gradients
     from fallrisk_jax.scene.device import build_scene
 
     a = build_parser().parse_args(argv)

@@ -90,7 +90,7 @@ def _model_p(spec, v) -> dict[str, float]:
 
 
 def _print_table(spec, field, a, res, model_p, truth) -> dict:
-    from fallrisk_jax.fit import metrics
+    from fallrisk_jax.fitting import metrics
     from fallrisk_jax.validate.sim import agreement
 
     hdr = f"{'object':<16} {'p_fall':>7} {'ci95':>15} {'p_topple':>8} {'model':>7}"

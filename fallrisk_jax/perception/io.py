@@ -4,7 +4,7 @@
 (primitive scene ``.json``) or a ``PointCloud`` (everything else). Points stay in the input's frame and units;
 ``PointCloud.frame_hint`` says what is known about the frame ("camera": x right, y down, z forward, as PCL/TUM
 camera clouds; "z_up"; or "unknown") and ``PointCloud.viewpoints`` where the sensor(s) stood, when known.
-Unit checks (millimetres, kilometres) happen in :func:`to_metres`, which ``perception.perceive`` calls.
+Unit checks (millimetres, kilometres) happen in :func:`to_metres`, which ``perception.pipeline`` calls.
 
 Every failure is an ``InputError`` with a one-line message naming the problem and the fix.
 """

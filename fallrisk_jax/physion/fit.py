@@ -21,8 +21,8 @@ import numpy as np
 from fallrisk_jax.config import Config, load_config
 from fallrisk_jax.engine.pipeline import stack_scenes
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.fit import calibrate, metrics
-from fallrisk_jax.fit.rankings import Judgment
+from fallrisk_jax.fitting import calibrate, metrics
+from fallrisk_jax.fitting.rankings import Judgment
 from fallrisk_jax.physion.push import SPACE, PushBatch, PushModel, init_theta, push_info
 from fallrisk_jax.physion.stimuli import PhysionStimulus, load_physion
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes

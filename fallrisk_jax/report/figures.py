@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fallrisk_jax.fit import metrics
+from fallrisk_jax.fitting import metrics
 
 
 def _plt():

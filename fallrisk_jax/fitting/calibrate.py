@@ -38,8 +38,8 @@ from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import PARAMS, Params, Space, from_physical, init_params
 from fallrisk_jax.engine.pipeline import score, stack_scenes
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.fit import metrics
-from fallrisk_jax.fit.rankings import Judgment, Pair, load_choices, load_judgments
+from fallrisk_jax.fitting import metrics
+from fallrisk_jax.fitting.rankings import Judgment, Pair, load_choices, load_judgments
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
 TRACE_COUNT = 0  # incremented each time the loss is traced (tests assert one trace per fit setting)

@@ -35,7 +35,7 @@ from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import footprint_extent
 from fallrisk_jax.engine.pipeline import score
-from fallrisk_jax.fit.calibrate import any_of
+from fallrisk_jax.fitting.calibrate import any_of
 from fallrisk_jax.scene.device import EMPTY, Scene
 
 ADVICE_MARGIN = 0.9  # advise places with p_fall < 0.9 x threshold (not on the knife edge)
