@@ -420,4 +420,7 @@ def load_scene_json(path: str | Path, **kw) -> SceneSpec:
         raise InputError(f"{p}: no such file; check the path") from None
     except json.JSONDecodeError as e:
         raise InputError(f"{p}: not valid JSON ({e.msg} at line {e.lineno}); fix the file") from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"{p}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start}); save the "
+                         f"scene as UTF-8 JSON") from None
     return parse_scene(data, source=str(p), **kw)
