@@ -149,7 +149,10 @@ SIDES = ("-y", "+x", "+y", "-x")  # order of rect_polygon's edges
 def _num(x: Any, what: str, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         raise InputError(f"{what} must be a number, got {x!r}; fix the scene file")
-    v = float(x)
+    try:
+        v = float(x)
+    except OverflowError:  # an integer beyond the float range
+        v = math.inf
     if not math.isfinite(v):
         raise InputError(f"{what} is {x!r}; give a finite number")
     if positive and v <= 0:
