@@ -303,6 +303,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
     dens0 = _num(defaults.get("density", material_density), "defaults.density", positive=True)
     fric0 = _num(defaults.get("friction", material_friction), "defaults.friction", nonneg=True)
     floor = data.get("floor", {}) or {}
+    if not isinstance(floor, dict):
+        raise InputError("\"floor\" must be an object like {\"friction\": 0.5}")
     floor_fric = _num(floor.get("friction", fric0), "floor.friction", nonneg=True)
     room = data.get("room")
     room_size = None
