@@ -430,4 +430,6 @@ def load_scene_json(path: str | Path, **kw) -> SceneSpec:
                          f"scene as UTF-8 JSON") from None
     except ValueError as e:  # json's int() refuses a number of more than 4300 digits
         raise InputError(f"{p}: not a readable JSON scene ({str(e)[:60]}); fix the file") from None
+    except RecursionError:
+        raise InputError(f"{p}: JSON nested too deeply to read; fix the file") from None
     return parse_scene(data, source=str(p), **kw)
