@@ -34,6 +34,7 @@ __all__ = ["FLOOR", "SIDES", "Furniture", "ObjectSpec", "SceneSpec", "Solid", "S
 
 FLOOR = "floor"
 FLOOR_HALF_EXTENT = 50.0  # metres: the floor "polygon" when no room size is given (never left)
+MAX_STACK = 100  # objects resting one on another (the reader recurses down a stack)
 
 
 @dataclass(frozen=True)
@@ -352,12 +353,15 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
 
     objects: dict[str, ObjectSpec] = {}
     visiting: set[str] = set()
+    levels: dict[str, int] = {}  # objects in the stack from the furniture (or floor) up to this one
 
     def build(n: str) -> ObjectSpec:
         if n in objects:
             return objects[n]
         if n in visiting:
             raise InputError(f"object {n!r} is part of a support cycle; a stack must end on furniture or floor")
+        if len(visiting) >= MAX_STACK:
+            raise InputError(f"object {n!r} is in a stack of more than {MAX_STACK} objects; split the stack")
         visiting.add(n)
         d = raw[n]
         shape = d.get("shape")
@@ -406,6 +410,9 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
                        d.get("kind"))
         if s.on_object:
             surfaces.setdefault(s.id, s)
+        levels[n] = levels.get(sup, 0) + 1
+        if levels[n] > MAX_STACK:
+            raise InputError(f"object {n!r} is in a stack of more than {MAX_STACK} objects; split the stack")
         objects[n] = o
         visiting.discard(n)
         return o
