@@ -184,8 +184,9 @@ def _read_text(p: Path) -> PointCloud:
 def _read_npy(p: Path) -> PointCloud:
     try:
         a = np.load(p, allow_pickle=False)
-    except ValueError as e:
-        raise InputError(f"{p}: not a readable .npy/.npz array ({e}); save with numpy.save") from None
+    except Exception as e:  # numpy raises many types for a broken header (ValueError, TokenError, EOFError...)
+        why = " ".join(f"{type(e).__name__}: {e}".split())[:100]
+        raise InputError(f"{p}: not a readable .npy/.npz array ({why}); save with numpy.save") from None
     if isinstance(a, np.lib.npyio.NpzFile):
         keys = list(a.keys())
         key = "points" if "points" in keys else (keys[0] if keys else None)
