@@ -192,8 +192,12 @@ def _read_npy(p: Path) -> PointCloud:
         key = "points" if "points" in keys else (keys[0] if keys else None)
         if key is None:
             raise InputError(f"{p}: the .npz holds no arrays; save 'points' [N,3]")
-        cols = a["colors"] if "colors" in keys else None
-        a = a[key]
+        try:  # members are read lazily: a damaged zip shows here (BadZipFile, OSError, zlib.error, ...)
+            cols = a["colors"] if "colors" in keys else None
+            a = a[key]
+        except Exception as e:
+            why = " ".join(f"{type(e).__name__}: {e}".split())[:100]
+            raise InputError(f"{p}: not a readable .npz archive ({why}); save with numpy.savez") from None
     else:
         cols = None
     a = np.asarray(a)
