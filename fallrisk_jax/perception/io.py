@@ -203,6 +203,8 @@ def _read_npy(p: Path) -> PointCloud:
     a = np.asarray(a)
     if a.ndim < 2 or a.shape[-1] not in (3, 6):
         raise InputError(f"{p}: array shape {a.shape} is not [N,3] or [N,6] (x y z [r g b]); reshape it")
+    if not np.issubdtype(a.dtype, np.number):
+        raise InputError(f"{p}: array of {a.dtype} is not numbers; save float x y z [r g b] values")
     frame = "camera" if a.ndim == 3 else "unknown"  # an organized [H, W, 3] array comes from a depth camera
     a = a.reshape(-1, a.shape[-1]).astype(np.float64)
     if a.shape[1] == 6:
