@@ -55,9 +55,9 @@ def _finite(points: np.ndarray, colors: np.ndarray | None, src: str) -> tuple[np
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     ok = np.isfinite(points).all(axis=1)
     if colors is not None:
-        colors = np.asarray(colors, dtype=np.float64).reshape(-1, 3)
-        if len(colors) != len(points):
-            colors = None
+        colors = np.asarray(colors)  # optional: colours that do not fit the points are dropped
+        fits = np.issubdtype(colors.dtype, np.number) and colors.size == points.size
+        colors = colors.astype(np.float64).reshape(-1, 3) if fits else None
     if len(points) == 0:
         raise InputError(f"{src}: the cloud is empty (0 points); give a scan with points")
     if not ok.any():
