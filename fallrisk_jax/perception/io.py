@@ -66,6 +66,8 @@ def _finite(points: np.ndarray, colors: np.ndarray | None, src: str) -> tuple[np
     if not ok.all():
         points = points[ok]
         colors = None if colors is None else colors[ok]
+    if colors is not None and not np.isfinite(colors).all():
+        colors = None  # NaN/inf colours: the scan's colour is unknown
     if colors is not None:
         if colors.max() > 1.0 + 1e-6:
             colors = colors / 255.0
