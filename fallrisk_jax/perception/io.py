@@ -104,10 +104,11 @@ def _read_pcd(p: Path) -> PointCloud:
     pts, cols = _finite(pts, cols, str(p))
     vp = re.search(r"^VIEWPOINT\s+(.*)$", head, re.M)
     height = re.search(r"^HEIGHT\s+(\d+)", head, re.M)
-    vpt = None
-    if vp:
-        v = [float(x) for x in vp.group(1).split()[:3]]
-        vpt = np.array([v])
+    try:  # the sensor position is optional: a VIEWPOINT that is not 3 finite numbers is ignored
+        v = [float(x) for x in vp.group(1).split()[:3]] if vp else []
+    except ValueError:
+        v = []
+    vpt = np.array([v]) if len(v) == 3 and np.isfinite(v).all() else None
     organized = bool(height and int(height.group(1)) > 1)
     # PCL clouds straight from a depth sensor are in camera coordinates (x right, y down, z forward)
     frame = "camera" if organized else "unknown"
