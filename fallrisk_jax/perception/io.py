@@ -89,6 +89,30 @@ def _o3d_cloud(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return pts, cols
 
 
+PLY_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+             "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _check_count(p: Path, start: int, n: int, values: int, nbytes: int | None, what: str) -> None:
+    """Refuse a header's point count that the data cannot hold, before Open3D reads the file: Open3D allocates
+    the count (10^12 points: MemoryError) and fills what the data lacks with zeros or stale memory.
+
+    ``values``: numbers per point in a text body; ``nbytes``: bytes per point in a binary one (None: text).
+    """
+    size = p.stat().st_size - start
+    if nbytes is not None:
+        short = n * nbytes > size
+    else:  # a number and its separator take 2 bytes at least; else count the numbers
+        short = 2 * n * values - 1 > size
+        if not short:
+            with open(p, "rb") as fh:
+                fh.seek(start)
+                short = len(fh.read().split()) < n * values
+    if short:
+        raise InputError(f"{p}: corrupt {what} (the header says {n} points, the data holds fewer); "
+                         f"re-export the file")
+
+
 def _read_pcd(p: Path) -> PointCloud:
     head = _header_text(p)
     if not head.lstrip().startswith(("#", "VERSION", "FIELDS")) or "DATA" not in head:
@@ -128,6 +152,13 @@ def _read_ply(p: Path) -> PointCloud:
     props = set(re.findall(r"^property\s+\S+\s+(\S+)\s*$", head, re.M))
     if not {"x", "y", "z"} <= props:
         raise InputError(f"{p}: PLY vertices have no x y z properties; re-export with x, y, z")
+    fmt = re.search(r"^format\s+(\S+)", head, re.M)
+    vprops = re.search(r"^element\s+vertex\s+\d+\s*\n((?:property\s.*\n)*)", head.replace("\r\n", "\n"), re.M)
+    types = [ln.split()[1] for ln in vprops.group(1).splitlines()] if vprops else []
+    if fmt and types and all(t in PLY_BYTES for t in types):  # no list property: fixed-size vertices
+        start = re.search(r"end_header[^\n]*\n?", head).end()
+        nbytes = None if fmt.group(1) == "ascii" else sum(PLY_BYTES[t] for t in types)
+        _check_count(p, start, int(verts.group(1)), len(types), nbytes, "PLY")
     pts, cols = _o3d_cloud(p)
     if len(pts) == 0:
         raise InputError(f"{p}: corrupt PLY (header says {verts.group(1)} vertices, none could be read); "
