@@ -113,6 +113,25 @@ def _check_count(p: Path, start: int, n: int, values: int, nbytes: int | None, w
                          f"re-export the file")
 
 
+def _pcd_layout(p: Path, head: str, n: int) -> None:
+    data = re.search(r"^DATA\s+(\S+)[^\n]*\n?", head, re.M)
+    ints = {}
+    for key in ("SIZE", "COUNT"):
+        m = re.search(rf"^{key}\s+(.*)$", head, re.M)
+        ints[key] = [int(v) for v in m.group(1).split()] if m and re.fullmatch(r"[\d\s]+", m.group(1)) else None
+    size, count = ints["SIZE"], ints["COUNT"] or [1] * len(ints["SIZE"] or [])
+    layout_ok = size is not None and len(size) == len(count)
+    values = sum(count) if layout_ok else 1
+    nbytes = sum(a * b for a, b in zip(size, count)) if layout_ok else 1
+    kind = data.group(1).lower()
+    if kind == "binary_compressed":  # LZF expands a byte at most ~100-fold
+        if n * nbytes > 100 * (p.stat().st_size - data.end()):
+            raise InputError(f"{p}: corrupt PCD (the header says {n} points, the data holds fewer); "
+                             f"re-export the file")
+        return
+    _check_count(p, data.end(), n, values, None if kind == "ascii" else nbytes, "PCD")
+
+
 def _read_pcd(p: Path) -> PointCloud:
     head = _header_text(p)
     if not head.lstrip().startswith(("#", "VERSION", "FIELDS")) or "DATA" not in head:
@@ -121,6 +140,8 @@ def _read_pcd(p: Path) -> PointCloud:
     if not fields or not {"x", "y", "z"} <= set(fields.group(1).split()):
         raise InputError(f"{p}: PCD header has no x y z fields; re-export with x, y, z")
     npts = re.search(r"^POINTS\s+(\d+)", head, re.M)
+    if npts:
+        _pcd_layout(p, head, int(npts.group(1)))
     pts, cols = _o3d_cloud(p)
     if npts and int(npts.group(1)) > 0 and len(pts) == 0:
         raise InputError(f"{p}: corrupt PCD (header says {npts.group(1)} points, none could be read); "
