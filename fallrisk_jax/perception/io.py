@@ -123,6 +123,8 @@ def _pcd_layout(p: Path, head: str, n: int) -> None:
     layout_ok = size is not None and len(size) == len(count)
     values = sum(count) if layout_ok else 1
     nbytes = sum(a * b for a, b in zip(size, count)) if layout_ok else 1
+    if data is None:
+        raise InputError(f"{p}: PCD header has no DATA line; re-export it as PCD v0.7")
     kind = data.group(1).lower()
     if kind == "binary_compressed":  # LZF expands a byte at most ~100-fold
         if n * nbytes > 100 * (p.stat().st_size - data.end()):
@@ -139,9 +141,10 @@ def _read_pcd(p: Path) -> PointCloud:
     fields = re.search(r"^FIELDS\s+(.*)$", head, re.M)
     if not fields or not {"x", "y", "z"} <= set(fields.group(1).split()):
         raise InputError(f"{p}: PCD header has no x y z fields; re-export with x, y, z")
-    npts = re.search(r"^POINTS\s+(\d+)", head, re.M)
-    if npts:
-        _pcd_layout(p, head, int(npts.group(1)))
+    npts = re.search(r"^POINTS\s+(\d+)\s*$", head, re.M)
+    if not npts:  # without it Open3D falls back on WIDTH x HEIGHT, or on no number at all
+        raise InputError(f"{p}: PCD header has no POINTS count; re-export it as PCD v0.7")
+    _pcd_layout(p, head, int(npts.group(1)))
     pts, cols = _o3d_cloud(p)
     if npts and int(npts.group(1)) > 0 and len(pts) == 0:
         raise InputError(f"{p}: corrupt PCD (header says {npts.group(1)} points, none could be read); "
