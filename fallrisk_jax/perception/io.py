@@ -168,7 +168,7 @@ def _read_ply(p: Path) -> PointCloud:
     if not head.startswith("ply") or "end_header" not in head:
         raise InputError(f"{p}: not a valid PLY file (no 'ply ... end_header' header); re-export it")
     faces = re.search(r"^element\s+face\s+(\d+)", head, re.M)
-    verts = re.search(r"^element\s+vertex\s+(\d+)", head, re.M)
+    verts = re.search(r"^element\s+vertex\s+(\d+)\s*$", head, re.M)
     if faces and int(faces.group(1)) > 0:
         return _read_mesh(p)
     if not verts or int(verts.group(1)) == 0:
