@@ -178,7 +178,7 @@ def _read_ply(p: Path) -> PointCloud:
         raise InputError(f"{p}: PLY vertices have no x y z properties; re-export with x, y, z")
     fmt = re.search(r"^format\s+(\S+)", head, re.M)
     vprops = re.search(r"^element\s+vertex\s+\d+\s*\n((?:property\s.*\n)*)", head.replace("\r\n", "\n"), re.M)
-    types = [ln.split()[1] for ln in vprops.group(1).splitlines()] if vprops else []
+    types = [(ln.split() + ["?"])[1] for ln in vprops.group(1).split("\n") if ln] if vprops else []
     if fmt and types and all(t in PLY_BYTES for t in types):  # no list property: fixed-size vertices
         start = re.search(r"end_header[^\n]*\n?", head).end()
         nbytes = None if fmt.group(1) == "ascii" else sum(PLY_BYTES[t] for t in types)
