@@ -126,10 +126,16 @@ def _pcd_layout(p: Path, head: str, n: int) -> None:
     if data is None:
         raise InputError(f"{p}: PCD header has no DATA line; re-export it as PCD v0.7")
     kind = data.group(1).lower()
-    if kind == "binary_compressed":  # LZF expands a byte at most ~100-fold
-        if n * nbytes > 100 * (p.stat().st_size - data.end()):
-            raise InputError(f"{p}: corrupt PCD (the header says {n} points, the data holds fewer); "
-                             f"re-export the file")
+    if kind == "binary_compressed":  # uint32 compressed and uncompressed sizes, then the LZF bytes
+        with open(p, "rb") as fh:
+            fh.seek(data.end())
+            sizes = np.frombuffer(fh.read(8), "<u4").astype(np.int64)
+        body = p.stat().st_size - data.end() - 8
+        # LZF expands a byte at most ~100-fold; Open3D allocates both sizes before it looks at the data
+        if (len(sizes) < 2 or sizes[0] > body or sizes[1] > 100 * sizes[0]
+                or (layout_ok and sizes[1] != n * nbytes) or n * nbytes > sizes[1]):
+            raise InputError(f"{p}: corrupt PCD (the header says {n} points, the compressed data does not hold "
+                             f"them); re-export the file")
         return
     _check_count(p, data.end(), n, values, None if kind == "ascii" else nbytes, "PCD")
 
