@@ -287,6 +287,10 @@ def _read_mesh(p: Path) -> PointCloud:
     faces = getattr(m, "faces", None)
     if faces is None or len(faces) == 0:
         raise InputError(f"{p}: the mesh has no faces; export it with faces, or as a point cloud (PLY/PCD)")
+    faces, verts = np.asarray(faces), np.asarray(getattr(m, "vertices", np.zeros((0, 3))))
+    if faces.min() < 0 or faces.max() >= len(verts):  # trimesh keeps what the file says when process=False
+        raise InputError(f"{p}: corrupt mesh (a face refers to vertex {faces.max()}, the file has {len(verts)}; "
+                         f"or a negative index); re-export it")
     area = float(m.area)
     if not np.isfinite(area) or area <= 0:
         raise InputError(f"{p}: the mesh has zero surface area; export a mesh with real faces")
