@@ -288,7 +288,9 @@ def _read_mesh(p: Path) -> PointCloud:
     if faces is None or len(faces) == 0:
         raise InputError(f"{p}: the mesh has no faces; export it with faces, or as a point cloud (PLY/PCD)")
     faces, verts = np.asarray(faces), np.asarray(getattr(m, "vertices", np.zeros((0, 3))))
-    if faces.min() < 0 or faces.max() >= len(verts):  # trimesh keeps what the file says when process=False
+    if verts.ndim != 2 or verts.shape[1] != 3:  # trimesh keeps what the file says when process=False
+        raise InputError(f"{p}: corrupt mesh (vertices of shape {verts.shape}, not [N, 3]); re-export it")
+    if faces.min() < 0 or faces.max() >= len(verts):
         raise InputError(f"{p}: corrupt mesh (a face refers to vertex {faces.max()}, the file has {len(verts)}; "
                          f"or a negative index); re-export it")
     area = float(m.area)
