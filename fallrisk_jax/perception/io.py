@@ -327,7 +327,7 @@ def _read_rgbd(d: Path) -> PointCloud:
         intr = json.loads(intr_p.read_text())
         fx, fy, cx, cy = (float(intr[k]) for k in ("fx", "fy", "cx", "cy"))
         scale = float(intr.get("depth_scale", 1000.0))
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, OverflowError, RecursionError):
         raise InputError(f"{intr_p}: needs numbers fx, fy, cx, cy (and depth_scale); fix the file") from None
     try:
         depth = np.asarray(Image.open(depth_p)).astype(np.float64)
