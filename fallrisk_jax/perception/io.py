@@ -90,7 +90,8 @@ def _o3d_cloud(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 PLY_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
-             "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+             "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8,
+             "float64": 8}
 
 
 def _check_count(p: Path, start: int, n: int, values: int, nbytes: int | None, what: str) -> None:
@@ -118,11 +119,12 @@ def _pcd_layout(p: Path, head: str, n: int) -> None:
     ints = {}
     for key in ("SIZE", "COUNT"):
         m = re.search(rf"^{key}\s+(.*)$", head, re.M)
-        ints[key] = [int(v) for v in m.group(1).split()] if m and re.fullmatch(r"[\d\s]+", m.group(1)) else None
+        plain = m and re.fullmatch(r"[\d\s]+", m.group(1))
+        ints[key] = [int(v) for v in m.group(1).split()] if plain else None
     size, count = ints["SIZE"], ints["COUNT"] or [1] * len(ints["SIZE"] or [])
     layout_ok = size is not None and len(size) == len(count)
     values = sum(count) if layout_ok else 1
-    nbytes = sum(a * b for a, b in zip(size, count)) if layout_ok else 1
+    nbytes = sum(a * b for a, b in zip(size, count, strict=True)) if layout_ok else 1
     if data is None:
         raise InputError(f"{p}: PCD header has no DATA line; re-export it as PCD v0.7")
     kind = data.group(1).lower()
@@ -134,8 +136,8 @@ def _pcd_layout(p: Path, head: str, n: int) -> None:
         # LZF expands a byte at most ~100-fold; Open3D allocates both sizes before it looks at the data
         if (len(sizes) < 2 or sizes[0] > body or sizes[1] > 100 * sizes[0]
                 or (layout_ok and sizes[1] != n * nbytes) or n * nbytes > sizes[1]):
-            raise InputError(f"{p}: corrupt PCD (the header says {n} points, the compressed data does not hold "
-                             f"them); re-export the file")
+            raise InputError(f"{p}: corrupt PCD (the header says {n} points, the compressed data does not "
+                             f"hold them); re-export the file")
         return
     _check_count(p, data.end(), n, values, None if kind == "ascii" else nbytes, "PCD")
 
@@ -248,7 +250,7 @@ def _read_text(p: Path) -> PointCloud:
 def _read_npy(p: Path) -> PointCloud:
     try:
         a = np.load(p, allow_pickle=False)
-    except Exception as e:  # numpy raises many types for a broken header (ValueError, TokenError, EOFError...)
+    except Exception as e:  # numpy raises many types for a broken header (ValueError, TokenError, EOFError)
         why = " ".join(f"{type(e).__name__}: {e}".split())[:100]
         raise InputError(f"{p}: not a readable .npy/.npz array ({why}); save with numpy.save") from None
     if isinstance(a, np.lib.npyio.NpzFile):
@@ -291,8 +293,8 @@ def _read_mesh(p: Path) -> PointCloud:
     if verts.ndim != 2 or verts.shape[1] != 3:  # trimesh keeps what the file says when process=False
         raise InputError(f"{p}: corrupt mesh (vertices of shape {verts.shape}, not [N, 3]); re-export it")
     if faces.min() < 0 or faces.max() >= len(verts):
-        raise InputError(f"{p}: corrupt mesh (a face refers to vertex {faces.max()}, the file has {len(verts)}; "
-                         f"or a negative index); re-export it")
+        raise InputError(f"{p}: corrupt mesh (a face refers to vertex {faces.max()}, the file has "
+                         f"{len(verts)}; or a negative index); re-export it")
     area = float(m.area)
     if not np.isfinite(area) or area <= 0:
         raise InputError(f"{p}: the mesh has zero surface area; export a mesh with real faces")
