@@ -119,10 +119,10 @@ def _pcd_layout(p: Path, head: str, n: int) -> None:
     ints = {}
     for key in ("SIZE", "COUNT"):
         m = re.search(rf"^{key}\s+(.*)$", head, re.M)
-        plain = m and re.fullmatch(r"[\d\s]+", m.group(1))
-        ints[key] = [int(v) for v in m.group(1).split()] if plain else None
-    size, count = ints["SIZE"], ints["COUNT"] or [1] * len(ints["SIZE"] or [])
-    layout_ok = size is not None and len(size) == len(count)
+        ints[key] = ([int(v) for v in m.group(1).split()]
+                     if m and re.fullmatch(r"[\d\s]+", m.group(1)) else None)
+    size, count = ints["SIZE"] or [], ints["COUNT"] or [1] * len(ints["SIZE"] or [])
+    layout_ok = bool(size) and len(size) == len(count)
     values = sum(count) if layout_ok else 1
     nbytes = sum(a * b for a, b in zip(size, count, strict=True)) if layout_ok else 1
     if data is None:
@@ -188,7 +188,8 @@ def _read_ply(p: Path) -> PointCloud:
     vprops = re.search(r"^element\s+vertex\s+\d+\s*\n((?:property\s.*\n)*)", head.replace("\r\n", "\n"), re.M)
     types = [(ln.split() + ["?"])[1] for ln in vprops.group(1).split("\n") if ln] if vprops else []
     if fmt and types and all(t in PLY_BYTES for t in types):  # no list property: fixed-size vertices
-        start = re.search(r"end_header[^\n]*\n?", head).end()
+        end = re.search(r"end_header[^\n]*\n?", head)
+        start = end.end() if end else len(head)
         nbytes = None if fmt.group(1) == "ascii" else sum(PLY_BYTES[t] for t in types)
         _check_count(p, start, int(verts.group(1)), len(types), nbytes, "PLY")
     pts, cols = _o3d_cloud(p)
