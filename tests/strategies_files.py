@@ -37,6 +37,14 @@ def _colours(n: int, seed: int = 1) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, size=(n, 3))
 
 
+def _text_rows(pts: np.ndarray, cols: np.ndarray | None) -> str:
+    """``x y z [r g b]`` lines."""
+    rows = [" ".join(f"{v:.5f}" for v in p) for p in pts]
+    if cols is not None:
+        rows = [r + " " + " ".join(map(str, c)) for r, c in zip(rows, cols, strict=True)]
+    return "\n".join(rows) + "\n"
+
+
 def ply_bytes(binary: bool, colour: bool, n: int = 24) -> bytes:
     pts, cols = _points(n), _colours(n)
     head = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0", "comment z up, metres",
@@ -49,9 +57,7 @@ def ply_bytes(binary: bool, colour: bool, n: int = 24) -> bytes:
         for i in range(n):
             out += struct.pack("<3f", *pts[i]) + (struct.pack("<3B", *cols[i]) if colour else b"")
     else:
-        rows = [" ".join(f"{v:.5f}" for v in pts[i]) + ("" if not colour else " " + " ".join(map(str, cols[i])))
-                for i in range(n)]
-        out += ("\n".join(rows) + "\n").encode()
+        out += _text_rows(pts, cols if colour else None).encode()
     return out
 
 
@@ -97,9 +103,7 @@ def pcd_bytes(binary: bool | str, colour: bool = False, width: int = 6, height: 
 
 def xyz_bytes(colour: bool, count_line: bool = False, n: int = 24) -> bytes:
     pts, cols = _points(n), _colours(n)
-    rows = [" ".join(f"{v:.5f}" for v in pts[i]) + ("" if not colour else " " + " ".join(map(str, cols[i])))
-            for i in range(n)]
-    return (("%d\n" % n if count_line else "") + "\n".join(rows) + "\n").encode()
+    return ((f"{n}\n" if count_line else "") + _text_rows(pts, cols if colour else None)).encode()
 
 
 def npy_bytes(shape: tuple[int, ...] = (24, 3)) -> bytes:
@@ -152,7 +156,8 @@ def rgbd_files() -> dict[str, bytes]:
     depth = np.full((6, 8), 1500, dtype=np.uint16)
     depth[2:4, 3:5] = 900
     depth[0, 0] = 0
-    return {"depth.png": png_bytes(depth), "color.png": png_bytes(_colours(48).reshape(6, 8, 3).astype(np.uint8)),
+    colour = _colours(48).reshape(6, 8, 3).astype(np.uint8)
+    return {"depth.png": png_bytes(depth), "color.png": png_bytes(colour),
             "intrinsics.json": json.dumps({"fx": 5.0, "fy": 5.0, "cx": 4.0, "cy": 3.0, "depth_scale": 1000.0})
             .encode()}
 
@@ -168,7 +173,8 @@ SCENE = {
         {"name": "crate", "type": "box", "pos": [-2.0, 0.0], "size": [0.5, 0.5, 0.4], "open_sides": ["-y"]},
     ],
     "objects": [
-        {"name": "cup", "shape": "cylinder", "radius": 0.04, "height": 0.1, "support": "table", "at": [0.3, 0.1]},
+        {"name": "cup", "shape": "cylinder", "radius": 0.04, "height": 0.1, "support": "table",
+         "at": [0.3, 0.1]},
         {"name": "book", "shape": "box", "size": [0.2, 0.15, 0.04], "support": "shelf/1", "yaw_deg": 10},
         {"name": "vase", "shape": "cylinder", "radius": 0.05, "height": 0.2, "support": "book", "mass": 0.8},
         {"name": "ball", "shape": "sphere", "radius": 0.1, "support": "floor", "at": [1.0, -1.0]},
@@ -192,7 +198,9 @@ SEEDS: dict[str, list[tuple[str, bytes]]] = {
             (".npz", npz_bytes())],
     "json": [(".json", scene_bytes())],
     "mesh": [(".obj", obj_bytes()), (".stl", stl_bytes()), (".ply", ply_mesh_bytes())],
-    "rgbd": [(name, data) for name, data in rgbd_files().items()],  # one file of the folder is damaged
+    # one file of the folder is damaged; the intrinsics (the part a person edits) twice as often as each image
+    "rgbd": [(name, rgbd_files()[name])
+             for name in ("intrinsics.json", "intrinsics.json", "depth.png", "color.png")],
 }
 
 # ----------------------------------------------------------------------------------------------------------
@@ -272,7 +280,8 @@ def _one_mutation(draw, fmt: str, data: bytes) -> bytes:
         if h >= n - 4:
             return data
         i = draw(st.integers(h, n - 4))
-        return data[:i] + struct.pack("<f", draw(st.sampled_from([np.nan, np.inf, -np.inf, 3e38]))) + data[i + 4:]
+        value = draw(st.sampled_from([np.nan, np.inf, -np.inf, 3e38]))
+        return data[:i] + struct.pack("<f", value) + data[i + 4:]
     # "number": replace one number token with a bad one
     hits = list(re.finditer(rb"-?\d+(?:\.\d+)?", data))
     if not hits:
@@ -281,9 +290,11 @@ def _one_mutation(draw, fmt: str, data: bytes) -> bytes:
     return data[:m.start()] + draw(st.sampled_from(BAD_NUMBERS)) + data[m.end():]
 
 
+EXTREMES = [10 ** 400, -10 ** 400, float("nan"), float("inf"), 0, -1, True, None, "5", [], {}, [5.0]]
 JSON_VALUES = st.recursive(
     st.none() | st.booleans() | st.integers(-10 ** 400, 10 ** 400) | st.floats(allow_nan=True)
-    | st.sampled_from([0, -1, 0.0, 1e-300, 1e308, "", "floor", "table", "shelf/9", "box", "sphere", "+x", "\n"])
+    | st.sampled_from([0, -1, 0.0, 1e-300, 1e308, "", "floor", "table", "shelf/9", "box", "sphere", "+x",
+                       "\n"])
     | st.text(max_size=8),
     lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=6), kids, max_size=3),
     max_leaves=8)
@@ -323,8 +334,9 @@ def _json_mutation(draw) -> bytes:
             elif op == "delete":
                 del parent[path[-1]]
             elif isinstance(parent, dict):
-                parent[draw(st.sampled_from(["kind", "mass", "yaw_deg", "boards", "back", "open_sides", "at",
-                                             "friction", "floor", "room", "defaults", "zz"]))] = draw(JSON_VALUES)
+                key = draw(st.sampled_from(["kind", "mass", "yaw_deg", "boards", "back", "open_sides", "at",
+                                            "friction", "floor", "room", "defaults", "zz"]))
+                parent[key] = draw(JSON_VALUES)
         except (KeyError, IndexError, TypeError):
             continue  # an earlier edit removed this path
     return json.dumps(d, allow_nan=True).encode()
@@ -336,6 +348,10 @@ def damaged(draw, fmt: str) -> tuple[str, bytes]:
     suffix, data = draw(st.sampled_from(SEEDS[fmt]))
     if fmt == "json" and draw(st.booleans()):
         data = draw(_json_mutation())
+    if suffix == "intrinsics.json" and draw(st.booleans()):  # one intrinsic becomes any JSON value
+        d = json.loads(data)
+        d[draw(st.sampled_from(sorted(d)))] = draw(st.sampled_from(EXTREMES) | JSON_VALUES)
+        return suffix, json.dumps(d).encode()
     for _ in range(draw(st.integers(1, 3))):
         if data:
             data = draw(_one_mutation(fmt, data))
@@ -372,6 +388,7 @@ class ReaderWorker:
         self.proc = subprocess.Popen([sys.executable, "-u", __file__], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env,
                                      cwd=str(ROOT))
+        assert self.proc.stdout is not None
         line = self.proc.stdout.readline()  # the child says "ready" once its imports are done
         if line.strip() != b"ready":
             raise RuntimeError(f"the reader worker did not start ({line!r})")
@@ -380,15 +397,17 @@ class ReaderWorker:
         """``{"kind": "ok" | "InputError" | "exception" | "crash" | "timeout", ...}`` for one file."""
         if self.proc is None or self.proc.poll() is not None:
             self._start()
-        self.proc.stdin.write((json.dumps({"path": str(path), "api": api}) + "\n").encode())
-        self.proc.stdin.flush()
-        ready, _, _ = select.select([self.proc.stdout], [], [], limit or self.time_limit)
+        proc = self.proc
+        assert proc is not None and proc.stdin is not None and proc.stdout is not None
+        proc.stdin.write((json.dumps({"path": str(path), "api": api}) + "\n").encode())
+        proc.stdin.flush()
+        ready, _, _ = select.select([proc.stdout], [], [], limit or self.time_limit)
         if not ready:
             self.close()
             return {"kind": "timeout", "detail": f"no answer in {limit or self.time_limit} s"}
-        line = self.proc.stdout.readline()
+        line = proc.stdout.readline()
         if not line:
-            rc = self.proc.wait()
+            rc = proc.wait()
             self.proc = None
             return {"kind": "crash", "detail": f"the interpreter died (exit status {rc})"}
         return json.loads(line)
@@ -439,9 +458,11 @@ def _serve() -> None:
         try:
             res = (read_input if req["api"] == "read_input" else load_input)(req["path"])
             bad = _check_cloud(res) if isinstance(res, PointCloud) else None
-            ans = {"kind": "bad result", "detail": bad} if bad else {"kind": "ok", "type": type(res).__name__}
+            ans: dict[str, object] = ({"kind": "bad result", "detail": bad} if bad
+                                      else {"kind": "ok", "type": type(res).__name__})
             if isinstance(res, PointCloud):
-                ans.update(n=len(res.points), colors=res.colors is not None, viewpoints=res.viewpoints is not None)
+                ans.update(n=len(res.points), colors=res.colors is not None,
+                           viewpoints=res.viewpoints is not None)
         except InputError as e:
             ans = {"kind": "InputError", "msg": str(e)}
         except BaseException as e:  # noqa: BLE001  (anything else breaks the contract: report it)

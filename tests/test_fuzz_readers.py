@@ -1,11 +1,12 @@
-"""The readers' contract under damaged files: ``load_input`` / ``read_input`` return a result or raise a one-line
-``InputError``; never another exception, a hang, an interpreter crash, or an allocation of what a header claims.
+"""The readers' contract under damaged files: ``load_input`` / ``read_input`` return a result or raise a
+one-line ``InputError``; never another exception, a hang, an interpreter crash, or an allocation of what a
+header claims.
 
-Each file is read in a child interpreter (``strategies_files.ReaderWorker``: 3 GiB address space, 5 s per file),
-so a crash in Open3D's C++ or a reader that believes a header's 10^12 points fails that one example. The valid
-seeds are generated in ``strategies_files``; hypothesis damages them (truncation, bit flips, wrong counts,
-damaged header keywords, NaN/inf values, non-UTF-8 bytes; structure-aware edits of the scene JSON). The
-regression cases below pin each bug the fuzz found, without hypothesis.
+Each file is read in a child interpreter (``strategies_files.ReaderWorker``: 3 GiB address space, 5 s per
+file), so a crash in Open3D's C++ or a reader that believes a header's 10^12 points fails that one example.
+The valid seeds are generated in ``strategies_files``; hypothesis damages them (truncation, bit flips, wrong
+counts, damaged header keywords, NaN/inf values, non-UTF-8 bytes; structure-aware edits of the scene JSON and
+the RGB-D intrinsics). The regression cases below pin each bug the fuzz found, without hypothesis.
 """
 from __future__ import annotations
 
@@ -20,11 +21,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.perception.io import load_input
+from fallrisk_jax.perception.io import PointCloud, load_input
 from fallrisk_jax.scene.spec import MAX_STACK, parse_scene
 from tests import strategies_files as S
 
-EXAMPLES = {"ply": 80, "pcd": 80, "xyz": 50, "npy": 60, "json": 80, "mesh": 40, "rgbd": 40}
+EXAMPLES = {"ply": 200, "pcd": 150, "xyz": 80, "npy": 100, "json": 100, "mesh": 300, "rgbd": 100}
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +36,8 @@ def worker():
 
 
 def _contract(r: dict, what: str) -> None:
-    assert r["kind"] in ("ok", "InputError"), f"{what}: {r['kind']} {r.get('type', '')}\n{r.get('detail', '')}"
+    assert r["kind"] in ("ok", "InputError"), \
+        f"{what}: {r['kind']} {r.get('type', '')}\n{r.get('detail', '')}"
     if r["kind"] == "InputError":
         assert r["msg"] and "\n" not in r["msg"], f"{what}: the message is not one line: {r['msg']!r}"
 
@@ -45,34 +47,42 @@ def _contract(r: dict, what: str) -> None:
 # ----------------------------------------------------------------------------------------------------------
 
 
+def _cloud(folder, fmt, suffix, data) -> PointCloud:
+    c = load_input(S.write_case(folder, fmt, suffix, data))
+    assert isinstance(c, PointCloud)
+    return c
+
+
 def test_seeds_read_back(tmp_path):
     ref = S._points(24)
     for binary in (False, True):
         for colour in (False, True):
-            c = load_input(S.write_case(tmp_path / "a", "ply", ".ply", S.ply_bytes(binary, colour)))
+            c = _cloud(tmp_path / "a", "ply", ".ply", S.ply_bytes(binary, colour))
             np.testing.assert_allclose(c.points, ref, atol=1e-5)
             assert (c.colors is not None) == colour and c.frame_hint == "z_up"
             if colour:
+                assert c.colors is not None
                 np.testing.assert_allclose(c.colors, S._colours(24) / 255.0)
     keep = [i for i in range(24) if i % 5]  # every 5th point of the organised PCD is NaN
     for binary in (False, True, "compressed"):
         for colour in (False, True):
-            c = load_input(S.write_case(tmp_path / "b", "pcd", ".pcd", S.pcd_bytes(binary, colour)))
+            c = _cloud(tmp_path / "b", "pcd", ".pcd", S.pcd_bytes(binary, colour))
             np.testing.assert_allclose(c.points, ref[keep], atol=1e-5)
-            assert c.frame_hint == "camera" and c.viewpoints.shape == (1, 3)
+            assert c.frame_hint == "camera" and c.viewpoints is not None and c.viewpoints.shape == (1, 3)
             if colour:
+                assert c.colors is not None
                 np.testing.assert_allclose(c.colors, S._colours(24)[keep] / 255.0)
     for suffix, data in S.SEEDS["xyz"]:
-        np.testing.assert_allclose(load_input(S.write_case(tmp_path / "c", "xyz", suffix, data)).points, ref,
-                                   atol=1e-5)
+        np.testing.assert_allclose(_cloud(tmp_path / "c", "xyz", suffix, data).points, ref, atol=1e-5)
     for suffix, data in S.SEEDS["npy"]:
-        assert len(load_input(S.write_case(tmp_path / "d", "npy", suffix, data))) == 24
-    assert [o.name for o in load_input(S.write_case(tmp_path / "e", "json", ".json", S.scene_bytes())).objects] \
-        == [o["name"] for o in S.SCENE["objects"]]
+        assert len(_cloud(tmp_path / "d", "npy", suffix, data)) == 24
+    spec = load_input(S.write_case(tmp_path / "e", "json", ".json", S.scene_bytes()))
+    assert not isinstance(spec, PointCloud)
+    assert [o.name for o in spec.objects] == [o["name"] for o in S.SCENE["objects"]]
     for suffix, data in S.SEEDS["mesh"]:
-        c = load_input(S.write_case(tmp_path / "f", "mesh", suffix, data))
+        c = _cloud(tmp_path / "f", "mesh", suffix, data)
         np.testing.assert_allclose(np.ptp(c.points, axis=0), [1.0, 0.5, 0.2], atol=1e-3)
-    c = load_input(S.write_case(tmp_path / "g", "rgbd", "depth.png", S.rgbd_files()["depth.png"]))
+    c = _cloud(tmp_path / "g", "rgbd", "depth.png", S.rgbd_files()["depth.png"])
     assert len(c) == 47 and c.colors is not None and np.isclose(c.points[:, 2].max(), 1.5)
 
 
@@ -141,7 +151,8 @@ BIG = 10 ** 400
 
 # (name, format, suffix, bytes, expected: an InputError message part, or "ok")
 REGRESSIONS = [
-    ("json non-UTF-8 byte", "json", ".json", S.scene_bytes().replace(b'"name"', b'"na\xffme"', 1), "not UTF-8"),
+    ("json non-UTF-8 byte", "json", ".json", S.scene_bytes().replace(b'"name"', b'"na\xffme"', 1),
+     "not UTF-8"),
     ("json int beyond float", "json", ".json", _scene(defaults={"density": BIG}), "finite number"),
     ("json floor a string", "json", ".json", _scene(floor="x"), '"floor" must be an object'),
     ("json floor a list", "json", ".json", _scene(floor=[1]), '"floor" must be an object'),
@@ -151,8 +162,8 @@ REGRESSIONS = [
     ("npy header truncated", "npy", ".npy", S.npy_bytes()[:60], "not a readable"),
     ("npy 10^12 rows", "npy", ".npy", S.npy_bytes().replace(b"(24, 3), }", b"(1000000000000, 3), }"),
      "not a readable"),
-    ("npz member header damaged", "npy", ".npz", S.npz_bytes().replace(b"points.npy", b"points.npx", 1),
-     "not a readable .npz"),
+    ("npz member header damaged", "npy", ".npz",
+     S.npz_bytes().replace(b"points.npy", b"points.npx", 1), "not a readable .npz"),
     ("npy of bytes", "npy", ".npy", S.npy_bytes().replace(b"<f8", b"|S8"), "not numbers"),
     ("npy of void", "npy", ".npy", S.npy_bytes().replace(b"<f8", b"|V8"), "not numbers"),
     ("npz of strings", "npy", ".npz", _npz(points=np.array(["a"] * 6).reshape(2, 3)), "not numbers"),
@@ -187,8 +198,10 @@ REGRESSIONS = [
     ("ply property with a CR", "ply", ".ply", PLY_B.replace(b"float z", b"float \rz"), "ok"),
     ("ply face beyond the vertices", "mesh", ".ply", S.ply_mesh_bytes().replace(b"3 0 1 3", b"3 0 1 40"),
      "corrupt mesh"),
-    ("ply face index -1", "mesh", ".ply", S.ply_mesh_bytes().replace(b"3 0 1 3", b"3 0 1 -1"), "corrupt mesh"),
-    ("obj vertex line split", "mesh", ".obj", OBJ.replace(b"v 0.0 0.5 0.0", b"v 0.0\n 0.5 0.0"), "corrupt mesh"),
+    ("ply face index -1", "mesh", ".ply", S.ply_mesh_bytes().replace(b"3 0 1 3", b"3 0 1 -1"),
+     "corrupt mesh"),
+    ("obj vertex line split", "mesh", ".obj", OBJ.replace(b"v 0.0 0.5 0.0", b"v 0.0\n 0.5 0.0"),
+     "corrupt mesh"),
     ("rgbd fx 10^400", "rgbd", "intrinsics.json", json.dumps(dict(INTR, fx=BIG)).encode(), "needs numbers"),
     ("rgbd intrinsics nested", "rgbd", "intrinsics.json", b"[" * 100000, "needs numbers"),
 ]
@@ -213,8 +226,10 @@ def test_regression(worker, tmp_path, name, fmt, suffix, data, expected):
 @pytest.mark.parametrize("reverse", [False, True])
 def test_stack_depth_is_bounded_in_either_order(reverse):
     def chain(n):
-        objs = [{"name": "o0", "shape": "box", "size": [0.1] * 3, "support": "floor"}]
-        objs += [{"name": f"o{i}", "shape": "box", "size": [0.1] * 3, "support": f"o{i - 1}"} for i in range(1, n)]
+        def box(i, support):
+            return {"name": f"o{i}", "shape": "box", "size": [0.1] * 3, "support": support}
+
+        objs = [box(0, "floor")] + [box(i, f"o{i - 1}") for i in range(1, n)]
         return {"objects": objs[::-1] if reverse else objs}
 
     top = parse_scene(chain(MAX_STACK)).objects[0 if reverse else -1]
