@@ -209,10 +209,13 @@ SEEDS: dict[str, list[tuple[str, bytes]]] = {
 COUNT_RE = {  # the header fields that say how much data follows
     "ply": rb"(element vertex )(\d+)",
     "pcd": rb"((?:POINTS|WIDTH|HEIGHT) )(\d+)",
+    "npy": rb"('shape': )(\([^)]*\))",
 }
 HEADER_END = {"ply": b"end_header\n", "pcd": b"DATA "}
 BAD_COUNTS = [b"0", b"1", b"-1", b"23", b"25", b"240", b"1000000000000", b"18446744073709551616",
               b"9" * 40, b"1e3", b"x", b""]
+BAD_SHAPES = [b"()", b"(72,)", b"(24, 2)", b"(24, 1)", b"(3, 24)", b"(0, 3)", b"(24, 3, 1)", b"(2, 4, 3, 3)",
+              b"(1000000000000, 3)", b"(-1, 3)", b"(24, 3", b"[24, 3]", b"(24.0, 3)", b"(2**70, 3)"]
 BAD_NUMBERS = [b"nan", b"NaN", b"inf", b"-inf", b"1e309", b"-1e400", b"1" * 400, b"0x1p3", b"--1", b"1e",
                b"\xff\xfe", b"\x00", b"1,5", b"1_0"]
 ODD_BYTES = [b"\x00", b"\xff", b"\xc3\x28", b"\xed\xa0\x80", b"\r", b"\n", b"\t", b"\x1a", b"\xef\xbb\xbf",
@@ -231,7 +234,7 @@ def _header_len(fmt: str, data: bytes) -> int:
 def _one_mutation(draw, fmt: str, data: bytes) -> bytes:
     kinds = ["truncate", "flip", "odd", "splice", "delete"]
     if fmt in COUNT_RE:
-        kinds += ["count", "count", "keyword", "nanbody"]
+        kinds += ["count", "count"] + (["keyword", "nanbody"] if fmt in HEADER_END else [])
     if fmt in ("xyz", "ply", "pcd", "mesh"):
         kinds += ["number"]
     kind = draw(st.sampled_from(kinds))
@@ -256,6 +259,16 @@ def _one_mutation(draw, fmt: str, data: bytes) -> bytes:
         if not hits:  # an earlier damage took the count away
             return data
         m = draw(st.sampled_from(hits))
+        if fmt == "npy":  # a new shape, the header's space padding adjusted to keep its length
+            new = draw(st.sampled_from(BAD_SHAPES))
+            pad = len(new) - len(m.group(2))
+            out = data[:m.start(2)] + new + data[m.end(2):]
+            end = out.index(b"\n") if b"\n" in out else len(out)
+            if 0 < pad < end and out[end - pad:end] == b" " * pad:
+                out = out[:end - pad] + out[end:]
+            elif pad < 0:
+                out = out[:end] + b" " * -pad + out[end:]
+            return out
         new = draw(st.sampled_from(BAD_COUNTS) | st.integers(0, 10 ** 13).map(lambda v: str(v).encode()))
         return data[:m.start(2)] + new + data[m.end(2):]
     if kind == "keyword":  # damage one header line: drop it, duplicate it, or garble one of its words
