@@ -9,11 +9,12 @@ import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from fallrisk_jax.fitting import calibrate  # noqa: E402
+from test_calibrate import synthetic_scene  # noqa: E402
+
 from fallrisk_jax.config import load_config  # noqa: E402
 from fallrisk_jax.engine.params import init_params  # noqa: E402
+from fallrisk_jax.fitting import calibrate  # noqa: E402
 from fallrisk_jax.fitting.rankings import Judgment, scenes_index  # noqa: E402
-from test_calibrate import synthetic_scene  # noqa: E402
 
 FIELDS = ("earthquake", "wind")
 cfg = load_config(None)
@@ -49,8 +50,9 @@ assert any(v != 0.0 for v in gnorm.values())  # the gradient is really computed 
 
 
 print(json.dumps({"loss": round(float(lf), 6), "n_nonzero_grad_leaves": sum(v != 0.0 for v in gnorm.values()),
-                  "batch": 32, "fields": list(FIELDS), "compile_fwd_s": round(cf, 3), "compile_grad_s": round(cg, 3),
-                  "fwd_s": round(tf, 5), "grad_s": round(tg, 5), "ratio": round(tg / tf, 3), "target_ratio": 3.0,
+                  "batch": 32, "fields": list(FIELDS), "compile_fwd_s": round(cf, 3),
+                  "compile_grad_s": round(cg, 3), "fwd_s": round(tf, 5), "grad_s": round(tg, 5),
+                  "ratio": round(tg / tf, 3), "target_ratio": 3.0,
                   "device": str(jax.devices()[0]),
                   "note": "the wind exposure ray march is under stop_gradient: the backward pass does not "
                           "differentiate it"}))

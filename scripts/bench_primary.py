@@ -3,33 +3,34 @@
 128x128 grid, 5 rectangular obstacles, 8-connected without corner cutting, T = 0.1 (step-cost units).
 Ours: ``primary_field`` (soft distances from 32 stratified sources and the visit/direction field, which is the
 gradient of the summed soft distances, by the flow solve), timed in the same run as scipy.
-Fidelity = correlation of our estimate with the all-pairs soft field: every walkable cell a source, solved with
-the tight ``edge_flows`` defaults (computed here in chunks, not timed; cached under a temporary directory). Its
-convergence was checked against a float64 Jacobi solve without any ordering (max |dV| 1.2e-4, flows 2.5e-6
-relative, 8 sources) and against a 100x tighter tolerance (256 sources, no change). Last line: one JSON object.
+Fidelity = correlation of our estimate with the all-pairs soft field: every walkable cell a source, solved
+with the tight ``edge_flows`` defaults (computed here in chunks, not timed; cached under a temporary
+directory). Its convergence was checked against a float64 Jacobi solve without any ordering (max |dV| 1.2e-4,
+flows 2.5e-6 relative, 8 sources) and against a 100x tighter tolerance (256 sources, no change). Last line:
+one JSON object.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import sys
 import resource
+import sys
 import tempfile
 import time
 
-import numpy as np
-from scipy.sparse.csgraph import dijkstra
-
 import jax
 import jax.numpy as jnp
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
 
 from fallrisk_jax.human import paths as P
 
 
 def make_grid(n=128):
     walk = np.ones((n, n), bool)
-    for a, b, c, d in [(10, 40, 20, 30), (60, 90, 50, 70), (20, 30, 80, 120), (90, 120, 10, 40), (70, 100, 90, 110)]:
+    for a, b, c, d in [(10, 40, 20, 30), (60, 90, 50, 70), (20, 30, 80, 120), (90, 120, 10, 40),
+                       (70, 100, 90, 110)]:
         walk[a * n // 128:b * n // 128, c * n // 128:d * n // 128] = False
     return walk
 
@@ -62,7 +63,8 @@ def all_pairs_field(grid, T, chunk=256, n_ref=0):
         return np.load(path)
     c = P.direction_costs(grid.walk, grid.cost)
     if n_ref:
-        cells, wts = (np.asarray(a) for a in P.stratified_sources(grid.walk, jax.random.PRNGKey(12345), n_ref))
+        cells, wts = (np.asarray(a)
+                      for a in P.stratified_sources(grid.walk, jax.random.PRNGKey(12345), n_ref))
     else:
         cells = np.argwhere(walk)
         wts = np.ones(len(cells))
@@ -115,10 +117,12 @@ def main():
         times.append(time.perf_counter() - t0)
     t_ours, t_scipy = min(times), min(t_sc)
 
-    # also: reverse mode through the field (d/dT of a weighted sum of visits), implicit VJPs at the fixed points
+    # also: reverse mode through the field (d/dT of a weighted sum of visits), implicit VJPs at the fixed
+    # points
     wv = jnp.asarray(np.random.default_rng(2).random(walk.shape), jnp.float32)
     fg = jax.jit(jax.value_and_grad(
-        lambda T, k: jnp.sum(P.primary_field(grid, k, T=T, n_sources=args.sources, chunk=args.sources).visits * wv)))
+        lambda T, k: jnp.sum(P.primary_field(grid, k, T=T, n_sources=args.sources,
+                                             chunk=args.sources).visits * wv)))
     t0 = time.perf_counter()
     jax.block_until_ready(fg(jnp.float32(args.T), key))
     t_first_grad = time.perf_counter() - t0
@@ -131,8 +135,9 @@ def main():
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
 
     # fidelity against the all-pairs soft field
-    print(json.dumps(dict(ours_s=round(t_ours, 4), scipy_500pairs_s=round(t_scipy, 4), compile_s=round(t_first - t_ours, 3),
-                          peak_rss_gb_ours=round(peak_gb, 3))), file=sys.stderr, flush=True)
+    print(json.dumps(dict(ours_s=round(t_ours, 4), scipy_500pairs_s=round(t_scipy, 4),
+                          compile_s=round(t_first - t_ours, 3), peak_rss_gb_ours=round(peak_gb, 3))),
+          file=sys.stderr, flush=True)
     ref = all_pairs_field(grid, args.T, n_ref=args.ref_sources)
     fid = float(np.corrcoef(np.asarray(out.visits)[walk], ref[walk])[0, 1])
     _, cnt = scipy_pairs(walk, c, np.random.default_rng(1))
@@ -143,7 +148,9 @@ def main():
     res = dict(grid=f"{args.n}x{args.n}", walkable=int(walk.sum()), T=args.T, n_sources=args.sources,
                ours_s=round(t_ours, 4), scipy_500pairs_s=round(t_scipy, 4), ratio=round(t_ours / t_scipy, 3),
                fidelity_corr_allpairs=round(fid, 4),
-               reference="all-pairs" if not args.ref_sources else f"stratified proxy, {args.ref_sources} sources", scipy_500pairs_corr_allpairs=round(fid_scipy, 4),
+               reference=("all-pairs" if not args.ref_sources
+                          else f"stratified proxy, {args.ref_sources} sources"),
+               scipy_500pairs_corr_allpairs=round(fid_scipy, 4),
                soft_500pairs_corr_allpairs=round(fid_pairs, 4),
                compile_s=round(t_first - t_ours, 3), first_call_s=round(t_first, 3),
                ours_with_dT_backward_s=round(t_grad, 4), ratio_with_dT_backward=round(t_grad / t_scipy, 3),

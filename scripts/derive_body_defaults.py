@@ -37,10 +37,12 @@ def main(argv):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             stats[name] = derive_body_model(load_trial(mdir / name))
-    out = {"source": "derived by scripts/derive_body_defaults.py from shared/data/mocap: " + ", ".join(TRIALS),
+    out = {"source": "derived by scripts/derive_body_defaults.py from shared/data/mocap: "
+                     + ", ".join(TRIALS),
            "walking_speed": float(np.median([s.walking_speed for s in stats.values()])),
            "walking_speed_per_trial": {k: round(s.walking_speed, 3) for k, s in stats.items()}}
-    masses = {"hand": (_mass("hand"), _mass("hand", "forearm")), "foot": (_mass("foot"), _mass("foot", "shank"))}
+    masses = {"hand": (_mass("hand"), _mass("hand", "forearm")),
+              "foot": (_mass("foot"), _mass("foot", "shank"))}
     for part in ("hand", "foot"):
         ps = [getattr(s, part) for s in stats.values()]
         edges = ps[0].speed_edges

@@ -9,14 +9,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax.human import field as human
-from fallrisk_jax.human.body import DEFAULT as BODY
 from fallrisk_jax.config import load_config
-from fallrisk_jax.errors import InputError
-from fallrisk_jax.fitting.metrics import auc, spearman
 from fallrisk_jax.engine.params import init_params
 from fallrisk_jax.engine.physics import object_geometry
 from fallrisk_jax.engine.pipeline import score_jit
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.fitting.metrics import auc, spearman
+from fallrisk_jax.human import field as human
+from fallrisk_jax.human.body import DEFAULT as BODY
 from fallrisk_jax.scene.device import Shapes, build_scene
 from fallrisk_jax.scene.spec import load_scene_json, parse_scene
 
@@ -34,13 +34,15 @@ SHELF = {"name": "shelf", "type": "shelf", "pos": [0.0, 1.8], "size": [0.9, 0.35
 
 
 def _cup(name, at, support="table", **kw):
-    return {"name": name, "shape": "cylinder", "radius": 0.04, "height": 0.10, "support": support, "at": at, **kw}
+    return {"name": name, "shape": "cylinder", "radius": 0.04, "height": 0.10, "support": support, "at": at,
+            **kw}
 
 
 ROOM = {"name": "room", "room": {"size": [5.0, 5.0]}, "furniture": [TABLE, SHELF],
         "objects": [_cup("corner", [0.75, -0.45]), _cup("centre", [0.0, 0.0]),
                     _cup("under", [0.2, 0.1], support="floor", height=0.3),
-                    _cup("high", [0.0, 0.0], support="shelf/2"), _cup("mid_shelf", [0.0, -0.05], support="shelf/1")]}
+                    _cup("high", [0.0, 0.0], support="shelf/2"),
+                    _cup("mid_shelf", [0.0, -0.05], support="shelf/1")]}
 
 
 GRAD_SCRIPT = r"""
@@ -51,14 +53,16 @@ from fallrisk_jax.engine.params import init_params
 from fallrisk_jax.engine.pipeline import score
 from fallrisk_jax.scene.device import build_scene
 from fallrisk_jax.scene.spec import parse_scene
-cup = lambda n, at: {"name": n, "shape": "cylinder", "radius": 0.04, "height": 0.1, "support": "table", "at": at}
+cup = lambda n, at: {"name": n, "shape": "cylinder", "radius": 0.04, "height": 0.1, "support": "table",
+                     "at": at}
 d = {"name": "g", "room": {"size": [2.6, 2.2]},
      "furniture": [{"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [0.8, 0.6], "height": 0.75}],
      "objects": [cup("cup", [0.33, -0.24]),
                  {"name": "brick", "shape": "box", "size": [0.12, 0.12, 0.25], "support": "table",
                   "at": [-0.3, 0.22], "density": 2500}]}
 with jax.enable_x64(True):
-    cfg = load_config(None, {"human.path_tol": "1e-9", "human.path_lin_rtol": "1e-10", "human.n_sources": "16"})
+    cfg = load_config(None, {"human.path_tol": "1e-9", "human.path_lin_rtol": "1e-10",
+                             "human.n_sources": "16"})
     scene = build_scene(parse_scene(d), cfg, dtype=jnp.float64)
     p0 = init_params(cfg, jnp.float64)
 
@@ -85,8 +89,8 @@ def test_gradients_match_finite_differences():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    r = subprocess.run([sys.executable, "-c", GRAD_SCRIPT], cwd=root, capture_output=True, text=True, timeout=600,
-                       env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    r = subprocess.run([sys.executable, "-c", GRAD_SCRIPT], cwd=root, capture_output=True, text=True,
+                       timeout=600, env={**__import__("os").environ, "PYTHONPATH": str(root)})
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT")]
     assert line, r.stderr[-3000:]
     v, g0, g1, fd0, fd1 = map(float, line[0].split()[1:])
@@ -109,9 +113,10 @@ def room():
 
 def test_corner_beats_centre_and_unreachable_is_zero(room):
     spec, scene, out, load, names = room
-    p = dict(zip(names, np.asarray(out.p_fall)))
-    hit = dict(zip(names, np.asarray(load.weight).sum(axis=(1, 2))))
-    # a cup at a table corner next to the walkway is hit and can fall; 0.5 m in from every edge it cannot be hit
+    p = dict(zip(names, np.asarray(out.p_fall), strict=False))
+    hit = dict(zip(names, np.asarray(load.weight).sum(axis=(1, 2)), strict=False))
+    # a cup at a table corner next to the walkway is hit and can fall; 0.5 m in from every edge it cannot be
+    # hit
     assert p["corner"] > 1e-3, p
     assert hit["centre"] == 0.0 and p["centre"] < 1e-9, (hit, p)
     # under the table: hands pass above the table top, feet cannot reach under it
@@ -174,8 +179,9 @@ def test_no_walkable_floor_is_one_line_error():
 
 def test_figures(tmp_path, room):
     spec = parse_scene({"name": "small", "room": {"size": [2.0, 2.0]},
-                        "furniture": [{"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [0.6, 0.5],
-                                       "height": 0.75}], "objects": [_cup("c", [0.2, 0.2])]})
+                        "furniture": [{"name": "table", "type": "table", "pos": [0.0, 0.0],
+                                       "size": [0.6, 0.5], "height": 0.75}],
+                        "objects": [_cup("c", [0.2, 0.2])]})
     files = human.write_figures(tmp_path, spec, CFG, PARAMS)
     assert [f.name for f in files] == ["human_primary.png", "human_limbs.png"]
     for f in files:
@@ -202,15 +208,17 @@ def test_oracle_dev_agreement():
 
 
 def test_a_struck_ball_keeps_five_sevenths_of_the_blow_for_rolling(room):
-    """The human field's sliding work on a ball is mobility (5/7) x the blow's translational work (friction turns
-    the rest into spin); its tipping work is unchanged (and meets no finite barrier). Checked on the room's cups
-    by declaring them balls in the geometry: the same blows, the sliding work x 5/7."""
+    """The human field's sliding work on a ball is mobility (5/7) x the blow's translational work (friction
+    turns the rest into spin); its tipping work is unchanged (and meets no finite barrier). Checked on the
+    room's cups by declaring them balls in the geometry: the same blows, the sliding work x 5/7."""
     spec, scene, out, load, names = room
     geom = object_geometry(scene, PARAMS, CFG.physics.n_directions)
-    as_balls = geom._replace(mobility=jnp.where(scene.objects.valid, 5.0 / 7.0, 1.0), ball=scene.objects.valid)
+    as_balls = geom._replace(mobility=jnp.where(scene.objects.valid, 5.0 / 7.0, 1.0),
+                             ball=scene.objects.valid)
     hf = jax.jit(human.human_field, static_argnames=("cfg",))
     rolled = hf(scene, as_balls, PARAMS, CFG)
     v = np.asarray(scene.objects.valid)  # (padding rows carry dummy work at zero weight)
     assert float(np.max(np.asarray(load.w_slide)[v])) > 0.0
-    np.testing.assert_allclose(np.asarray(rolled.w_slide)[v], 5.0 / 7.0 * np.asarray(load.w_slide)[v], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(rolled.w_slide)[v], 5.0 / 7.0 * np.asarray(load.w_slide)[v],
+                               rtol=1e-5)
     np.testing.assert_allclose(np.asarray(rolled.w_tip)[v], np.asarray(load.w_tip)[v], rtol=1e-6)

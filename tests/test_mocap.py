@@ -4,11 +4,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fallrisk_jax.human import mocap as M
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.human import mocap as M
 
 MOCAP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
-needs_data = pytest.mark.skipif(not MOCAP.is_dir(), reason="shared mocap data (../shared/data/mocap) not present")
+needs_data = pytest.mark.skipif(not MOCAP.is_dir(),
+                                reason="shared mocap data (../shared/data/mocap) not present")
 
 
 def _write_trc(path, pos_mm, names, rate=100.0, units="mm"):
@@ -43,7 +44,8 @@ def test_trc_units_gaps_and_derived_speeds(tmp_path):
         tr = M.load_trial(tmp_path / "a.trc")
     assert tr.positions.shape == (300, 4, 3) and tr.rate_hz == 100.0
     np.testing.assert_allclose(tr.positions[:, 0], pos[:, 0], atol=1e-6)
-    np.testing.assert_allclose(tr.positions[50:60, 1], pos[50:60, 1], atol=2e-3)   # linear fill of a smooth path
+    # linear fill of a smooth path
+    np.testing.assert_allclose(tr.positions[50:60, 1], pos[50:60, 1], atol=2e-3)
     st = M.derive_body_model(tr)
     assert abs(st.walking_speed - 1.2) < 1e-3
     # hand: forward speed v + amp*2*pi*f*cos(.) -> peak v + 2*pi*f*amp (smoothing lowers it a little)
@@ -52,7 +54,7 @@ def test_trc_units_gaps_and_derived_speeds(tmp_path):
     assert abs(st.hand.lateral_offset - 0.2) < 1e-6
     assert abs(st.hand.height_band[1] - (0.8 - 0.02)) < 1e-6     # above the feet's contact level
     np.testing.assert_allclose(st.hand.speed_weights.sum(), 1.0)
-    assert st.hand.swing_weights[0] > 0.9                          # moving forward, never backward (v > amp w)
+    assert st.hand.swing_weights[0] > 0.9                     # moving forward, never backward (v > amp w)
 
 
 def test_unknown_units_and_missing_markers_raise(tmp_path):
@@ -81,7 +83,8 @@ def test_y_up_npz_and_unit_detection(tmp_path):
 
 
 @needs_data
-@pytest.mark.parametrize("name,speed", [("btk_gait_walk_100hz_mm.trc", 1.44), ("btk_pig_flatfoot_walk_100hz_mm.c3d", 1.16),
+@pytest.mark.parametrize("name,speed", [("btk_gait_walk_100hz_mm.trc", 1.44),
+                                        ("btk_pig_flatfoot_walk_100hz_mm.c3d", 1.16),
                                         ("cmu_07_01_walk_joints_metres.npz", 1.36),
                                         ("cmu_08_02_walk_joints_metres.npz", 1.54)])
 def test_real_trials(name, speed):

@@ -1,9 +1,9 @@
 """Soft shortest paths: checks against exact references (scipy Dijkstra, exact path counting), closed forms
 and finite differences, on small grids."""
-import numpy as np
-import pytest
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
@@ -31,7 +31,8 @@ def _graph(walk, cost):
 
 
 def _tie_averaged_visits(walk):
-    """Exact tie-averaged all-pairs visitation: n_st(v) = sigma_sv sigma_vt / sigma_st on the shortest-path DAG."""
+    """Exact tie-averaged all-pairs visitation: n_st(v) = sigma_sv sigma_vt / sigma_st on the shortest-path
+    DAG."""
     G = _graph(walk, np.ones(walk.shape))
     cells = np.flatnonzero(walk.reshape(-1))
     D = dijkstra(G)[np.ix_(cells, cells)]
@@ -43,7 +44,7 @@ def _tie_averaged_visits(walk):
         sig = np.zeros(n)
         sig[s] = 1.0
         pred = [[] for _ in range(n)]
-        for u, v, w in zip(Gs.row, Gs.col, Gs.data):
+        for u, v, w in zip(Gs.row, Gs.col, Gs.data, strict=True):
             if abs(D[s, u] + w - D[s, v]) < 1e-9:
                 pred[v].append(u)
         for v in order:
@@ -100,7 +101,8 @@ def test_flows_equal_gradient_and_closed_form():
     np.testing.assert_allclose(np.asarray(grad), np.asarray(inflow.sum(0)), rtol=2e-3, atol=2e-4)
     # closed form n_st(v) = exp((V_s(t) - V_s(v) - V_t(v)) / T)
     Vn = np.asarray(V, np.float64)[:, walk]              # [s, v] (sources = all walkable cells, same order)
-    n = np.exp((Vn[:, None, :].transpose(0, 2, 1) * 0 + Vn[:, :, None] - Vn[:, None, :] - Vn.T[None, :, :]) / T)
+    n = np.exp((Vn[:, None, :].transpose(0, 2, 1) * 0 + Vn[:, :, None] - Vn[:, None, :] - Vn.T[None, :, :])
+               / T)
     # n[s, t, v] = exp((V_s(t) - V_s(v) - V_t(v)) / T)
     closed = n.sum(axis=(0, 1))
     np.testing.assert_allclose(np.asarray(lam.sum(0))[walk], closed, rtol=3e-3)
@@ -121,7 +123,8 @@ def test_symmetric_totals_and_directions():
     n = 20
     corr = np.zeros((n, 5), bool)
     corr[:, 2] = True
-    lam, inflow, _, g = P.edge_flows(P.direction_costs(jnp.asarray(corr), jnp.ones(corr.shape)), np.argwhere(corr), 0.05)
+    lam, inflow, _, g = P.edge_flows(P.direction_costs(jnp.asarray(corr), jnp.ones(corr.shape)),
+                                     np.argwhere(corr), 0.05)
     fc = P._field_from_flows(lam.sum(0), inflow.sum(0), g.sum())
     np.testing.assert_allclose(np.asarray(fc.directions)[5:15, 2, 0], 0.5, atol=1e-4)
     # visits per trip in a corridor of n cells: mean |s - t| + 1 over all pairs = (n^2 - 1) / (3 n) + 1
@@ -154,7 +157,8 @@ def test_disconnected_parts_paths_stay_within_part():
     assert np.all(np.asarray(lam)[0][:, 6:] == 0)
     assert np.all(np.asarray(g)[0][:, 6:] == 0) and np.all(np.asarray(V)[0][:, 6:] > P.BIG / 2)
     lam, _, _, g = P.edge_flows(P.direction_costs(grid.walk, grid.cost), np.array([[2, 2], [7, 7]]), 0.1)
-    assert np.isfinite(np.asarray(lam)).all() and float(lam[1][:, 6:].sum()) > 0 and float(lam[1][:, :5].sum()) == 0
+    assert (np.isfinite(np.asarray(lam)).all() and float(lam[1][:, 6:].sum()) > 0
+            and float(lam[1][:, :5].sum()) == 0)
 
 
 def _fd_setup():
@@ -217,7 +221,7 @@ def test_vmap_equals_loop_and_jit_equals_nojit():
     jitted = P.edge_flows(c, s, 0.1)
     with jax.disable_jit():
         eager = P.edge_flows(c, s, 0.1)
-    for a, b in zip(jitted, eager):
+    for a, b in zip(jitted, eager, strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
 
 
@@ -236,9 +240,9 @@ def test_estimators_agree_with_all_pairs():
 
 
 def test_half_trip_estimator_over_all_sources_is_the_all_pairs_field():
-    # every walkable cell a source (weight 1): the half-trip weighting 2 V_s(v) / V_s(t) sums back to the plain
-    # all-pairs field (its only bias is -T log n_st(v) / V_st, tiny at T = 0.1); dropping the factor 2, the
-    # s -> s trips or the endpoint swap would change the totals, a one-sided weighting the shape
+    # every walkable cell a source (weight 1): the half-trip weighting 2 V_s(v) / V_s(t) sums back to the
+    # plain all-pairs field (its only bias is -T log n_st(v) / V_st, tiny at T = 0.1); dropping the factor 2,
+    # the s -> s trips or the endpoint swap would change the totals, a one-sided weighting the shape
     walk = _room()
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
     c = P.direction_costs(grid.walk, grid.cost)
@@ -252,4 +256,5 @@ def test_half_trip_estimator_over_all_sources_is_the_all_pairs_field():
     assert np.corrcoef(a, b)[0, 1] > 0.9999
     assert abs(a.sum() / b.sum() - 1) < 0.01                 # short trips here: the bias is largest (0.4%)
     np.testing.assert_allclose(a, b, rtol=0.015)
-    np.testing.assert_allclose(np.asarray(half.directions)[walk], np.asarray(full.directions)[walk], atol=2e-3)
+    np.testing.assert_allclose(np.asarray(half.directions)[walk], np.asarray(full.directions)[walk],
+                               atol=2e-3)

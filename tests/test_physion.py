@@ -81,7 +81,7 @@ def test_heights_consistent(stims, raw):
         for below, above in itertools.pairwise(objs):
             assert above.center[2] - above.size[2] / 2 == pytest.approx(below.center[2] + below.size[2] / 2,
                                                                          abs=TOL)
-        for o, r in zip(objs, s.blocks):
+        for o, r in zip(objs, s.blocks, strict=True):
             p = tdw_to_ours([r["pos_x"], r["pos_y"], r["pos_z"]])
             assert o.center[0] == pytest.approx(p[0], abs=TOL) and o.center[1] == pytest.approx(p[1], abs=TOL)
             assert o.center[2] - o.size[2] / 2 == pytest.approx(p[2], abs=TOL)

@@ -147,7 +147,8 @@ def test_sphere_cap_on_a_moving_support_is_likelier_to_fall(small):
     as_sphere = scenes._replace(push=scenes.push._replace(
         rolls=scenes.push.rolls.at[:, 2].set(1.0)))  # 12 stimuli of 3 objects: the cap is object 2
     assert all(len(s.spec.objects) == 3 for s in stims)
-    p_cyl = interface_p_batch(th, scenes._replace(push=scenes.push._replace(rolls=scenes.push.rolls * 0)), cfg)
+    p_cyl = interface_p_batch(th, scenes._replace(push=scenes.push._replace(rolls=scenes.push.rolls * 0)),
+                              cfg)
     p_sph = interface_p_batch(th, as_sphere, cfg)
     assert np.all(p_sph[:, 2] >= p_cyl[:, 2] - 1e-6) and (p_sph[:, 2] - p_cyl[:, 2]).max() > 0.01
 
@@ -176,7 +177,8 @@ def _with_data(small):
 
 
 def test_loss_gradient_matches_finite_differences(small):
-    """jax.test_util.check_grads of the Physion loss over (Params, Perception) at a point inside the bounds."""
+    """jax.test_util.check_grads of the Physion loss over (Params, Perception) at a point inside the
+    bounds."""
     import jax
     from jax.test_util import check_grads
 
@@ -242,8 +244,8 @@ def test_rebound_fraction_matches_an_impulse_solve_and_housner():
         A = np.array([[1.0, 0.0, -r[1]], [0.0, 1.0, r[0]], [r[1] / i_com, -r[0] / i_com, 1.0]])
         w_new = np.linalg.solve(A, np.array([-v[0], -v[1], -1.0]))[2]
         rho2_b, rho2_f = i_com + d_b ** 2 + h ** 2, i_com + d_f ** 2 + h ** 2
-        assert float(rebound_fraction(d_b, d_f, rho2_b, rho2_f)) == pytest.approx(rho2_f * w_new ** 2 / rho2_b,
-                                                                                  rel=1e-9)
+        assert float(rebound_fraction(d_b, d_f, rho2_b, rho2_f)) == pytest.approx(
+            rho2_f * w_new ** 2 / rho2_b, rel=1e-9)
     b, c = 0.1, 0.3  # half-width and half-height
     sin2 = b * b / (b * b + c * c)
     rho2 = 4 / 3 * (b * b + c * c)

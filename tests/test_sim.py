@@ -3,11 +3,11 @@ import pytest
 
 pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
 
-from fallrisk_jax.errors import InputError  # noqa: E402
-from fallrisk_jax.validate.sim import DT, SceneSim, parse_field, quake_accel, simulate, wilson  # noqa: E402
-from fallrisk_jax.scene.spec import parse_scene  # noqa: E402
-
 import numpy as np  # noqa: E402
+
+from fallrisk_jax.errors import InputError  # noqa: E402
+from fallrisk_jax.scene.spec import parse_scene  # noqa: E402
+from fallrisk_jax.validate.sim import DT, SceneSim, parse_field, quake_accel, simulate, wilson  # noqa: E402
 
 
 def table(name, x):
@@ -74,8 +74,9 @@ def test_wilson_and_field_errors():
 
 
 def test_the_models_ground_displacement_is_the_simulators():
-    """earthquake.pgd_per_pga_s2, which caps how far a ball rolls, is the median peak ground displacement / peak
-    acceleration of the validator's records (400 of them; the median is 0.139 s^2 and the quartiles 0.09, 0.20)."""
+    """earthquake.pgd_per_pga_s2, which caps how far a ball rolls, is the median peak ground displacement /
+    peak acceleration of the validator's records (400 of them; the median is 0.139 s^2 and the quartiles 0.09,
+    0.20)."""
     from fallrisk_jax.config import load_config
 
     rng = np.random.default_rng(1)
@@ -88,8 +89,8 @@ def test_the_models_ground_displacement_is_the_simulators():
 
 
 def _newmark(acc: np.ndarray, dt: float, yield_acc: float) -> np.ndarray:
-    """Largest horizontal excursion ``[R]`` of a Newmark sliding block on ground records ``acc [R, n, 2]``: in the
-    ground's frame y'' = -a_g - yield_acc v / |v| while it slides; at rest it starts only where |a_g| >
+    """Largest horizontal excursion ``[R]`` of a Newmark sliding block on ground records ``acc [R, n, 2]``: in
+    the ground's frame y'' = -a_g - yield_acc v / |v| while it slides; at rest it starts only where |a_g| >
     ``yield_acc`` (explicit Euler, stopping where the velocity reverses under the threshold). A ball rolling
     against c_rr is ``mobility`` x this block with ``yield_acc = c_rr g``."""
     y, v = np.zeros((len(acc), 2)), np.zeros((len(acc), 2))
@@ -107,29 +108,30 @@ def _newmark(acc: np.ndarray, dt: float, yield_acc: float) -> np.ndarray:
 
 
 def test_the_newmark_shares_are_the_validators():
-    """fields.NEWMARK_SHARE, which sets how far a ball rolls in a quake, is the median Newmark displacement over
-    the validator's records (600 of them, and the 1.5 s after them) as a share of pga x pgd_per_pga_s2, at each
-    yield ratio r (the block's equation scales with pga, so unit-pga records serve every quake)."""
+    """fields.NEWMARK_SHARE, which sets how far a ball rolls in a quake, is the median Newmark displacement
+    over the validator's records (600 of them, and the 1.5 s after them) as a share of pga x pgd_per_pga_s2,
+    at each yield ratio r (the block's equation scales with pga, so unit-pga records serve every quake)."""
     from fallrisk_jax.config import load_config
     from fallrisk_jax.engine.fields import NEWMARK_R, NEWMARK_SHARE
 
     tau2 = load_config().earthquake.pgd_per_pga_s2
     recs = np.stack([np.vstack([quake_accel(np.random.default_rng(s), 1.0 / 9.81), np.zeros((750, 2))])
                      for s in np.random.SeedSequence(5).spawn(600)])
-    for r, share in zip(NEWMARK_R, NEWMARK_SHARE):
+    for r, share in zip(NEWMARK_R, NEWMARK_SHARE, strict=True):
         assert np.median(_newmark(recs, DT, r)) / tau2 == pytest.approx(share, rel=0.01), r
 
 
 def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
-    """A MuJoCo ball (condim 6, rolling friction c_rr r) on a large table, shaken by the validator's quake records:
-    its largest excursion equals 5/7 x that of a Newmark sliding block with friction c_rr integrated on the same
-    record, within 6 % on each of 8 records at 0.2 g and 0.5 g (measured: within 4 %). The engine's ball is
-    built on this (mobility 5/7, rolling resistance as friction)."""
+    """A MuJoCo ball (condim 6, rolling friction c_rr r) on a large table, shaken by the validator's quake
+    records: its largest excursion equals 5/7 x that of a Newmark sliding block with friction c_rr integrated
+    on the same record, within 6 % on each of 8 records at 0.2 g and 0.5 g (measured: within 4 %). The
+    engine's ball is built on this (mobility 5/7, rolling resistance as friction)."""
     from fallrisk_jax.config import load_config
 
     c_rr = load_config().physics.rolling_resistance
     spec = parse_scene({"furniture": [{"name": "t", "type": "box", "pos": [0, 0], "size": [8, 8, 0.75]}],
-                        "objects": [{"name": "ball", "shape": "sphere", "radius": 0.1, "support": "t", "at": [0, 0]}]})
+                        "objects": [{"name": "ball", "shape": "sphere", "radius": 0.1, "support": "t",
+                                     "at": [0, 0]}]})
     for pga in (0.2, 0.5):
         sim = SceneSim(spec, parse_field(f"earthquake_{pga}g"))
         for seed in np.random.SeedSequence(3).spawn(8):
@@ -149,11 +151,11 @@ def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
 
 def test_balls_roll_off_as_in_the_simulator():
     """A 0.1 m ball centred on square tables with edges 0.1-1 m away, at 0.3 g and 0.5 g: the model's p_fall
-    follows the simulator's (40 trials): Spearman over the 10 cases >= 0.9, mean absolute difference <= 0.08, no
-    case more than 0.1 below or 0.15 above it (measured: model 0.82 0.25 0.04 0 0 / 0.99 0.86 0.43 0.08 0.01
-    against 0.75 0.33 0.10 0 0 / 1.0 0.82 0.42 0.15 0, mean difference 0.035). With the ground displacement
-    alone as the cap the model erred high (mean difference 0.13), with the pulse sum alone it had 0.44 at 1 m
-    and 0.3 g, and a ball as a box has 0 everywhere."""
+    follows the simulator's (40 trials): Spearman over the 10 cases >= 0.9, mean absolute difference <= 0.08,
+    no case more than 0.1 below or 0.15 above it (measured: model 0.82 0.25 0.04 0 0 / 0.99 0.86 0.43 0.08
+    0.01 against 0.75 0.33 0.10 0 0 / 1.0 0.82 0.42 0.15 0, mean difference 0.035). With the ground
+    displacement alone as the cap the model erred high (mean difference 0.13), with the pulse sum alone it had
+    0.44 at 1 m and 0.3 g, and a ball as a box has 0 everywhere."""
     from scipy.stats import spearmanr
 
     from fallrisk_jax.config import load_config
@@ -162,10 +164,11 @@ def test_balls_roll_off_as_in_the_simulator():
     from fallrisk_jax.scene.device import build_scene
 
     edges = [0.1, 0.2, 0.35, 0.6, 1.0]
-    spec = parse_scene({"furniture": [{"name": f"t{i}", "type": "box", "pos": [3.0 * i, 0.0], "size": [2 * s, 2 * s, 0.75]}
+    spec = parse_scene({"furniture": [{"name": f"t{i}", "type": "box", "pos": [3.0 * i, 0.0],
+                                       "size": [2 * s, 2 * s, 0.75]}
                                       for i, s in enumerate(edges)],
-                        "objects": [{"name": f"ball_{i}", "shape": "sphere", "radius": 0.1, "support": f"t{i}",
-                                     "at": [0, 0]} for i in range(len(edges))]})
+                        "objects": [{"name": f"ball_{i}", "shape": "sphere", "radius": 0.1,
+                                     "support": f"t{i}", "at": [0, 0]} for i in range(len(edges))]})
     model, sim = [], []
     for pga in (0.3, 0.5):
         r = simulate(spec, f"earthquake_{pga}g", trials=40, seed=0, workers=1, progress=False)

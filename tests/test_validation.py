@@ -9,10 +9,10 @@ import json
 import numpy as np
 import pytest
 
-from fallrisk_jax.fitting import metrics
 from fallrisk_jax.config import load_config
 from fallrisk_jax.engine.params import from_physical, init_params
 from fallrisk_jax.engine.pipeline import score_batch, stack_scenes
+from fallrisk_jax.fitting import metrics
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 from fallrisk_jax.scene.spec import load_scene_json
 
@@ -44,7 +44,7 @@ def numbers(dev, truth_field):
     params = from_physical(phys, base=init_params(cfg))
     out = score_batch(scenes, params, cfg, (field,))[field]
     ours, sim = [], []
-    for b, (spec, t) in enumerate(zip(specs, truth)):
+    for b, (spec, t) in enumerate(zip(specs, truth, strict=True)):
         for i, o in enumerate(spec.objects):
             ours.append(float(out.p_fall[b, i]))
             sim.append(t[truth_field][o.name]["p_fall"])

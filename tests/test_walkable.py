@@ -1,5 +1,5 @@
-import numpy as np
 import jax
+import numpy as np
 from scipy import ndimage
 
 from fallrisk_jax.human.walkable import erode_disk, free_columns
@@ -18,7 +18,7 @@ def _room():
     occ[10:14, 5:9, 1:8] = True               # a table, 0.7 m high
     occ[20:24, 12:16, 21:24] = True           # a shelf hanging at 2.0-2.3 m: walk under it
     occ[2:4, 2:4, 15:17] = True               # a lamp at 1.4-1.6 m: blocks
-    occ[25, 2, 1] = True                      # 1 cm-class clutter in the clearance layer: ignored? (0.1 m voxel)
+    occ[25, 2, 1] = True                 # 1 cm-class clutter in the clearance layer: ignored? (0.1 m voxel)
     return occ, vs
 
 

@@ -11,25 +11,26 @@ Pipeline
    ``body_radius_m`` (``walkable.erode_disk``): where a person's centre can be.
 2. **Primary motion** (``paths.primary_field``): soft shortest paths (temperature ``params.path_temperature``)
    between random walkable cells, ``cfg.human.n_sources`` stratified sources drawn with the fixed key
-   ``PRNGKey(cfg.human.seed)``: expected visits of each cell per trip and an 8-bin walking-direction histogram.
-3. **Secondary motion** (``limb_hits``): for each walked cell x and walking direction ``u_w`` both hands (feet)
-   move along lines at ``+-lateral_offset`` from the walking line (``body.default_body_model()``, derived from
-   real motion capture), and a swinging limb reaches up to ``*_reach_m`` further out. An object is hit when its
-   footprint (half its width across ``u_w``, plus the limb radius) overlaps that lateral band; along the line a
-   triangular kernel of half-width one step counts each pass once. This is the convolution of the visit field
-   with the limb kernel, evaluated exactly at each object (a direct sum over cells on device, which is cheaper
-   than a full-grid FFT for tens of objects). It is zero wherever no walkable cell lies within
-   ``lateral_offset + reach + r_limb + half width`` (+ half a cell of kernel softness): the centre of a large
-   table is out of reach. Heights: a limb hits an object only when its height band (the mocap 5-95 %
+   ``PRNGKey(cfg.human.seed)``: expected visits of each cell per trip and an 8-bin walking-direction
+   histogram.
+3. **Secondary motion** (``limb_hits``): for each walked cell x and walking direction ``u_w`` both hands
+   (feet) move along lines at ``+-lateral_offset`` from the walking line (``body.default_body_model()``,
+   derived from real motion capture), and a swinging limb reaches up to ``*_reach_m`` further out. An object
+   is hit when its footprint (half its width across ``u_w``, plus the limb radius) overlaps that lateral band;
+   along the line a triangular kernel of half-width one step counts each pass once. This is the convolution of
+   the visit field with the limb kernel, evaluated exactly at each object (a direct sum over cells on device,
+   which is cheaper than a full-grid FFT for tens of objects). It is zero wherever no walkable cell lies
+   within ``lateral_offset + reach + r_limb + half width`` (+ half a cell of kernel softness): the centre of a
+   large table is out of reach. Heights: a limb hits an object only when its height band (the mocap 5-95 %
    band, padded by ``*_band_pad_m``) overlaps the object's vertical extent; the share of the band that does is
-   the chance the limb is at a hitting height (hands 0.65-0.98 m, feet 0-0.15 m by default: objects above
-   ~1 m and objects under a table are never hit).
+   the chance the limb is at a hitting height (hands 0.65-0.98 m, feet 0-0.15 m by default: objects above ~1 m
+   and objects under a table are never hit).
 4. **Per hit** the limb's speed bins (mocap speed histogram x ``params.motion_scale``) and swing directions
    (relative to walking) give the push direction ``d`` and the work ``physics.impact_work(m_limb = params.
    hand_mass / params.foot_mass, speed, geom.mass, lever = hit height - COM height, geom.inertia,
-   params.restitution)``: ``w_slide = W_trans`` toward ``d``; ``w_tip = W_rot`` toward ``d`` when the blow lands
-   above the COM, else toward the opposite bin (a blow below the COM tips the object toward the limb) as a
-   separate sample with no sliding work.
+   params.restitution)``: ``w_slide = W_trans`` toward ``d``; ``w_tip = W_rot`` toward ``d`` when the blow
+   lands above the COM, else toward the opposite bin (a blow below the COM tips the object toward the limb) as
+   a separate sample with no sliding work.
 
 Rate semantics (``Load.weight``)
 --------------------------------
@@ -53,16 +54,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fallrisk_jax.config import Config
 from fallrisk_jax.engine import fields as _fields
+from fallrisk_jax.engine.params import Params
+from fallrisk_jax.engine.physics import Geometry, impact_work
+from fallrisk_jax.errors import InputError
 from fallrisk_jax.human.body import DEFAULT as _BODY
 from fallrisk_jax.human.body import BodyKernel
-from fallrisk_jax.config import Config
-from fallrisk_jax.errors import InputError
-from fallrisk_jax.engine.params import Params
 from fallrisk_jax.human.paths import FloorGrid, VisitField, primary_field
-from fallrisk_jax.engine.physics import Geometry, impact_work
-from fallrisk_jax.scene.device import FAR, Scene
 from fallrisk_jax.human.walkable import erode_disk, free_columns
+from fallrisk_jax.scene.device import FAR, Scene
 
 Array = jax.Array
 N_WALK = 8  # walking-direction bins of the primary field (45 deg)
@@ -117,7 +118,8 @@ def human_primary(scene: Scene, params: Params, cfg: Config) -> tuple[WalkGrid, 
     vf = primary_field(fg, key, params.path_temperature.astype(dtype), n_sources=cfg.human.n_sources,
                       tol=cfg.human.path_tol, lin_rtol=cfg.human.path_lin_rtol)
     anyw = jnp.any(wg.walk)
-    vf = VisitField(jnp.where(anyw & wg.walk, vf.visits, 0.0), jnp.where(anyw, vf.directions, 0.0), vf.n_trips)
+    vf = VisitField(jnp.where(anyw & wg.walk, vf.visits, 0.0), jnp.where(anyw, vf.directions, 0.0),
+                    vf.n_trips)
     return wg, vf
 
 
@@ -261,8 +263,9 @@ def check_walkable(scene_or_spec, cfg: Config) -> int:
     n = int(np.asarray(_walk_jit(scene, cfg)).sum())
     if n == 0:
         name = getattr(scene_or_spec, "name", "the scene")
-        raise InputError(f"{name}: no walkable floor for the human field (no spot {2 * cfg.human.body_radius_m:.2f} m"
-                         f" wide is free up to {cfg.human.person_height_m} m inside the room); give a room with "
+        raise InputError(f"{name}: no walkable floor for the human field (no spot "
+                         f"{2 * cfg.human.body_radius_m:.2f} m wide is free up to "
+                         f"{cfg.human.person_height_m} m inside the room); give a room with "
                          f"free floor, lower human.body_radius_m, or score --field earthquake/wind")
     return n
 
@@ -284,6 +287,8 @@ def limb_rate_map(visits: np.ndarray, dirs: np.ndarray, cell: float, kernel: Bod
     dx, dy = np.meshgrid(off, off, indexing="ij")
     out = np.zeros(visits.shape)
     ang = np.arange(N_WALK) * 2 * np.pi / N_WALK
+    lo, hi = lat - radius, lat + reach + radius
+    sb = lambda q: np.clip((q - lo) / cell + 0.5, 0, 1) * np.clip((hi - q) / cell + 0.5, 0, 1)  # noqa: E731
     for w in range(N_WALK):
         u = np.array([np.cos(ang[w]), np.sin(ang[w])])
         n = np.array([-u[1], u[0]])
@@ -291,8 +296,6 @@ def limb_rate_map(visits: np.ndarray, dirs: np.ndarray, cell: float, kernel: Bod
         along = dx * u[0] + dy * u[1]
         perp = dx * n[0] + dy * n[1]
         lon = np.maximum(1 - np.abs(along) / (step * cell), 0)
-        lo, hi = lat - radius, lat + reach + radius
-        sb = lambda q: np.clip((q - lo) / cell + 0.5, 0, 1) * np.clip((hi - q) / cell + 0.5, 0, 1)  # noqa: E731
         ker = lon * (sb(perp) + sb(-perp))
         out += fftconvolve(visits * dirs[..., w], ker, mode="same")
     return np.maximum(out, 0.0)
@@ -347,7 +350,8 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     py = origin[1] + (iy + 0.5) * cell
     m = mag[ix, iy]
     ax.quiver(px, py, m * np.cos(th[ix, iy]), m * np.sin(th[ix, iy]), color="w", pivot="mid",
-              headwidth=1, headlength=0, headaxislength=0, scale=1.2 / (st * cell), scale_units="xy", width=0.003)
+              headwidth=1, headlength=0, headaxislength=0, scale=1.2 / (st * cell), scale_units="xy",
+              width=0.003)
     furniture(ax)
     ax.set_title(f"{spec.name}: primary motion (T = {float(params.path_temperature):.3g})")
     ax.set_xlabel("x (m)")
@@ -357,7 +361,8 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
     h = cfg.human
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
     for ax, (name, k, reach, rad) in zip(axes, [("hands", _BODY.hand, h.hand_reach_m, h.hand_radius_m),
-                                                ("feet", _BODY.foot, h.foot_reach_m, h.foot_radius_m)]):
+                                                ("feet", _BODY.foot, h.foot_reach_m, h.foot_radius_m)],
+                                         strict=True):
         rmap = limb_rate_map(visits, dirs, cell, k, reach, rad)
         im = ax.imshow(rmap.T, origin="lower", extent=ext, cmap="magma")
         fig.colorbar(im, ax=ax, shrink=0.8, label="limb passes per pass")

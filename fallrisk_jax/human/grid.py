@@ -40,7 +40,8 @@ def _shifted_all(a, fill, ks=range(8)):
     """[a(v - d_k) for k in ks], padding once (out-of-grid -> fill)."""
     X, Y = a.shape[-2:]
     ap = jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(1, 1), (1, 1)], constant_values=fill)
-    return [ap[..., 1 - OFFSETS[k][0]:1 - OFFSETS[k][0] + X, 1 - OFFSETS[k][1]:1 - OFFSETS[k][1] + Y] for k in ks]
+    return [ap[..., 1 - OFFSETS[k][0]:1 - OFFSETS[k][0] + X, 1 - OFFSETS[k][1]:1 - OFFSETS[k][1] + Y]
+            for k in ks]
 
 
 
@@ -73,7 +74,8 @@ def direction_costs(walk, cost):
 # ----------------------------------------------------------------------------------------------------------
 def grid_graph(c):
     """Host: direction costs ``c [8, X, Y]`` (``direction_costs``) -> scipy CSR graph over cells ``x * Y + y``
-    (blocked steps, cost >= BIG / 2, left out). Used for the hard distances and by the benchmark's Dijkstra."""
+    (blocked steps, cost >= BIG / 2, left out). Used for the hard distances and by the benchmark's
+    Dijkstra."""
     from scipy.sparse import csr_matrix
 
     c = np.asarray(c, np.float64)
@@ -98,14 +100,16 @@ def _dijkstra_host(c, sources):
     D = dijkstra(grid_graph(c), indices=sx * Y + sy, min_only=False).reshape(-1, X, Y)
     D = np.where(np.isfinite(D), D, BIG)
     D32 = D.astype(np.float32)
-    return np.where(D32 < D, np.nextafter(D32, np.float32(np.inf)), D32)     # rounded up: still an upper bound
+    return np.where(D32 < D, np.nextafter(D32, np.float32(np.inf)), D32)  # rounded up: still an upper bound
 
 
 def hard_distances(c, sources):
     """Exact shortest-path distances [S, X, Y] from ``sources`` (scipy Dijkstra on the host; BIG where
-    unreachable), rounded up to float32 (the callback returns float32 in either precision mode). No gradient."""
+    unreachable), rounded up to float32 (the callback returns float32 in either precision mode). No
+    gradient."""
     c = lax.stop_gradient(jnp.asarray(c))
     sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
-    D = jax.pure_callback(_dijkstra_host, jax.ShapeDtypeStruct((sources.shape[0],) + c.shape[1:], jnp.float32),
+    D = jax.pure_callback(_dijkstra_host,
+                          jax.ShapeDtypeStruct((sources.shape[0],) + c.shape[1:], jnp.float32),
                           c, sources, vmap_method="sequential")
     return D.astype(c.dtype)

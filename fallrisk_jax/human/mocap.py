@@ -61,7 +61,7 @@ def _interpolate_gaps(pos, names, where):
     full = bad.all(axis=0)
     if full.any():
         keep = ~full
-        pos, names, bad = pos[:, keep], tuple(n for n, k in zip(names, keep) if k), bad[:, keep]
+        pos, names, bad = pos[:, keep], tuple(n for n, k in zip(names, keep, strict=False) if k), bad[:, keep]
     if bad.any():
         n_gap = int(bad.sum())
         warnings.warn(f"{where}: {n_gap} missing marker samples interpolated", stacklevel=3)
@@ -114,7 +114,7 @@ def load_trc(path, units=None, up_axis="z"):
     if len(lines) < 6:
         raise InputError(f"{path.name}: not a TRC file (too short)")
     keys, vals = lines[1].split("\t"), lines[2].split("\t")
-    head = dict(zip([k.strip() for k in keys], [v.strip() for v in vals]))
+    head = dict(zip([k.strip() for k in keys], [v.strip() for v in vals], strict=False))
     try:
         rate = float(head.get("DataRate") or head.get("CameraRate"))
     except (TypeError, ValueError):
@@ -152,7 +152,8 @@ def load_c3d(path, units=None, up_axis="z"):
         pos[np.transpose(np.asarray(res)[0]) < 0] = np.nan
     pos[(pos == 0).all(axis=2)] = np.nan
     units = units or (p["UNITS"]["value"][0] if "UNITS" in p and len(p["UNITS"]["value"]) else None)
-    rate = float(np.ravel(p["RATE"]["value"])[0]) if "RATE" in p else float(c["header"]["points"]["frame_rate"])
+    rate = (float(np.ravel(p["RATE"]["value"])[0]) if "RATE" in p
+            else float(c["header"]["points"]["frame_rate"]))
     # modelled outputs stored as POINTs (Plug-in-Gait angles, forces, moments, powers) are not markers
     derived = set()
     for grp in ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS"):
@@ -184,7 +185,7 @@ def load_npz(path, units="m", up_axis=None):
 def _euler(order, angles_deg):
     """Rotation matrices [F, 3, 3] for intrinsic rotations in BVH channel order."""
     out = np.broadcast_to(np.eye(3), (angles_deg.shape[0], 3, 3)).copy()
-    for ax, a in zip(order, np.deg2rad(angles_deg.T)):
+    for ax, a in zip(order, np.deg2rad(angles_deg.T), strict=True):
         c, s = np.cos(a), np.sin(a)
         R = np.zeros((len(a), 3, 3))
         i = "XYZ".index(ax)
@@ -228,7 +229,7 @@ def load_bvh(path, units=None, up_axis="y"):
     dt = float(tok[i + 5])
     data = np.asarray(tok[i + 6:i + 6 + nf * nch], np.float64).reshape(nf, nch)
     glob_R, glob_p = [], []
-    for name, parent, off, ch, c0 in joints:
+    for _name, parent, off, ch, c0 in joints:
         vals = data[:, c0:c0 + len(ch)]
         loc = np.broadcast_to(off, (nf, 3)).copy()
         rot_ch = [(c[0], k) for k, c in enumerate(ch) if c.endswith("rotation")]
@@ -256,7 +257,8 @@ def load_trial(path, **kw):
     ext = path.suffix.lower()
     fn = {".trc": load_trc, ".c3d": load_c3d, ".bvh": load_bvh, ".npz": load_npz}.get(ext)
     if fn is None:
-        raise InputError(f"{path.name}: unsupported motion-capture format {ext!r}; use .trc, .c3d, .bvh or .npz")
+        raise InputError(f"{path.name}: unsupported motion-capture format {ext!r}; "
+                         "use .trc, .c3d, .bvh or .npz")
     return fn(path, **kw)
 
 
@@ -273,11 +275,14 @@ _PARTS = {
 def find_markers(names, part):
     """Indices of the markers of a body part (first matching pattern group wins)."""
     for pat in _PARTS[part]:
-        idx = [i for i, n in enumerate(names) if re.search(pat, n, re.IGNORECASE) and not n.lower().endswith("_end")]
+        idx = [i for i, n in enumerate(names)
+               if re.search(pat, n, re.IGNORECASE) and not n.lower().endswith("_end")]
         if idx:
             return idx
+    eg = (['LWRA', 'R.Wrist', 'LeftHand'] if part == 'hand' else ['LTOE', 'R.Heel', 'LeftToeBase']
+          if part == 'foot' else ['LASI', 'V.Sacral', 'Hips'])
     raise InputError(f"no {part} markers found (names like {', '.join(list(names)[:6])}, ...); "
-                     f"expected e.g. {'/'.join(['LWRA', 'R.Wrist', 'LeftHand'] if part == 'hand' else ['LTOE', 'R.Heel', 'LeftToeBase'] if part == 'foot' else ['LASI', 'V.Sacral', 'Hips'])}")
+                     f"expected e.g. {'/'.join(eg)}")
 
 
 class PartStats(NamedTuple):
@@ -351,7 +356,8 @@ def format_stats(st: BodyStats) -> str:
                      f"{p.height_band[0]:.2f}/{p.height_band[1]:.2f}/{p.height_band[2]:.2f} m, "
                      f"speed p99 {p.peak_speed:.2f} m/s")
         lines.append("  speed bins " + " ".join(f"{a:.1f}-{b:.1f}:{w:.2f}" for a, b, w in
-                                               zip(p.speed_edges[:-1], p.speed_edges[1:], p.speed_weights)))
+                                               zip(p.speed_edges[:-1], p.speed_edges[1:], p.speed_weights,
+                                                   strict=True)))
         lines.append("  swing vs walking (0,45,..,315 deg) " + " ".join(f"{w:.2f}" for w in p.swing_weights))
     return "\n".join(lines)
 

@@ -19,13 +19,22 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from fallrisk_jax.human.grid import (BIG, OFFSETS, OPPOSITE, _shift, _shifted_all, direction_costs,
-                                     grid_graph, hard_distances)
+from fallrisk_jax.human.grid import (
+    BIG,
+    OFFSETS,
+    OPPOSITE,
+    _shift,
+    _shifted_all,
+    direction_costs,
+    grid_graph,
+    hard_distances,
+)
 from fallrisk_jax.human.softmin import _lin_solve_T, _pred_weights, _soft_solve
 
 __all__ = [
-    "BIG", "OFFSETS", "FloorGrid", "VisitField", "direction_costs", "soft_distances", "soft_distances_from_costs",
-    "edge_flows", "grid_graph", "hard_distances", "primary_field", "stratified_sources", "random_pairs",
+    "BIG", "OFFSETS", "FloorGrid", "VisitField", "direction_costs", "soft_distances",
+    "soft_distances_from_costs", "edge_flows", "grid_graph", "hard_distances", "primary_field",
+    "stratified_sources", "random_pairs",
 ]
 
 
@@ -177,13 +186,14 @@ def _field_from_flows(visits_sum, inflow_sum, n_trips):
 def _half_trip_sums(c, sources, w, T, tol, lin_rtol):
     """Weighted sums (visits [X, Y], inflows [8, X, Y], trips) of the half-trip estimator over ``sources``.
 
-    A trip s -> t counts its visit of v with weight 2 h, h = V_s(v) / V_s(t) (the trip's progress at v; 0 at s,
-    1 at t): one flow solve per source with target weights 1 / V_s(t), times 2 V_s(v). Summed over all ordered
-    pairs this is the plain all-pairs field, because h(s, t, v) + h(t, s, v) = (V_s(v) + V_t(v)) / V_st = 1 on
-    the paths (up to -T log n_st(v) / V_st: a bias of 0.15% rms at T = 0.1 and 0.5% at T = 0.3 on a 48x48
-    grid, up to 0.7% on a 12x14 room's short trips; measured against all sources), and it drops the 1/r flow spike around each sampled source that dominates the variance of
-    the plain estimator (128x128 benchmark: corr 0.99 with the all-pairs field at 50 sources instead of 0.94).
-    The s -> s trips add one visit at s. Steps are weighted by the mean of V_s at their two ends.
+    A trip s -> t counts its visit of v with weight 2 h, h = V_s(v) / V_s(t) (the trip's progress at v; 0 at
+    s, 1 at t): one flow solve per source with target weights 1 / V_s(t), times 2 V_s(v). Summed over all
+    ordered pairs this is the plain all-pairs field, because h(s, t, v) + h(t, s, v) = (V_s(v) + V_t(v)) /
+    V_st = 1 on the paths (up to -T log n_st(v) / V_st: a bias of 0.15% rms at T = 0.1 and 0.5% at T = 0.3 on
+    a 48x48 grid, up to 0.7% on a 12x14 room's short trips; measured against all sources), and it drops the
+    1/r flow spike around each sampled source that dominates the variance of the plain estimator (128x128
+    benchmark: corr 0.99 with the all-pairs field at 50 sources instead of 0.94). The s -> s trips add one
+    visit at s. Steps are weighted by the mean of V_s at their two ends.
     """
     X, Y = c.shape[1:]
     lam, inflow, V, _ = _flows(c, sources, T, None, tol, lin_rtol, half=True)
@@ -201,10 +211,10 @@ def primary_field(grid: FloorGrid, key, T=0.1, n_sources=64, estimator="sources"
                   chunk=64, tol=1e-3, lin_rtol=1e-4):
     """Primary motion field (expected visits and walking directions per cell).
 
-    estimator='sources': ~n_sources stratified random sources x all reachable targets, each source weighted
-        by its block's walkable cells, each trip's visits weighted by twice its progress (half-trip
-        estimator, ``_half_trip_sums``; one solve per source serves all its targets; 32 sources beat the
-        paper's 500 pairs by far). estimator='pairs': the paper's n_pairs random pairs (one solve per pair, plain counts).
+    estimator='sources': ~n_sources stratified random sources x all reachable targets, each source weighted by
+        its block's walkable cells, each trip's visits weighted by twice its progress (half-trip estimator,
+        ``_half_trip_sums``; one solve per source serves all its targets; 32 sources beat the paper's 500
+        pairs by far). estimator='pairs': the paper's n_pairs random pairs (one solve per pair, plain counts).
     tol / lin_rtol: convergence of the soft distances (absolute, cell-cost units) and of the flow solves
     (relative); the defaults are ample for a sampled estimate (edge_flows defaults are tighter).
     Sources are processed in chunks of ``chunk`` (lax.map). Differentiable in T and grid.cost; jittable

@@ -2,14 +2,14 @@
 
 Numerics
 --------
-Soft distances are solved by Gauss-Seidel passes over the cells sorted by distance from each source (buckets of
-width <= half a step cost, all sources vectorised per window; the sort runs on the host via ``pure_callback``,
-no gradient). The first pass follows the exact (hard) distances from scipy's Dijkstra, which are also the
-starting upper bound; the next passes are re-sorted by the current soft estimate (the hard order misplaces
-cells where the path entropy jumps), and each pass is linear (E = exp(-(V - r) / T) relative to the previous
-estimate r, so no exp inside the sequential loop). About 5 passes reach tol; the order only sets the speed,
-not the fixed point of the full all-paths recursion. The flow solves use the same schedule (reverse order for
-the flow toward the source).
+Soft distances are solved by Gauss-Seidel passes over the cells sorted by distance from each source (buckets
+of width <= half a step cost, all sources vectorised per window; the sort runs on the host via
+``pure_callback``, no gradient). The first pass follows the exact (hard) distances from scipy's Dijkstra,
+which are also the starting upper bound; the next passes are re-sorted by the current soft estimate (the hard
+order misplaces cells where the path entropy jumps), and each pass is linear (E = exp(-(V - r) / T) relative
+to the previous estimate r, so no exp inside the sequential loop). About 5 passes reach tol; the order only
+sets the speed, not the fixed point of the full all-paths recursion. The flow solves use the same schedule
+(reverse order for the flow toward the source).
 Gradients never go through the iterations: the soft distances carry a custom VJP at the fixed point (one
 linear adjoint solve with the soft-min policy), and the expected-visit flow is a linear solve with its own
 custom VJP, so ``primary_field`` is itself differentiable in ``T`` and ``grid.cost``.
@@ -28,8 +28,9 @@ from fallrisk_jax.human.grid import BIG, OFFSETS, OPPOSITE, _shift, _shifted_all
 
 
 def _softmin_exps(terms, T):
-    """``(m, [exp((m - a) / T) for a in terms], their sum)`` for equally shaped arrays, ``m`` their elementwise
-    minimum (no gradient through it). Lists, not a stacked axis: fuses into one loop, much faster on CPU."""
+    """``(m, [exp((m - a) / T) for a in terms], their sum)`` for equally shaped arrays, ``m`` their
+    elementwise minimum (no gradient through it). Lists, not a stacked axis: fuses into one loop, much faster
+    on CPU."""
     m = terms[0]
     for a in terms[1:]:
         m = jnp.minimum(m, a)
@@ -65,22 +66,22 @@ def _jacobi(V, c, T, srcc):
 # ----------------------------------------------------------------------------------------------------------
 # ordered Gauss-Seidel schedule (cells sorted by distance from each source; order from the host, no gradient)
 # ----------------------------------------------------------------------------------------------------------
-# Layout: S sources on the *padded* grid [S, X + 2, Y + 2] (a blocked border, so every neighbour of a cell is a
-# slot) flattened, plus one "nowhere" slot at S * Np. A schedule lists the reachable (source, cell) slots sorted by
-# floor(key / delta), key = the current distance estimate, delta <= half the smallest step cost: a step with
-# weight above exp(-(c_min - delta) / T) always comes from an earlier bucket. Values live in *schedule order*
-# (positions 0 .. S X Y + W - 1, then a sentinel position that stays 0 or BIG), so a window of W consecutive
-# positions is read with one gather of its 8 neighbour positions and written with one dynamic_update_slice.
-# Every bucket starts a window (larger buckets are split); a window running into the next bucket is harmless
-# (those entries are recomputed in their own window).
+# Layout: S sources on the *padded* grid [S, X + 2, Y + 2] (a blocked border, so every neighbour of a cell is
+# a slot) flattened, plus one "nowhere" slot at S * Np. A schedule lists the reachable (source, cell) slots
+# sorted by floor(key / delta), key = the current distance estimate, delta <= half the smallest step cost: a
+# step with weight above exp(-(c_min - delta) / T) always comes from an earlier bucket. Values live in
+# *schedule order* (positions 0 .. S X Y + W - 1, then a sentinel position that stays 0 or BIG), so a window
+# of W consecutive positions is read with one gather of its 8 neighbour positions and written with one
+# dynamic_update_slice. Every bucket starts a window (larger buckets are split); a window running into the
+# next bucket is harmless (those entries are recomputed in their own window).
 #
 # Soft distances are solved in the linear domain relative to a reference r (the previous estimate):
 # E(v) = exp(-(V(v) - r(v)) / T) obeys E = b + A E with A_k(v) = exp(-(r(v - d_k) + c_k(v) - r(v)) / T), a
-# linear Gauss-Seidel pass needs no exp, and E stays O(1). Starting from the hard distances (an upper bound; the
-# soft-min operator is monotone, so the passes decrease monotonically to the fixed point), the first pass runs
-# in the hard order, which misorders cells near ridges of the path entropy (it leaves errors of 4 step-costs
-# on the benchmark grid, hence 9-10 passes in that order alone); the schedule is then re-sorted (and
-# re-referenced) by the current estimate after each of the first two passes, after which 2-3 more passes
+# linear Gauss-Seidel pass needs no exp, and E stays O(1). Starting from the hard distances (an upper bound;
+# the soft-min operator is monotone, so the passes decrease monotonically to the fixed point), the first pass
+# runs in the hard order, which misorders cells near ridges of the path entropy (it leaves errors of 4
+# step-costs on the benchmark grid, hence 9-10 passes in that order alone); the schedule is then re-sorted
+# (and re-referenced) by the current estimate after each of the first two passes, after which 2-3 more passes
 # reach tol = 1e-3 (5 in all on the benchmark grid). Re-sorting costs about three passes (host sort, new
 # neighbour table, new weights), so it is not repeated after that unless E grows large.
 
@@ -172,7 +173,8 @@ def _offsets_flat(Y):
 
 
 def _linear_pass(x, A, b, sched, reverse, cap=None):
-    """One ordered Gauss-Seidel pass of x = b + A x, (A x)(p) = sum_k A[k, p] x[nbr[k, p]]; x, b: [M], A: [8, M]."""
+    """One ordered Gauss-Seidel pass of x = b + A x, (A x)(p) = sum_k A[k, p] x[nbr[k, p]];
+    x, b: [M], A: [8, M]."""
     W = sched.idx.shape[0] - sched.starts.shape[0]
     K = sched.K
 
@@ -189,9 +191,10 @@ def _linear_pass(x, A, b, sched, reverse, cap=None):
 
 
 def _soft_fixed_point(c, T, srcc, D, tol, max_rounds, n_resort=2):
-    """Soft distances [S, X, Y] from the hard distances D (an upper bound) by linear Gauss-Seidel passes, re-sorted
-    and re-referenced after each of the first ``n_resort`` passes (and whenever E grows large); returns them with
-    the schedule of the last pass for the flow solves. Stops when a pass changes no V by more than tol."""
+    """Soft distances [S, X, Y] from the hard distances D (an upper bound) by linear Gauss-Seidel passes,
+    re-sorted and re-referenced after each of the first ``n_resort`` passes (and whenever E grows large);
+    returns them with the schedule of the last pass for the flow solves. Stops when a pass changes no V by
+    more than tol."""
     S, X, Y = srcc.shape
     W = _window(S, X, Y)
     c_min = jnp.min(c)
@@ -213,7 +216,8 @@ def _soft_fixed_point(c, T, srcc, D, tol, max_rounds, n_resort=2):
 
     def body(s):
         it, V, resort, sched, A, b, x, r, _ = s
-        sched, A, b, x, r = lax.cond(resort, lambda: prep(V), lambda: (sched, A, b, x, r))   # one trace of prep
+        # one trace of prep
+        sched, A, b, x, r = lax.cond(resort, lambda: prep(V), lambda: (sched, A, b, x, r))
         xn = _linear_pass(x, A, b, sched, False, cap)
         Vn = jnp.where(reach, r - T * jnp.log(jnp.maximum(_from_sched(xn, sched, S, X, Y), 1e-30)), BIG)
         err = jnp.max(jnp.where(reach, jnp.abs(Vn - V), 0.0))
@@ -221,7 +225,7 @@ def _soft_fixed_point(c, T, srcc, D, tol, max_rounds, n_resort=2):
         return it + 1, Vn, resort, sched, A, b, xn, r, err
 
     V0 = jnp.where(reach, D, BIG).astype(c.dtype)
-    init = jax.eval_shape(prep, V0)                                 # placeholders, replaced in the first round
+    init = jax.eval_shape(prep, V0)                         # placeholders, replaced in the first round
     init = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), init)
     s = (jnp.int32(0), V0, jnp.bool_(True)) + tuple(init) + (jnp.asarray(jnp.inf, c.dtype),)
     s = lax.while_loop(cond, body, s)
@@ -253,7 +257,8 @@ def _lin_iterate(Pw, h, sched, reverse, rtol=2e-6, max_rounds=200):
 def _pred_weights(V, c, T, srcc):
     """Soft-min policy P[k, s, v] = weight of the predecessor v - d_k in V(v); zero off the reachable set.
 
-    Returns [8, S, X, Y]. Differentiable in V, c, T. With the source term, weights sum to 1 on reachable cells.
+    Returns [8, S, X, Y]. Differentiable in V, c, T. With the source term, weights sum to 1 on reachable
+    cells.
     """
     _, e, s = _softmin_exps(_terms(V, c, srcc), T)
     reach = V < BIG / 2

@@ -31,7 +31,8 @@ def free_columns(occupancy, voxel_size, floor_index, person_height=1.8, floor_cl
 
 def _disk_offsets(radius_cells):
     r = int(math.ceil(radius_cells - 1e-9))
-    return [(i, j) for i in range(-r, r + 1) for j in range(-r, r + 1) if i * i + j * j <= radius_cells ** 2 + 1e-9]
+    return [(i, j) for i in range(-r, r + 1) for j in range(-r, r + 1)
+            if i * i + j * j <= radius_cells ** 2 + 1e-9]
 
 
 def erode_disk(mask, radius_cells, outside=False):

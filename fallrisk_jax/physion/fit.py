@@ -66,7 +66,7 @@ def run_cv(stims, cfg: Config, folds: int = 5, fit_names=DEFAULT_FIT,
     names = [s.name for s in stims]
     scenes = build_batch(stims, cfg)
     data = calibrate.encode([], physion_judgments(stims), names, {n: [o.name for o in s.spec.objects]
-                                                                  for n, s in zip(names, stims)})
+                                                                  for n, s in zip(names, stims, strict=True)})
     fold = calibrate.fold_of(names, folds, seed)
     theta0 = init_theta(cfg)
     pred = np.zeros(len(stims))
@@ -75,8 +75,9 @@ def run_cv(stims, cfg: Config, folds: int = 5, fit_names=DEFAULT_FIT,
     for k in range(folds):
         train = fold != k
         train_data = calibrate.with_weights(data, np.zeros(npair), train)
-        pk, losses = calibrate.fit_model(theta0, model, scenes, train_data, list(fit_names), SPACE, steps, lr=0.1,
-                                         progress=progress, desc=f"physion fold {k + 1}/{folds}", method=method)
+        pk, losses = calibrate.fit_model(theta0, model, scenes, train_data, list(fit_names), SPACE, steps,
+                                         lr=0.1, progress=progress, desc=f"physion fold {k + 1}/{folds}",
+                                         method=method)
         pr = calibrate.predictions_of(interface_p_batch(pk, scenes, cfg), data)["p_judgment"]
         pred[~train] = pr[~train]
         per_fold.append({n: SPACE.to_physical(pk)[n] for n in fit_names} | {"final_loss": losses[-1]})
@@ -132,7 +133,7 @@ def physion_main(argv=None) -> int:
     with (out / "predictions.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["stim_name", "p_model", "fold"])
-        for s, p, f in zip(stims, res["p_model"], res["fold"]):
+        for s, p, f in zip(stims, res["p_model"], res["fold"], strict=True):
             w.writerow([s.name, f"{p:.6f}", int(f)])
     summ = summarize(stims, res["p_model"])
     summ["per_fold_params"] = res["per_fold"]
@@ -145,7 +146,8 @@ def physion_main(argv=None) -> int:
     if 0 < lab.sum() < lab.size:
         roc_figure(lab, {"model": res["p_model"], "human": hp}, out / "roc.png")
     split_half_figure(hp, [s.c for s in stims], out / "split_half.png")
-    print(f"Physion towers, {len(stims)} stimuli, {a.folds}-fold held-out: Pearson {summ['pearson_human']:.3f} "
+    print(f"Physion towers, {len(stims)} stimuli, {a.folds}-fold held-out: "
+          f"Pearson {summ['pearson_human']:.3f} "
           f"Spearman {summ['spearman_human']:.3f} accuracy {summ['accuracy_model']:.3f} "
           f"(human {summ['accuracy_human']:.3f}; noise ceiling r {summ['noise_ceiling_pearson']:.3f}; "
           f"targets r >= 0.85, acc >= 0.763)")

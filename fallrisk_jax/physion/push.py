@@ -1,12 +1,12 @@
 """The Physion probe ball's push on a tower, as the chance that each interface gives way.
 
-The ball gets an impulse (``v0 = |F| / m_ball``), slides and then rolls to the block whose height range holds its
-centre, and strikes it. For every interface ``i`` (the base of object ``i``; ``U_i`` is object ``i`` and all it
-carries) ``mechanism_ratios`` gives the work / barrier of each way ``U_i`` can be unseated (``MECHANISMS``):
-the block hit knocked out from under what it carries, the interfaces above slipping, ``U_i`` rocking back while
-dragged, the cap rocking forward, a sphere rolling off, and the blow tipping what carries the block hit. The
-formulas are the engine's (``physics``: the blow's impulse, the tipping rise, a ball's rolling share, gyration
-radii); the derivations and the variants tried are in ``calib/physion.md``.
+The ball gets an impulse (``v0 = |F| / m_ball``), slides and then rolls to the block whose height range holds
+its centre, and strikes it. For every interface ``i`` (the base of object ``i``; ``U_i`` is object ``i`` and
+all it carries) ``mechanism_ratios`` gives the work / barrier of each way ``U_i`` can be unseated
+(``MECHANISMS``): the block hit knocked out from under what it carries, the interfaces above slipping, ``U_i``
+rocking back while dragged, the cap rocking forward, a sphere rolling off, and the blow tipping what carries
+the block hit. The formulas are the engine's (``physics``: the blow's impulse, the tipping rise, a ball's
+rolling share, gyration radii); the derivations and the variants tried are in ``calib/physion.md``.
 
 An observer's expectation: the ratios are averaged over quadrature nodes of a seen impact speed and a seen
 shift of every COM back toward the ball (``Perception``, the experiment's own parameter pytree beside the
@@ -45,7 +45,8 @@ from fallrisk_jax.scene.device import BOX, CYLINDER, SPHERE, Scene
 
 # ------------------------------------------------------------------------------------------------ parameters
 class Perception(NamedTuple):
-    """The observer's perceptual noise (unconstrained, log): how an intuitive-physics expectation blurs the push.
+    """The observer's perceptual noise (unconstrained, log): how an intuitive-physics expectation blurs the
+    push.
 
     log_speed_noise:    log s.d. of the log of the seen impact speed.
     log_position_noise: log s.d. (m) of the seen shift of each COM back toward the ball.
@@ -80,8 +81,9 @@ def init_theta(cfg: Config, dtype=jnp.float32) -> tuple[Params, Perception]:
 class PushInfo(NamedTuple):
     """Per stimulus, host-computed from the import (geometry only: a uniform mass scale leaves it unchanged).
 
-    Index ``i`` of a ``[K]`` array is interface ``i``, the base of object ``i``; ``U_i`` is object ``i`` and all
-    it carries. Horizontal distances are along the push (``+``: the way the ball goes, ``-``: back toward it).
+    Index ``i`` of a ``[K]`` array is interface ``i``, the base of object ``i``; ``U_i`` is object ``i`` and
+    all it carries. Horizontal distances are along the push (``+``: the way the ball goes, ``-``: back toward
+    it).
     """
 
     probe_mass: jax.Array  # []
@@ -95,11 +97,13 @@ class PushInfo(NamedTuple):
     mu_dyn: jax.Array  # [K] dynamic friction at interface i (mean of the two objects'; i = 0: with the pad)
     mu_chain: jax.Array  # [K] least static friction of the interfaces k+2..i (large for i <= k+1)
     h: jax.Array  # [K] height of U_i's centre of mass above interface i
-    d_back: jax.Array  # [K] U_i's COM to the trailing pivot edge of interface i (its own base and the support's)
+    d_back: jax.Array  # [K] U_i's COM to the trailing pivot edge of interface i
+    #                        (its own base and the support's)
     d_fwd: jax.Array  # [K] ... to the leading pivot edge
     rho2_back: jax.Array  # [K] U_i's squared radius of gyration about the trailing pivot edge (m^2)
     rho2_fwd: jax.Array  # [K] ... about the leading pivot edge
-    s_back: jax.Array  # [K] how far the support under U_i moves forward before U_i's COM is past its back edge
+    s_back: jax.Array  # [K] how far the support under U_i moves forward before U_i's COM is past its
+    #                        back edge
     rolls: jax.Array  # [K] 1 for a sphere (it rolls on its support instead of being dragged along)
     cap: jax.Array  # [K] one-hot: the target cap (the top object, a single rigid body)
 
@@ -115,15 +119,16 @@ _SHAPE_CODE = {"box": BOX, "cylinder": CYLINDER, "sphere": SPHERE}  # SceneSpec 
 
 
 def rolling_mu(p) -> float:
-    """Sliding friction between the probe and what it rolls on: PhysX's default combine, the average of the two
-    dynamic coefficients (0 where the stimulus has no floor pad: no loss)."""
+    """Sliding friction between the probe and what it rolls on: PhysX's default combine, the average of the
+    two dynamic coefficients (0 where the stimulus has no floor pad: no loss)."""
     if not math.isfinite(p.floor_friction):
         return 0.0
     return 0.5 * (p.probe_friction + p.floor_friction)
 
 
 def approach_distance(st: PhysionStimulus, k: int, u) -> float:
-    """How far the ball's centre travels along ``u`` before its surface meets the near face of object ``k``."""
+    """How far the ball's centre travels along ``u`` before its surface meets the near face of object
+    ``k``."""
     o = st.spec.objects[k]
     u = np.asarray(u, float)
     code = _SHAPE_CODE.get(o.shape, CYLINDER)
@@ -133,11 +138,12 @@ def approach_distance(st: PhysionStimulus, k: int, u) -> float:
 
 
 def impact_speed(v0: float, mu: float, dist: float, g: float = 9.81) -> float:
-    """Speed of a solid ball pushed through its centre (no spin) after ``dist`` m on a floor of friction ``mu``.
+    """Speed of a solid ball pushed through its centre (no spin) after ``dist`` m on a floor of friction
+    ``mu``.
 
     It first slides, decelerating at ``mu g`` while friction spins it up, until it rolls without slipping
-    (``physics.ball_rolling_speed``, after ``physics.ball_slide_distance``); it then rolls on at constant speed
-    (no rolling resistance in PhysX; the probe's drag is 0 in the Physion controllers)."""
+    (``physics.ball_rolling_speed``, after ``physics.ball_slide_distance``); it then rolls on at constant
+    speed (no rolling resistance in PhysX; the probe's drag is 0 in the Physion controllers)."""
     if mu <= 0.0 or dist <= 0.0:
         return v0
     if dist >= ball_slide_distance(v0, mu, g):
@@ -157,7 +163,7 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     n = len(objs)
     names = [o.name for o in objs]
     member = np.zeros((K, K), np.float32)
-    for j, o in enumerate(objs):  # walk j's support chain down: j is in U_i for every i on it
+    for j, _o in enumerate(objs):  # walk j's support chain down: j is in U_i for every i on it
         cur, seen = j, set()
         while cur is not None and cur not in seen:
             seen.add(cur)
@@ -193,7 +199,8 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     above, mu_dyn, mu_chain, h, d_back, d_fwd, rb, rf, s_back, rolls = (f() for _ in range(10))
     big = 10.0
     mu_chain[:] = big
-    h[:], d_back[:], d_fwd[:], s_back[:] = 1.0, 1.0, 1.0, big  # padding: finite, harmless (and NaN-free grads)
+    # padding: finite, harmless (and NaN-free grads)
+    h[:], d_back[:], d_fwd[:], s_back[:] = 1.0, 1.0, 1.0, big
     sups, coms, groups = [], [], []
     for i in range(n):
         js = np.flatnonzero(member[i, :n] > 0)
@@ -203,7 +210,8 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
         mu_dyn[i] = 0.5 * (dyn[i] + (dyn[sup] if sup is not None else floor))
         above[i] = float(i > k)
         if i >= k + 2:
-            mu_chain[i] = min(mu_chain[i - 1], 0.5 * (sta[i] + sta[sup])) if sup is not None else mu_chain[i - 1]
+            mu_chain[i] = (min(mu_chain[i - 1], 0.5 * (sta[i] + sta[sup])) if sup is not None
+                           else mu_chain[i - 1])
         elif i > 0:
             mu_chain[i] = mu_chain[i - 1]
         rolls[i] = float(st.blocks[i].get("shape") == "sphere")
@@ -216,7 +224,7 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     q_pt = np.array(coms + coms)[:, :2]
     centres = np.array([objs[j].center[:2] for j in q_obj])
     ex = np.asarray(_exits(code[q_obj], half[q_obj, :2], yaw[q_obj], q_pt - centres, np.array([-u, u])))
-    for i, (sup, C, js) in enumerate(zip(sups, coms, groups)):
+    for i, (sup, C, js) in enumerate(zip(sups, coms, groups, strict=True)):
         db, dfw = ex[i]
         if sup is not None:
             s_back[i], db, dfw = ex[n + i, 0], min(db, ex[n + i, 0]), min(dfw, ex[n + i, 1])
@@ -229,12 +237,12 @@ def push_info(st: PhysionStimulus, K: int, gravity: float = 9.81) -> PushInfo:
     cap[n - 1] = 1.0
     a = jnp.asarray
     return PushInfo(a(st.push.probe_mass, jnp.float32), a(speed, jnp.float32), a(u, jnp.float32),
-                    a(hz, jnp.float32), a(hit), a(member), a(e, jnp.float32), a(above), a(mu_dyn), a(mu_chain),
-                    a(h), a(d_back), a(d_fwd), a(np.maximum(rb, 1e-6)), a(np.maximum(rf, 1e-6)), a(s_back),
-                    a(rolls), a(cap))
+                    a(hz, jnp.float32), a(hit), a(member), a(e, jnp.float32), a(above), a(mu_dyn),
+                    a(mu_chain), a(h), a(d_back), a(d_fwd), a(np.maximum(rb, 1e-6)), a(np.maximum(rf, 1e-6)),
+                    a(s_back), a(rolls), a(cap))
 
 
-# ------------------------------------------------------------------------------------------------ device model
+# -------------------------------------------------------------------------------------------- device model
 def _quantile_nodes(n: int) -> np.ndarray:
     """Standard normal quantiles at the midpoints of ``n`` equal-probability bins (fixed quadrature nodes)."""
     return ndtri((np.arange(n) + 0.5) / n)
@@ -251,8 +259,8 @@ def _log(x):
 
 
 def _rock_work(acc, d, h, rho2, T, g):
-    """Housner rocking of a block of height ``h`` (COM), pivot lever ``d``, its base accelerated at ``acc`` for
-    ``T`` s: excess velocity ``(acc - g d / h)^+ T``; returns (rocking work ``(h dv)^2 / 2 rho2``, barrier
+    """Housner rocking of a block of height ``h`` (COM), pivot lever ``d``, its base accelerated at ``acc``
+    for ``T`` s: excess velocity ``(acc - g d / h)^+ T``; returns (rocking work ``(h dv)^2 / 2 rho2``, barrier
     ``g tip_rise(d, h)``), both per unit mass (``rho2 = I_pivot / M``)."""
     dv = jnp.maximum(acc - g * d / h, 0.0) * T
     return (h * dv) ** 2 / (2.0 * rho2), jnp.maximum(g * tip_rise(d, h), 1e-9)
@@ -350,7 +358,8 @@ def interface_p(theta: tuple[Params, Perception], batch: PushBatch, cfg: Config)
 
 @dataclass(frozen=True)
 class PushModel:
-    """``(theta, stacked PushBatch) -> [B, K]`` interface p: a model for ``calibrate.fit_model`` (hashable)."""
+    """``(theta, stacked PushBatch) -> [B, K]`` interface p: a model for ``calibrate.fit_model``
+    (hashable)."""
 
     cfg: Config
 

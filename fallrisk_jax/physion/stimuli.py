@@ -5,15 +5,16 @@ Each stimulus becomes one primitive scene:
 
 * the yellow zone (a thin kinematic pad, 5 x 5 x 0.01 at the floor) is a piece of furniture of type ``box``
   (no open sides) named ``zone``; the bottom block stands on it;
-* the tower blocks and the target cap are objects ``block_0`` (bottom) ... ``block_{n-1}`` and ``target``, each
-  resting on the one below (``"support": <name of the block below>``), with its own ``mass`` and friction;
+* the tower blocks and the target cap are objects ``block_0`` (bottom) ... ``block_{n-1}`` and ``target``,
+  each resting on the one below (``"support": <name of the block below>``), with its own ``mass`` and
+  friction;
 * shapes: ``cube`` and ``pyramid`` -> box of extents (scale_x, scale_z, scale_y); ``cylinder``, ``pentagon``,
-  ``cone``, ``sphere``, ``torus``, ``pipe``, ``bowl`` -> upright cylinder of height scale_y and radius
-  0.5 sqrt(scale_x scale_z) (equal area for a non-uniform scale); the original shape is kept in ``kind``; a cone
+  ``cone``, ``sphere``, ``torus``, ``pipe``, ``bowl`` -> upright cylinder of height scale_y and radius 0.5
+  sqrt(scale_x scale_z) (equal area for a non-uniform scale); the original shape is kept in ``kind``; a cone
   or pyramid has its centre of mass at a quarter of its height (solid, tapering to a point).
-* frames: TDW/Unity is left-handed, y up; ours is right-handed, z up: (x, y, z)_tdw -> (x, z, y)_ours, and a TDW
-  rotation of ``rot_y_deg`` about y up is a yaw of ``-rot_y_deg`` about our z. TDW positions are the pivot at the
-  bottom centre of each object. (All tower blocks have rot_x = rot_z = 0.)
+* frames: TDW/Unity is left-handed, y up; ours is right-handed, z up: (x, y, z)_tdw -> (x, z, y)_ours, and a
+  TDW rotation of ``rot_y_deg`` about y up is a yaw of ``-rot_y_deg`` about our z. TDW positions are the pivot
+  at the bottom centre of each object. (All tower blocks have rot_x = rot_z = 0.)
 
 The probe ball's push and the human labels are kept beside the scene (``PhysionStimulus``). Distractors and
 occluders (named mesh models) are not modelled; their number is in ``info``.
@@ -53,7 +54,8 @@ class Push:
     position: tuple[float, float, float]  # where the force acts, ours
     frame: int  # applied once at this frame
     probe_friction: float = float("nan")  # probe's dynamic friction (TDW)
-    floor_friction: float = float("nan")  # dynamic friction of what the probe rolls on (the zone pad), NaN: none
+    # dynamic friction of what the probe rolls on (the zone pad), NaN: none
+    floor_friction: float = float("nan")
     probe_bounciness: float = 0.0  # TDW bounciness of the probe
 
 
@@ -74,8 +76,8 @@ def _f(row: dict, key: str, path: Path) -> float:
     try:
         v = float(row[key])
     except (KeyError, ValueError):
-        raise InputError(f"{path}: stimulus {row.get('stim_name')!r}: column {key!r} is missing or not a number "
-                         f"({row.get(key)!r})") from None
+        raise InputError(f"{path}: stimulus {row.get('stim_name')!r}: column {key!r} is missing or not a "
+                         f"number ({row.get(key)!r})") from None
     if not math.isfinite(v):
         raise InputError(f"{path}: stimulus {row.get('stim_name')!r}: {key} is {v}")
     return v
@@ -104,7 +106,8 @@ def stack_rows(objs: list[dict]) -> list[dict]:
 
 
 def stack_gaps(objs: list[dict]) -> np.ndarray:
-    """base(k) - top(k-1) (m) for k = 1.. in the raw TDW rows (and the bottom block's base - zone top first)."""
+    """base(k) - top(k-1) (m) for k = 1.. in the raw TDW rows (and the bottom block's base - zone top
+    first)."""
     st = stack_rows(objs)
     zone = [r for r in objs if r["role"] == "zone"]
     top0 = float(zone[0]["pos_y"]) + float(zone[0]["scale_y"]) if zone else 0.0
@@ -183,8 +186,8 @@ def _stimulus(name: str, h: dict, objs: list[dict], path: Path, friction: str) -
                       sum(r["role"] == "distractor_or_occluder" for r in objs), "friction_used": friction})
     lab = _bool(h.get("target_hit_zone_label", ""))
     if lab is None:
-        raise InputError(f"{path}: stimulus {name!r}: target_hit_zone_label {h.get('target_hit_zone_label')!r} "
-                         f"is not True/False")
+        raise InputError(f"{path}: stimulus {name!r}: target_hit_zone_label "
+                         f"{h.get('target_hit_zone_label')!r} is not True/False")
     return PhysionStimulus(name, spec, push, _f(h, "human_p_yes", path), lab, _f(h, "correct", path),
                            int(_f(h, "c", path)), _bool(h.get("did_tower_fall", "")), st)
 

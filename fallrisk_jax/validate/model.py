@@ -13,8 +13,8 @@ def _mujoco():
     try:
         import mujoco  # noqa: PLC0415
     except ImportError:  # pragma: no cover - depends on the install
-        raise InputError("the validator needs MuJoCo: pip install 'fallrisk_jax[sim]' (or pip install mujoco)") \
-            from None
+        raise InputError("the validator needs MuJoCo: pip install 'fallrisk_jax[sim]' "
+                         "(or pip install mujoco)") from None
     return mujoco
 
 
@@ -35,14 +35,16 @@ def build_mjcf(spec: SceneSpec, limbs: bool = False,
                rolling_resistance: float = PhysicsConfig.rolling_resistance) -> str:
     """MJCF text for ``spec`` (objects are bodies ``obj_<i>``; limbs ``hand_<k>``/``foot_<k>`` if asked).
 
-    A sphere rolls against ``rolling_resistance`` (force / weight), the engine's ``physics.rolling_resistance``."""
+    A sphere rolls against ``rolling_resistance`` (force / weight), the engine's
+    ``physics.rolling_resistance``."""
     lo, hi = spec.bounds()
     if spec.room_size is not None:
         hx, hy = spec.room_size[0] / 2 + 2.0, spec.room_size[1] / 2 + 2.0
     else:
         hx = hy = max(abs(lo[0]), abs(hi[0]), abs(lo[1]), abs(hi[1]), 3.0) + 5.0
     out = ['<mujoco model="fallrisk_sim">',
-           f'  <option timestep="{DT}" integrator="implicitfast" cone="elliptic" impratio="3" iterations="50">',
+           f'  <option timestep="{DT}" integrator="implicitfast" cone="elliptic" impratio="3" '
+           'iterations="50">',
            '    <flag multiccd="enable"/>', '  </option>',
            '  <default><geom solref="0.004 1" solimp="0.95 0.99 0.001" condim="3"/></default>',
            '  <worldbody>',
@@ -69,7 +71,8 @@ def build_mjcf(spec: SceneSpec, limbs: bool = False,
         else:
             geom = f'type="cylinder" size="{o.size[0] / 2:.9g} {o.size[2] / 2:.9g}"'
         c = o.center
-        out.append(f'    <body name="obj_{i}" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" quat="{_quat_yaw(o.yaw)}">')
+        out.append(f'    <body name="obj_{i}" pos="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" '
+                   f'quat="{_quat_yaw(o.yaw)}">')
         out.append('      <freejoint/>')
         out.append(f'      <geom name="og_{i}" {geom} mass="{mass:.9g}" friction="{friction}" '
                    f'priority="1" contype="3" conaffinity="3"/>')
@@ -77,7 +80,8 @@ def build_mjcf(spec: SceneSpec, limbs: bool = False,
     acts = []
     if limbs:
         for k, _ in enumerate(passer_furniture(spec)):
-            for limb, r, half, mass in (("hand", HAND_R, HAND_HALF, HAND_MASS), ("foot", FOOT_R, FOOT_HALF, FOOT_MASS)):
+            for limb, r, half, mass in (("hand", HAND_R, HAND_HALF, HAND_MASS),
+                                        ("foot", FOOT_R, FOOT_HALF, FOOT_MASS)):
                 nm = f"{limb}_{k}"
                 quat = "1 0 0 0" if limb == "hand" else "0.70710678 0 0.70710678 0"  # foot along x
                 out.append(f'    <body name="{nm}" pos="0 0 0" gravcomp="1">')

@@ -41,8 +41,8 @@ from fallrisk_jax.validate.model import (
 )
 from fallrisk_jax.validate.quake import DT, FieldConfig, G, _ou, parse_field, quake_accel
 
-__all__ = ["DT", "FieldConfig", "SceneSim", "agreement", "build_mjcf", "parse_field", "quake_accel", "simulate",
-           "wilson", "write_calib"]
+__all__ = ["DT", "FieldConfig", "SceneSim", "agreement", "build_mjcf", "parse_field", "quake_accel",
+           "simulate", "wilson", "write_calib"]
 
 SETTLE_S = 0.5
 POST_S = 1.5
@@ -96,7 +96,7 @@ class SceneSim:
     def _park(self):
         for li, (qa, _, _, _) in enumerate(self.limb_q):
             self.d.qpos[qa:qa + 3] = (PARK + 5.0 * li, PARK, 5.0)
-        for li, (_, da, aid, _) in enumerate(self.limb_q):
+        for _li, (_, da, aid, _) in enumerate(self.limb_q):
             self.d.qvel[da:da + 3] = 0.0
             self.d.ctrl[aid:aid + 3] = 0.0
 
@@ -234,7 +234,8 @@ class SceneSim:
             A = np.where(is_box, A_box, np.where(is_ball, np.pi * r * r, A_cyl))
             v = d.qvel[self.lin_idx]
             vrel = U * dvec[None, :] - v
-            F = (0.5 * p["rho"]) * (cd * A * expo)[:, None] * np.sqrt((vrel * vrel).sum(axis=1))[:, None] * vrel
+            F = ((0.5 * p["rho"]) * (cd * A * expo)[:, None] * np.sqrt((vrel * vrel).sum(axis=1))[:, None]
+                 * vrel)
             d.xfrc_applied[self.bid, :3] = F
             mj.mj_step(m, d)
         d.xfrc_applied[:] = 0.0
@@ -247,7 +248,7 @@ class SceneSim:
         c = np.array([o.center for o in objs], float).reshape(-1, 3)
         rb = np.array([0.5 * math.sqrt(o.size[0] ** 2 + o.size[1] ** 2 + o.size[2] ** 2) for o in objs])
         touch = False
-        for k, f in enumerate(passer_furniture(self.spec)):
+        for _k, f in enumerate(passer_furniture(self.spec)):
             from fallrisk_jax.scene.spec import SIDES  # noqa: PLC0415
             side = f.open_sides[rng.integers(len(f.open_sides))]
             ei = SIDES.index(side)
@@ -260,9 +261,11 @@ class SceneSim:
             sense = 1.0 if rng.uniform() < 0.5 else -1.0
             for limb in ("hand", "foot"):
                 if limb == "hand":
-                    speed, z, radius, half = rng.uniform(*p["hand_speed"]), rng.uniform(*p["hand_z"]), HAND_R, HAND_HALF
+                    speed, z, radius, half = (rng.uniform(*p["hand_speed"]), rng.uniform(*p["hand_z"]),
+                                              HAND_R, HAND_HALF)
                 else:
-                    speed, z, radius, half = rng.uniform(*p["foot_speed"]), rng.uniform(*p["foot_z"]), FOOT_R, FOOT_HALF
+                    speed, z, radius, half = (rng.uniform(*p["foot_speed"]), rng.uniform(*p["foot_z"]),
+                                              FOOT_R, FOOT_HALF)
                 sw = math.radians(rng.uniform(*p["swing_deg"]))
                 dirv = math.cos(sw) * sense * along - math.sin(sw) * n_out
                 start = np.array([base[0], base[1], z])
@@ -281,7 +284,7 @@ class SceneSim:
     def _human(self, plan):
         p = self.field.params
         mj, m, d = self.mj, self.m, self.d
-        for (limb, start, vel), (qa, da, aid, g) in zip(plan, self.limb_q):
+        for (limb, start, vel), (qa, da, aid, g) in zip(plan, self.limb_q, strict=True):
             d.qpos[qa:qa + 3] = start
             d.qvel[da:da + 3] = vel
             d.ctrl[aid:aid + 3] = vel
