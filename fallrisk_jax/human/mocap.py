@@ -235,7 +235,6 @@ def load_bvh(path, units=None, up_axis="y"):
         rot_ch = [(c[0], k) for k, c in enumerate(ch) if c.endswith("rotation")]
         for k, c in enumerate(ch):
             if c.endswith("position"):
-                loc["XYZ".index(c[0])] if False else None
                 loc[:, "XYZ".index(c[0])] = vals[:, k] + (off["XYZ".index(c[0])] if parent >= 0 else 0.0)
         R = _euler("".join(a for a, _ in rot_ch), vals[:, [k for _, k in rot_ch]]) if rot_ch else \
             np.broadcast_to(np.eye(3), (nf, 3, 3))
