@@ -5,7 +5,7 @@ The public API, from file to risk::
     import fallrisk_jax as fr
 
     cfg = fr.load_config(overrides={"earthquake.pga_g": 0.5})
-    spec = fr.load_scene("room.json", cfg)          # scene JSON, or a scan: PLY/PCD/XYZ/NPY, mesh, RGB-D folder
+    spec = fr.load_scene("room.json", cfg)          # scene JSON, or a scan (PLY/PCD/XYZ/NPY, mesh, RGB-D dir)
     scene = fr.build_scene(spec, cfg)               # host -> padded device pytree
     out = fr.score_jit(scene, fr.init_params(cfg), cfg, ("earthquake", "wind"))
     out["earthquake"].p_fall                        # [K] per object, in spec.objects order
@@ -14,7 +14,7 @@ The public API, from file to risk::
 ``score_batch`` vmaps it over stacked scenes, ``fit`` fits ``Params`` to judgments (optax).
 
 Subpackages, in pipeline order: ``scene`` (formats, device scene), ``perception`` (scan -> scene),
-``engine`` (params, physics, fields, risk, pipeline), ``human`` (the human field), ``fit`` (calibration,
+``engine`` (params, physics, fields, risk, pipeline), ``human`` (the human field), ``fitting`` (calibration,
 metrics, sensitivity), ``validate`` (MuJoCo), ``report`` (risk.json, figures, report.html), ``physion``
 (the Physion towers experiment, a client of the engine), ``commands`` and ``cli`` (the command line).
 Names are imported lazily, so ``import fallrisk_jax`` stays cheap.
@@ -46,7 +46,11 @@ _EXPORTS = {
     "fit": "fallrisk_jax.fitting.calibrate",
     "InputError": "fallrisk_jax.errors",
 }
-__all__ = sorted(_EXPORTS) + ["__version__"]
+# a literal list (tools read it statically); tests/test_api.py checks it names exactly _EXPORTS + __version__
+__all__ = [
+    "Config", "InputError", "Params", "build_scene", "fit", "init_params", "load_config", "load_scene",
+    "perceive", "read_input", "score", "score_batch", "score_jit", "stack_scenes", "__version__",
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -173,7 +173,7 @@ def _nothing_note(vs, run, i: int, spec, result: dict) -> str | None:
         return None
     best: dict = {}  # per field name its strongest variant
     for v in vs:
-        for f, lab in zip(v.fields, v.labels):
+        for f, lab in zip(v.fields, v.labels, strict=True):
             s = to_physical(v.params)[STRONGER[f][1]] if f in STRONGER else 0.0
             if f not in best or s > best[f][0]:
                 best[f] = (s, v, lab)
@@ -214,7 +214,7 @@ def cmd_score(args) -> int:
     results: list[dict] = [{} for _ in ready]
     for v in vs:
         for i, r in enumerate(run(v, v.params)):
-            results[i].update({lab: r[f] for f, lab in zip(v.fields, v.labels)})
+            results[i].update({lab: r[f] for f, lab in zip(v.fields, v.labels, strict=True)})
     jax.block_until_ready(results)
     labels = list(results[0])
     rows, notes = [], []

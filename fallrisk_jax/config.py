@@ -41,7 +41,8 @@ class PhysicsConfig:
     n_directions: int = 16  # horizontal push directions, evenly spaced from +x toward +y
     gravity: float = 9.81
     restitution: float = 0.5  # initial value of Params.restitution (1 = the paper's elastic collision)
-    rolling_resistance: float = 0.01  # a ball's c_rr (force / weight): firm ball on wood; steel ~0.001, rubber ~0.03
+    # a ball's c_rr (force / weight): firm ball on wood; steel ~0.001, rubber ~0.03
+    rolling_resistance: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,9 @@ class EarthquakeConfig:
     freq_hi_hz: float = 5.0
     n_freq: int = 4  # frequency samples (quantile midpoints)
     strong_s: float = 2.0  # duration of strong shaking (seconds): sets the number of half-cycles
-    pgd_per_pga_s2: float = 0.14  # peak ground displacement / peak acceleration (s^2): how far a ball, which
-    #                               stays put while its support moves under it, can roll (sim.py's records: median)
+    pgd_per_pga_s2: float = 0.14  # peak ground displacement / peak acceleration (s^2): how far a ball,
+    #                               which stays put while its support moves under it, can roll (sim.py's
+    #                               records: median)
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ class Config:
     earthquake: EarthquakeConfig = field(default_factory=EarthquakeConfig)
     wind: WindConfig = field(default_factory=WindConfig)
     human: HumanConfig = field(default_factory=HumanConfig)
-    perception: PerceptionConfig = field(default_factory=PerceptionConfig)  # scans -> SceneSpec (its own module)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)  # scans -> SceneSpec (own module)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

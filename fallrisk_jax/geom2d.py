@@ -1,10 +1,10 @@
 """Small pure-numpy helpers for 2-D convex polygons (host side; world xy, metres).
 
-Conventions: a polygon is ``[P, 2]``, counter-clockwise, no repeated vertex; edge ``i`` runs from vertex ``i`` to
-``i + 1``. For a convex CCW polygon the interior is the intersection of the half-planes ``n_i . x <= b_i``
-(``halfplanes``: outward unit normals), so ``b_i - n_i . x`` (``edge_distances``) is the signed distance of ``x``
-to edge ``i``'s line, positive inside; its minimum over the edges is the exact distance to the boundary for a
-point inside (and a lower bound on it, negated, for a point outside).
+Conventions: a polygon is ``[P, 2]``, counter-clockwise, no repeated vertex; edge ``i`` runs from vertex ``i``
+to ``i + 1``. For a convex CCW polygon the interior is the intersection of the half-planes ``n_i . x <= b_i``
+(``halfplanes``: outward unit normals), so ``b_i - n_i . x`` (``edge_distances``) is the signed distance of
+``x`` to edge ``i``'s line, positive inside; its minimum over the edges is the exact distance to the boundary
+for a point inside (and a lower bound on it, negated, for a point outside).
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def rect_polygon(cx: float, cy: float, sx: float, sy: float, yaw: float) -> np.n
 
 
 def circle_polygon(cx: float, cy: float, r: float, n: int = CIRCLE_SIDES) -> np.ndarray:
-    """``[n, 2]`` regular polygon (CCW) inscribed in the circle of radius ``r`` at (cx, cy), vertex 0 on +x."""
+    """``[n, 2]`` regular CCW polygon inscribed in the circle of radius ``r`` at (cx, cy), vertex 0 on +x."""
     t = np.arange(n) * 2 * np.pi / n
     return np.stack([cx + r * np.cos(t), cy + r * np.sin(t)], axis=1)
 
@@ -71,7 +71,8 @@ def polygon_area(poly: np.ndarray) -> float:
 
 
 def halfplanes(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(n [P, 2], b [P])``: outward unit normals and offsets of a CCW convex polygon, inside = ``n . x <= b``."""
+    """``(n [P, 2], b [P])``: outward unit normals and offsets of a CCW convex polygon, inside =
+    ``n . x <= b``."""
     v = np.asarray(poly, float)
     e = np.roll(v, -1, axis=0) - v
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
@@ -86,8 +87,9 @@ def edge_distances(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def inside_convex(poly: np.ndarray, pts: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """``[M]`` bool: points at least ``margin`` inside every edge of the CCW convex polygon (the polygon shrunk
-    by ``margin``; a negative margin grows it). Points on the boundary count as inside at ``margin = 0``."""
+    """``[M]`` bool: points at least ``margin`` inside every edge of the CCW convex polygon (the polygon
+    shrunk by ``margin``; a negative margin grows it). Points on the boundary count as inside at
+    ``margin = 0``."""
     return np.all(edge_distances(poly, pts) >= margin, axis=1)
 
 

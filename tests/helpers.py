@@ -20,7 +20,8 @@ def scene_dict(objects, furniture=None, **extra):
 
 
 def cup(name="cup", at=(0.0, 0.0), support="table", r=0.04, h=0.10, **kw):
-    return {"name": name, "shape": "cylinder", "radius": r, "height": h, "support": support, "at": list(at), **kw}
+    return {"name": name, "shape": "cylinder", "radius": r, "height": h, "support": support, "at": list(at),
+            **kw}
 
 
 def ball(name="ball", at=(0.0, 0.0), support="table", r=0.1, **kw):

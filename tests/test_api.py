@@ -35,6 +35,9 @@ def test_exports_are_the_real_objects():
 
     assert fr.Params is Params and fr.fit is fit and fr.perceive is perceive
     assert set(fr.__all__) <= set(dir(fr))
+    # the literal __all__ names exactly the lazy exports (and the version), each once
+    assert sorted(fr.__all__) == sorted([*fr._EXPORTS, "__version__"])
+    assert all(getattr(fr, n) is not None for n in fr.__all__)
     with pytest.raises(AttributeError):
         fr.no_such_name  # noqa: B018
 
@@ -46,6 +49,7 @@ def test_load_scene_refuses_a_missing_file(tmp_path):
 
 def test_import_is_cheap():
     """``import fallrisk_jax`` loads neither jax nor scipy: the CLI's error paths and --version stay fast."""
-    code = "import sys, fallrisk_jax; print(sorted(m for m in ('jax', 'scipy', 'open3d') if m in sys.modules))"
+    code = ("import sys, fallrisk_jax; "
+            "print(sorted(m for m in ('jax', 'scipy', 'open3d') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

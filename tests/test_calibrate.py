@@ -9,17 +9,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax.fitting import calibrate
 from fallrisk_jax.commands.fit import fit_main
 from fallrisk_jax.config import load_config
 from fallrisk_jax.engine.params import PARAMS, Joint, Space, from_physical, init_params, to_physical
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.fitting import calibrate
 from fallrisk_jax.fitting.rankings import Judgment, Pair, scenes_index
 from fallrisk_jax.scene.spec import parse_scene
 
 FIELDS = ("wind",)
-# the recovery needs the wind field (its drag does not scale with mass, so mass is identifiable); 2 x 2 exposure
-# rays on 10 cm voxels keep its ray march cheap (the data are generated with the same config)
+# the recovery needs the wind field (its drag does not scale with mass, so mass is identifiable); 2 x 2
+# exposure rays on 10 cm voxels keep its ray march cheap (the data are generated with the same config)
 FAST = {"wind.n_rays": 2, "grid.voxel_size_m": 0.1}
 FAST_TOML = "[wind]\nn_rays = 2\n[grid]\nvoxel_size_m = 0.1\n"
 
@@ -32,7 +32,8 @@ def _scene_dict(i: int) -> dict:
     """A table with five objects of different shapes, densities, frictions and places (deterministic)."""
     objs = []
     for j in range(5):
-        o = {"name": f"o{j}", "support": "table", "at": [-0.45 + 0.2 * j + 0.03 * i, 0.3 - ((0.05 * (j + i)) % 0.35)],
+        o = {"name": f"o{j}", "support": "table",
+             "at": [-0.45 + 0.2 * j + 0.03 * i, 0.3 - ((0.05 * (j + i)) % 0.35)],
              "yaw_deg": 0, "density": 300 + 100 * j, "friction": (0.15, 1.5, 0.3, 1.2, 0.5)[(i + j) % 5]}
         if j % 2:
             o.update(shape="box", size=[0.1, 0.1, 0.2 + 0.05 * j])
@@ -83,7 +84,8 @@ def test_recovers_friction_and_mass_within_10_percent(setup):
     data = calibrate.encode(pairs, juds, [s.name for s in specs], scenes_index(specs))
     start = init_params(cfg)  # friction 1, mass 1
     before = calibrate.TRACE_COUNT
-    fitted, losses = calibrate.fit(start, scenes, data, cfg, FIELDS, ["friction_scale", "mass_scale"], steps=30)
+    fitted, losses = calibrate.fit(start, scenes, data, cfg, FIELDS, ["friction_scale", "mass_scale"],
+                                   steps=30)
     assert calibrate.TRACE_COUNT - before == 1  # the step was traced once for 30 steps
     phys = to_physical(fitted)
     assert abs(phys["friction_scale"] - 0.7) / 0.7 < 0.10, phys
@@ -133,7 +135,7 @@ def test_unknown_names_in_data(setup):
     ({"params": {"tau": "soft"}}, "must be a number"),
     ({"params": {"restitution": 1.5}}, "outside its bounds"),
     ({"params": {"pga_g": 0.0}}, "outside its bounds"),
-    ({"params": {"speed_noise": 0.3}}, "unknown parameter 'speed_noise'"),  # Physion's own leaf, not the engine's
+    ({"params": {"speed_noise": 0.3}}, "unknown parameter 'speed_noise'"),  # Physion's own leaf
     ({"friction_scale": 0.7}, "expected a JSON object"),
 ])
 def test_bad_params_json(tmp_path, content, match):
@@ -197,8 +199,8 @@ def test_any_of_is_the_union_of_independent_events():
     rng = np.random.default_rng(0)
     p = rng.uniform(0, 1, (3, 4))
     # enumerate every outcome of the 4 independent events: P(at least one) by brute force
-    for row, q in zip(p, np.asarray(calibrate.any_of(p, axis=-1))):
-        brute = sum(np.prod([r if o else 1 - r for r, o in zip(row, out)])
+    for row, q in zip(p, np.asarray(calibrate.any_of(p, axis=-1)), strict=True):
+        brute = sum(np.prod([r if o else 1 - r for r, o in zip(row, out, strict=True)])
                     for out in product((0, 1), repeat=4) if any(out))
         assert q == pytest.approx(brute, rel=1e-5)
     np.testing.assert_allclose(calibrate.any_of(p, axis=0), 1 - np.prod(1 - p, axis=0), rtol=1e-6)
@@ -248,7 +250,8 @@ def test_fit_model_on_a_joint_space_recovers_and_respects_bounds(setup):
     fitted, losses = calibrate.fit_model(start, ToyModel(), x, data_for(np.asarray(ToyModel()(truth, x))),
                                          ["gain", "motion_scale"], space, steps=30)
     phys = space.to_physical(fitted)
-    assert phys["gain"] == pytest.approx(1.2, rel=0.02) and phys["motion_scale"] == pytest.approx(1.6, rel=0.02)
+    assert phys["gain"] == pytest.approx(1.2, rel=0.02)
+    assert phys["motion_scale"] == pytest.approx(1.6, rel=0.02)
     assert losses[-1] < 1e-3 < losses[0]
     for n in ("tau", "friction_scale", "pga_g"):  # frozen leaves did not move
         assert phys[n] == pytest.approx(space.to_physical(start)[n], rel=1e-6)

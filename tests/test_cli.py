@@ -27,7 +27,7 @@ def test_score_dev_scene_all_fields_schema(tmp_path, capsys):
     assert {"scene", "params", "objects"} <= set(r)
     assert len(r["objects"]) == 9
     for o in r["objects"]:
-        assert KEYS <= set(o)
+        assert set(o) >= KEYS
         assert len(o["centroid"]) == 3 and len(o["extent"]) == 3
         assert {"earthquake", "wind"} <= set(o["p_fall"]) and set(o["p_fall"]) == set(o["risk_J"])
         assert all(0.0 <= v <= 1.0 for v in o["p_fall"].values())
@@ -61,7 +61,8 @@ def test_batch_folder_one_report_per_input(tmp_path):
     # batched == alone
     assert main(["score", str(a), "--out", str(tmp_path / "alone"), "--field", "wind", "--quiet"]) == 0
     alone = json.loads((tmp_path / "alone" / "risk.json").read_text())
-    assert alone["objects"][0]["p_fall"]["wind"] == pytest.approx(ra["objects"][0]["p_fall"]["wind"], abs=1e-5)
+    assert alone["objects"][0]["p_fall"]["wind"] == pytest.approx(ra["objects"][0]["p_fall"]["wind"],
+                                                                  abs=1e-5)
 
 
 def test_demo_writes_report_and_figure(tmp_path):
@@ -93,7 +94,8 @@ def test_bad_input_one_line_exit_2_no_output(tmp_path, name, content, needle):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     err = proc.stderr.strip()
-    assert err.startswith("error:") and needle in err and "Traceback" not in err and len(err.splitlines()) == 1
+    assert err.startswith("error:") and needle in err and "Traceback" not in err
+    assert len(err.splitlines()) == 1
     assert not out.exists()
 
 

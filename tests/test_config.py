@@ -24,7 +24,8 @@ def test_default_toml_matches_builtin_defaults():
 
 
 def test_overrides_and_errors():
-    cfg = load_config(None, parse_set(["earthquake.pga_g=0.5", "wind.direction_deg=90", "physics.n_directions=32"]))
+    cfg = load_config(None, parse_set(["earthquake.pga_g=0.5", "wind.direction_deg=90",
+                                       "physics.n_directions=32"]))
     assert cfg.earthquake.pga_g == 0.5 and cfg.wind.direction_deg == 90.0 and cfg.physics.n_directions == 32
     assert load_config(None, {"wind.direction_deg": "none"}).wind.direction_deg is None
     hash(cfg)  # static under jit

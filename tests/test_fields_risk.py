@@ -3,8 +3,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fallrisk_jax.engine import fields as F
 from fallrisk_jax.config import load_config
+from fallrisk_jax.engine import fields as F
 from fallrisk_jax.engine.risk import soft_indicator
 
 from .helpers import ball, box, cup, run, scene_dict
@@ -18,7 +18,7 @@ def test_soft_indicator_tends_to_the_hard_indicator(mode, scale):
     errs = [float(jnp.max(jnp.abs(soft_indicator(w, b, jnp.float32(t) * scale if mode == "difference"
                                                  else jnp.float32(t), mode) - hard)))
             for t in (0.3, 0.1, 0.01, 0.001)]
-    assert errs[-1] < 1e-6 and all(a >= b_ for a, b_ in zip(errs, errs[1:]))
+    assert errs[-1] < 1e-6 and all(a >= b_ for a, b_ in zip(errs, errs[1:], strict=False))
     assert float(soft_indicator(b, b, jnp.float32(0.01), mode)[0]) == pytest.approx(0.5)
 
 
@@ -32,7 +32,8 @@ def test_cup_centre_edge_corner():
 
 
 def test_objects_on_the_floor_release_almost_nothing():
-    d = scene_dict([cup("floor_bottle", (2, 2), "floor", r=0.03, h=0.3), cup("table_bottle", (0.57, 0), r=0.03, h=0.3)])
+    d = scene_dict([cup("floor_bottle", (2, 2), "floor", r=0.03, h=0.3),
+                    cup("table_bottle", (0.57, 0), r=0.03, h=0.3)])
     r, *_ = run(d, ("earthquake", "wind"), {"earthquake.pga_g": 0.7})
     for f in ("earthquake", "wind"):
         assert r["floor_bottle"][f][0] == 0.0
@@ -40,7 +41,8 @@ def test_objects_on_the_floor_release_almost_nothing():
 
 
 def test_quake_tall_thin_bottle_beats_flat_book():
-    d = scene_dict([cup("bottle", (0.5, 0.0), r=0.03, h=0.3), box("book", [0.17, 0.24, 0.03], at=(0.45, 0.2))])
+    d = scene_dict([cup("bottle", (0.5, 0.0), r=0.03, h=0.3),
+                    box("book", [0.17, 0.24, 0.03], at=(0.45, 0.2))])
     for pga in (0.5, 0.7):
         r, *_ = run(d, ("earthquake",), {"earthquake.pga_g": pga})
         assert r["bottle"]["earthquake"][1] > 10 * r["book"]["earthquake"][1] + 1e-6
@@ -49,8 +51,9 @@ def test_quake_tall_thin_bottle_beats_flat_book():
 
 def test_quake_strength_orders_risk():
     d = scene_dict([cup("bottle", (0.5, 0.0), r=0.03, h=0.3)])
-    ps = [run(d, ("earthquake",), {"earthquake.pga_g": a})[0]["bottle"]["earthquake"][0] for a in (0.3, 0.5, 0.7, 1.0)]
-    assert all(a < b for a, b in zip(ps, ps[1:])), ps
+    ps = [run(d, ("earthquake",), {"earthquake.pga_g": a})[0]["bottle"]["earthquake"][0]
+          for a in (0.3, 0.5, 0.7, 1.0)]
+    assert all(a < b for a, b in zip(ps, ps[1:], strict=False)), ps
 
 
 def test_wind_leeward_edge_beats_windward_edge():
@@ -87,7 +90,8 @@ def test_shelf_walls_keep_objects_in():
              "boards": [0.05, 0.8, 1.6], "back": True}
     # the same board without walls: a 0.76 x 0.28 box top at the same height
     bare = {"name": "bare", "type": "box", "pos": [2, 0], "size": [0.76, 0.28, 0.8]}
-    objs = [cup("side", (0.34, 0.0), "shelf/1", r=0.03, h=0.3), cup("front", (0.0, -0.1), "shelf/1", r=0.03, h=0.3),
+    objs = [cup("side", (0.34, 0.0), "shelf/1", r=0.03, h=0.3),
+            cup("front", (0.0, -0.1), "shelf/1", r=0.03, h=0.3),
             cup("bare_side", (0.34, 0.0), "bare", r=0.03, h=0.3)]
     r, *_ = run(scene_dict(objs, [shelf, bare]), ("earthquake",), {"earthquake.pga_g": 0.7})
     p = {k: v["earthquake"][0] for k, v in r.items()}
@@ -117,11 +121,12 @@ def test_quake_work_on_a_ball_closed_form(pga):
     share = np.interp(np.log(np.clip(c / pga, F.NEWMARK_R[0], F.NEWMARK_R[-1])), np.log(F.NEWMARK_R),
                       F.NEWMARK_SHARE)
     cap = c * m * g * k * share * pga * g * q.pgd_per_pga_s2
-    for i, f in enumerate(q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * (np.arange(q.n_freq) + 0.5) / q.n_freq):
+    freqs = q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * (np.arange(q.n_freq) + 0.5) / q.n_freq
+    for i, f in enumerate(freqs):
         n = max(int(round(2 * f * q.strong_s)), 1)
         ray = np.sqrt(-2 * np.log1p(-(np.arange(n) + 0.5) / n))
         T = 0.5 / f
-        dv = [quad(lambda t: max(a * math.sin(math.pi * t / T) - c * g, 0.0), 0, T, limit=200)[0]
+        dv = [quad(lambda t, a=a, T=T: max(a * math.sin(math.pi * t / T) - c * g, 0.0), 0, T, limit=200)[0]
               for a in pga * g * ray / ray[-1]]
         energy = 0.5 * m * k * float(np.sum(np.square(dv)))
         assert (energy < cap) == (pga < 0.1)
@@ -132,9 +137,9 @@ def test_quake_work_on_a_ball_closed_form(pga):
 
 
 def test_a_ball_leaves_where_a_block_of_its_size_stays():
-    """A 0.2 m ball and a 0.2 m cube, each 0.1 m from two of the table's edges: at 0.5 g the cube (friction 0.6,
-    tip threshold g d / h = 1 g) stays, the ball rolls off; a 12 m/s wind rolls the ball (its drag beats c_rr m g) but
-    cannot tip it, and the cube stays. On the floor the ball has no edge to leave."""
+    """A 0.2 m ball and a 0.2 m cube, each 0.1 m from two of the table's edges: at 0.5 g the cube (friction
+    0.6, tip threshold g d / h = 1 g) stays, the ball rolls off; a 12 m/s wind rolls the ball (its drag beats
+    c_rr m g) but cannot tip it, and the cube stays. On the floor the ball has no edge to leave."""
     objs = [ball("ball", (0.5, 0.3), r=0.1), box("cube", [0.2, 0.2, 0.2], at=(0.5, -0.3)),
             ball("floor_ball", (2.0, 2.0), "floor", r=0.1)]
     r, *_ = run(scene_dict(objs), ("earthquake", "wind"), {"earthquake.pga_g": 0.5})

@@ -84,7 +84,7 @@ def test_boundary_distance_dense_sampling():
     rng = np.random.default_rng(0)
     poly = G.rect_polygon(0.3, -0.2, 1.2, 0.5, 0.7)
     t = np.linspace(0, 1, 20001)[:, None]
-    dense = np.concatenate([a + t * (b - a) for a, b in zip(poly, np.roll(poly, -1, axis=0))])
+    dense = np.concatenate([a + t * (b - a) for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True)])
     q = rng.uniform(-2, 2, (300, 2))
     ref = np.linalg.norm(q[:, None] - dense[None], axis=2).min(axis=1)
     np.testing.assert_allclose(G.boundary_distance(poly, q), ref, atol=1e-4)
@@ -99,7 +99,8 @@ def test_rect_and_circle_polygons():
     c = np.array([cx, cy])
     np.testing.assert_allclose(mids, [c - sy / 2 * uy, c + sx / 2 * ux, c + sy / 2 * uy, c - sx / 2 * ux])
     n, b = G.halfplanes(r)
-    np.testing.assert_allclose(n, [-uy, ux, uy, -ux], atol=1e-12)  # outward unit normals, edge order -y +x +y -x
+    # outward unit normals, edge order -y +x +y -x
+    np.testing.assert_allclose(n, [-uy, ux, uy, -ux], atol=1e-12)
     np.testing.assert_allclose(b - n @ c, [sy / 2, sx / 2, sy / 2, sx / 2])
     for k in (3, 8, 24):
         p = G.circle_polygon(1.0, 2.0, 0.5, k)

@@ -13,7 +13,8 @@ from .helpers import ball, box, cup, scene_dict
 
 
 def test_solid_meshes_have_closed_form_volumes():
-    spec = parse_scene(scene_dict([cup("c", r=0.05, h=0.2), box("b", [0.1, 0.2, 0.3], at=(0.3, 0), yaw_deg=30)]))
+    spec = parse_scene(scene_dict([cup("c", r=0.05, h=0.2),
+                                   box("b", [0.1, 0.2, 0.3], at=(0.3, 0), yaw_deg=30)]))
     cyl, bx = [solid_mesh(s, sections=256) for s in spec.solids() if s.owner in ("c", "b")]
     assert cyl.is_watertight and bx.is_watertight
     assert cyl.volume == pytest.approx(math.pi * 0.05 ** 2 * 0.2, rel=1e-3)
@@ -37,9 +38,9 @@ def test_scene_mesh_agrees_with_the_voxel_occupancy():
 
 
 def test_a_sphere_is_rasterised_as_a_ball_not_its_box():
-    """The voxels a ball occupies: every voxel whose centre lies inside it (a mesh point just inside its surface
-    too), none whose cube cannot touch it (centre farther than r + the cube's half-diagonal); its box's corners
-    stay empty."""
+    """The voxels a ball occupies: every voxel whose centre lies inside it (a mesh point just inside its
+    surface too), none whose cube cannot touch it (centre farther than r + the cube's half-diagonal); its
+    box's corners stay empty."""
     cfg = load_config()
     spec = parse_scene(scene_dict([ball("g", (0.1, 0.05), r=0.2)]))
     scene = build_scene(spec, cfg)

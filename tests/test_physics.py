@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from fallrisk_jax.engine import physics as ph
 from fallrisk_jax.config import load_config
+from fallrisk_jax.engine import physics as ph
 from fallrisk_jax.engine.params import init_params
 from fallrisk_jax.scene.device import build_scene
 from fallrisk_jax.scene.spec import parse_scene
@@ -97,7 +97,8 @@ def test_exit_distance_centre_edge_corner():
 def test_drop_height_board_vs_floor():
     shelf = {"name": "shelf", "type": "shelf", "pos": [0, 0], "size": [0.8, 0.3, 1.6],
              "boards": [0.05, 0.8, 1.6], "back": True}
-    objs = [cup("high", (0.0, -0.1), "shelf/2"), cup("low", (0.0, -0.1), "shelf/0"), cup("flr", (2, 2), "floor")]
+    objs = [cup("high", (0.0, -0.1), "shelf/2"), cup("low", (0.0, -0.1), "shelf/0"),
+            cup("flr", (2, 2), "floor")]
     spec, g, b, r = _geom(objs, [shelf])
     fall = np.asarray(r.fall).max(axis=1)
     m = float(g.mass[0])

@@ -39,7 +39,7 @@ def test_blow_impulse_conserves_momentum_with_restitution():
 
 
 def _mc_gyration(shape, half, n=400_000, seed=0):
-    """Monte Carlo of a uniform solid: mean of (y^2 + z^2) and (x^2 + z^2) about the centre (horizontal axes)."""
+    """Monte Carlo of a uniform solid: mean of (y^2 + z^2), (x^2 + z^2) about the centre (horizontal axes)."""
     rng = np.random.default_rng(seed)
     p = rng.uniform(-1, 1, (n, 3)) * half
     if shape == CYLINDER:

@@ -18,8 +18,10 @@ from .helpers import ball, box, cup, scene_dict
 
 SHELF = {"name": "shelf", "type": "shelf", "pos": [1.2, 0.9], "yaw_deg": 30, "size": [0.8, 0.3, 1.6],
          "boards": [0.05, 0.8, 1.6], "back": True}
-TABLE = {"name": "table", "type": "table", "pos": [0.0, 0.0], "yaw_deg": 10, "size": [1.2, 0.8], "height": 0.75}
-OBJS = [cup("bottle", (0.5, 0.1), r=0.03, h=0.3), box("cereal", [0.07, 0.19, 0.28], at=(-0.5, 0.3), yaw_deg=20),
+TABLE = {"name": "table", "type": "table", "pos": [0.0, 0.0], "yaw_deg": 10, "size": [1.2, 0.8],
+         "height": 0.75}
+OBJS = [cup("bottle", (0.5, 0.1), r=0.03, h=0.3),
+        box("cereal", [0.07, 0.19, 0.28], at=(-0.5, 0.3), yaw_deg=20),
         cup("vase", (0.1, -0.1), "shelf/2", r=0.05, h=0.35), box("book", [0.17, 0.24, 0.03], at=(0.0, 0.0)),
         cup("mug", (0.0, 0.0), "book", h=0.09), cup("floor_bottle", (-1.0, -1.0), "floor", r=0.04, h=0.3)]
 SETS = {"earthquake.pga_g": 0.6}
@@ -119,11 +121,12 @@ def test_gradients_match_finite_differences_float64():
 
 @pytest.mark.parametrize("pga", [0.012, 0.3])
 def test_a_balls_risk_has_finite_differences_gradients(pga):
-    """A ball near a table corner under both quake branches (the pulse sum at 0.012 g, the Newmark cap at 0.3 g)
-    and wind: gradients equal finite differences (float64) and the quake strength moves the risk."""
+    """A ball near a table corner under both quake branches (the pulse sum at 0.012 g, the Newmark cap at
+    0.3 g) and wind: gradients equal finite differences (float64) and the quake strength moves the risk."""
     with jax.enable_x64(True):
         cfg = load_config(None, {"earthquake.pga_g": pga})
-        scene = build_scene(parse_scene(scene_dict([ball("g", (0.45, 0.25), r=0.08)])), cfg, dtype=jnp.float64)
+        scene = build_scene(parse_scene(scene_dict([ball("g", (0.45, 0.25), r=0.08)])), cfg,
+                            dtype=jnp.float64)
         p = init_params(cfg, dtype=jnp.float64)
         f = lambda prm: total_risk(prm, scene, cfg, ("earthquake", "wind"), "risk_J")  # noqa: E731
         g = jax.grad(f)(p)
@@ -134,15 +137,16 @@ def test_a_balls_risk_has_finite_differences_gradients(pga):
 
 
 def test_params_round_trip_and_bounds():
-    from fallrisk_jax.errors import InputError
     from fallrisk_jax.engine.params import from_physical, to_physical
+    from fallrisk_jax.errors import InputError
 
     cfg = load_config()
     p = init_params(cfg)
     phys = to_physical(p)
-    assert phys["pga_g"] == pytest.approx(0.3, rel=1e-5) and phys["wind_speed_ms"] == pytest.approx(12, rel=1e-5)
+    assert phys["pga_g"] == pytest.approx(0.3, rel=1e-5)
+    assert phys["wind_speed_ms"] == pytest.approx(12, rel=1e-5)
     q = from_physical(phys)
-    assert all(np.allclose(a, b, rtol=1e-5) for a, b in zip(p, q))
+    assert all(np.allclose(a, b, rtol=1e-5) for a, b in zip(p, q, strict=True))
     with pytest.raises(InputError, match="unknown parameter"):
         from_physical({"gravity": 3.0}, base=p)
     with pytest.raises(InputError, match="outside its bounds"):
@@ -159,7 +163,8 @@ def test_the_reports_masses_and_field_strengths_are_the_engines():
 
     cfg = load_config()
     d = scene_dict([cup("cup", (0.2, 0.0), r=0.04, h=0.1),
-                    box("heavy", [0.1, 0.2, 0.3], at=(-0.3, 0.1), mass=2.5), ball("ball", (0.0, 0.25), r=0.05, density=300.0)], defaults={"density": 900.0})
+                    box("heavy", [0.1, 0.2, 0.3], at=(-0.3, 0.1), mass=2.5),
+                    ball("ball", (0.0, 0.25), r=0.05, density=300.0)], defaults={"density": 900.0})
     spec = parse_scene(d)
     scene = build_scene(spec, cfg)
     params = from_physical({"mass_scale": 1.7, "pga_g": 0.45, "wind_speed_ms": 9.0}, base=init_params(cfg))

@@ -2,8 +2,15 @@
 import pytest
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.fitting.rankings import (Pair, load_choices, load_judgments, load_pairs, load_rankings,
-                                   rankings_to_pairs, scenes_index)
+from fallrisk_jax.fitting.rankings import (
+    Pair,
+    load_choices,
+    load_judgments,
+    load_pairs,
+    load_rankings,
+    rankings_to_pairs,
+    scenes_index,
+)
 from fallrisk_jax.scene.spec import parse_scene
 
 SCENES = {"s1": ["cup", "vase", "book"], "s2": ["box", "bottle"]}
@@ -95,13 +102,15 @@ def test_judgments(tmp_path):
     assert j[1].object is None
     for body, match in [("s1,cup,1.5,10\n", "outside"), ("s1,cup,x,10\n", "not a number"),
                         ("s1,cup,0.5,0\n", "whole number"), ("s1,cup,0.5,2.5\n", "whole number"),
-                        ("s1,plate,0.5,3\n", "no object"), ("s1,cup,0.5,3\ns1,cup,0.2,3\n", "second judgment")]:
+                        ("s1,plate,0.5,3\n", "no object"),
+                        ("s1,cup,0.5,3\ns1,cup,0.2,3\n", "second judgment")]:
         one_line_error(load_judgments, write(tmp_path, "scene,object,p_yes,n_raters\n" + body), SCENES,
                        match=match)
 
 
 def test_scenes_index_from_specs(tmp_path):
-    spec = parse_scene({"name": "k", "furniture": [{"name": "t", "type": "table", "pos": [0, 0], "size": [1, 1]}],
+    spec = parse_scene({"name": "k",
+                        "furniture": [{"name": "t", "type": "table", "pos": [0, 0], "size": [1, 1]}],
                         "objects": [{"name": "cup", "shape": "cylinder", "radius": 0.04, "height": 0.1,
                                      "support": "t"}]})
     idx = scenes_index([spec])

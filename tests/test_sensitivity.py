@@ -1,5 +1,6 @@
 """Sensitivity: placement advice for a flagged edge cup (checked on independently rebuilt scenes), the honest
-"no safe place" answer, d risk / d Params and d risk / d position against finite differences (float64), CLI."""
+"no safe place" answer, d risk / d Params and d risk / d position against finite differences (float64),
+CLI."""
 import json
 
 import jax
@@ -9,21 +10,22 @@ import pytest
 
 from fallrisk_jax import cli
 from fallrisk_jax.commands.sensitivity import sensitivity_main
-from fallrisk_jax.fitting import sensitivity
 from fallrisk_jax.config import load_config
-from fallrisk_jax.errors import InputError
 from fallrisk_jax.engine.params import Params, from_physical, init_params
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.fitting import sensitivity
 from fallrisk_jax.scene.device import build_scene
 from fallrisk_jax.scene.spec import parse_scene
 
 FIELDS = ("earthquake",)
-PGA = 0.7  # the cup (friction 0.2, 3 cm radius, 16 cm tall) is flagged 3.5 cm from the edge and safe further in
+# the cup (friction 0.2, 3 cm radius, 16 cm tall) is flagged 3.5 cm from the edge and safe further in
+PGA = 0.7
 SCENE = {"name": "edge", "furniture": [{"name": "table", "type": "box", "pos": [0, 0], "yaw_deg": 0,
                                         "size": [1.2, 0.8, 0.75], "open_sides": ["-y", "+x", "+y", "-x"]}],
          "objects": [{"name": "cup", "shape": "cylinder", "radius": 0.03, "height": 0.16, "support": "table",
                       "at": [0.565, 0.0], "yaw_deg": 0, "friction": 0.2},
-                     {"name": "box", "shape": "box", "size": [0.3, 0.3, 0.1], "support": "table", "at": [-0.2, 0.0],
-                      "yaw_deg": 0}]}
+                     {"name": "box", "shape": "box", "size": [0.3, 0.3, 0.1], "support": "table",
+                      "at": [-0.2, 0.0], "yaw_deg": 0}]}
 
 
 def scene_with_cup_at(cfg, xy, dtype=jnp.float32):
@@ -71,7 +73,8 @@ def test_advice_moves_edge_cup_inward(setup):
 def test_lattice_search_takes_over_when_descent_stalls(setup):
     cfg, spec, scene, params = setup
     thr = cfg.risk.flag_p_fall
-    (a,) = sensitivity.advise(spec, scene, params, cfg, FIELDS, lr=0.0)  # a stalled descent (traced lr: no recompile)
+    # a stalled descent (traced lr: no recompile)
+    (a,) = sensitivity.advise(spec, scene, params, cfg, FIELDS, lr=0.0)
     assert a["resolved"] and a["method"] == "grid"
     dx, dy = a["move_xy"]
     assert dx < -0.02
@@ -128,8 +131,8 @@ def test_gradients_match_finite_differences():
         assert nonzero >= 4  # mass, friction, tau and pga all move the cup's risk
         assert abs(g["log_wind_speed"][0]) == 0.0  # the earthquake field has no wind in it
 
-        # d risk / d position: central differences on scenes rebuilt with the cup's "at" shifted (same compiled
-        # risk function: one padded shape)
+        # d risk / d position: central differences on scenes rebuilt with the cup's "at" shifted (same
+        # compiled risk function: one padded shape)
         hx = 1e-5
         c = np.array([0.565, 0.0])
         for axis in (0, 1):

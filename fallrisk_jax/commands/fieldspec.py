@@ -1,8 +1,9 @@
 """``--field``: one syntax for every command.
 
 A comma list of ``field[:key=value[:key=value]]`` (``earthquake:pga_g=0.5,wind:speed_ms=12``); ``key=value``
-sets that field's config section (``earthquake.pga_g``), ``all`` is earthquake, wind and human.  The validator's
-old names stay as aliases: ``earthquake_0.5g`` = ``earthquake:pga_g=0.5``, ``wind_12`` = ``wind:speed_ms=12``.
+sets that field's config section (``earthquake.pga_g``), ``all`` is earthquake, wind and human.  The
+validator's old names stay as aliases: ``earthquake_0.5g`` = ``earthquake:pga_g=0.5``, ``wind_12`` =
+``wind:speed_ms=12``.
 
 A ``Variant`` is what one compiled ``score`` call needs: a config, ``Params`` and the fields with their report
 labels.  Keys that only set the starting value of a ``Params`` leaf (``pga_g``, ``speed_ms``, ...) go to the
@@ -185,7 +186,7 @@ def params_read(scene, params, cfg, fields: tuple[str, ...]) -> set[str]:
         _, used = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars))
     except (ImportError, AttributeError):  # pragma: no cover - jax moved it: assume every leaf is read
         used = [True] * len(params)
-    return {leaf_to_name[f] for f, u in zip(type(params)._fields, used) if u}
+    return {leaf_to_name[f] for f, u in zip(type(params)._fields, used, strict=True) if u}
 
 
 def stronger(name: str, params, p_fall_of: Callable, thr: float):

@@ -103,12 +103,12 @@ def format_table(rows: list[dict], labels: list[str], flag_p: float) -> str:
     sup_w = max([len(r["support"]) for r in rows] + [7])
     col_w = [max(len(f) + 2, 12) for f in labels]
     head = f"{'rank':>4}  {'object':<{name_w}}  {'support':<{sup_w}}  {'mass_kg':>7}"
-    head += "".join(f"  {f + ' p':>{w}}  {'risk_J':>8}" for f, w in zip(labels, col_w))
+    head += "".join(f"  {f + ' p':>{w}}  {'risk_J':>8}" for f, w in zip(labels, col_w, strict=True))
     scene = rows[0]["scene"] if rows else ""
     lines = [f"scene {scene}: {len(rows)} objects", head]
     for r in rows:
         line = f"{r['rank']:>4}  {r['object']:<{name_w}}  {r['support']:<{sup_w}}  {r['mass_kg']:>7.3f}"
-        for f, w in zip(labels, col_w):
+        for f, w in zip(labels, col_w, strict=True):
             flag = "*" if r["flagged"][f] else " "
             line += f"  {r['p_fall'][f]:>{w - 1}.3f}{flag}  {r['risk_J'][f]:>8.3f}"
         lines.append(line)

@@ -1,4 +1,5 @@
-"""``fallrisk sensitivity``: gradients of the risk and where to move flagged objects (``fitting.sensitivity``)."""
+"""``fallrisk sensitivity``: gradients of the risk and where to move flagged objects
+(``fitting.sensitivity``)."""
 
 from __future__ import annotations
 
@@ -92,7 +93,8 @@ def sensitivity_main(argv=None) -> int:
     grads = {k: g[:K] for k, g in param_gradients(scene, params, cfg, fields).items()}
     gp, gr = position_gradients(scene, params, cfg, fields)
     print(
-        f"fields: {', '.join(s.label for s in specs_f)}; d risk_J / d leaf (J per unit of the unconstrained leaf)"
+        f"fields: {', '.join(s.label for s in specs_f)}; "
+        "d risk_J / d leaf (J per unit of the unconstrained leaf)"
     )
     print("object".ljust(16) + "p_fall".rjust(8) + "".join(k[:14].rjust(15) for k in grads))
     for j, n in enumerate(names):

@@ -9,13 +9,13 @@ plug in by registering a function in ``FIELDS``.
 * ``earthquake``: horizontal ground shaking through the contact surface; per quake a dominant frequency
   f ~ U[lo, hi] and ``N = 2 f T_strong`` half-cycle pulses whose amplitudes follow the Rayleigh law of a
   narrow-band Gaussian process scaled so the largest is the peak ground acceleration.  Each pulse pumps
-  ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and ``(m h)^2 dv_tip^2 / 2 I_pivot`` into rocking
-  about the pivot edge (``dv_tip = integral (a - g d / h)^+``, Housner's rocking block); pulses of random phase
-  add their energies. A ball rolls (``physics``): in its support's frame it moves as ``mobility`` (5/7) x a
-  sliding block whose friction is the rolling resistance (Newmark's block; the validator's MuJoCo ball follows
-  it within 4 %, tests/test_sim.py). Its energy is the same pulse sum at ``mobility`` with ``c_rr g`` as the
-  threshold, but no more than what rolling ``mobility x`` the block's displacement takes: a share
-  (``NEWMARK_SHARE``, measured on the validator's records) of the peak ground displacement
+  ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and ``(m h)^2 dv_tip^2 / 2 I_pivot`` into
+  rocking about the pivot edge (``dv_tip = integral (a - g d / h)^+``, Housner's rocking block); pulses of
+  random phase add their energies. A ball rolls (``physics``): in its support's frame it moves as ``mobility``
+  (5/7) x a sliding block whose friction is the rolling resistance (Newmark's block; the validator's MuJoCo
+  ball follows it within 4 %, tests/test_sim.py). Its energy is the same pulse sum at ``mobility`` with
+  ``c_rr g`` as the threshold, but no more than what rolling ``mobility x`` the block's displacement takes: a
+  share (``NEWMARK_SHARE``, measured on the validator's records) of the peak ground displacement
   (``pga x earthquake.pgd_per_pga_s2``) that falls as the rolling resistance grows against the quake.
 * ``wind``: a uniform directional field; drag ``1/2 rho C_d A v^2`` on the object's area normal to the wind,
   times its exposure (share of upwind rays marched through the occupancy grid that meet nothing), at the peak
@@ -25,7 +25,8 @@ plug in by registering a function in ``FIELDS``.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -74,7 +75,8 @@ NEWMARK_SHARE = (1.1444, 0.983, 0.7466, 0.558, 0.4366, 0.2593, 0.1225, 0.0352)
 def newmark_share(r: Array) -> Array:
     """Interpolated ``NEWMARK_SHARE`` at yield ratios ``r`` (linear in log r, held at the ends)."""
     log_r = jnp.log(jnp.clip(r, NEWMARK_R[0], NEWMARK_R[-1]))
-    return jnp.interp(log_r, jnp.log(jnp.asarray(NEWMARK_R, log_r.dtype)), jnp.asarray(NEWMARK_SHARE, log_r.dtype))
+    return jnp.interp(log_r, jnp.log(jnp.asarray(NEWMARK_R, log_r.dtype)),
+                      jnp.asarray(NEWMARK_SHARE, log_r.dtype))
 
 
 def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:

@@ -2,8 +2,8 @@
 
 Every leaf is a float scalar in an unconstrained space (log, or logit for the restitution in [0, 1]); the
 properties give the physical value.  ``init_params(cfg)`` builds the starting point from the config (material
-defaults, quake strength, wind speed, ...); ``to_physical`` / ``from_physical`` convert to and from a plain dict
-(params.json, risk.json).
+defaults, quake strength, wind speed, ...); ``to_physical`` / ``from_physical`` convert to and from a plain
+dict (params.json, risk.json).
 """
 from __future__ import annotations
 
@@ -137,8 +137,9 @@ def init_params(cfg: Config, dtype=jnp.float32) -> Params:
 
 
 class Space:
-    """The physical names of a parameter pytree: a NamedTuple class ``cls`` of unconstrained scalar leaves, each
-    physical name's (leaf, to unconstrained, from unconstrained) in ``physical`` and its bounds in ``bounds``.
+    """The physical names of a parameter pytree: a NamedTuple class ``cls`` of unconstrained scalar leaves,
+    each physical name's (leaf, to unconstrained, from unconstrained) in ``physical`` and its bounds in
+    ``bounds``.
 
     ``Joint(a, b, ...)`` is the same interface over a tuple of such pytrees (the engine's ``Params`` with an
     experiment's own leaves), so fitting code (``calibrate``) needs no knowledge of which leaves exist.
@@ -172,7 +173,8 @@ class Space:
         return self.cls(**{k: jnp.asarray(leaves[k], dtype) for k in self.cls._fields})
 
     def to_physical(self, theta) -> dict[str, float]:
-        return {name: float(back(float(getattr(theta, leaf)))) for name, (leaf, _, back) in self.physical.items()}
+        return {name: float(back(float(getattr(theta, leaf))))
+                for name, (leaf, _, back) in self.physical.items()}
 
     def box(self, dtype=jnp.float32):
         """``(lo, hi)``: the bounds mapped to the unconstrained leaves (the maps are monotone increasing)."""
@@ -192,7 +194,8 @@ class Space:
     def check(self, names) -> None:
         bad = [n for n in names if n not in self.physical]
         if bad:
-            raise InputError(f"--fit: unknown parameter {bad[0]!r}; known: {', '.join(sorted(self.physical))}")
+            raise InputError(f"--fit: unknown parameter {bad[0]!r}; "
+                             f"known: {', '.join(sorted(self.physical))}")
         if not names:
             raise InputError("--fit: name at least one parameter, e.g. --fit friction_scale,motion_scale")
 
@@ -206,7 +209,8 @@ class Joint(Space):
         for sp in spaces:
             physical.update(sp.physical)
             bounds.update(sp.bounds)
-        assert len(physical) == sum(len(sp.physical) for sp in spaces), "a physical name repeats across spaces"
+        assert len(physical) == sum(len(sp.physical) for sp in spaces), \
+            "a physical name repeats across spaces"
         self.cls, self.physical, self.bounds = tuple, physical, bounds
 
     def from_physical(self, values: dict, base=None, dtype=jnp.float32):
@@ -215,13 +219,13 @@ class Joint(Space):
                 raise InputError(f"unknown parameter {name!r}; known: {', '.join(sorted(self.physical))}")
         bases = base if base is not None else (None,) * len(self.spaces)
         return tuple(sp.from_physical({k: v for k, v in values.items() if k in sp.physical}, b, dtype)
-                     for sp, b in zip(self.spaces, bases))
+                     for sp, b in zip(self.spaces, bases, strict=True))
 
     def to_physical(self, theta) -> dict[str, float]:
-        return {k: v for sp, t in zip(self.spaces, theta) for k, v in sp.to_physical(t).items()}
+        return {k: v for sp, t in zip(self.spaces, theta, strict=True) for k, v in sp.to_physical(t).items()}
 
     def box(self, dtype=jnp.float32):
-        lo, hi = zip(*(sp.box(dtype) for sp in self.spaces))
+        lo, hi = zip(*(sp.box(dtype) for sp in self.spaces), strict=True)
         return tuple(lo), tuple(hi)
 
     def frozen(self, names):
@@ -234,7 +238,8 @@ PARAMS = Space(Params, PHYSICAL, BOUNDS)
 
 
 def from_physical(values: dict, base: Params | None = None, dtype=jnp.float32) -> Params:
-    """Params from physical values (missing keys taken from ``base``). Unknown or out-of-bound -> InputError."""
+    """Params from physical values (missing keys taken from ``base``). Unknown or out-of-bound ->
+    InputError."""
     return PARAMS.from_physical(values, base, dtype)
 
 

@@ -12,8 +12,8 @@ vmapped over objects by their callers.  Units: kg, m, s, J.
   cross, none to release), and it rolls instead of sliding: its "sliding" barrier is rolling resistance,
   ``c_rr m g s``, and a push that would give a block kinetic energy ``E`` gives the rolling ball
   ``mobility x E`` of it, ``mobility = m / (m + I / r^2) = 5/7`` for a solid ball (rotation takes the rest).
-* ``release``: ``m g x`` the drop when it leaves its support; ``m g (h - d)^+`` when it only topples; whether a
-  toppled object lands off its support, or (a cylinder on its side) can roll off it.
+* ``release``: ``m g x`` the drop when it leaves its support; ``m g (h - d)^+`` when it only topples; whether
+  a toppled object lands off its support, or (a cylinder on its side) can roll off it.
 """
 from __future__ import annotations
 
@@ -57,8 +57,8 @@ def impact_work(m_limb: Array, speed: Array, m_obj: Array, lever: Array, inertia
     moment of inertia about a horizontal axis through the COM).  The impulse is
     ``J = (1 + e) speed / (1/m_limb + 1/m_eff)``; the object gets ``J^2 / 2m`` of translation and
     ``(J lever)^2 / 2I`` of rotation.  With ``lever = 0`` and ``e = 1`` this is the paper's eq. 6,
-    ``W = 2 m1^2 m2 u^2 / (m1 + m2)^2`` (``1/2 m u^2`` for equal masses).  A blow above the COM tips the object
-    away from the limb, one below tips it toward the limb.
+    ``W = 2 m1^2 m2 u^2 / (m1 + m2)^2`` (``1/2 m u^2`` for equal masses).  A blow above the COM tips the
+    object away from the limb, one below tips it toward the limb.
     """
     inv_eff = 1.0 / m_obj + lever * lever / inertia
     j = (1.0 + restitution) * speed / (1.0 / m_limb + inv_eff)
@@ -82,7 +82,7 @@ class Geometry(NamedTuple):
     """Per object (``[K]``) and per direction (``[K, D]``) mechanics inputs."""
 
     mass: Array  # [K] kg
-    friction: Array  # [K] coefficient of the force resisting motion on the support: friction, or a ball's c_rr
+    friction: Array  # [K] coefficient of the force resisting motion on the support: friction or ball c_rr
     h: Array  # [K] COM height above the resting face
     inertia: Array  # [K] moment of inertia about a horizontal axis through the COM (kg m^2)
     z_com: Array  # [K]
@@ -114,7 +114,8 @@ def footprint_support(shape: Array, half: Array, yaw: Array, u: Array) -> Array:
 
 def footprint_exit(shape: Array, half: Array, yaw: Array, offset: Array, u: Array) -> Array:
     """``[D]`` distance from a point ``offset`` (relative to the base's centre, inside it) along each ``u``
-    to the boundary of the object's base (rectangle ``2 half[0] x 2 half[1]`` turned by ``yaw``, or a disc)."""
+    to the boundary of the object's base (rectangle ``2 half[0] x 2 half[1]`` turned by ``yaw``, or a
+    disc)."""
     ux, uy = to_local(yaw, u[:, 0], u[:, 1])
     px, py = to_local(yaw, offset[0], offset[1])
 
@@ -247,7 +248,7 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     return Release(mg * fall_height, topple, off, lies * roll_open)
 
 
-# ------------------------------------------------------------------------------------------------ shared formulas
+# -------------------------------------------------------------------------------------------- shared formulas
 # Small formulas other models (the Physion push) build on; they take numpy or jax arrays alike.
 def tip_rise(d, h):
     """How far the COM rises when a body tips about an edge ``d`` (horizontal lever) from it at COM height

@@ -50,7 +50,8 @@ def _score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, 
 
 def score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
                 ) -> dict[str, FieldRisk]:
-    """``scenes`` stacked along a leading axis (same padded shapes) -> ``FieldRisk`` with ``[B, K]`` leaves."""
+    """``scenes`` stacked along a leading axis (same padded shapes) -> ``FieldRisk`` with ``[B, K]``
+    leaves."""
     for name in fields:
         get_field(name)
     return _score_batch(scenes, params, cfg, fields)
@@ -60,7 +61,8 @@ def total_risk(params: Params, scene: Scene, cfg: Config, fields: tuple[str, ...
                key: str = "risk_J") -> jax.Array:
     """Sum over objects and fields of ``risk_J`` (or ``p_fall``): a scalar to differentiate."""
     out = score(scene, params, cfg, fields)
-    return sum(jnp.sum(getattr(r, key)) for r in out.values())
+    total = sum((jnp.sum(getattr(r, key)) for r in out.values()), 0.0)
+    return jnp.asarray(total)  # an Array even for no fields (``sum`` starts from a Python number)
 
 
 def stack_scenes(scenes: list[Scene]) -> Scene:

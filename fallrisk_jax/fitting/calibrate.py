@@ -12,8 +12,8 @@ get weight 0):
 
 Several fields combine as independent hazards: ``p = 1 - prod_f (1 - p_f)`` (``any_of``).
 
-``fit_model`` fits any parameter pytree described by a ``params.Space`` (the engine's ``Params``, or a tuple of
-it and an experiment's own leaves, ``params.Joint``) for any hashable ``model(theta, scenes) -> [B, K]``
+``fit_model`` fits any parameter pytree described by a ``params.Space`` (the engine's ``Params``, or a tuple
+of it and an experiment's own leaves, ``params.Joint``) for any hashable ``model(theta, scenes) -> [B, K]``
 p_fall; ``fit`` is it for the engine's fields (``EngineModel``).  Leaves are chosen by physical name; the rest
 are frozen (``optax.transforms.freeze``), and every step is projected onto the bounds mapped to the
 unconstrained space (``optax.projections.projection_box``; the maps are monotone).  The step is ``jax.jit``-ed
@@ -124,8 +124,8 @@ model_p_jit = jax.jit(model_p, static_argnames=("cfg", "fields"))
 
 @dataclass(frozen=True)
 class EngineModel:
-    """The engine's fields as a model for ``fit_model``: ``(Params, stacked scenes) -> [B, K]`` p_fall. Hashable
-    (by config and fields), so the compiled step is reused across folds and data sets."""
+    """The engine's fields as a model for ``fit_model``: ``(Params, stacked scenes) -> [B, K]`` p_fall.
+    Hashable (by config and fields), so the compiled step is reused across folds and data sets."""
 
     cfg: Config
     fields: tuple[str, ...]
@@ -145,7 +145,8 @@ def loss_of(p: jax.Array, data: CalibData, temperature: float = 1.0) -> jax.Arra
     s = jnp.log(p) - jnp.log1p(-p)
     sw = s[data.pair_scene, data.pair_win]
     sl = s[data.pair_scene, data.pair_lose]
-    lp = jnp.sum(data.pair_w * jax.nn.softplus(-(sw - sl) / temperature)) / jnp.maximum(jnp.sum(data.pair_w), 1)
+    lp = (jnp.sum(data.pair_w * jax.nn.softplus(-(sw - sl) / temperature))
+          / jnp.maximum(jnp.sum(data.pair_w), 1))
     po = p[data.jud_scene, jnp.maximum(data.jud_obj, 0)]
     ps = jnp.clip(stimulus_p(p)[data.jud_scene], EPS, 1 - EPS)
     pj = jnp.where(data.jud_obj >= 0, po, ps)
@@ -174,8 +175,8 @@ def fit_mask(names: Sequence[str], dtype=jnp.float32) -> Params:
 
 @cache
 def make_step(model, lr: float, temperature: float, method: str, frozen):
-    """``(step, init)``: one jitted optimiser step for ``model`` (cached per setting; ``frozen`` is the pytree of
-    bools of the leaves held fixed).
+    """``(step, init)``: one jitted optimiser step for ``model`` (cached per setting; ``frozen`` is the pytree
+    of bools of the leaves held fixed).
 
     The optimiser is optax throughout: ``zero_nans`` and ``transforms.freeze(frozen)`` on the gradient, then
     ``"lbfgs"`` (default; zoom line search on the same loss: the few fitted leaves sit in narrow valleys, e.g.
@@ -241,9 +242,9 @@ def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], s
     return theta, losses
 
 
-def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...], fit_names: Sequence[str],
-        steps: int = 100, lr: float = 0.05, temperature: float = 1.0, progress: bool = False,
-        desc: str = "fit", method: str = "lbfgs") -> tuple[Params, list[float]]:
+def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...],
+        fit_names: Sequence[str], steps: int = 100, lr: float = 0.05, temperature: float = 1.0,
+        progress: bool = False, desc: str = "fit", method: str = "lbfgs") -> tuple[Params, list[float]]:
     """``fit_model`` for the engine's fields and ``Params``: optimise the named leaves (others frozen) inside
     the bounds. Returns ``(params, losses)``."""
     return fit_model(params, EngineModel(cfg, tuple(fields)), scenes, data, fit_names, PARAMS, steps, lr,
@@ -252,7 +253,8 @@ def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str,
 
 # ------------------------------------------------------------------------------------------------ params.json
 def load_params_json(path: str | Path, cfg: Config) -> Params:
-    """``{"params": {physical name: value}}`` over ``init_params(cfg)``; unknown/out-of-bound -> InputError."""
+    """``{"params": {physical name: value}}`` over ``init_params(cfg)``; unknown/out-of-bound ->
+    InputError."""
     p = Path(path)
     try:
         d = json.loads(p.read_text())

@@ -7,7 +7,7 @@ Spearman (average ranks for ties), Kendall tau-b, percentile bootstrap confidenc
 from __future__ import annotations
 
 import warnings
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -50,7 +50,8 @@ def rankdata(a) -> np.ndarray:
 def roc_curve(labels, scores) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(fpr, tpr, thresholds)``: one point per distinct score (descending), starting at (0, 0), thr=+inf.
 
-    Tied scores move the curve diagonally (they are one threshold), so the trapezoid area is the tie-aware AUC.
+    Tied scores move the curve diagonally (they are one threshold), so the trapezoid area is the tie-aware
+    AUC.
     """
     lab, s = _labels_scores(labels, scores)
     order = np.argsort(-s, kind="mergesort")
@@ -157,10 +158,10 @@ def split_half_reliability(ratings, n_splits: int = 100, rng: np.random.Generato
                            corr: str = "pearson") -> dict:
     """Split-half reliability of item means over raters.
 
-    ``ratings``: ``[raters, items]`` (NaN = not rated). Raters are split at random into two halves ``n_splits``
-    times; each time the two halves' item means are correlated (``corr``: pearson or spearman) and corrected with
-    Spearman-Brown (k = 2). Returns ``{"r_half", "reliability", "reliability_lo", "reliability_hi"}`` (mean and
-    2.5/97.5 % over splits).
+    ``ratings``: ``[raters, items]`` (NaN = not rated). Raters are split at random into two halves
+    ``n_splits`` times; each time the two halves' item means are correlated (``corr``: pearson or spearman)
+    and corrected with Spearman-Brown (k = 2). Returns
+    ``{"r_half", "reliability", "reliability_lo", "reliability_hi"}`` (mean and 2.5/97.5 % over splits).
     """
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(rng)
@@ -191,7 +192,8 @@ def split_half_reliability(ratings, n_splits: int = 100, rng: np.random.Generato
             "reliability_hi": float(hi)}
 
 
-def binomial_split_half(p_yes, n_raters, n_splits: int = 100, rng: np.random.Generator | int | None = 0) -> dict:
+def binomial_split_half(p_yes, n_raters, n_splits: int = 100,
+                        rng: np.random.Generator | int | None = 0) -> dict:
     """Split-half reliability when only each item's share of "yes" and its rater count are known.
 
     Each item's raters are rebuilt as ``round(p n)`` yes / rest no answers (order unknown, so raters are not

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 from fallrisk_jax.errors import InputError
 
@@ -60,7 +60,8 @@ def _read(path: str | Path, cols: tuple[str, ...]) -> tuple[Path, list[tuple[int
     header = [h.strip() for h in (reader.fieldnames or [])]
     missing = [c for c in cols if c not in header]
     if missing:
-        raise InputError(f"{p}: the header lacks {', '.join(missing)}; the first line must be {','.join(cols)}")
+        raise InputError(f"{p}: the header lacks {', '.join(missing)}; "
+                         f"the first line must be {','.join(cols)}")
     rows = []
     for i, r in enumerate(reader, start=2):
         r = {(k or "").strip(): (v or "").strip() if isinstance(v, str) else v for k, v in r.items()}
@@ -100,14 +101,14 @@ def load_rankings(path: str | Path, scenes: dict[str, list[str]] | None = None) 
                              f"(write pairwise choices for the pairs that are known)")
         names = [n.strip() for n in order.split(">")] if order else []
         if len(names) < 2:
-            raise InputError(f"{p}:{line}: participant {part!r} ranks only {len(names)} object(s) in {scene!r}; "
-                             f"a ranking needs at least 2 objects")
+            raise InputError(f"{p}:{line}: participant {part!r} ranks only {len(names)} object(s) "
+                             f"in {scene!r}; a ranking needs at least 2 objects")
         for n in names:
             _check_object(p, line, scene, n, scenes)
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise InputError(f"{p}:{line}: {', '.join(dup)} appears more than once in the order of {part!r} (a tie);"
-                             f" list each object once")
+            raise InputError(f"{p}:{line}: {', '.join(dup)} appears more than once in the order of {part!r} "
+                             f"(a tie); list each object once")
         if (part, scene) in seen:
             raise InputError(f"{p}:{line}: a second ranking by {part!r} of {scene!r}; keep one row per "
                              f"participant and scene")
@@ -177,19 +178,21 @@ def load_judgments(path: str | Path, scenes: dict[str, list[str]] | None = None)
         try:
             py = float(r.get("p_yes", ""))
         except ValueError:
-            raise InputError(f"{p}:{line}: p_yes {r.get('p_yes')!r} is not a number; give a share in [0, 1]") from None
+            raise InputError(f"{p}:{line}: p_yes {r.get('p_yes')!r} is not a number; "
+                             "give a share in [0, 1]") from None
         if not (math.isfinite(py) and 0.0 <= py <= 1.0):
             raise InputError(f"{p}:{line}: p_yes {py} is outside [0, 1]; give the share of raters saying yes")
         try:
             nr_f = float(r.get("n_raters", ""))
         except ValueError:
-            raise InputError(f"{p}:{line}: n_raters {r.get('n_raters')!r} is not a number; give the rater count") \
-                from None
+            raise InputError(f"{p}:{line}: n_raters {r.get('n_raters')!r} is not a number; "
+                             "give the rater count") from None
         if not (math.isfinite(nr_f) and nr_f >= 1 and nr_f == int(nr_f)):
             raise InputError(f"{p}:{line}: n_raters {r.get('n_raters')!r} must be a whole number >= 1")
         key = (scene, obj)
         if key in seen:
-            raise InputError(f"{p}:{line}: a second judgment of {scene!r}/{obj or '(stimulus)'}; keep one row each")
+            raise InputError(f"{p}:{line}: a second judgment of {scene!r}/{obj or '(stimulus)'}; "
+                             "keep one row each")
         seen.add(key)
         out.append(Judgment(scene, obj or None, py, int(nr_f)))
     return out

@@ -1,7 +1,7 @@
 """Sensitivity of the risk to the parameters and to object placement (``fallrisk sensitivity``).
 
-* ``param_gradients``: ``d risk_J / d leaf`` per object for every ``Params`` leaf (``jax.jacrev``), per unit of
-  the unconstrained leaf (log / logit), i.e. per relative change of the physical value for log leaves.
+* ``param_gradients``: ``d risk_J / d leaf`` per object for every ``Params`` leaf (``jax.jacrev``), per unit
+  of the unconstrained leaf (log / logit), i.e. per relative change of the physical value for log leaves.
 * ``position_gradients``: ``d p_fall / d (x, y)`` and ``d risk_J / d (x, y)`` of each object w.r.t. its own
   horizontal position (``objects.com`` and ``.center`` moved together).
 * ``advise``: for every flagged object (``p_fall >= cfg.risk.flag_p_fall``), the nearest place on the same
@@ -9,9 +9,9 @@
   jitted call per object (compiled once; the object index is traced) runs
 
   1. projected Adam (``optax.adam``) on ``log p_fall`` (smooth; the gradient does not vanish where ``p_fall``
-     saturates near 0 or 1) w.r.t. the object's xy, projected exactly onto its support polygon shrunk by its footprint (the
-     object's base stays fully on the support; exact for convex polygons: per edge, the footprint's support
-     function along the edge normal);
+     saturates near 0 or 1) w.r.t. the object's xy, projected exactly onto its support polygon shrunk by its
+     footprint (the object's base stays fully on the support; exact for convex polygons: per edge, the
+     footprint's support function along the edge normal);
   2. an honest search: ``p_fall`` on a lattice of candidate places over the shrunk polygon (one vmap);
   3. the nearest safe point of both, refined by bisection-like sampling along the segment from the current
      place (the nearest safe point on that ray).
@@ -242,7 +242,8 @@ def _owner_phrase(spec, support: str) -> str:
 
 
 def advise(spec, scene, params, cfg, fields, steps: int = STEPS, lr: float = LR) -> list[dict]:
-    """Advice for every flagged object (``p_fall >= cfg.risk.flag_p_fall``): where to move it on its support."""
+    """Advice for every flagged object (``p_fall >= cfg.risk.flag_p_fall``): where to move it on its
+    support."""
     fields = tuple(fields)
     thr = cfg.risk.flag_p_fall
     p0 = np.asarray(p_obj_jit(params, scene, cfg, fields))
@@ -280,8 +281,8 @@ def advise(spec, scene, params, cfg, fields, steps: int = STEPS, lr: float = LR)
                 toward = f"away from {where} centre"
             else:
                 toward = f"along {where} edge (direction {math.degrees(math.atan2(x[1], x[0])):.0f} deg)"
-            text = (f"move {o.name} {dist * 100:.0f} cm {toward}: p_fall {p0[k]:.2f} -> {float(r['best_p']):.2f}"
-                    f" (threshold {thr})")
+            text = (f"move {o.name} {dist * 100:.0f} cm {toward}: "
+                    f"p_fall {p0[k]:.2f} -> {float(r['best_p']):.2f} (threshold {thr})")
             item.update(resolved=True, p_fall_after=float(r["best_p"]), move_xy=x.tolist(), distance_m=dist,
                         method="gradient" if bool(r["from_gradient"]) else "grid", advice=text)
         else:
@@ -304,7 +305,7 @@ def _bar_plot(grads: dict, names: list[str], path: Path):
     fig, ax = plt.subplots(figsize=(8, 4))
     w = 0.8 / max(len(names), 1)
     for j, n in enumerate(names):
-        ax.bar(np.arange(len(leaves)) + j * w, [grads[l][j] for l in leaves], w, label=n)
+        ax.bar(np.arange(len(leaves)) + j * w, [grads[leaf][j] for leaf in leaves], w, label=n)
     ax.set_xticks(np.arange(len(leaves)) + 0.4 - w / 2)
     ax.set_xticklabels(leaves, rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("d risk_J / d leaf (J)")

@@ -1,4 +1,4 @@
-"""Figures like the seed's Fig. 12: ROC curve, model vs human scatter, split-half scatter (matplotlib, Agg)."""
+"""Figures like the seed's Fig. 12: ROC curve, model vs human scatter, split-half scatter (matplotlib Agg)."""
 from __future__ import annotations
 
 from pathlib import Path

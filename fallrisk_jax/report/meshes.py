@@ -1,4 +1,5 @@
-"""Host-side: a SceneSpec as a trimesh mesh (furniture grey, objects coloured by risk), e.g. for GLB export."""
+"""Host-side: a SceneSpec as a trimesh mesh (furniture grey, objects coloured by risk), e.g. for GLB
+export."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -28,10 +29,12 @@ def solid_mesh(s: Solid, sections: int = 32) -> trimesh.Trimesh:
 def _risk_rgba(v: float) -> np.ndarray:
     import matplotlib
 
-    return (np.array(matplotlib.colormaps["inferno_r"](0.1 + 0.9 * float(np.clip(v, 0, 1)))) * 255).astype(np.uint8)
+    rgba = matplotlib.colormaps["inferno_r"](0.1 + 0.9 * float(np.clip(v, 0, 1)))
+    return (np.array(rgba) * 255).astype(np.uint8)
 
 
-def scene_mesh(spec: SceneSpec, risks: dict[str, float] | None = None, input_frame: bool = True) -> trimesh.Trimesh:
+def scene_mesh(spec: SceneSpec, risks: dict[str, float] | None = None,
+               input_frame: bool = True) -> trimesh.Trimesh:
     """All solids as one mesh; objects coloured by ``risks`` (name -> value, normalised by the maximum)."""
     risks = risks or {}
     vmax = max([v for v in risks.values()] + [1e-12])

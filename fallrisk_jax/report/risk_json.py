@@ -79,7 +79,7 @@ def ranked_table(report: dict, fields: list[str]) -> str:
             flag = "*" if o["flagged"][f] else " "
             line += f"  {o['p_fall'][f]:>11.3f}{flag}  {o['risk_J'][f]:>8.3f}"
         lines.append(line)
-    lines.append("(* flagged: p_fall >= %.2f)" % report["config"]["risk"]["flag_p_fall"])
+    lines.append(f"(* flagged: p_fall >= {report['config']['risk']['flag_p_fall']:.2f})")
     return "\n".join(lines)
 
 

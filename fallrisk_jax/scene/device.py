@@ -136,7 +136,7 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
     own = needed_shapes(spec, cfg)
     shapes = own if shapes is None else shapes
     if any(getattr(own, f) > getattr(shapes, f) for f in ("K", "Ns", "P", "Q")) or any(
-            a > b for a, b in zip(own.grid, shapes.grid)):
+            a > b for a, b in zip(own.grid, shapes.grid, strict=True)):
         raise ValueError(f"scene {spec.name!r} needs {own}, more than the padding {shapes}")
     K, Ns, P, Q = shapes.K, shapes.Ns, shapes.P, shapes.Q
     sid = {s.id: i for i, s in enumerate(spec.surfaces)}
@@ -157,7 +157,9 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
 
     def arr(vals, fill, dt=np.float64):
         a = np.asarray(vals, dt) if n else np.zeros((0,) + np.shape(fill), dt)
-        return np.concatenate([a, np.broadcast_to(np.asarray(fill, dt), (pad,) + np.shape(fill))]) if pad else a
+        if not pad:
+            return a
+        return np.concatenate([a, np.broadcast_to(np.asarray(fill, dt), (pad,) + np.shape(fill))])
 
     objects = Objects(
         valid=jnp.asarray(arr([True] * n, False, bool)),
@@ -247,7 +249,8 @@ def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int
         hit = in_xy[:, :, None] & in_z[None, None, :]
         # a sphere: the voxel cube can overlap the ball only when its centre is within r + the cube's
         # half-diagonal (conservative, as the box and column tests)
-        r2 = (xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2 + (zs[None, None, :] - c[2]) ** 2
+        r2 = ((xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2
+              + (zs[None, None, :] - c[2]) ** 2)
         hit = jnp.where(k == SPHERE, hit & (r2 <= (h[0] + pad * 1.7320508) ** 2), hit)
         return jnp.maximum(code, jnp.where(hit, value, 0)), None
 

@@ -2,18 +2,19 @@
 
 A ``SceneSpec`` is what every input becomes before it goes to the device: primitive scene JSON
 (``../shared/spec/scene-json.md``) is parsed here, and the perception stage builds the same structure from a
-scan. Everything is plain numpy/float, in metres, z up, floor at z = 0 ("engine frame"); ``SceneSpec.to_input``
-maps engine-frame points back to the input's frame for reporting.
+scan. Everything is plain numpy/float, in metres, z up, floor at z = 0 ("engine frame");
+``SceneSpec.to_input`` maps engine-frame points back to the input's frame for reporting.
 
 Conventions
 -----------
 * Polygons are convex, counter-clockwise, ``[P, 2]`` world xy. Edge ``i`` runs from vertex ``i`` to ``i+1``.
-* ``Surface.blocked[i]`` is True where a wall (a shelf's side panel or back, a chair's back rest) stops an object
-  from leaving the surface across edge ``i``.
+* ``Surface.blocked[i]`` is True where a wall (a shelf's side panel or back, a chair's back rest) stops an
+  object from leaving the surface across edge ``i``.
 * An object's ``center`` is the centre of its box/cylinder/sphere; ``com`` its centre of mass (equal for solid
   primitives; a scan's completed volume may differ).
-* Shapes: ``"box"`` (stands with z up, turned by yaw), ``"cylinder"`` (upright), ``"sphere"`` (a ball, touching its
-  support at one point; scene JSON ``{"shape": "sphere", "radius": r}``, an extension of the shared format).
+* Shapes: ``"box"`` (stands with z up, turned by yaw), ``"cylinder"`` (upright), ``"sphere"`` (a ball,
+  touching its support at one point; scene JSON ``{"shape": "sphere", "radius": r}``, an extension of the
+  shared format).
 """
 from __future__ import annotations
 
@@ -38,7 +39,8 @@ FLOOR_HALF_EXTENT = 50.0  # metres: the floor "polygon" when no room size is giv
 
 @dataclass(frozen=True)
 class Surface:
-    """A horizontal support surface: a table top, a shelf board, a seat, the floor, or an object's top face."""
+    """A horizontal support surface: a table top, a shelf board, a seat, the floor, or an object's top
+    face."""
 
     id: str
     owner: str  # furniture name, object name, or "floor"
@@ -58,7 +60,8 @@ class Solid:
     owner: str
     kind: str  # "box" | "cylinder" | "sphere"
     center: tuple[float, float, float]
-    size: tuple[float, float, float]  # full extents along its own x, y, z (cylinder: 2r, 2r, h; sphere: 2r x 3)
+    # full extents along its own x, y, z (cylinder: 2r, 2r, h; sphere: 2r x 3)
+    size: tuple[float, float, float]
     yaw: float = 0.0
 
 
@@ -231,7 +234,7 @@ def _furniture(d: dict, i: int, defaults: dict) -> tuple[Furniture, list[Surface
         bz = [_num(b, f"shelf {name!r} boards[{k}]", positive=True) for k, b in enumerate(boards)]
         if any(b > H + 1e-6 for b in bz):
             raise InputError(f"shelf {name!r}: a board is above the shelf's height {H}; fix boards or size")
-        if any(b2 <= b1 for b1, b2 in zip(bz, bz[1:])):
+        if any(b2 <= b1 for b1, b2 in zip(bz, bz[1:], strict=False)):
             raise InputError(f"shelf {name!r}: boards must be listed from the bottom up, strictly increasing")
         if 2 * pt >= w:
             raise InputError(f"shelf {name!r}: panels ({pt} m each) wider than the shelf ({w} m)")
@@ -352,7 +355,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
         if n in objects:
             return objects[n]
         if n in visiting:
-            raise InputError(f"object {n!r} is part of a support cycle; a stack must end on furniture or floor")
+            raise InputError(f"object {n!r} is part of a support cycle; "
+                             "a stack must end on furniture or floor")
         visiting.add(n)
         d = raw[n]
         shape = d.get("shape")
@@ -375,7 +379,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
             raise InputError(f"object {n!r}: unknown shape {shape!r}; use box, cylinder or sphere")
         sup = d.get("support")
         if not isinstance(sup, str):
-            raise InputError(f"object {n!r} has no \"support\"; name a furniture surface, 'floor' or an object")
+            raise InputError(f"object {n!r} has no \"support\"; "
+                             "name a furniture surface, 'floor' or an object")
         sup = aliases.get(sup, sup)
         if sup in raw and raw[sup].get("shape") == "sphere":
             raise InputError(f"object {n!r} rests on {sup!r}, a sphere, which has no top face to hold it; "
