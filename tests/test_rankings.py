@@ -125,8 +125,8 @@ def test_calib_rankings_recipe_loads_and_fits(tmp_path):
     import json
     from pathlib import Path
 
+    from fallrisk_jax.commands.fit import fit_main
     from fallrisk_jax.engine.params import BOUNDS
-    from fallrisk_jax.fitting.calibrate import fit_main
     from fallrisk_jax.scene.spec import load_scene_json
 
     demo = Path(__file__).resolve().parents[1] / "calib" / "rankings_demo"
