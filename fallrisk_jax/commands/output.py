@@ -42,7 +42,7 @@ def add_config_args(ap: argparse.ArgumentParser) -> None:
 
 
 def ranked_rows(report: dict, labels: list[str]) -> list[dict]:
-    """The objects of one report, ranked by their largest risk_J over ``labels`` (as ``ranked_table``)."""
+    """The objects of one report, ranked by their largest risk_J over ``labels``."""
     objs = sorted(report["objects"], key=lambda o: -max((o["risk_J"][f] for f in labels), default=0.0))
     return [
         {

@@ -64,25 +64,6 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
     }
 
 
-def ranked_table(report: dict, fields: list[str]) -> str:
-    """Objects ranked by their largest risk_J over the fields, one line each."""
-    objs = sorted(report["objects"], key=lambda o: -max(o["risk_J"].values(), default=0.0))
-    name_w = max([len(o["id"]) for o in objs] + [6])
-    sup_w = max([len(o["support"]) for o in objs] + [7])
-    head = f"{'rank':>4}  {'object':<{name_w}}  {'support':<{sup_w}}  {'mass_kg':>7}"
-    for f in fields:
-        head += f"  {f[:10] + ' p':>12}  {'risk_J':>8}"
-    lines = [f"scene {report['scene']['name']}: {len(objs)} objects", head]
-    for r, o in enumerate(objs, 1):
-        line = f"{r:>4}  {o['id']:<{name_w}}  {o['support']:<{sup_w}}  {o['mass_kg']:>7.3f}"
-        for f in fields:
-            flag = "*" if o["flagged"][f] else " "
-            line += f"  {o['p_fall'][f]:>11.3f}{flag}  {o['risk_J'][f]:>8.3f}"
-        lines.append(line)
-    lines.append(f"(* flagged: p_fall >= {report['config']['risk']['flag_p_fall']:.2f})")
-    return "\n".join(lines)
-
-
 def write_json_atomic(path: Path, data: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
