@@ -78,17 +78,18 @@ def main(argv=None) -> int:
 
     from fallrisk_jax.config import load_config
     from fallrisk_jax.engine.fields import get_field
-    from fallrisk_jax.perception.io import load_input
     from fallrisk_jax.engine.params import init_params
     from fallrisk_jax.engine.pipeline import score_jit
     from fallrisk_jax.perception import perceive
+    from fallrisk_jax.perception.io import load_input
     from fallrisk_jax.report.risk_json import build_report, write_json_atomic
     from fallrisk_jax.scene.device import build_scene
 
     ap = argparse.ArgumentParser()
     ap.add_argument("path", nargs="?", default=str(ROOT.parent / "shared" / "data" / "scans" / "tum_desk"))
     ap.add_argument("--repeat", type=int, default=3, help="runs in all; the first pays the compile")
-    ap.add_argument("--field", default="earthquake,wind", help="engine field(s), comma-separated, as in fallrisk score")
+    ap.add_argument("--field", default="earthquake,wind",
+                    help="engine field(s), comma-separated, as in fallrisk score")
     ap.add_argument("--big", type=int, default=10_000_000, help="points of the synthetic memory test")
     ap.add_argument("--no-big", action="store_true")
     ap.add_argument("--big-child", action="store_true", help=argparse.SUPPRESS)
@@ -127,8 +128,8 @@ def main(argv=None) -> int:
                    "objects": len(spec.objects), "supports": len(spec.info["supports"]),
                    "first_run": first, "target_warm_s": 5.0}
     if not a.no_big:
-        r = subprocess.run([sys.executable, __file__, "--big-child", "--big", str(a.big)], capture_output=True,
-                           text=True)
+        r = subprocess.run([sys.executable, __file__, "--big-child", "--big", str(a.big)],
+                           capture_output=True, text=True)
         lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
         out["big"] = json.loads(lines[-1]) if lines else {"error": (r.stderr or "no output").strip()[-300:]}
     print(json.dumps(out))

@@ -23,12 +23,12 @@ def match(gt: np.ndarray, pred: np.ndarray, thr: float = 0.5):
     """Pairs (gt id, pred id, IoU) with IoU >= thr between per-point labels (objects are >= 0)."""
     m = (gt >= 0) | (pred >= 0)
     g, p = gt[m].astype(np.int64), pred[m].astype(np.int64)
-    gs = {k: int(v) for k, v in zip(*np.unique(g[g >= 0], return_counts=True))}
-    ps = {k: int(v) for k, v in zip(*np.unique(p[p >= 0], return_counts=True))}
+    gs = {k: int(v) for k, v in zip(*np.unique(g[g >= 0], return_counts=True), strict=True)}
+    ps = {k: int(v) for k, v in zip(*np.unique(p[p >= 0], return_counts=True), strict=True)}
     both = (g >= 0) & (p >= 0)
     keys, inter = np.unique(g[both] * 100000 + p[both], return_counts=True)
     out = []
-    for k, n in zip(keys, inter):
+    for k, n in zip(keys, inter, strict=True):
         gi, pi = int(k // 100000), int(k % 100000)
         iou = n / (gs[gi] + ps[pi] - n)
         if iou >= thr:
@@ -37,8 +37,8 @@ def match(gt: np.ndarray, pred: np.ndarray, thr: float = 0.5):
 
 
 def evaluate(name: str, cfg=None, score: bool = True) -> dict:
-    from fallrisk_jax.perception.io import load_input
     from fallrisk_jax.perception import perceive
+    from fallrisk_jax.perception.io import load_input
     from fallrisk_jax.scene.spec import load_scene_json
 
     truth = load_scene_json(SHARED / "scenes" / f"{name}.json")
@@ -54,7 +54,8 @@ def evaluate(name: str, cfg=None, score: bool = True) -> dict:
         com_in = spec.to_input(np.array(spec.objects[pi].com))[0]
         errs.append(float(np.linalg.norm(com_in - np.array(truth.objects[gi].com))))
     n_gt = len(truth.objects)
-    # earthquake 0.5 g p_fall from the scan's SceneSpec (the engine) against the simulated P(fall), matched objects
+    # earthquake 0.5 g p_fall from the scan's SceneSpec (the engine) against the simulated P(fall), matched
+    # objects
     p_scan, p_sim = [], []
     if pairs and score:
         import json
@@ -71,8 +72,9 @@ def evaluate(name: str, cfg=None, score: bool = True) -> dict:
         for gi, pi, _ in pairs:
             p_scan.append(float(pf[pi]))
             p_sim.append(float(sim[truth.objects[gi].name]["p_fall"]))
-    return {"p_fall_scan": p_scan, "p_fall_sim": p_sim,"scene": name, "gt": n_gt, "pred": npred, "matched": len(pairs),
-            "recall": len(pairs) / max(n_gt, 1), "precision": len(pairs) / max(npred, 1),
+    return {"p_fall_scan": p_scan, "p_fall_sim": p_sim, "scene": name, "gt": n_gt, "pred": npred,
+            "matched": len(pairs), "recall": len(pairs) / max(n_gt, 1),
+            "precision": len(pairs) / max(npred, 1),
             "com_err_median_m": float(np.median(errs)) if errs else None, "com_errs": errs, "time_s": dt,
             "missed": [truth.objects[i].name for i in range(n_gt) if i not in {a for a, _, _ in pairs}]}
 
@@ -87,7 +89,8 @@ def main(argv=None) -> int:
     rows = [evaluate(s) for s in a.scenes]
     for r in rows:
         print(f"{r['scene']}: gt {r['gt']} pred {r['pred']} matched {r['matched']} recall {r['recall']:.3f} "
-              f"precision {r['precision']:.3f} median COM err {1000 * (r['com_err_median_m'] or float('nan')):.1f} mm "
+              f"precision {r['precision']:.3f} "
+              f"median COM err {1000 * (r['com_err_median_m'] or float('nan')):.1f} mm "
               f"time {r['time_s']:.2f}s missed {r['missed']}")
     g = sum(r["gt"] for r in rows)
     p = sum(r["pred"] for r in rows)
@@ -98,7 +101,8 @@ def main(argv=None) -> int:
     ps = [v for r in rows for v in r["p_fall_scan"]]
     pt = [v for r in rows for v in r["p_fall_sim"]]
     rho = float(spearmanr(ps, pt).statistic) if len(ps) > 2 and np.ptp(ps) > 0 and np.ptp(pt) > 0 else None
-    print(json.dumps({"spearman_eq05_scan_vs_sim": rho, "spearman_n": len(ps),"recall": m / g, "precision": m / max(p, 1), "gt": g, "pred": p, "matched": m,
+    print(json.dumps({"spearman_eq05_scan_vs_sim": rho, "spearman_n": len(ps), "recall": m / g,
+                      "precision": m / max(p, 1), "gt": g, "pred": p, "matched": m,
                       "com_err_median_m": float(np.median(errs)) if errs else None,
                       "com_err_p90_m": float(np.percentile(errs, 90)) if errs else None}))
     return 0

@@ -21,7 +21,8 @@ def _write_ply(path, pts, cols=None, comment="z up, metres"):
     if cols is not None:
         head += ["property uchar red", "property uchar green", "property uchar blue"]
     head.append("end_header")
-    rows = [" ".join(f"{v:.6f}" for v in p) + ("" if cols is None else " " + " ".join(str(int(c)) for c in cols[i]))
+    rows = [" ".join(f"{v:.6f}" for v in p)
+            + ("" if cols is None else " " + " ".join(str(int(c)) for c in cols[i]))
             for i, p in enumerate(pts)]
     path.write_text("\n".join(head + rows) + "\n")
 
@@ -43,10 +44,10 @@ def test_text_npy_pcd_with_nan(tmp_path):
     np.save(tmp_path / "c.npy", pts.reshape(20, 20, 3))
     organized = pts.copy()
     organized[::4] = np.nan
-    hdr = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 20\nHEIGHT 20\n"
-           "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 400\nDATA ascii\n")
-    (tmp_path / "d.pcd").write_text(hdr + "\n".join(" ".join("nan" if not np.isfinite(v) else f"{v:.6f}" for v in p)
-                                                    for p in organized) + "\n")
+    hdr = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 20\n"
+           "HEIGHT 20\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 400\nDATA ascii\n")
+    (tmp_path / "d.pcd").write_text(hdr + "\n".join(" ".join("nan" if not np.isfinite(v) else f"{v:.6f}"
+                                                             for v in p) for p in organized) + "\n")
     for name, n in (("a.xyz", 400), ("b.pts", 400), ("c.npy", 400), ("d.pcd", 300)):
         c = load_input(tmp_path / name)
         assert len(c.points) == n, name

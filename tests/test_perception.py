@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.perception.io import PointCloud, load_input
 from fallrisk_jax.perception import perceive
+from fallrisk_jax.perception.io import PointCloud, load_input
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 SCANS = DATA / "scans"
-needs_scans = pytest.mark.skipif(not SCANS.exists(), reason="needs ../shared/data/scans (shared data not present)")
+needs_scans = pytest.mark.skipif(not SCANS.exists(),
+                                 reason="needs ../shared/data/scans (shared data not present)")
 needs_dev = pytest.mark.skipif(not (DATA / "oracle_dev" / "scans").exists(),
                                reason="needs ../shared/data/oracle_dev/scans (shared data not present)")
 
@@ -27,7 +28,8 @@ def _box_surface(c, s, step=0.006):
     for ax in range(3):
         for sgn in (-1, 1):
             o = [a for a in range(3) if a != ax]
-            u, v = np.meshgrid(np.arange(-s[o[0]] / 2, s[o[0]] / 2, step), np.arange(-s[o[1]] / 2, s[o[1]] / 2, step))
+            u, v = np.meshgrid(np.arange(-s[o[0]] / 2, s[o[0]] / 2, step),
+                               np.arange(-s[o[1]] / 2, s[o[1]] / 2, step))
             p = np.zeros((u.size, 3))
             p[:, o[0]], p[:, o[1]], p[:, ax] = u.ravel(), v.ravel(), sgn * s[ax] / 2
             pts.append(p + np.asarray(c))
@@ -39,11 +41,12 @@ def _synthetic():
     floor = _plane(-2, 2, -2, 2, 0.0)
     top = _plane(-0.6, 0.6, -0.4, 0.4, 0.72)
     legs = [_box_surface((sx * 0.55, sy * 0.35, 0.35), (0.04, 0.04, 0.7)) for sx in (-1, 1) for sy in (-1, 1)]
-    boxes = {"a": ((0.2, 0.1, 0.72 + 0.1), (0.1, 0.1, 0.2)), "b": ((-0.3, -0.1, 0.72 + 0.04), (0.16, 0.12, 0.08)),
+    boxes = {"a": ((0.2, 0.1, 0.72 + 0.1), (0.1, 0.1, 0.2)),
+             "b": ((-0.3, -0.1, 0.72 + 0.04), (0.16, 0.12, 0.08)),
              "c": ((1.2, 1.0, 0.15), (0.2, 0.2, 0.3))}
     objs = [_box_surface(c, s) for c, s in boxes.values()]
     # keep only what lies above the surface it rests on (the bottom face is not seen)
-    objs = [o[o[:, 2] > c[2] - s[2] / 2 + 1e-3] for o, (c, s) in zip(objs, boxes.values())]
+    objs = [o[o[:, 2] > c[2] - s[2] / 2 + 1e-3] for o, (c, s) in zip(objs, boxes.values(), strict=True)]
     return np.concatenate([floor, top] + legs + objs), boxes
 
 
@@ -61,7 +64,7 @@ def test_synthetic_z_up(synthetic):
     np.testing.assert_allclose(spec.info["up"], [0, 0, 1], atol=0.01)
     assert len(spec.objects) == 3
     coms = np.array([spec.to_input(np.array(o.com))[0] for o in spec.objects])
-    for c, s in boxes.values():
+    for c, _s in boxes.values():
         d = np.linalg.norm(coms - np.array(c), axis=1).min()
         assert d < 0.02, (c, d)
     vols = sorted(o.volume for o in spec.objects)
@@ -111,8 +114,8 @@ def test_single_plane_is_an_input_error():
 
 
 def test_completion_of_a_cylinder_seen_from_one_side():
-    """The front half of a vertical cylinder's wall, seen from -y, a few points per column at random heights: the
-    completed volume reaches the top and extends behind the seen half (COM at the axis, half way up)."""
+    """The front half of a vertical cylinder's wall, seen from -y, a few points per column at random heights:
+    the completed volume reaches the top and extends behind the seen half (COM at the axis, half way up)."""
     from fallrisk_jax.perception.complete import _complete
 
     rng = np.random.default_rng(1)
@@ -128,9 +131,9 @@ def test_completion_of_a_cylinder_seen_from_one_side():
 
 def test_completion_discounts_the_depth_noise_smear():
     """A 5 cm-radius can seen from the front and a little above (its front half and the front half of its top,
-    the rest hidden at the grazing angle), each point scattered along its ray by 1.2 cm of depth noise: the smear
-    makes the seen footprint look deeper than it is, and an extrusion that took that at face value would stop
-    short of the hidden back half; discounting the noise brings the COM a third nearer the axis."""
+    the rest hidden at the grazing angle), each point scattered along its ray by 1.2 cm of depth noise: the
+    smear makes the seen footprint look deeper than it is, and an extrusion that took that at face value would
+    stop short of the hidden back half; discounting the noise brings the COM a third nearer the axis."""
     from fallrisk_jax.perception.complete import _complete
 
     rng = np.random.default_rng(3)
@@ -152,8 +155,9 @@ def test_completion_discounts_the_depth_noise_smear():
 
 
 def _noisy_layers(tilt: float, laptop: bool, sigma: float = 0.010, seed: int = 0):
-    """A 0.43 m chair seat at 0.445 m (14 points per 3 cm cell) seen with ``sigma`` depth noise, optionally tilted by ``tilt`` (m over its
-    width) and with a 0.35 x 0.23 m laptop lying on it (top 2.05 cm higher): returns the seat's _Region."""
+    """A 0.43 m chair seat at 0.445 m (14 points per 3 cm cell) seen with ``sigma`` depth noise, optionally
+    tilted by ``tilt`` (m over its width) and with a 0.35 x 0.23 m laptop lying on it (top 2.05 cm higher):
+    returns the seat's _Region."""
     from fallrisk_jax.perception import PerceptionConfig
     from fallrisk_jax.perception.geometry import _hull
     from fallrisk_jax.perception.supports import _Region
@@ -195,8 +199,10 @@ def _counter_with_cube_at_its_corner(hidden: float):
     top = _plane(0.0, 1.2, 0.0, 0.6, 0.9)
     c = np.array([1.2 - 0.045, 0.6 - 0.045, 0.9 + 0.075])  # centre 4.5 cm in from both edges: 3 cm overhang
     top = top[np.maximum(np.abs(top[:, 0] - c[0]), np.abs(top[:, 1] - c[1])) > 0.075 + hidden]
-    front = np.stack(np.meshgrid(np.arange(0, 1.2, 0.01), [0.6], np.arange(0.01, 0.9, 0.01)), -1).reshape(-1, 3)
-    side = np.stack(np.meshgrid([1.2], np.arange(0, 0.6, 0.01), np.arange(0.01, 0.9, 0.01)), -1).reshape(-1, 3)
+    front = np.stack(np.meshgrid(np.arange(0, 1.2, 0.01), [0.6], np.arange(0.01, 0.9, 0.01)),
+                     -1).reshape(-1, 3)
+    side = np.stack(np.meshgrid([1.2], np.arange(0, 0.6, 0.01), np.arange(0.01, 0.9, 0.01)),
+                    -1).reshape(-1, 3)
     cube = _box_surface(c, (0.15, 0.15, 0.15))
     cube = cube[cube[:, 2] > 0.9 + 1e-3]
     front = front[(front[:, 0] < c[0] - 0.075) | (front[:, 2] < 0.6)]  # the overhang's shadow on the faces
@@ -221,7 +227,8 @@ def test_cube_hiding_and_overhanging_the_corner_of_an_open_top():
 def test_object_on_a_hidden_table_rests_on_an_unseen_support():
     """Only the top 9 cm of a cereal box standing on a hidden 0.66 m side table are seen (top face included):
     an object on a support marked unseen, at its lowest seen point, with a warning, and scored by the engine
-    on that top like on any other. A floating 2 cm post (the upper part of a hidden chair leg) is not an object."""
+    on that top like on any other. A floating 2 cm post (the upper part of a hidden chair leg) is not an
+    object."""
     from fallrisk_jax.config import load_config
     from fallrisk_jax.engine.params import init_params
     from fallrisk_jax.engine.pipeline import score_jit
@@ -276,14 +283,15 @@ def _sphere(c, r, step=0.01):
     n = int(4 * np.pi * r * r / step ** 2)
     k = np.arange(n) + 0.5
     phi, th = np.arccos(1 - 2 * k / n), np.pi * (1 + 5 ** 0.5) * k
-    return np.asarray(c) + r * np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], axis=1)
+    return np.asarray(c) + r * np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)],
+                                        axis=1)
 
 
 def test_what_sits_above_a_board_on_a_face_climbing_to_it_is_lifted_onto_the_board():
     """A cabinet's front face rising from a desk (0.72 m) to the cabinet top (1.10 m) with a 0.3 m ball on the
-    top's hidden end (the seen top stops 0.2 m short of it), in two components on the desk (the ball's far part
-    with the face beyond the seen top's reach, and its near part with the face within it): the whole ball is
-    lifted onto the board (the far part because the near part shows the board goes on there) and the faces
+    top's hidden end (the seen top stops 0.2 m short of it), in two components on the desk (the ball's far
+    part with the face beyond the seen top's reach, and its near part with the face within it): the whole ball
+    is lifted onto the board (the far part because the near part shows the board goes on there) and the faces
     are the board's furniture. A lamp as tall standing across the board (0.3 m off its long side) and a ball
     with no face reaching the board stay whole."""
     from fallrisk_jax.perception import PerceptionConfig
@@ -297,13 +305,15 @@ def test_what_sits_above_a_board_on_a_face_climbing_to_it_is_lifted_onto_the_boa
     ball = _sphere((-0.35, 0.15, 1.26), 0.15)
     ball = ball[ball[:, 2] > 1.12]
     far_f, far_b = face[:, 0] <= -0.42, ball[:, 0] <= -0.42
-    lamp = np.concatenate([_box_surface((0.3, -0.3, 0.95), (0.03, 0.03, 0.46)), _sphere((0.3, -0.3, 1.25), 0.08)])
+    lamp = np.concatenate([_box_surface((0.3, -0.3, 0.95), (0.03, 0.03, 0.46)),
+                           _sphere((0.3, -0.3, 1.25), 0.08)])
     p = np.concatenate([face[far_f], ball[far_b], face[~far_f], ball[~far_b], lamp, ball])
     n = np.cumsum([0, far_f.sum(), far_b.sum(), (~far_f).sum(), (~far_b).sum(), len(lamp), len(ball)])
     r = [np.arange(n[k], n[k + 1]) for k in range(6)]
     comps = [np.concatenate(r[0:2]), np.concatenate(r[2:4]), r[4], r[5]]
     left, lifted, faces = _lift_onto_boards(p, comps, 0.72, boards, cfg)
-    assert sorted(len(c) for c, _ in lifted) == sorted([len(r[1]), len(r[3])]) and {si for _, si in lifted} == {5}
+    assert sorted(len(c) for c, _ in lifted) == sorted([len(r[1]), len(r[3])])
+    assert {si for _, si in lifted} == {5}
     assert {len(c) for c in faces} == {len(r[0]), len(r[2])}
     assert [len(c) for c in left] == [len(lamp), len(ball)]
 
@@ -325,13 +335,15 @@ def test_a_flat_thing_of_another_hue_on_a_support_is_an_object():
     col[shade] *= 0.45
     sup = np.arange(len(p))
     out = _colour_objects(p, sup, col, cfg)
-    assert len(out) == 1 and set(out[0].tolist()) == set(np.flatnonzero(sheet).tolist()), [len(c) for c in out]
+    assert len(out) == 1 and set(out[0].tolist()) == set(np.flatnonzero(sheet).tolist()), \
+        [len(c) for c in out]
     assert _colour_objects(p, sup, None, cfg) == []
 
 
 def _chair_with_star_base():
     """A swivel chair: seat 0.45x0.45 at 0.46 m, a column, five 0.3 m legs at 4 cm height on the floor."""
-    parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)), _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
+    parts = [_box_surface((1.0, 1.0, 0.46), (0.45, 0.45, 0.03)),
+             _box_surface((1.0, 1.0, 0.25), (0.05, 0.05, 0.40))]
     for k in range(5):
         a = 2 * np.pi * k / 5
         c = (1.0 + 0.15 * np.cos(a), 1.0 + 0.15 * np.sin(a), 0.04)
@@ -347,7 +359,8 @@ def test_chair_star_base_is_furniture_and_bottle_is_an_object():
     floor = _plane(-2, 2, -2, 2, 0.0)
     bottle = _box_surface((-1.0, -0.8, 0.15), (0.07, 0.07, 0.30))
     bottle = bottle[bottle[:, 2] > 1e-3]
-    spec, _ = perceive(PointCloud(np.concatenate([floor, _chair_with_star_base(), bottle]), frame_hint="z_up"))
+    spec, _ = perceive(PointCloud(np.concatenate([floor, _chair_with_star_base(), bottle]),
+                                  frame_hint="z_up"))
     on_floor = [o for o in spec.objects if o.support == "floor"]
     assert len(on_floor) == 1, [(o.center, o.size) for o in on_floor]
     np.testing.assert_allclose(on_floor[0].com[:2], (-1.0, -0.8), atol=0.02)
@@ -413,8 +426,8 @@ def _ball_box_cylinder_on_a_table(seed=0):
 def test_a_ball_on_a_table_is_completed_as_a_sphere_and_a_box_and_a_cylinder_are_not():
     """The ball's near half (seen from one side and above, with depth noise) becomes a sphere resting on the
     table: radius and centre within 1 cm, volume and centre of mass the sphere's; the box and the cylinder of
-    about the same size beside it stay boxes (measured: the ball's fit r 0.2000 m, RMS 0.012 r; the box's and the
-    cylinder's best resting spheres RMS 0.134 r and 0.120 r, over the 0.08 r limit)."""
+    about the same size beside it stay boxes (measured: the ball's fit r 0.2000 m, RMS 0.012 r; the box's and
+    the cylinder's best resting spheres RMS 0.134 r and 0.120 r, over the 0.08 r limit)."""
     cloud, (ball_c, r), box_c, cyl_c = _ball_box_cylinder_on_a_table()
     spec, _ = perceive(cloud)
     assert len(spec.objects) == 3, [(o.center, o.size) for o in spec.objects]
@@ -443,7 +456,7 @@ def real():
 @needs_scans
 def test_every_real_scan_runs_end_to_end(real):
     assert len(real) == 6
-    for name, (spec, seg) in real.items():
+    for name, (spec, _seg) in real.items():
         assert spec.info["floor"]["plane"] and len(spec.info["up"]) == 3, name
         for o in spec.objects:
             assert o.volume > 0 and np.isfinite(o.com).all(), name
@@ -454,7 +467,8 @@ def test_every_real_scan_runs_end_to_end(real):
 def test_tum_desk(real):
     spec, _ = real["tum_desk"]
     assert spec.info["floor"]["visible"]
-    desk = [s for s in spec.info["supports"] if 0.70 <= s["height_above_floor"] <= 0.76 and s["area_m2"] > 0.3]
+    desk = [s for s in spec.info["supports"]
+            if 0.70 <= s["height_above_floor"] <= 0.76 and s["area_m2"] > 0.3]
     assert desk, spec.info["supports"]
     raised = {s["id"] for s in spec.info["supports"] if s["height_above_floor"] >= 0.70}
     on = [o for o in spec.objects if o.support in raised]
@@ -463,8 +477,8 @@ def test_tum_desk(real):
 
 @needs_scans
 def test_tum_desk_floor(real):
-    """The chairs' star bases and casters, and the office far behind (beyond the sensor's range), are not objects
-    on the floor (there used to be 19; the waste bin and a few caster pieces remain)."""
+    """The chairs' star bases and casters, and the office far behind (beyond the sensor's range), are not
+    objects on the floor (there used to be 19; the waste bin and a few caster pieces remain)."""
     spec, _ = real["tum_desk"]
     on_floor = [o for o in spec.objects if o.support == "floor"]
     assert len(on_floor) <= 6, [(o.center, o.size) for o in on_floor]
@@ -492,9 +506,9 @@ def test_bottles_standing_on_the_floor_low_risk(real):
 
 
 def _tum_shelf_and_magazine(real):
-    """TUM desk, earthquake 0.5 g: (risk_J of the objects standing on the raised shelf, the cabinet top at ~1.14
-    m, as [(object, risk_J)], the magazine's risk_J). The magazine: the flat object (under 3 cm) lying on the
-    desk (0.70-0.76 m) with a footprint of a magazine (15-40 cm both ways)."""
+    """TUM desk, earthquake 0.5 g: (risk_J of the objects standing on the raised shelf, the cabinet top at
+    ~1.14 m, as [(object, risk_J)], the magazine's risk_J). The magazine: the flat object (under 3 cm) lying
+    on the desk (0.70-0.76 m) with a footprint of a magazine (15-40 cm both ways)."""
     from fallrisk_jax.config import load_config
     from fallrisk_jax.engine.params import init_params
     from fallrisk_jax.engine.pipeline import score_jit
@@ -503,21 +517,24 @@ def _tum_shelf_and_magazine(real):
     spec, _ = real["tum_desk"]
     height = {s["id"]: s["height_above_floor"] for s in spec.info["supports"]}
     cfg = load_config(None, {"earthquake.pga_g": 0.5})
-    risk = np.asarray(score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("earthquake",))["earthquake"].risk_J)
-    shelf = [(o, float(risk[i])) for i, o in enumerate(spec.objects) if abs(height.get(o.support, 0.0) - 1.14) < 0.03]
+    res = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("earthquake",))
+    risk = np.asarray(res["earthquake"].risk_J)
+    shelf = [(o, float(risk[i])) for i, o in enumerate(spec.objects)
+             if abs(height.get(o.support, 0.0) - 1.14) < 0.03]
     mags = [i for i, o in enumerate(spec.objects) if 0.70 <= height.get(o.support, 0.0) <= 0.76
-            and o.size[2] < 0.03 and 0.15 <= min(o.size[:2]) and max(o.size[:2]) <= 0.40]
+            and o.size[2] < 0.03 and min(o.size[:2]) >= 0.15 and max(o.size[:2]) <= 0.40]
     assert len(mags) == 1, [spec.objects[i] for i in mags]
     return shelf, float(risk[mags[0]])
 
 
 @needs_scans
 def test_tum_bottles_on_the_raised_shelf_outrank_the_magazine(real):
-    """The issue's "the bottles ... on the raised shelf outrank the magazine under earthquake": the report ranks
-    by risk_J, so a bottle (an object on the cabinet top at ~1.14 m, 8-30 cm tall, under 20 cm across) has a
-    higher risk_J than the magazine lying flat on the desk (which cannot tip). The green-capped bottle on the
-    top's right end is seen, in two pieces; the two clear bottles beside the globe let the depth through to the
-    wall behind and are not objects. The globe is on the shelf as well (its ranking: the test below)."""
+    """The issue's "the bottles ... on the raised shelf outrank the magazine under earthquake": the report
+    ranks by risk_J, so a bottle (an object on the cabinet top at ~1.14 m, 8-30 cm tall, under 20 cm across)
+    has a higher risk_J than the magazine lying flat on the desk (which cannot tip). The green-capped bottle
+    on the top's right end is seen, in two pieces; the two clear bottles beside the globe let the depth
+    through to the wall behind and are not objects. The globe is on the shelf as well (its ranking: the test
+    below)."""
     shelf, mag = _tum_shelf_and_magazine(real)
     bottles = [j for o, j in shelf if 0.08 <= o.size[2] <= 0.30 and max(o.size[:2]) <= 0.20]
     assert bottles and max(bottles) > mag, (bottles, mag)
@@ -527,9 +544,10 @@ def test_tum_bottles_on_the_raised_shelf_outrank_the_magazine(real):
 
 @needs_scans
 def test_tum_globe_on_the_raised_shelf_outranks_the_magazine(real):
-    """The issue's "the globe on the raised shelf outranks the magazine": the globe (the object on the cabinet top
-    at ~1.14 m at least 30 cm in every direction) has a higher risk_J than the magazine. As a box (0.40 x 0.35 x
-    0.41 m) it neither tipped nor slid at 0.5 g (risk_J 0, as the magazine's); as the ball it is, it rolls off."""
+    """The issue's "the globe on the raised shelf outranks the magazine": the globe (the object on the cabinet
+    top at ~1.14 m at least 30 cm in every direction) has a higher risk_J than the magazine. As a box (0.40 x
+    0.35 x 0.41 m) it neither tipped nor slid at 0.5 g (risk_J 0, as the magazine's); as the ball it is, it
+    rolls off."""
     shelf, mag = _tum_shelf_and_magazine(real)
     globes = [j for o, j in shelf if min(o.size) >= 0.3]
     assert len(globes) == 1, [o for o, _ in shelf]
@@ -577,9 +595,9 @@ def test_dev_benchmark():
 
 
 def test_no_floor_warning_stays_the_floors_when_an_object_rests_on_a_hidden_top():
-    """A 1 x 1 m lowest surface (under floor_visible_area: "no floor visible") and a flat box held 0.5 m above it
-    by nothing the scan shows: the floor's warning in the report is the no-floor one, not the hidden top's (the
-    last warning, which it used to be)."""
+    """A 1 x 1 m lowest surface (under floor_visible_area: "no floor visible") and a flat box held 0.5 m above
+    it by nothing the scan shows: the floor's warning in the report is the no-floor one, not the hidden top's
+    (the last warning, which it used to be)."""
     plane = _plane(-0.5, 0.5, -0.5, 0.5, 0.0)
     box = _box_surface((0.0, 0.0, 0.53), (0.25, 0.25, 0.06))
     box = box[box[:, 2] > 0.5 + 1e-3]

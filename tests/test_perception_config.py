@@ -69,7 +69,7 @@ def test_material_reaches_scanned_objects_and_the_floor(scan):
     assert spec2.floor_friction == 0.35
     assert [s.friction for s in spec2.surfaces if s.id == "floor"] == [0.35]
     # the same geometry: only the material changed
-    for a, b in zip(spec.objects, spec2.objects):
+    for a, b in zip(spec.objects, spec2.objects, strict=True):
         assert (a.com, a.size, a.volume, a.support) == (b.com, b.size, b.volume, b.support)
 
 

@@ -85,5 +85,5 @@ def test_perceived_objects_seen_all_round_and_from_one_side():
     cloud, *_ = _ball_box_cylinder_on_a_table()
     spec, seg = perceive(cloud)
     assert len(spec.objects) == 3
-    for o, f in zip(spec.objects, seg.seen_fraction):
+    for o, f in zip(spec.objects, seg.seen_fraction, strict=True):
         assert 0.25 <= f <= 0.6, (o.name, o.shape, f)

@@ -11,7 +11,8 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 __all__ = ["PerceptionConfig", "perceive"]
-_EXPORTS = {"PerceptionConfig": "fallrisk_jax.perception.config", "perceive": "fallrisk_jax.perception.pipeline"}
+_EXPORTS = {"PerceptionConfig": "fallrisk_jax.perception.config",
+            "perceive": "fallrisk_jax.perception.pipeline"}
 
 
 def __getattr__(name: str) -> Any:

@@ -38,17 +38,18 @@ def clean(cloud: PointCloud, cfg: PerceptionConfig) -> Cleaned:
     if not valid.any():
         raise InputError(f"{src}: all {n_in} points are NaN/inf; give a scan with valid points")
     warnings = list(cloud.warnings)
-    c2 = PointCloud(pts_in[valid], None, src, cloud.kind, cloud.units, 1.0, cloud.frame_hint, cloud.viewpoints)
+    c2 = PointCloud(pts_in[valid], None, src, cloud.kind, cloud.units, 1.0, cloud.frame_hint,
+                    cloud.viewpoints)
     c2 = to_metres(c2)
     warnings += [w for w in c2.warnings if w not in warnings]
     scale = c2.scale
     pts = pts_in[valid] * scale
     vox, inv = voxel_downsample(pts, cfg.voxel)
-    col_v = _voxel_colours(None if cloud.colors is None else np.asarray(cloud.colors, float).reshape(-1, 3)[valid],
-                           inv, len(vox))
+    col_v = _voxel_colours(None if cloud.colors is None
+                           else np.asarray(cloud.colors, float).reshape(-1, 3)[valid], inv, len(vox))
     if len(vox) < 100:
-        raise InputError(f"{src}: only {len(vox)} distinct {cfg.voxel * 100:.0f} cm cells occupied; give a denser "
-                         f"scan of a room")
+        raise InputError(f"{src}: only {len(vox)} distinct {cfg.voxel * 100:.0f} cm cells occupied; "
+                         f"give a denser scan of a room")
     return Cleaned(src, n_in, valid, c2, scale, pts, vox, inv, col_v, warnings)
 
 

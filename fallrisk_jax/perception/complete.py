@@ -34,8 +34,8 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
 
     ``view_dir``: the horizontal direction the sensor(s) that saw the object looked along (unit xy), or None;
     the far side is hidden: the seen footprint is extruded along it until it is as deep as it is wide
-    (round/boxy objects). A column's top is the highest point within ``top_radius`` of it (a wall seen from the
-    side leaves a few points per column at random heights, whose maximum underestimates the top).
+    (round/boxy objects). A column's top is the highest point within ``top_radius`` of it (a wall seen from
+    the side leaves a few points per column at random heights, whose maximum underestimates the top).
 
     Returns (volume m^3, com [3], footprint xy points [M, 2], top z).
     """
@@ -52,7 +52,8 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
         # the 2nd-98th percentile spread of a surface smeared along the rays by noise sigma is ~4 sigma wider
         depth, width = max(hi_d - lo_d - 4.0 * noise, 0.0), hi_w - lo_w
         # seen from above, the top face shows the depth; seen only from the side, the points lie on the near
-        # half (at least half a width is hidden behind them; depth noise along the rays inflates the seen depth)
+        # half (at least half a width is hidden behind them; depth noise along the rays inflates the seen
+        # depth)
         ext = width - depth if top_seen else max(width - depth, 0.5 * width)
         if ext > 0.1 * width:
             steps = np.linspace(0.0, ext, 6)
@@ -99,19 +100,19 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
 
 def _ball(q: np.ndarray, z_base: float, view_dir: np.ndarray | None, noise: float, support: np.ndarray | None,
           cfg: PerceptionConfig) -> tuple[float, float, float] | None:
-    """(cx, cy, r) of the sphere resting on the surface at ``z_base`` that the object's points ``q`` lie on, or
-    None when they do not show a ball.
+    """(cx, cy, r) of the sphere resting on the surface at ``z_base`` that the object's points ``q`` lie on,
+    or None when they do not show a ball.
 
     The sphere touches the support (centre z = z_base + r): the algebraic fit, linear in (cx, cy, r,
-    k = cx^2 + cy^2), |p - (cx, cy, z_base)|^2 = 2 x cx + 2 y cy + 2 (z - z_base) r - k, is refined by Gauss-Newton
-    on the distances to the sphere (the algebraic fit weighs the far points more: on the TUM globe it gives
-    r = 0.197 m at RMS 2.25 cm, the distance fit r = 0.204 m at 1.21 cm). It is a ball when the RMS residual is
-    small for r and for the depth noise ``noise`` (sigma, m), the seen top is about 2r above the support, the
-    extent across the view ``view_dir`` (the larger horizontal extent without one) is about 2r (only the near
-    half is seen along it), the points are spread over the sphere (not a flat patch) and the centre is over
-    ``support`` (polygon, with ``cfg.support_margin``; None: anywhere): the outline as it reaches under the
-    object (``_reach_under``), since a ball hides the board behind it (the TUM globe's centre is 0.15 m past the
-    seen end of the cabinet top it stands on)."""
+    k = cx^2 + cy^2), |p - (cx, cy, z_base)|^2 = 2 x cx + 2 y cy + 2 (z - z_base) r - k, is refined by
+    Gauss-Newton on the distances to the sphere (the algebraic fit weighs the far points more: on the TUM
+    globe it gives r = 0.197 m at RMS 2.25 cm, the distance fit r = 0.204 m at 1.21 cm). It is a ball when the
+    RMS residual is small for r and for the depth noise ``noise`` (sigma, m), the seen top is about 2r above
+    the support, the extent across the view ``view_dir`` (the larger horizontal extent without one) is about
+    2r (only the near half is seen along it), the points are spread over the sphere (not a flat patch) and the
+    centre is over ``support`` (polygon, with ``cfg.support_margin``; None: anywhere): the outline as it
+    reaches under the object (``_reach_under``), since a ball hides the board behind it (the TUM globe's
+    centre is 0.15 m past the seen end of the cabinet top it stands on)."""
     if len(q) < cfg.min_object_points:
         return None
     x, y, z = q[:, 0], q[:, 1], q[:, 2] - z_base
@@ -154,8 +155,9 @@ def _ball(q: np.ndarray, z_base: float, view_dir: np.ndarray | None, noise: floa
 
 def _reach_under(surfaces: list, si: int, panels: list, foot: np.ndarray, com: np.ndarray, rad: float,
                  cfg: PerceptionConfig) -> None:
-    """Support ``si`` (``surfaces[1 + si]``; none below 0) grown, in place, under the centre of mass ``com`` of an
-    object resting on it where its outline misses it, with the object's footprint ``foot`` within ``rad``."""
+    """Support ``si`` (``surfaces[1 + si]``; none below 0) grown, in place, under the centre of mass ``com``
+    of an object resting on it where its outline misses it, with the object's footprint ``foot`` within
+    ``rad``."""
     if si < 0:
         return
     poly = np.asarray(surfaces[1 + si].polygon)
@@ -186,7 +188,7 @@ def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None
         if L < 1e-6 or h < 1e-6:
             continue
         stop = r + 3.0 * noise_k * L ** 2  # the object's own points scatter along the ray by the depth noise
-        if len(eyes) > 1 and tree is not None and L > stop + cfg.view_min_gap:
+        if len(eyes) > 1 and tree is not None and stop + cfg.view_min_gap < L:
             t = np.arange(cfg.view_start, L - stop, cfg.view_step)
             if len(t):
                 d, _ = tree.query(e + t[:, None] * (v / L), distance_upper_bound=cfg.view_block_radius)
@@ -232,21 +234,21 @@ def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: Sc
                                   "area_m2": round(_poly_area(poly), 4),
                                   "outline": _to_input_list(np.c_[poly, np.full(4, z_base)], to_input),
                                   "owner": sid, "seen": False})
-            warnings.append(f"{src}: object_{k} rests on a surface the scan does not show; assumed at its lowest "
-                            f"seen point, {z_base:.2f} m above the floor")
+            warnings.append(f"{src}: object_{k} rests on a surface the scan does not show; assumed at its "
+                            f"lowest seen point, {z_base:.2f} m above the floor")
             log.warning(warnings[-1])
         else:
             z_base = 0.0 if si < 0 else supports[si].z
             sid = FLOOR if si < 0 else sup_ids[si]
-        noise = cfg.noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1))) if eyes is not None \
-            and len(eyes) else 0.0
+        noise = cfg.noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1))) \
+            if eyes is not None and len(eyes) else 0.0
         view = _view_direction(q, eyes, tree_all, cfg)
         vol, com, foot, top = _complete(q, z_base, view, cfg.column, top_radius=cfg.top_radius, noise=noise)
         cx, cy, sx, sy, yaw = _min_area_rect(foot)
         hz = top - z_base
         name = f"object_{k}"
-        obj = ObjectSpec(name, "box", (sx, sy, hz), (cx, cy, z_base + hz / 2), tuple(map(float, com)), yaw, sid,
-                         vol, density, None, friction, cfg.cd, "scan")
+        obj = ObjectSpec(name, "box", (sx, sy, hz), (cx, cy, z_base + hz / 2), tuple(map(float, com)), yaw,
+                         sid, vol, density, None, friction, cfg.cd, "scan")
         # an object at rest has its centre of mass over its support: where the seen outline misses it (the
         # object hides the board's corner or back), the support reaches under it
         reach_under = partial(_reach_under, surfaces, si, panels[si] if si >= 0 else [], foot, cfg=cfg)
@@ -255,8 +257,8 @@ def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: Sc
         if ball is not None:  # the whole sphere, seen side and hidden side: its volume and centre of mass
             bx, by, br = ball
             c = (bx, by, z_base + br)
-            obj = ObjectSpec(name, "sphere", (2 * br, 2 * br, 2 * br), c, c, 0.0, sid, 4.0 / 3.0 * math.pi * br ** 3,
-                             density, None, friction, cfg.ball_cd, "scan")
+            obj = ObjectSpec(name, "sphere", (2 * br, 2 * br, 2 * br), c, c, 0.0, sid,
+                             4.0 / 3.0 * math.pi * br ** 3, density, None, friction, cfg.ball_cd, "scan")
             reach_under(np.array(c), br)
             log.info("%s: %s is a ball, r %.3f m, centre (%.3f, %.3f, %.3f)", src, name, br, *c)
         objects.append(obj)

@@ -36,10 +36,12 @@ class PerceptionConfig:
     support_margin: float = 0.04  # m, objects may overhang a support's outline by this much
     grow_rings: int = 2  # cells a thin object's footprint may grow past its raised cells (_grow_thin)
     min_height_seen_from_below: float = 0.035  # m, on a board every sensor saw from below (its top unseen)
-    max_object_range: float = 6.0  # m from the nearest sensor; farther clusters are not assessed (depth noise)
+    # m from the nearest sensor; farther clusters are not assessed (depth noise)
+    max_object_range: float = 6.0
     fragment_gap: float = 0.025  # m, height-map components closer than this in 3-D may be one object ...
     max_fragment_union: float = 0.3  # m, ... when the union is no wider than this
-    support_search: float = 0.12  # m, objects hiding a support's edge may reach this far past its seen outline
+    # m, objects hiding a support's edge may reach this far past its seen outline
+    support_search: float = 0.12
     max_headroom: float = 2.5  # m
     min_floor_area: float = 0.3  # m^2
     floor_visible_area: float = 1.5  # m^2: a smaller lowest surface triggers the "no floor visible" warning
@@ -49,12 +51,14 @@ class PerceptionConfig:
     min_side_coverage: float = 0.15  # share of its side-view bounding box an object's points cover (_sparse)
     max_object_extent: float = 0.65  # m, a larger cluster is furniture
     max_floor_object_height: float = 0.65  # m
-    min_unseen_support_height: float = 0.3  # m: a cluster this high with nothing seen below it rests on a hidden top
+    # m: a cluster this high with nothing seen below it rests on a hidden top
+    min_unseen_support_height: float = 0.3
     column: float = 0.005  # m, completion column size
-    # balls (_ball): a cluster whose points fit a sphere resting on its support is completed as that sphere. On
-    # the real scans the TUM globe is the one ball (fit RMS 0.059 r, seen height 1.01 x 2r, seen width 0.86 x 2r,
-    # coverage 0.69); the clusters with ball-like extents (cups, boxes, vases, bottles) fit with RMS >= 0.145 r,
-    # and the tall thin ones that fit better (bottles, posts: RMS 0.025-0.072 r) are at most 0.48 x 2r wide
+    # balls (_ball): a cluster whose points fit a sphere resting on its support is completed as that sphere.
+    # On the real scans the TUM globe is the one ball (fit RMS 0.059 r, seen height 1.01 x 2r, seen width
+    # 0.86 x 2r, coverage 0.69); the clusters with ball-like extents (cups, boxes, vases, bottles) fit with
+    # RMS >= 0.145 r, and the tall thin ones that fit better (bottles, posts: RMS 0.025-0.072 r) are at most
+    # 0.48 x 2r wide
     ball_rms: float = 0.08  # the fit's RMS residual is at most this share of r ...
     ball_rms_noise: float = 2.5  # ... and at most this many depth-noise sigmas at the cluster's range ...
     ball_rms_floor: float = 0.005  # m, ... plus this (half a voxel: centroids and surface texture)
@@ -64,8 +68,8 @@ class PerceptionConfig:
     #                                a side: the globe's is 0.86; more than 1 is something wider than a ball)
     ball_width_max: float = 1.15
     ball_coverage: float = 0.85  # the unit directions from the centre to the points average to at most this
-    #                              length: not a flat patch (a cap of 46 deg half-angle; a hemisphere seen from
-    #                              its pole, foreshortened, is 0.67)
+    #                              length: not a flat patch (a cap of 46 deg half-angle; a hemisphere seen
+    #                              from its pole, foreshortened, is 0.67)
     ball_cd: float = 0.47  # drag coefficient of a sphere
     max_support_vertices: int = 16
     # gravity and floor (gravity.py)

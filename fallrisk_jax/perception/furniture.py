@@ -28,8 +28,8 @@ from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, Solid, 
 def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float,
               rim_width: float = 0.03) -> np.ndarray:
     """[len(cand)] bool: candidates in ``cs`` cells on or beyond the rim of board ``r`` (outside its outline
-    shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side panel
-    rising to the next board, seen only from the front (the board hides it below)."""
+    shrunk by 3 cm) that reach ``z_high`` (near the top of the search, under the board above): a back or side
+    panel rising to the next board, seen only from the front (the board hides it below)."""
     if len(cand) == 0:
         return np.zeros(0, bool)
     kc = np.floor(p[cand, :2] / cs).astype(np.int64)
@@ -49,7 +49,8 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
 
     ``head``: the clearance to the board above (None: nothing above). A panel runs on up to that board; the
     front face of a counter or table under an object standing at its edge stops at the top, so without a board
-    above nothing is a wall, and a line of such cells is one only where the structure reaches the board above."""
+    above nothing is a wall, and a line of such cells is one only where the structure reaches the board
+    above."""
     if head is None:
         return np.zeros(len(cand), bool)
     z = p[:, 2]
@@ -64,7 +65,8 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
     k_hi = set(map(tuple, np.floor(p[hi, :2] / cs).astype(np.int64).tolist())) & k_lo
     if not k_hi:
         return np.zeros(len(cand), bool)
-    # a panel is a line of such cells; a support's edge face under an object at the edge is as short as the object
+    # a panel is a line of such cells; a support's edge face under an object at the edge is as short as the
+    # object
     from scipy import ndimage
 
     kk = np.array(sorted(k_hi), np.int64)
@@ -85,7 +87,8 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
 
 
 def _cells_with_points_between(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: float, cs: float) -> float:
-    """Share of the ``cs`` xy cells of the points ``q`` that hold a scan point ``p`` with ``z_lo < z < z_hi``."""
+    """Share of the ``cs`` xy cells of the points ``q`` that hold a scan point ``p`` with
+    ``z_lo < z < z_hi``."""
     kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
     lo_q, hi_q = kq.min(axis=0), kq.max(axis=0)
     z = p[:, 2]
@@ -101,8 +104,8 @@ def _cells_with_points_between(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: 
 def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float,
                  cfg: PerceptionConfig) -> float:
     """Share of the ``cs`` xy cells of the points ``q`` under which scan points continue below the support's
-    board (between ``band`` + ``cfg.below_gap`` and ``cfg.below_depth`` under its height): a structure passing the
-    board level."""
+    board (between ``band`` + ``cfg.below_gap`` and ``cfg.below_depth`` under its height): a structure passing
+    the board level."""
     depth = min(cfg.below_depth, z0 - cfg.below_floor_clearance)  # not the floor under a bottom board
     return _cells_with_points_between(p, q, z0 - depth, z0 - band - cfg.below_gap, cs)
 
@@ -131,8 +134,8 @@ def _is_panel(q: np.ndarray, z0: float, cfg: PerceptionConfig) -> bool:
 
 
 def _edge_blocked(poly: np.ndarray, panel_xy: list, cfg: PerceptionConfig) -> np.ndarray:
-    """Edge i of ``poly`` (at least ``cfg.blocked_min_edge`` long) is blocked when panel points lie along more than
-    ``cfg.blocked_cover`` of it (within ``cfg.blocked_dist``, in ``cfg.blocked_bin`` bins)."""
+    """Edge i of ``poly`` (at least ``cfg.blocked_min_edge`` long) is blocked when panel points lie along more
+    than ``cfg.blocked_cover`` of it (within ``cfg.blocked_dist``, in ``cfg.blocked_bin`` bins)."""
     out = np.zeros(len(poly), bool)
     if not panel_xy:
         return out
@@ -141,7 +144,7 @@ def _edge_blocked(poly: np.ndarray, panel_xy: list, cfg: PerceptionConfig) -> np
         a, b = poly[i], poly[(i + 1) % len(poly)]
         e = b - a
         L = float(np.linalg.norm(e))
-        if L < cfg.blocked_min_edge:
+        if cfg.blocked_min_edge > L:
             continue
         t = (xy - a) @ e / L
         d = np.abs((xy - a) @ np.array([-e[1], e[0]]) / L)
@@ -153,11 +156,12 @@ def _edge_blocked(poly: np.ndarray, panel_xy: list, cfg: PerceptionConfig) -> np
 
 
 def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConfig) -> list:
-    """A component longer than any object (``cfg.max_object_extent``) that runs along the support's outline (the
-    foot of a back panel, a board's noisy edge) with something attached to it (a book lying against the back) is
-    split: the clusters (``cfg.cluster_radius``) of its points farther than ``cfg.rim_width`` from the outline that
-    are large enough to be something in their own right (>= ``cfg.piece_factor`` x ``cfg.min_object_points``: what is left of a panel's
-    noise is not) become components of their own, judged like any other; the rest stays one piece."""
+    """A component longer than any object (``cfg.max_object_extent``) that runs along the support's outline
+    (the foot of a back panel, a board's noisy edge) with something attached to it (a book lying against the
+    back) is split: the clusters (``cfg.cluster_radius``) of its points farther than ``cfg.rim_width`` from
+    the outline that are large enough to be something in their own right (>= ``cfg.piece_factor`` x
+    ``cfg.min_object_points``: what is left of a panel's noise is not) become components of their own, judged
+    like any other; the rest stays one piece."""
     out = []
     for c in comps:
         q = p[c]
@@ -189,13 +193,13 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list,
     as many above it, a top edge at the board's height (``cfg.min_object_points`` points in its band: the
     face reaching the board), and the lowest of those above it lie where the board is: on its rectangle
     continued in line past its seen ends by up to half the largest object extent (the board goes on under
-    what hides it; across the board only ``cfg.lift_touch``), or within ``cfg.lift_touch`` of the footprint of what was lifted
-    onto it already (the board goes on under that too). Returns (the components left whole, [(points lifted,
-    support index)], [the faces below the cuts])."""
+    what hides it; across the board only ``cfg.lift_touch``), or within ``cfg.lift_touch`` of the footprint of
+    what was lifted onto it already (the board goes on under that too). Returns (the components left whole,
+    [(points lifted, support index)], [the faces below the cuts])."""
     left, lifted, faces = list(comps), [], []
     touch = cfg.lift_touch
     regions = {}
-    for si, zb, hull, band in boards:
+    for si, _zb, hull, _band in boards:
         cx, cy, sx, sy, yaw = _min_area_rect(hull)
         reach = 0.5 * cfg.max_object_extent  # what hides the board's end hides at most its own extent
         sx, sy = (sx + 2 * reach, sy + 2 * touch) if sx >= sy else (sx + 2 * touch, sy + 2 * reach)
@@ -233,11 +237,11 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list,
 
 def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig) -> bool:
     """Whether the points ``q`` (lowest at ``base``) look like an object resting on a top the scan does not
-    show, not like the upper part of furniture whose lower part is hidden: at least ``cfg.hidden_top_min_width``
-    across both ways (not a leg, a post or a panel's edge), at most ``cfg.hidden_top_max_height`` seen, and a top
-    face seen (>= ``cfg.hidden_top_face_share`` of the points within ``cfg.hidden_top_face_band`` of the highest), as
-    any object under a sensor above it shows; a few points are not evidence enough (the caller asks for
-    ``cfg.piece_factor`` x ``cfg.min_object_points``)."""
+    show, not like the upper part of furniture whose lower part is hidden: at least
+    ``cfg.hidden_top_min_width`` across both ways (not a leg, a post or a panel's edge), at most
+    ``cfg.hidden_top_max_height`` seen, and a top face seen (>= ``cfg.hidden_top_face_share`` of the points
+    within ``cfg.hidden_top_face_band`` of the highest), as any object under a sensor above it shows; a few
+    points are not evidence enough (the caller asks for ``cfg.piece_factor`` x ``cfg.min_object_points``)."""
     e = _principal_extents(q)
     zmax = float(q[:, 2].max())
     return bool(e[0] >= cfg.hidden_top_min_width and e[1] <= cfg.max_object_extent
@@ -246,15 +250,17 @@ def _resting_shape(q: np.ndarray, base: float, cfg: PerceptionConfig) -> bool:
                 and not _sparse(q, cfg))
 
 
-def _nothing_below(p: np.ndarray, q: np.ndarray, band: float, base: float, cs: float, share: float = 0.1) -> bool:
-    """True when the scan shows nothing under the points ``q`` (whose lowest points are at ``base``): fewer than
-    ``share`` of their ``cs`` xy cells hold a point between the floor band and 3 cm under ``base``."""
+def _nothing_below(p: np.ndarray, q: np.ndarray, band: float, base: float, cs: float,
+                   share: float = 0.1) -> bool:
+    """True when the scan shows nothing under the points ``q`` (whose lowest points are at ``base``): fewer
+    than ``share`` of their ``cs`` xy cells hold a point between the floor band and 3 cm under ``base``."""
     return _cells_with_points_between(p, q, band + 0.01, base - 0.03, cs) < share
 
 
 def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
-    """Connected structures above the floor band on a 3 cm grid (gaps under 4.5 cm bridged): the top height and
-    the xy extent of each, and each point's structure (-1: in the floor band or above ``cfg.max_headroom``)."""
+    """Connected structures above the floor band on a 3 cm grid (gaps under 4.5 cm bridged): the top height
+    and the xy extent of each, and each point's structure (-1: in the floor band or above
+    ``cfg.max_headroom``)."""
     m = np.flatnonzero((p[:, 2] > band) & (p[:, 2] < cfg.max_headroom))
     lab = -np.ones(len(p), np.int64)
     if len(m) == 0:
@@ -300,7 +306,8 @@ def scene_parts(p: np.ndarray, supports: list, panels: list, to_input: np.ndarra
 def support_surfaces(p: np.ndarray, supports: list, panels: list, to_input: np.ndarray, cfg: PerceptionConfig,
                      floor_friction: float) -> tuple[list, list, list]:
     """(surfaces: the floor then one per support, support ids, the supports' report entries (input frame)).
-    A support's polygon is its hull simplified to ``cfg.max_support_vertices``; edges along panels are blocked."""
+    A support's polygon is its hull simplified to ``cfg.max_support_vertices``; edges along panels are
+    blocked."""
     surfaces: list[Surface] = [Surface(FLOOR, FLOOR, 0.0, rect_polygon(0, 0, 2 * FLOOR_HALF_EXTENT,
                                                                        2 * FLOOR_HALF_EXTENT, 0.0),
                                        np.zeros(4, bool), (0.0, 0.0, 0.0), floor_friction, unbounded=True)]
@@ -323,8 +330,8 @@ def support_surfaces(p: np.ndarray, supports: list, panels: list, to_input: np.n
 
 def group_furniture(p: np.ndarray, supports: list, sup_ids: list, surfaces: list, info_supports: list,
                     cfg: PerceptionConfig) -> list:
-    """Furniture: supports that overlap in xy (shelf boards) belong to one piece, a box per board from the floor
-    up. Sets each support surface's and report entry's owner (in place); returns [Furniture]."""
+    """Furniture: supports that overlap in xy (shelf boards) belong to one piece, a box per board from the
+    floor up. Sets each support surface's and report entry's owner (in place); returns [Furniture]."""
     parent = list(range(len(supports)))
     find = partial(_find, parent)
 

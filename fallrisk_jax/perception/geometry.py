@@ -13,7 +13,8 @@ from fallrisk_jax.scene.spec import Surface
 
 
 def _find(parent, x):
-    """Union-find root of ``x`` in the forest ``parent`` (list or int array, edited in place: path halving)."""
+    """Union-find root of ``x`` in the forest ``parent`` (list or int array, edited in place: path
+    halving)."""
     while parent[x] != x:
         parent[x] = parent[parent[x]]
         x = parent[x]
@@ -75,7 +76,8 @@ def _inside_convex(poly: np.ndarray, xy: np.ndarray, margin: float = 0.0) -> np.
     a, b = poly, np.roll(poly, -1, axis=0)
     e = b - a
     ln = np.linalg.norm(e, axis=1) + 1e-12
-    cross = (e[None, :, 0] * (xy[:, None, 1] - a[None, :, 1]) - e[None, :, 1] * (xy[:, None, 0] - a[None, :, 0]))
+    cross = (e[None, :, 0] * (xy[:, None, 1] - a[None, :, 1])
+             - e[None, :, 1] * (xy[:, None, 0] - a[None, :, 0]))
     return (cross / ln[None, :] >= margin).all(axis=1)
 
 

@@ -1,6 +1,6 @@
-"""Stage 2, gravity and floor: normals (Open3D) and the depth-noise model, the up direction (the densest normal
-direction near the frame's prior up), refined by a least-squares fit to the floor; the engine frame (z up, floor
-at z = 0) and the horizontal regions in it."""
+"""Stage 2, gravity and floor: normals (Open3D) and the depth-noise model, the up direction (the densest
+normal direction near the frame's prior up), refined by a least-squares fit to the floor; the engine frame
+(z up, floor at z = 0) and the horizontal regions in it."""
 from __future__ import annotations
 
 import logging
@@ -43,8 +43,8 @@ class Frame(NamedTuple):
 
 
 def normals(cl: Cleaned, cfg: PerceptionConfig) -> Normals:
-    """Normals on the coarse grid, copied to the voxels, and the depth noise sigma = noise_k * range^2 from the
-    nearest known sensor position."""
+    """Normals on the coarse grid, copied to the voxels, and the depth noise sigma = noise_k * range^2 from
+    the nearest known sensor position."""
     vox = cl.vox
     coarse, _ = voxel_downsample(vox, cfg.normal_voxel)
     nrm_c = _normals(coarse, cfg)
@@ -59,10 +59,10 @@ def normals(cl: Cleaned, cfg: PerceptionConfig) -> Normals:
 
 
 def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
-    """Up from the normals, the floor (the lowest large horizontal region; a second pass when the floor's plane
-    fit disagrees with the normals by more than ``cfg.floor_refit_deg``), its height re-centred on all points near it, and the
-    engine frame. Appends the "no floor visible" warning to ``cl.warnings`` when the floor is small or points
-    lie below it."""
+    """Up from the normals, the floor (the lowest large horizontal region; a second pass when the floor's
+    plane fit disagrees with the normals by more than ``cfg.floor_refit_deg``), its height re-centred on all
+    points near it, and the engine frame. Appends the "no floor visible" warning to ``cl.warnings`` when the
+    floor is small or points lie below it."""
     src, vox, sigma, nrm = cl.src, cl.vox, nr.sigma, nr.nrm
     warnings = cl.warnings
     up = _estimate_up(nr.coarse, nr.nrm_c, cl.cloud, cfg)
@@ -79,8 +79,8 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
         if not big and regions:  # nothing floor-sized: fall back on the largest horizontal surface
             big = [max(regions, key=lambda r: r.area)]
         if not big:
-            raise InputError(f"{src}: no horizontal surface found (no floor, table or shelf facing up); scan a "
-                             f"scene that shows the floor or a support surface")
+            raise InputError(f"{src}: no horizontal surface found (no floor, table or shelf facing up); "
+                             f"scan a scene that shows the floor or a support surface")
         floor_region = min(big, key=lambda r: r.z)
         fp = p[floor_region.idx]
         # refine up with a least-squares plane through the floor region (engine frame), then back
@@ -154,8 +154,8 @@ def _estimate_up(pts: np.ndarray, nrm: np.ndarray, cloud: PointCloud, cfg: Perce
         n = n * np.sign(d)[:, None]
         n = n[np.abs(d) > math.cos(math.radians(cfg.up_cone_deg))]
     if len(n) < cfg.up_min_normals:
-        raise InputError(f"{cloud.source or 'the cloud'}: no horizontal surface found (no floor, table or shelf "
-                         f"facing up); scan a scene that shows the floor or a support surface")
+        raise InputError(f"{cloud.source or 'the cloud'}: no horizontal surface found (no floor, table or "
+                         f"shelf facing up); scan a scene that shows the floor or a support surface")
     sub = n[rng.choice(len(n), min(len(n), cfg.up_samples), replace=False)]
     seeds = sub[rng.choice(len(sub), min(len(sub), cfg.up_seeds), replace=False)]
     cos8 = math.cos(math.radians(cfg.up_vote_deg))
@@ -167,8 +167,8 @@ def _estimate_up(pts: np.ndarray, nrm: np.ndarray, cloud: PointCloud, cfg: Perce
         best = (sub[m] * np.sign(d[m])[:, None]).mean(axis=0)
         best /= np.linalg.norm(best)
     if score.max() < max(cfg.up_min_votes, cfg.up_min_vote_share * len(sub)):
-        raise InputError(f"{cloud.source or 'the cloud'}: no horizontal surface found (no floor, table or shelf "
-                         f"facing up); scan a scene that shows the floor or a support surface")
+        raise InputError(f"{cloud.source or 'the cloud'}: no horizontal surface found (no floor, table or "
+                         f"shelf facing up); scan a scene that shows the floor or a support surface")
     if prior is not None:
         return best if best @ prior > 0 else -best
     # no prior: the floor (the most populated upward-facing height) lies low in the scan

@@ -16,8 +16,8 @@ from fallrisk_jax.perception.geometry import _cell_stats, _find
 
 def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: float, block: float,
                  fallback: float, min_points: int = 8) -> np.ndarray:
-    """Robust spread (1.4826 MAD) of the support's own inlier heights ``ref_z`` per ``block`` xy block, at each
-    point ``xy`` (blocks without inliers, e.g. under an object, take the nearest measured block)."""
+    """Robust spread (1.4826 MAD) of the support's own inlier heights ``ref_z`` per ``block`` xy block, at
+    each point ``xy`` (blocks without inliers, e.g. under an object, take the nearest measured block)."""
     if len(ref_z) < min_points:
         return np.full(len(xy), fallback)
     q = np.floor(ref_xy / block).astype(np.int64)
@@ -42,8 +42,8 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
     A ``cfg.obj_cell`` cell is raised when its median height exceeds the support by more than the measured
     noise of the support's own points (MAD per block, divided by sqrt(points in the cell)) and at least
     ``cfg.min_object_height``. Raised cells are grouped 8-connected; neighbouring cells join only when their
-    tops (90th percentile) differ by less than ``cfg.split_dz`` (touching objects of different heights, stacks,
-    split). Returns a list of point-index arrays (one per component, all points of its cells).
+    tops (90th percentile) differ by less than ``cfg.split_dz`` (touching objects of different heights,
+    stacks, split). Returns a list of point-index arrays (one per component, all points of its cells).
     """
 
     if len(idx) == 0:
@@ -80,8 +80,8 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         dz = np.abs(top[i] - top[j])
         tol = np.maximum(cfg.split_dz, cfg.split_rel * (np.minimum(top[i], top[j]) - z0))
         keep = dz < tol
-        if (dx, dy) in gap:  # across one unseen cell (a sparsely seen object): only at the same top height, and
-            # not where the support itself is seen between them (two objects side by side)
+        if (dx, dy) in gap:  # across one unseen cell (a sparsely seen object): only at the same top height,
+            # and not where the support itself is seen between them (two objects side by side)
             mid = rk[i] + np.array([dx // 2, dy // 2])
             seen_mid = np.fromiter((tuple(m) in observed for m in mid.tolist()), bool, len(i))
             keep = (dz < cfg.gap_dz_share * cfg.split_dz) & ~seen_mid
@@ -113,9 +113,9 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
                 hgt < cfg.min_top_heights * cfg.min_object_height:
             continue
         # points at the support's own height in the border cells belong to the support (not for thin objects,
-        # whose points reach down into the support's noise band); a component reaching high with too few points
-        # above that band is the support's noise and a few stray points (depth noise scatters a neighbour's points
-        # along the rays over the support), not an object
+        # whose points reach down into the support's noise band); a component reaching high with too few
+        # points above that band is the support's noise and a few stray points (depth noise scatters a
+        # neighbour's points along the rays over the support), not an object
         low = q[:, 2] - z0 < np.maximum(cfg.min_object_height, cfg.support_band_sigmas * sig[members])
         if hgt > cfg.tall_bands * max(cfg.min_object_height, cfg.support_band_sigmas * s_m):
             if (~low).sum() < cfg.min_object_points:
@@ -178,7 +178,7 @@ def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.n
         ok = j >= 0
         la, lb = cell_comp[a_idx[ok]], cell_comp[np.maximum(j[ok], 0)]
         sel = (lb >= 0) & (la != lb)
-        for x, y in set(zip(la[sel].tolist(), lb[sel].tolist())):
+        for x, y in set(zip(la[sel].tolist(), lb[sel].tolist(), strict=True)):
             if lvl[x] < thin and lvl[y] < thin and abs(lvl[x] - lvl[y]) < 0.5 * max(lvl[x], lvl[y]):
                 parent[find(x)] = find(y)
     roots = np.array([find(i) for i in range(ncomp)])
@@ -187,9 +187,9 @@ def _grow_thin(keys: np.ndarray, h: np.ndarray, thr: np.ndarray, cell_comp: np.n
 
 
 def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfig) -> list:
-    """Join components whose points touch in 3-D (closer than ``cfg.fragment_gap``) when their tops agree (within
-    ``cfg.split_dz`` or a third of the lower one's height) and the union stays object-sized: a sparsely seen
-    object falls apart in the height map where noise leaves its cells empty or uneven.
+    """Join components whose points touch in 3-D (closer than ``cfg.fragment_gap``) when their tops agree
+    (within ``cfg.split_dz`` or a third of the lower one's height) and the union stays object-sized: a
+    sparsely seen object falls apart in the height map where noise leaves its cells empty or uneven.
 
     A top is the 95th percentile of a component's heights, or its highest point: a fragment of few points (a
     sliver of a face seen from the side, sparse at range) has its 95th percentile well under the face's top
@@ -202,7 +202,7 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
     if len(pairs) == 0:
         return comps
     a, b = lab[pairs[:, 0]], lab[pairs[:, 1]]
-    cand = {(min(x, y), max(x, y)) for x, y in zip(a[a != b].tolist(), b[a != b].tolist())}
+    cand = {(min(x, y), max(x, y)) for x, y in zip(a[a != b].tolist(), b[a != b].tolist(), strict=True)}
     top = [float(np.percentile(p[c, 2], 95)) - z0 for c in comps]
     peak = [float(p[c, 2].max()) - z0 for c in comps]
     parent = list(range(len(comps)))

@@ -90,7 +90,8 @@ def _o3d_cloud(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
 def _read_pcd(p: Path) -> PointCloud:
     head = _header_text(p)
     if not head.lstrip().startswith(("#", "VERSION", "FIELDS")) or "DATA" not in head:
-        raise InputError(f"{p}: not a valid PCD file (header has no FIELDS/DATA lines); re-export it as PCD v0.7")
+        raise InputError(f"{p}: not a valid PCD file (header has no FIELDS/DATA lines); "
+                         f"re-export it as PCD v0.7")
     fields = re.search(r"^FIELDS\s+(.*)$", head, re.M)
     if not fields or not {"x", "y", "z"} <= set(fields.group(1).split()):
         raise InputError(f"{p}: PCD header has no x y z fields; re-export with x, y, z")
@@ -148,7 +149,7 @@ def _read_ply(p: Path) -> PointCloud:
 def _read_text(p: Path) -> PointCloud:
     rows = []
     try:
-        with open(p, "r", errors="replace") as fh:
+        with open(p, errors="replace") as fh:
             for line in fh:
                 parts = line.replace(",", " ").split()
                 if not parts or parts[0].startswith("#"):
@@ -212,7 +213,8 @@ def _read_mesh(p: Path) -> PointCloud:
     try:
         m = trimesh.load(str(p), force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for broken files
-        raise InputError(f"{p}: cannot read the mesh ({type(e).__name__}: {str(e)[:80]}); re-export it") from None
+        raise InputError(f"{p}: cannot read the mesh ({type(e).__name__}: {str(e)[:80]}); "
+                         f"re-export it") from None
     faces = getattr(m, "faces", None)
     if faces is None or len(faces) == 0:
         raise InputError(f"{p}: the mesh has no faces; export it with faces, or as a point cloud (PLY/PCD)")
@@ -309,16 +311,17 @@ def load_input(path: str | Path, **scene_kw):
         return _read_ply(p)
     if "FIELDS" in head and "DATA" in head:
         return _read_pcd(p)
-    raise InputError(f"{p}: unknown input type {ext!r}; give PLY, PCD, XYZ/PTS, NPY, OBJ/STL/GLB, a scene .json "
-                     f"or an RGB-D folder (depth.png + intrinsics.json)")
+    raise InputError(f"{p}: unknown input type {ext!r}; give PLY, PCD, XYZ/PTS, NPY, OBJ/STL/GLB, "
+                     f"a scene .json or an RGB-D folder (depth.png + intrinsics.json)")
 
 
 def to_metres(cloud: PointCloud) -> PointCloud:
-    """Check the cloud's units from its extent; rescale millimetres (with a warning), refuse implausible units.
+    """Check the cloud's units from its extent; rescale millimetres (with a warning), refuse implausible
+    units.
 
     A room scan spans 0.2-60 m. A robust extent (1st-99th percentile) above 100 units is taken as millimetres
-    (or centimetres if that alone gives a room-sized extent); below 0.02 units the cloud is refused (kilometres
-    or a wrong scale), as it is when the extent is above 2e5 units.
+    (or centimetres if that alone gives a room-sized extent); below 0.02 units the cloud is refused
+    (kilometres or a wrong scale), as it is when the extent is above 2e5 units.
     """
     pts = cloud.points
     if len(pts) > 200000:
@@ -338,7 +341,7 @@ def to_metres(cloud: PointCloud) -> PointCloud:
                      f"(scaled by 0.001). Convert the file to metres to silence this")
         return cloud
     if ext > 2e5:
-        raise InputError(f"{src}: extent {ext:.3g} units is implausible for a room in m or mm; convert the scan "
-                         f"to metres")
+        raise InputError(f"{src}: extent {ext:.3g} units is implausible for a room in m or mm; "
+                         f"convert the scan to metres")
     raise InputError(f"{src}: extent {ext:.3g} units is too small for a room scan in metres (kilometres?); "
                      f"convert the scan to metres")

@@ -103,7 +103,7 @@ def perceive(cloud: PointCloud, cfg=None) -> tuple[SceneSpec, Segmentation]:
     eng[cl.valid] = (cl.pts @ fr.R.T - fr.t_vec).astype(np.float32)
     n_points = np.bincount(labels[labels >= 0], minlength=len(objects))[:len(objects)]
     seen = [seen_fraction(o.shape, o.size, o.center, o.yaw, p[idx], cfg.seen_radius, cfg.seen_step)
-            for o, (idx, _) in zip(objects, objects_pts)]
+            for o, (idx, _) in zip(objects, objects_pts, strict=True)]
     timings["total_s"] = time.perf_counter() - t0
     seg = Segmentation(labels, [o.name for o in objects], eng, timings, cl.warnings,
                        [int(n) for n in n_points], [round(s, 4) for s in seen])

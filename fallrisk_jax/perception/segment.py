@@ -1,4 +1,5 @@
-"""Stage 4, segmentation: objects on every support (top down) and on the floor, flat things by colour; labels."""
+"""Stage 4, segmentation: objects on every support (top down) and on the floor, flat things by colour;
+labels."""
 from __future__ import annotations
 
 import logging
@@ -47,8 +48,9 @@ INVALID_LABEL = -3
 
 @dataclass
 class Segmentation:
-    """Per-point labels of the input cloud: object index (into ``SceneSpec.objects``) >= 0, -1 furniture/other,
-    -2 floor, -3 invalid (NaN). ``names[i]`` is object i's name; ``engine_points`` the cloud in the engine frame."""
+    """Per-point labels of the input cloud: object index (into ``SceneSpec.objects``) >= 0,
+    -1 furniture/other, -2 floor, -3 invalid (NaN). ``names[i]`` is object i's name; ``engine_points`` the
+    cloud in the engine frame."""
 
     labels: np.ndarray  # [N] int32
     names: list
@@ -60,9 +62,9 @@ class Segmentation:
 
 
 def _continue_into(p: np.ndarray, c: np.ndarray, extra: np.ndarray, radius: float) -> np.ndarray:
-    """The object ``c`` (point indices) with the points of ``extra`` that connect to it through chains of points
-    closer than ``radius`` and lie no higher than its own top: the rest of an object that the search region cut
-    off."""
+    """The object ``c`` (point indices) with the points of ``extra`` that connect to it through chains of
+    points closer than ``radius`` and lie no higher than its own top: the rest of an object that the search
+    region cut off."""
     if len(extra) == 0:
         return c
     extra = extra[p[extra, 2] <= p[c, 2].max() + 0.01]
@@ -132,7 +134,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
     boards: list = []  # the supports done so far (higher ones): (index, height, hull, band)
     head = []
-    for i, r in enumerate(supports):
+    for _i, r in enumerate(supports):
         hz = cfg.max_headroom
         for s in supports:
             m = cfg.board_overlap_margin
@@ -155,8 +157,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         # hull): look a little wider, and accept a component outside the outline only when nothing of the
         # furniture continues below it (a neighbouring chair back or panel does)
         # an open top (nothing above it: a table, a counter) is rectangular more often than not: an object
-        # hiding a whole corner of it lies within the rectangle of the seen outline even where it is beyond the
-        # search margin of the outline (in a shelf the panels bound the boards)
+        # hiding a whole corner of it lies within the rectangle of the seen outline even where it is beyond
+        # the search margin of the outline (in a shelf the panels bound the boards)
         rect = rect_polygon(*_min_area_rect(r.hull)) if head[si] >= cfg.max_headroom else r.hull
         in_search = _inside_convex(outline[si], p[cand, :2], margin=-cfg.support_search) | \
             _inside_convex(rect, p[cand, :2], margin=-cfg.support_margin)
@@ -167,8 +169,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         past = past[_inside_convex(rect, p[past, :2], margin=-cfg.support_search)]
         inside = _inside_convex(r.hull, p[cand, :2], margin=-cfg.board_overlap_margin)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
-        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell, head[si] if head[si] < cfg.max_headroom else None,
-                           cfg)
+        wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell,
+                           head[si] if head[si] < cfg.max_headroom else None, cfg)
         if head[si] < cfg.max_headroom:
             wall |= _high_rim(p, cand, r, r.z + head[si] - cfg.high_rim_gap, cfg.obj_cell, cfg.rim_width)
         comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
@@ -210,32 +212,33 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             # a board that every sensor saw from below, its underside's noise reaching into the board
             edge = q[:, 2].max() - r.z < cfg.edge_height and hug > cfg.edge_hug or \
                 (below_only and q[:, 2].max() - r.z < cfg.min_height_seen_from_below)
-            # in a shelf (a board above), something the scan shows continuing under the board (a panel, a post)
-            # passes the board level
+            # in a shelf (a board above), something the scan shows continuing under the board (a panel, a
+            # post) passes the board level
             through = head[si] < cfg.max_headroom and \
                 _below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > cfg.through_share
-            if _is_panel(q, r.z, cfg) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge \
-                    or through:
+            if _is_panel(q, r.z, cfg) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece \
+                    or edge or through:
                 if log.isEnabledFor(logging.DEBUG):
-                    log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s sparse %s "
-                              "wall %s edge %s through %s foot %.3f area %.3f", si, len(c), np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(),
-                              q[:, 2].max(), _is_panel(q, r.z, cfg), ext, big, _sparse(q, cfg), wallpiece, edge, through, foot,
-                              max(r.area, _poly_area(r.hull)))
+                    log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s "
+                              "sparse %s wall %s edge %s through %s foot %.3f area %.3f", si, len(c),
+                              np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(), q[:, 2].max(),
+                              _is_panel(q, r.z, cfg), ext, big, _sparse(q, cfg), wallpiece, edge, through,
+                              foot, max(r.area, _poly_area(r.hull)))
                 if _is_panel(q, r.z, cfg):
                     panels[si].append(q[:, :2])
                 taken[c] = True
                 continue
-            # an object mostly outside the support is something else (a neighbouring piece of furniture), unless
-            # it reaches over the outline and nothing continues below it
+            # an object mostly outside the support is something else (a neighbouring piece of furniture),
+            # unless it reaches over the outline and nothing continues below it
             near_m = _inside_convex(outline[si], q[:, :2], margin=-cfg.support_margin) | \
                 _inside_convex(rect, q[:, :2], margin=-cfg.support_margin)
             near = float(near_m.mean())
-            ins = (_inside_convex(r.hull, q[near_m, :2], margin=0.0) | _inside_convex(rect, q[near_m, :2], 0.0)).mean() \
-                if near_m.any() else 0.0
-            # on an open top, something with its centre over the top's rectangle (within the margin by which the
-            # seen outline falls short of the edges) rests there, over a corner it hides or overhanging an edge
-            # (the top's side face or a leg continues below that part), unless it runs along the outline (a
-            # backrest) or the scan shows a structure continuing below nearly all of it
+            ins = (_inside_convex(r.hull, q[near_m, :2], margin=0.0)
+                   | _inside_convex(rect, q[near_m, :2], 0.0)).mean() if near_m.any() else 0.0
+            # on an open top, something with its centre over the top's rectangle (within the margin by which
+            # the seen outline falls short of the edges) rests there, over a corner it hides or overhanging an
+            # edge (the top's side face or a leg continues below that part), unless it runs along the outline
+            # (a backrest) or the scan shows a structure continuing below nearly all of it
             below = _below_share(p, q, r.z, band, cfg.obj_cell, cfg) if ins < cfg.inside_share else 0.0
             over = head[si] >= cfg.max_headroom and below < cfg.over_below_share and \
                 _edge_hugging(q, r.hull, cfg.rim_width) < cfg.over_hug and \
@@ -293,7 +296,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             in_obj[c] = True  # furniture
             continue
         under = False
-        for r in supports:  # under a table or in a shelf: a leg or furniture part (a narrow one, further down)
+        # under a table or in a shelf: a leg or furniture part (a narrow one, further down)
+        for r in supports:
             reach = cfg.under_reach_narrow if ext < cfg.under_narrow else cfg.under_reach
             if zmax > r.z - reach and \
                     _inside_convex(r.hull, q[:, :2], margin=-cfg.under_margin).mean() > cfg.under_share:

@@ -10,8 +10,8 @@ from fallrisk_jax.scene.spec import Surface, rect_polygon
 def _stacks(objects, surfaces, p, objects_pts, lab_v, cfg):
     """Object-on-object: an object whose base sits on another object's top (and over it) is re-based there.
 
-    A cluster resting on a support whose lower part (below an upward-facing layer) is wider than its upper part
-    is split at that layer into two objects. Here only the re-basing of separate clusters is done; the
+    A cluster resting on a support whose lower part (below an upward-facing layer) is wider than its upper
+    part is split at that layer into two objects. Here only the re-basing of separate clusters is done; the
     returned surfaces gain the lower object's top face (``on_object=True``, id = its name).
     """
     out = list(objects)
@@ -19,7 +19,8 @@ def _stacks(objects, surfaces, p, objects_pts, lab_v, cfg):
     for i, o in enumerate(objects):
         base = o.center[2] - o.size[2] / 2
         for j, b in enumerate(objects):
-            if i == j or b.support != o.support or b.shape == "sphere":  # a ball has no top face to hold things
+            # a ball has no top face to hold things
+            if i == j or b.support != o.support or b.shape == "sphere":
                 continue
             btop = b.center[2] + b.size[2] / 2
             if abs(base - btop) < cfg.stack_dz and base > b.center[2]:

@@ -104,8 +104,8 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
     for r in regs:
         for b in out:
             sub = p[r.idx[:: max(1, len(r.idx) // 300)], :2]
-            if abs(r.z - b.z) < max(cfg.merge_dz, cfg.merge_sigmas * b.sigma, cfg.merge_sigmas * r.sigma) and \
-                    _inside_convex(b.hull, sub, margin=-cfg.merge_margin).mean() > cfg.merge_inside_share:
+            if abs(r.z - b.z) < max(cfg.merge_dz, cfg.merge_sigmas * b.sigma, cfg.merge_sigmas * r.sigma) \
+                    and _inside_convex(b.hull, sub, margin=-cfg.merge_margin).mean() > cfg.merge_inside_share:
                 b.idx = np.concatenate([b.idx, r.idx])
                 break
         else:
@@ -118,15 +118,16 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
 
 
 def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig) -> _Region:
-    """A flat object lying on a support (a laptop on a chair seat, a book flat on a board) is a second layer of
-    upward-facing points 1-3 cm above it, inside the support's height band when the depth noise is about as
+    """A flat object lying on a support (a laptop on a chair seat, a book flat on a board) is a second layer
+    of upward-facing points 1-3 cm above it, inside the support's height band when the depth noise is about as
     large as the object is thick; the support is the lower layer.
 
-    The per-cell median heights (``cfg.grid`` cells with >= ``cfg.layer_cell_points`` points: precise to sigma / 2 where one point is
-    not) are split in two at the best 1-D two-means threshold. Two layers of >= ``cfg.layer_min_cells`` cells
-    each, more than ``cfg.layer_min_sep`` apart and by more than ``cfg.layer_sep_spreads`` (4) times the larger layer's spread of cell medians (a tilted or ramped
-    surface gives about 2.7), are a support and what lies on it: the region keeps the lower layer's points,
-    height, spread and noise reference (its outline and area stay those of both: the support runs on under the
+    The per-cell median heights (``cfg.grid`` cells with >= ``cfg.layer_cell_points`` points: precise to
+    sigma / 2 where one point is not) are split in two at the best 1-D two-means threshold. Two layers of
+    >= ``cfg.layer_min_cells`` cells each, more than ``cfg.layer_min_sep`` apart and by more than
+    ``cfg.layer_sep_spreads`` (4) times the larger layer's spread of cell medians (a tilted or ramped surface
+    gives about 2.7), are a support and what lies on it: the region keeps the lower layer's points, height,
+    spread and noise reference (its outline and area stay those of both: the support runs on under the
     object), so the upper layer is searched for objects like anything else standing on the support."""
     xy, z = p[reg.idx, :2], p[reg.idx, 2]
     _, inv, cnt, med, _ = _cell_stats(xy, z, cfg.grid)
@@ -157,18 +158,19 @@ def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig) -> _Region:
     out = _Region(zr, ri, reg.area, reg.hull, reg.extent)
     out.sigma = max(1.4826 * float(np.median(np.abs(p[ri, 2] - zr))), cfg.min_surface_sigma)
     out.ref = ri
-    log.debug("support at %.3f: lower layer %.3f (%d cells) under a layer %.1f cm higher (%d cells)", reg.z, zr,
-              len(lo), 100 * sep, len(hi))
+    log.debug("support at %.3f: lower layer %.3f (%d cells) under a layer %.1f cm higher (%d cells)",
+              reg.z, zr, len(lo), 100 * sep, len(hi))
     return out
 
 
 def _top_board_outline(p: np.ndarray, supports: list, i: int, cfg: PerceptionConfig) -> np.ndarray:
-    """The outline (convex, CCW) that the top board ``i`` of a piece of furniture (nothing above it) reaches: its
-    seen hull grown to the hulls of the boards below it (lower, overlapping in xy). A shelf's boards share one
-    footprint; its top board, about as high as the sensors, is seen at a grazing angle and, where objects stand
-    on it, shows only its front strip, while the boards below, seen into from the front (each in part: objects
-    hide their backs), together show how wide and deep the shelf is. Under a board above, what lies past a
-    board's seen outline is bounded by the compartment (panels, the back) and the outline stays the seen one."""
+    """The outline (convex, CCW) that the top board ``i`` of a piece of furniture (nothing above it) reaches:
+    its seen hull grown to the hulls of the boards below it (lower, overlapping in xy). A shelf's boards share
+    one footprint; its top board, about as high as the sensors, is seen at a grazing angle and, where objects
+    stand on it, shows only its front strip, while the boards below, seen into from the front (each in part:
+    objects hide their backs), together show how wide and deep the shelf is. Under a board above, what lies
+    past a board's seen outline is bounded by the compartment (panels, the back) and the outline stays the
+    seen one."""
     r = supports[i]
     m = -cfg.board_overlap_margin
     low = [s.hull for s in supports if s.z < r.z - cfg.board_gap and
@@ -179,8 +181,8 @@ def _top_board_outline(p: np.ndarray, supports: list, i: int, cfg: PerceptionCon
 
 
 def select_supports(regions: list, floor_region: _Region, cfg: PerceptionConfig) -> list:
-    """The support surfaces: the horizontal regions other than the floor that are large and long enough and above
-    the floor by ``cfg.min_support_height``, lowest first (then largest first)."""
+    """The support surfaces: the horizontal regions other than the floor that are large and long enough and
+    above the floor by ``cfg.min_support_height``, lowest first (then largest first)."""
     supports = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
                 and r.area >= cfg.min_support_area and r.z > cfg.min_support_height]
     supports.sort(key=lambda r: (r.z, -r.area))
