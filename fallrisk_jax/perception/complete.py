@@ -10,20 +10,19 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.geom2d import inside_convex, polygon_area, rect_polygon
 from fallrisk_jax.perception.config import PerceptionConfig
 from fallrisk_jax.perception.furniture import SceneParts, _edge_blocked
 from fallrisk_jax.perception.geometry import (
     _hull,
-    _inside_convex,
     _min_area_rect,
-    _poly_area,
     _principal_extents,
     _replace,
     _simplify_convex,
     _to_input_list,
 )
 from fallrisk_jax.perception.segment import UNSEEN_SUPPORT
-from fallrisk_jax.scene.spec import FLOOR, Furniture, ObjectSpec, Solid, Surface, rect_polygon
+from fallrisk_jax.scene.spec import FLOOR, Furniture, ObjectSpec, Solid, Surface
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +67,7 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
     gy = np.arange(lo[1], hi[1] + col, col)
     cx, cy = np.meshgrid(gx + col / 2, gy + col / 2, indexing="ij")
     cells = np.stack([cx.ravel(), cy.ravel()], axis=1)
-    inside = _inside_convex(hull, cells, margin=0.0) if hull is not None else np.zeros(len(cells), bool)
+    inside = inside_convex(hull, cells, margin=0.0) if hull is not None else np.zeros(len(cells), bool)
     # observed tops per column, then the highest within top_radius
     q = np.floor((xy - lo) / col).astype(np.int64)
     key = np.clip(q[:, 0], 0, len(gx) - 1) * len(gy) + np.clip(q[:, 1], 0, len(gy) - 1)
@@ -148,7 +147,7 @@ def _ball(q: np.ndarray, z_base: float, view_dir: np.ndarray | None, noise: floa
         return None
     if float(np.linalg.norm((v / np.maximum(d, 1e-9)[:, None]).mean(axis=0))) > cfg.ball_coverage:
         return None
-    if support is not None and not _inside_convex(support, np.array([[cx, cy]]), -cfg.support_margin)[0]:
+    if support is not None and not inside_convex(support, np.array([[cx, cy]]), -cfg.support_margin)[0]:
         return None
     return cx, cy, r
 
@@ -161,7 +160,7 @@ def _reach_under(surfaces: list, si: int, panels: list, foot: np.ndarray, com: n
     if si < 0:
         return
     poly = np.asarray(surfaces[1 + si].polygon)
-    if _inside_convex(poly, com[None, :2], margin=0.0)[0]:
+    if inside_convex(poly, com[None, :2], margin=0.0)[0]:
         return
     under = foot[np.linalg.norm(foot - com[:2], axis=1) <= rad]
     grown = _simplify_convex(_hull(np.concatenate([poly, under, com[None, :2]])), cfg.max_support_vertices)
@@ -231,7 +230,7 @@ def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: Sc
                                                            (sx + pad, sy + pad, z_base), yaw),),
                                        (sid,), poly, ("-y", "+x", "+y", "-x"), z_base))
             info_supports.append({"id": sid, "height_above_floor": round(z_base, 4),
-                                  "area_m2": round(_poly_area(poly), 4),
+                                  "area_m2": round(polygon_area(poly), 4),
                                   "outline": _to_input_list(np.c_[poly, np.full(4, z_base)], to_input),
                                   "owner": sid, "seen": False})
             warnings.append(f"{src}: object_{k} rests on a surface the scan does not show; assumed at its "

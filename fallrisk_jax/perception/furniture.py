@@ -7,22 +7,21 @@ from functools import partial
 
 import numpy as np
 
+from fallrisk_jax.geom2d import boundary_distance, inside_convex, rect_polygon
 from fallrisk_jax.perception.clean import voxel_downsample
 from fallrisk_jax.perception.config import PerceptionConfig
 from fallrisk_jax.perception.geometry import (
     _clusters,
     _find,
     _hull,
-    _inside_convex,
     _min_area_rect,
     _outline,
-    _outline_distance,
     _principal_extents,
     _replace_owner,
     _simplify_convex,
     _to_input_list,
 )
-from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, Solid, Surface, rect_polygon
+from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, Solid, Surface
 
 
 def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float,
@@ -37,7 +36,7 @@ def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float,
     inv = inv.ravel()
     top = np.full(len(keys), -np.inf)
     np.maximum.at(top, inv, p[cand, 2])
-    rim = ~_inside_convex(r.hull, (keys + 0.5) * cs, margin=rim_width)
+    rim = ~inside_convex(r.hull, (keys + 0.5) * cs, margin=rim_width)
     return (rim & (top > z_high))[inv]
 
 
@@ -168,7 +167,7 @@ def _split_rim(p: np.ndarray, comps: list, hull: np.ndarray, cfg: PerceptionConf
         if np.ptp(q[:, :2], axis=0).max() <= cfg.max_object_extent:
             out.append(c)
             continue
-        rim = _outline_distance(q, hull) < cfg.rim_width
+        rim = boundary_distance(hull, q) < cfg.rim_width
         if rim.mean() < cfg.rim_min_share or (~rim).sum() < cfg.min_object_points:
             out.append(c)
             continue
@@ -215,7 +214,7 @@ def _lift_onto_boards(p: np.ndarray, comps: list, z0: float, boards: list,
         if not foot.any() or (np.abs(zc - zb) < band).sum() < n_min:
             return None  # nothing above, or no top edge of a face reaching the board
         fxy = p[c[foot], :2]
-        return up if any(_inside_convex(poly, fxy, margin=m).any() for poly, m in regions[si]) else None
+        return up if any(inside_convex(poly, fxy, margin=m).any() for poly, m in regions[si]) else None
 
     def first_cut():
         for k, c in enumerate(left):
@@ -339,8 +338,8 @@ def group_furniture(p: np.ndarray, supports: list, sup_ids: list, surfaces: list
         for j in range(i + 1, len(supports)):
             a, b = supports[i], supports[j]
             m = -cfg.furniture_overlap
-            if _inside_convex(a.hull, b.hull, margin=m).any() or _inside_convex(b.hull, a.hull, m).any() \
-                    or _inside_convex(a.hull, p[b.idx[:: max(1, len(b.idx) // 200)], :2], 0.0).any():
+            if inside_convex(a.hull, b.hull, margin=m).any() or inside_convex(b.hull, a.hull, m).any() \
+                    or inside_convex(a.hull, p[b.idx[:: max(1, len(b.idx) // 200)], :2], 0.0).any():
                 parent[find(i)] = find(j)
     groups: dict[int, list[int]] = {}
     for i in range(len(supports)):

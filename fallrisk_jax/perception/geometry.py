@@ -9,6 +9,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.geom2d import boundary_distance
 from fallrisk_jax.scene.spec import Surface
 
 
@@ -22,7 +23,12 @@ def _find(parent, x):
 
 
 def _hull(xy: np.ndarray) -> np.ndarray:
-    """Convex hull [P, 2] CCW of [N, 2] points (scipy/Qhull); ``InputError`` when degenerate."""
+    """Convex hull [P, 2] CCW of [N, 2] points (scipy/Qhull); ``InputError`` when degenerate.
+
+    Not ``geom2d.convex_hull``: the same polygon, but from another start vertex, and ``_min_area_rect`` keeps
+    the first of equally small rectangles (a box's two equal-area edges give (sx, sy, yaw) or (sy, sx,
+    yaw -+ pi/2)), so the scanned objects' sizes and yaws, and every support's vertex order, would change.
+    """
     from scipy.spatial import ConvexHull, QhullError
 
     xy = np.asarray(xy, float)
@@ -69,16 +75,6 @@ def _min_area_rect(pts2: np.ndarray) -> tuple[float, float, float, float, float]
     _, cx, cy, sx, sy, yaw = best
     yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2  # a rectangle's yaw is defined modulo pi
     return cx, cy, max(sx, 1e-3), max(sy, 1e-3), yaw
-
-
-def _inside_convex(poly: np.ndarray, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """[M] bool: points inside the CCW convex polygon shrunk by ``margin`` (negative margin grows it)."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    e = b - a
-    ln = np.linalg.norm(e, axis=1) + 1e-12
-    cross = (e[None, :, 0] * (xy[:, None, 1] - a[None, :, 1])
-             - e[None, :, 1] * (xy[:, None, 0] - a[None, :, 0]))
-    return (cross / ln[None, :] >= margin).all(axis=1)
 
 
 def _clusters(pts: np.ndarray, radius: float) -> np.ndarray:
@@ -142,24 +138,9 @@ def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
     return keys, inv, cnt, med, p90
 
 
-def _poly_area(poly: np.ndarray) -> float:
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
-def _outline_distance(xy: np.ndarray, hull: np.ndarray) -> np.ndarray:
-    """[N] distance of the points ``xy`` (first two columns used) to the closed polygon ``hull``'s edges."""
-    a, b = hull, np.roll(hull, -1, axis=0)
-    e = b - a
-    l2 = (e ** 2).sum(axis=1) + 1e-12
-    x = xy[:, None, :2]
-    t = np.clip(((x - a[None]) * e[None]).sum(axis=2) / l2[None], 0.0, 1.0)
-    return np.linalg.norm(x - (a[None] + t[..., None] * e[None]), axis=2).min(axis=1)
-
-
 def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:
     """Share of the points ``q`` within ``d_max`` of the support outline ``hull`` (either side)."""
-    return float(np.mean(_outline_distance(q, hull) < d_max))
+    return float(np.mean(boundary_distance(hull, q) < d_max))
 
 
 def _principal_extents(q: np.ndarray) -> np.ndarray:

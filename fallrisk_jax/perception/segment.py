@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fallrisk_jax.geom2d import inside_convex, polygon_area, rect_polygon
 from fallrisk_jax.perception.config import PerceptionConfig
 from fallrisk_jax.perception.furniture import (
     _below_share,
@@ -20,16 +21,9 @@ from fallrisk_jax.perception.furniture import (
     _structure_tops,
     _wall_cells,
 )
-from fallrisk_jax.perception.geometry import (
-    _clusters,
-    _edge_hugging,
-    _inside_convex,
-    _min_area_rect,
-    _poly_area,
-)
+from fallrisk_jax.perception.geometry import _clusters, _edge_hugging, _min_area_rect
 from fallrisk_jax.perception.heightmap import _height_objects, _merge_fragments
 from fallrisk_jax.perception.supports import _top_board_outline
-from fallrisk_jax.scene.spec import rect_polygon
 
 log = logging.getLogger(__name__)
 
@@ -138,9 +132,9 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         hz = cfg.max_headroom
         for s in supports:
             m = cfg.board_overlap_margin
-            if s.z > r.z + cfg.board_gap and (_inside_convex(s.hull, r.hull, margin=-m).any()
-                                     or _inside_convex(r.hull, s.hull, margin=-m).any()
-                                     or _inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
+            if s.z > r.z + cfg.board_gap and (inside_convex(s.hull, r.hull, margin=-m).any()
+                                     or inside_convex(r.hull, s.hull, margin=-m).any()
+                                     or inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
                                                        margin=cfg.board_overlap_margin).any()):
                 hz = min(hz, s.z - r.z - cfg.board_thickness)  # below the board above (thickness + noise)
         head.append(hz)
@@ -160,14 +154,14 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         # hiding a whole corner of it lies within the rectangle of the seen outline even where it is beyond
         # the search margin of the outline (in a shelf the panels bound the boards)
         rect = rect_polygon(*_min_area_rect(r.hull)) if head[si] >= cfg.max_headroom else r.hull
-        in_search = _inside_convex(outline[si], p[cand, :2], margin=-cfg.support_search) | \
-            _inside_convex(rect, p[cand, :2], margin=-cfg.support_margin)
+        in_search = inside_convex(outline[si], p[cand, :2], margin=-cfg.support_search) | \
+            inside_convex(rect, p[cand, :2], margin=-cfg.support_margin)
         cand = cand[in_search]
         # just past the search region, above the band: where an object accepted on an open top continues (it
         # overhangs the hidden edge)
         past = pool[~in_search & (z[pool] > r.z + band)] if head[si] >= cfg.max_headroom else pool[:0]
-        past = past[_inside_convex(rect, p[past, :2], margin=-cfg.support_search)]
-        inside = _inside_convex(r.hull, p[cand, :2], margin=-cfg.board_overlap_margin)
+        past = past[inside_convex(rect, p[past, :2], margin=-cfg.support_search)]
+        inside = inside_convex(r.hull, p[cand, :2], margin=-cfg.board_overlap_margin)
         sup = cand[inside & (np.abs(z[cand] - r.z) < band)]
         wall = _wall_cells(p, cand, r.z, band, cfg.obj_cell,
                            head[si] if head[si] < cfg.max_headroom else None, cfg)
@@ -199,7 +193,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             # footprint: cells holding a few points (depth noise scatters single points far along the rays)
             _, fc = np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0, return_counts=True)
             foot = int((fc >= 3).sum()) * cfg.grid ** 2
-            big = foot > cfg.big_share * max(r.area, _poly_area(r.hull)) or \
+            big = foot > cfg.big_share * max(r.area, polygon_area(r.hull)) or \
                 (ext > cfg.big_extent and q[:, 2].max() > r.z + head[si] - cfg.big_top_gap)
             # a piece of a back or side panel: reaching up to the board above, along the board's outline or
             # outside it
@@ -207,7 +201,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             wallpiece = head[si] < cfg.max_headroom and \
                 q[:, 2].max() > r.z + head[si] - cfg.wallpiece_top_gap and \
                 (hug > cfg.wallpiece_hug or
-                 _inside_convex(r.hull, q[:, :2], margin=0.0).mean() < cfg.wallpiece_inside)
+                 inside_convex(r.hull, q[:, :2], margin=0.0).mean() < cfg.wallpiece_inside)
             # the board's own front edge (a board seen from below and above at once reads a little low), or on
             # a board that every sensor saw from below, its underside's noise reaching into the board
             edge = q[:, 2].max() - r.z < cfg.edge_height and hug > cfg.edge_hug or \
@@ -223,18 +217,18 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                               "sparse %s wall %s edge %s through %s foot %.3f area %.3f", si, len(c),
                               np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(), q[:, 2].max(),
                               _is_panel(q, r.z, cfg), ext, big, _sparse(q, cfg), wallpiece, edge, through,
-                              foot, max(r.area, _poly_area(r.hull)))
+                              foot, max(r.area, polygon_area(r.hull)))
                 if _is_panel(q, r.z, cfg):
                     panels[si].append(q[:, :2])
                 taken[c] = True
                 continue
             # an object mostly outside the support is something else (a neighbouring piece of furniture),
             # unless it reaches over the outline and nothing continues below it
-            near_m = _inside_convex(outline[si], q[:, :2], margin=-cfg.support_margin) | \
-                _inside_convex(rect, q[:, :2], margin=-cfg.support_margin)
+            near_m = inside_convex(outline[si], q[:, :2], margin=-cfg.support_margin) | \
+                inside_convex(rect, q[:, :2], margin=-cfg.support_margin)
             near = float(near_m.mean())
-            ins = (_inside_convex(r.hull, q[near_m, :2], margin=0.0)
-                   | _inside_convex(rect, q[near_m, :2], 0.0)).mean() if near_m.any() else 0.0
+            ins = (inside_convex(r.hull, q[near_m, :2], margin=0.0)
+                   | inside_convex(rect, q[near_m, :2], 0.0)).mean() if near_m.any() else 0.0
             # on an open top, something with its centre over the top's rectangle (within the margin by which
             # the seen outline falls short of the edges) rests there, over a corner it hides or overhanging an
             # edge (the top's side face or a leg continues below that part), unless it runs along the outline
@@ -242,7 +236,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             below = _below_share(p, q, r.z, band, cfg.obj_cell, cfg) if ins < cfg.inside_share else 0.0
             over = head[si] >= cfg.max_headroom and below < cfg.over_below_share and \
                 _edge_hugging(q, r.hull, cfg.rim_width) < cfg.over_hug and \
-                _inside_convex(rect, q[:, :2].mean(axis=0)[None], margin=-cfg.support_margin)[0]
+                inside_convex(rect, q[:, :2].mean(axis=0)[None], margin=-cfg.support_margin)[0]
             if ins < cfg.inside_share and not over and \
                     (near < cfg.near_share or below > cfg.outside_below_share):
                 log.debug("reject on support %d: n %d xy %s mostly outside", si, len(c),
@@ -300,7 +294,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         for r in supports:
             reach = cfg.under_reach_narrow if ext < cfg.under_narrow else cfg.under_reach
             if zmax > r.z - reach and \
-                    _inside_convex(r.hull, q[:, :2], margin=-cfg.under_margin).mean() > cfg.under_share:
+                    inside_convex(r.hull, q[:, :2], margin=-cfg.under_margin).mean() > cfg.under_share:
                 under = True
                 break
         in_obj[c] = True

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from fallrisk_jax.perception.geometry import _inside_convex, _replace
-from fallrisk_jax.scene.spec import Surface, rect_polygon
+from fallrisk_jax.geom2d import inside_convex, rect_polygon
+from fallrisk_jax.perception.geometry import _replace
+from fallrisk_jax.scene.spec import Surface
 
 
 def _stacks(objects, surfaces, p, objects_pts, lab_v, cfg):
@@ -25,7 +26,7 @@ def _stacks(objects, surfaces, p, objects_pts, lab_v, cfg):
             btop = b.center[2] + b.size[2] / 2
             if abs(base - btop) < cfg.stack_dz and base > b.center[2]:
                 poly = rect_polygon(b.center[0], b.center[1], b.size[0], b.size[1], b.yaw)
-                if _inside_convex(poly, np.array([o.com[:2]]), 0.0).all():
+                if inside_convex(poly, np.array([o.com[:2]]), 0.0).all():
                     out[i] = _replace(o, support=b.name)
                     if not any(s.id == b.name for s in surfaces + extra):
                         extra.append(Surface(b.name, b.name, float(btop), poly, np.zeros(4, bool),

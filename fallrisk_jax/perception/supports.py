@@ -7,8 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.geom2d import inside_convex
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _cell_stats, _hull, _inside_convex, _min_area_rect
+from fallrisk_jax.perception.geometry import _cell_stats, _hull, _min_area_rect
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +106,7 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
         for b in out:
             sub = p[r.idx[:: max(1, len(r.idx) // 300)], :2]
             if abs(r.z - b.z) < max(cfg.merge_dz, cfg.merge_sigmas * b.sigma, cfg.merge_sigmas * r.sigma) \
-                    and _inside_convex(b.hull, sub, margin=-cfg.merge_margin).mean() > cfg.merge_inside_share:
+                    and inside_convex(b.hull, sub, margin=-cfg.merge_margin).mean() > cfg.merge_inside_share:
                 b.idx = np.concatenate([b.idx, r.idx])
                 break
         else:
@@ -174,7 +175,7 @@ def _top_board_outline(p: np.ndarray, supports: list, i: int, cfg: PerceptionCon
     r = supports[i]
     m = -cfg.board_overlap_margin
     low = [s.hull for s in supports if s.z < r.z - cfg.board_gap and
-           (_inside_convex(s.hull, r.hull, margin=m).any() or _inside_convex(r.hull, s.hull, margin=m).any())]
+           (inside_convex(s.hull, r.hull, margin=m).any() or inside_convex(r.hull, s.hull, margin=m).any())]
     if not low:
         return r.hull
     return _hull(np.concatenate([r.hull] + low))
