@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from fallrisk_jax.errors import InputError
+from fallrisk_jax.errors import InputError, read_parsed
 from fallrisk_jax.perception.config import PerceptionConfig
 
 
@@ -216,13 +216,7 @@ def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> Config:
     cfg = Config()
     if path is not None:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"config {p}: no such file; check the path") from None
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(f"config {p}: not valid TOML ({e}); fix the file") from None
+        data = read_parsed(path, tomllib.loads, "TOML", prefix="config ")
         cfg = apply_overrides(cfg, flatten(data))
     if overrides:
         cfg = apply_overrides(cfg, overrides)

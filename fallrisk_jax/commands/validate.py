@@ -15,7 +15,7 @@ import numpy as np
 
 from fallrisk_jax.commands.fieldspec import parse_fields, variants
 from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args, out_folder
-from fallrisk_jax.errors import InputError
+from fallrisk_jax.errors import InputError, read_parsed
 
 
 def build_parser() -> Parser:
@@ -60,12 +60,7 @@ def sim_field(name: str, params) -> tuple[str, dict]:
 
 def _truth(path: str, field: str) -> dict:
     p = Path(path)
-    try:
-        t = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"--truth {p}: no such file; check the path") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"--truth {p}: not valid JSON ({e}); give the oracle's truth file") from None
+    t = read_parsed(p, json.loads, "JSON", prefix="--truth ", invalid_fix="give the oracle's truth file")
     if not isinstance(t, dict) or not isinstance(t.get("fields"), dict):
         raise InputError(
             f"--truth {p}: no 'fields' object; give the oracle's truth file (truth/scene_XX.json)"

@@ -37,7 +37,7 @@ import optax
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import PARAMS, Params, Space, from_physical, init_params
 from fallrisk_jax.engine.pipeline import score, stack_scenes
-from fallrisk_jax.errors import InputError
+from fallrisk_jax.errors import InputError, read_parsed
 from fallrisk_jax.fitting import metrics
 from fallrisk_jax.fitting.rankings import Judgment, Pair, load_choices, load_judgments
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
@@ -256,13 +256,8 @@ def load_params_json(path: str | Path, cfg: Config) -> Params:
     """``{"params": {physical name: value}}`` over ``init_params(cfg)``; unknown/out-of-bound ->
     InputError."""
     p = Path(path)
-    try:
-        d = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file; give the params.json written by `fallrisk fit`") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"{p}: not valid JSON ({e}); expected {{\"params\": {{\"friction_scale\": 0.7}}}}") \
-            from None
+    d = read_parsed(p, json.loads, "JSON", missing_fix="give the params.json written by `fallrisk fit`",
+                    invalid_fix='expected {"params": {"friction_scale": 0.7}}')
     if not isinstance(d, dict) or not isinstance(d.get("params"), dict):
         raise InputError(f"{p}: expected a JSON object {{\"params\": {{name: value}}}}")
     try:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fallrisk_jax.config import DEFAULT_DENSITY_KG_M3, DEFAULT_FRICTION
-from fallrisk_jax.errors import InputError
+from fallrisk_jax.errors import InputError, read_parsed
 from fallrisk_jax.geom2d import circle_polygon, polygon_area, rect_polygon
 
 __all__ = ["FLOOR", "SIDES", "Furniture", "ObjectSpec", "SceneSpec", "Solid", "Surface", "circle_polygon",
@@ -418,11 +418,5 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
 
 
 def load_scene_json(path: str | Path, **kw) -> SceneSpec:
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file; check the path") from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"{p}: not valid JSON ({e.msg} at line {e.lineno}); fix the file") from None
-    return parse_scene(data, source=str(p), **kw)
+    data = read_parsed(path, json.loads, "JSON")
+    return parse_scene(data, source=str(Path(path)), **kw)
