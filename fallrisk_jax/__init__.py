@@ -21,9 +21,10 @@ Names are imported lazily, so ``import fallrisk_jax`` stays cheap.
 """
 from __future__ import annotations
 
-import importlib
 import importlib.metadata
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from fallrisk_jax.lazy import lazy_getattr
 
 try:  # one source: the version in pyproject.toml, as installed
     __version__ = importlib.metadata.version("fallrisk_jax")
@@ -53,12 +54,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'fallrisk_jax' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, globals(), _EXPORTS)
 
 
 def __dir__() -> list[str]:

@@ -7,21 +7,16 @@ module can import ``PerceptionConfig`` without pulling in scipy, Open3D or the s
 """
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from fallrisk_jax.lazy import lazy_getattr
 
 __all__ = ["PerceptionConfig", "perceive"]
 _EXPORTS = {"PerceptionConfig": "fallrisk_jax.perception.config",
             "perceive": "fallrisk_jax.perception.pipeline"}
 
 
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'fallrisk_jax.perception' has no attribute {name!r}")
-
+__getattr__ = lazy_getattr(__name__, globals(), _EXPORTS)
 
 if TYPE_CHECKING:  # pragma: no cover
     from fallrisk_jax.perception.config import PerceptionConfig
