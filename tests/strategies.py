@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import math
 
+import jax.numpy as jnp
 import numpy as np
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
@@ -21,14 +22,14 @@ MAX_SHIFT = 7  # voxels: translations stay inside the room
 GAP = 2 * VOXEL  # objects keep this far apart (bounding boxes), so no voxel is claimed by two of them
 
 # bounded, deterministic runs (CI): no deadline, derandomized, no example database
-FAST = dict(deadline=None, derandomize=True, database=None, print_blob=True,
-            suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                   HealthCheck.data_too_large])
+FAST = settings(deadline=None, derandomize=True, database=None, print_blob=True,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+                                       HealthCheck.data_too_large])
 
 
-def props(n: int):
+def props(n: int) -> settings:
     """``@settings`` for a property with ``n`` examples."""
-    return settings(max_examples=n, **FAST)
+    return settings(FAST, max_examples=n)
 
 
 def _log_uniform(lo: float, hi: float):
@@ -158,4 +159,4 @@ def params(draw, base: Params):
         else:
             leaves[leaf] = float(leaves[leaf])
     dtype = base.log_tau.dtype
-    return Params(**{k: np.asarray(v, dtype) for k, v in leaves.items()})
+    return Params(**{k: jnp.asarray(v, dtype) for k, v in leaves.items()})
