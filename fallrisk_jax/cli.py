@@ -194,6 +194,7 @@ def cmd_score(args) -> int:
     from tqdm import tqdm
 
     from fallrisk_jax.config import parse_set
+    from fallrisk_jax.report.html import write_html_report
     from fallrisk_jax.report.risk_json import build_report, write_json_atomic
 
     _config(args)  # --config / --set problems first, named as such
@@ -218,13 +219,15 @@ def cmd_score(args) -> int:
     jax.block_until_ready(results)
     labels = list(results[0])
     rows, notes = [], []
+    pages: list = []  # (label, risk.json document, folder of its figures) for report.html
     for i, (p, (spec, cloud, seg), _) in enumerate(tqdm(ready, desc="writing", file=sys.stderr,
                                                           disable=len(ready) < 2 or args.quiet)):
         target = out / (p.stem if p.is_file() else p.name) if many else out
-        report = build_report(spec, results[i], vs[0].params, vs[0].cfg)
+        report = build_report(spec, results[i], vs[0].params, vs[0].cfg, seg)
         write_json_atomic(target / "risk.json", report)
         if args.figures:
             _figures(target, spec, report, labels, cloud, seg, results[i], vs[0].cfg, vs[0].params)
+        pages.append((p.stem if p.is_file() else p.name, report, target))
         note = None if args.quiet else _nothing_note(vs, run, i, spec, results[i])
         if note:
             notes.append(f"{spec.name}: {note}" if many else note)
@@ -236,6 +239,8 @@ def cmd_score(args) -> int:
                 print(notes[-1])
         else:
             rows.extend(ranked_rows(report, labels))
+    if pages:
+        write_html_report(out, pages)
     if rows:
         print(format_rows(rows, labels, args.format))
         for n in notes:

@@ -3,12 +3,13 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from fallrisk_jax.cli import demo_scene_path, main
 
 from .conftest import need_shared
-from .helpers import cup, scene_dict
+from .helpers import SHAPES, cup, scene_dict
 
 KEYS = {"id", "centroid", "extent", "support", "mass_kg", "p_fall", "risk_J", "flagged"}
 
@@ -63,6 +64,12 @@ def test_batch_folder_one_report_per_input(tmp_path):
     alone = json.loads((tmp_path / "alone" / "risk.json").read_text())
     assert alone["objects"][0]["p_fall"]["wind"] == pytest.approx(ra["objects"][0]["p_fall"]["wind"],
                                                                   abs=1e-5)
+    # one report.html for the batch: an index entry and a ranked table per input, every object named
+    page = (out / "report.html").read_text()
+    assert page.count('<section id="input-') == 2 and "<h2>a</h2>" in page and "<h2>b</h2>" in page
+    assert page.count("<td>c</td>") == 2 and page.count("<td>d</td>") == 1  # one wind table per input
+    alone_page = (tmp_path / "alone" / "report.html").read_text()
+    assert alone_page.count("<td>c</td>") == 1 and "<td>d</td>" not in alone_page
 
 
 def test_demo_writes_report_and_figure(tmp_path):
@@ -109,3 +116,23 @@ def test_bad_config_key_and_batch_with_one_bad_input_writes_nothing(tmp_path, ca
     assert "unknown config key" in capsys.readouterr().err
     assert main(["score", str(good), "--out", str(out), "--set", "earthquake.pga_g=-1"]) == 2
     assert not out.exists()
+
+
+def test_report_counts_a_scans_points_per_object():
+    """risk.json of a scan carries each object's n_points and seen_fraction from its segmentation."""
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.perception.segment import Segmentation
+    from fallrisk_jax.report.risk_json import build_report
+    from fallrisk_jax.scene.device import build_scene
+    from fallrisk_jax.scene.spec import parse_scene
+
+    cfg = load_config()
+    spec = parse_scene(scene_dict([cup("c", (0.2, 0.1)), cup("d", (0.0, 0.0))]))
+    res = score_jit(build_scene(spec, cfg, SHAPES), init_params(cfg), cfg, ("wind",))
+    seg = Segmentation(labels=np.zeros(0, np.int32), names=["c", "d"], n_points=[812, 40],
+                       seen_fraction=[0.4567, 1.0])
+    objs = build_report(spec, res, init_params(cfg), cfg, seg)["objects"]
+    assert [(o["n_points"], o["seen_fraction"]) for o in objs] == [(812, 0.4567), (40, 1.0)]
+    assert all("n_points" not in o for o in build_report(spec, res, init_params(cfg), cfg)["objects"])

@@ -31,8 +31,11 @@ def _scene_block(spec: SceneSpec) -> dict:
     return block
 
 
-def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params, cfg: Config) -> dict:
-    """The ``risk.json`` document for one scene (``results`` leaves ``[K_padded]``)."""
+def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params, cfg: Config,
+                 seg=None) -> dict:
+    """The ``risk.json`` document for one scene (``results`` leaves ``[K_padded]``). For a scan, ``seg`` (its
+    ``perception.segment.Segmentation``) adds each object's ``n_points`` (input points labelled with it) and
+    ``seen_fraction`` (share of its completed surface the scan saw)."""
     objs = []
     host = {f: {k: np.asarray(getattr(r, k)) for k in FieldRisk._fields} for f, r in results.items()}
     mass = next(iter(host.values()))["mass_kg"] if host else None  # the same in every field
@@ -50,6 +53,9 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
             "p_topple": {f: round(float(h["p_topple"][i]), 6) for f, h in host.items()},
             "flagged": {f: bool(h["p_fall"][i] >= cfg.risk.flag_p_fall) for f, h in host.items()},
         }
+        if seg is not None and len(seg.n_points) == len(spec.objects):
+            entry["n_points"] = int(seg.n_points[i])
+            entry["seen_fraction"] = round(float(seg.seen_fraction[i]), 4)
         objs.append(entry)
     phys = to_physical(params)
     return {
