@@ -156,7 +156,7 @@ REGRESSIONS = [
     ("json int beyond float", "json", ".json", _scene(defaults={"density": BIG}), "finite number"),
     ("json floor a string", "json", ".json", _scene(floor="x"), '"floor" must be an object'),
     ("json floor a list", "json", ".json", _scene(floor=[1]), '"floor" must be an object'),
-    ("json 5000 digits", "json", ".json", _scene(name="x").replace(b"700", b"7" * 5000), "JSON scene"),
+    ("json 5000 digits", "json", ".json", _scene(name="x").replace(b"700", b"7" * 5000), "not valid JSON"),
     ("json nested 1e5 deep", "json", ".json", b"[" * 100000 + b"]" * 100000, "nested too deeply"),
     ("npy header brace lost", "npy", ".npy", S.npy_bytes().replace(b"}", b" ", 1), "TokenError"),
     ("npy header truncated", "npy", ".npy", S.npy_bytes()[:60], "not a readable"),

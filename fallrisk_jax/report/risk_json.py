@@ -31,8 +31,11 @@ def _scene_block(spec: SceneSpec) -> dict:
     return block
 
 
-def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params, cfg: Config) -> dict:
-    """The ``risk.json`` document for one scene (``results`` leaves ``[K_padded]``)."""
+def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params, cfg: Config,
+                 seg=None) -> dict:
+    """The ``risk.json`` document for one scene (``results`` leaves ``[K_padded]``). For a scan, ``seg`` (its
+    ``perception.segment.Segmentation``) adds each object's ``n_points`` (input points labelled with it) and
+    ``seen_fraction`` (share of its completed surface the scan saw)."""
     objs = []
     host = {f: {k: np.asarray(getattr(r, k)) for k in FieldRisk._fields} for f, r in results.items()}
     mass = next(iter(host.values()))["mass_kg"] if host else None  # the same in every field
@@ -50,6 +53,9 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
             "p_topple": {f: round(float(h["p_topple"][i]), 6) for f, h in host.items()},
             "flagged": {f: bool(h["p_fall"][i] >= cfg.risk.flag_p_fall) for f, h in host.items()},
         }
+        if seg is not None and len(seg.n_points) == len(spec.objects):
+            entry["n_points"] = int(seg.n_points[i])
+            entry["seen_fraction"] = round(float(seg.seen_fraction[i]), 4)
         objs.append(entry)
     phys = to_physical(params)
     return {
@@ -62,25 +68,6 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
                    "risk": {"indicator": cfg.risk.indicator, "flag_p_fall": cfg.risk.flag_p_fall}},
         "objects": objs,
     }
-
-
-def ranked_table(report: dict, fields: list[str]) -> str:
-    """Objects ranked by their largest risk_J over the fields, one line each."""
-    objs = sorted(report["objects"], key=lambda o: -max(o["risk_J"].values(), default=0.0))
-    name_w = max([len(o["id"]) for o in objs] + [6])
-    sup_w = max([len(o["support"]) for o in objs] + [7])
-    head = f"{'rank':>4}  {'object':<{name_w}}  {'support':<{sup_w}}  {'mass_kg':>7}"
-    for f in fields:
-        head += f"  {f[:10] + ' p':>12}  {'risk_J':>8}"
-    lines = [f"scene {report['scene']['name']}: {len(objs)} objects", head]
-    for r, o in enumerate(objs, 1):
-        line = f"{r:>4}  {o['id']:<{name_w}}  {o['support']:<{sup_w}}  {o['mass_kg']:>7.3f}"
-        for f in fields:
-            flag = "*" if o["flagged"][f] else " "
-            line += f"  {o['p_fall'][f]:>11.3f}{flag}  {o['risk_J'][f]:>8.3f}"
-        lines.append(line)
-    lines.append("(* flagged: p_fall >= %.2f)" % report["config"]["risk"]["flag_p_fall"])
-    return "\n".join(lines)
 
 
 def write_json_atomic(path: Path, data: dict) -> Path:

@@ -2,18 +2,19 @@
 
 A ``SceneSpec`` is what every input becomes before it goes to the device: primitive scene JSON
 (``../shared/spec/scene-json.md``) is parsed here, and the perception stage builds the same structure from a
-scan. Everything is plain numpy/float, in metres, z up, floor at z = 0 ("engine frame"); ``SceneSpec.to_input``
-maps engine-frame points back to the input's frame for reporting.
+scan. Everything is plain numpy/float, in metres, z up, floor at z = 0 ("engine frame");
+``SceneSpec.to_input`` maps engine-frame points back to the input's frame for reporting.
 
 Conventions
 -----------
 * Polygons are convex, counter-clockwise, ``[P, 2]`` world xy. Edge ``i`` runs from vertex ``i`` to ``i+1``.
-* ``Surface.blocked[i]`` is True where a wall (a shelf's side panel or back, a chair's back rest) stops an object
-  from leaving the surface across edge ``i``.
+* ``Surface.blocked[i]`` is True where a wall (a shelf's side panel or back, a chair's back rest) stops an
+  object from leaving the surface across edge ``i``.
 * An object's ``center`` is the centre of its box/cylinder/sphere; ``com`` its centre of mass (equal for solid
   primitives; a scan's completed volume may differ).
-* Shapes: ``"box"`` (stands with z up, turned by yaw), ``"cylinder"`` (upright), ``"sphere"`` (a ball, touching its
-  support at one point; scene JSON ``{"shape": "sphere", "radius": r}``, an extension of the shared format).
+* Shapes: ``"box"`` (stands with z up, turned by yaw), ``"cylinder"`` (upright), ``"sphere"`` (a ball,
+  touching its support at one point; scene JSON ``{"shape": "sphere", "radius": r}``, an extension of the
+  shared format).
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fallrisk_jax.config import DEFAULT_DENSITY_KG_M3, DEFAULT_FRICTION
-from fallrisk_jax.errors import InputError
+from fallrisk_jax.errors import InputError, read_parsed
 from fallrisk_jax.geom2d import circle_polygon, polygon_area, rect_polygon
 
 __all__ = ["FLOOR", "SIDES", "Furniture", "ObjectSpec", "SceneSpec", "Solid", "Surface", "circle_polygon",
@@ -39,7 +40,8 @@ MAX_STACK = 100  # objects resting one on another (the reader recurses down a st
 
 @dataclass(frozen=True)
 class Surface:
-    """A horizontal support surface: a table top, a shelf board, a seat, the floor, or an object's top face."""
+    """A horizontal support surface: a table top, a shelf board, a seat, the floor, or an object's top
+    face."""
 
     id: str
     owner: str  # furniture name, object name, or "floor"
@@ -59,7 +61,8 @@ class Solid:
     owner: str
     kind: str  # "box" | "cylinder" | "sphere"
     center: tuple[float, float, float]
-    size: tuple[float, float, float]  # full extents along its own x, y, z (cylinder: 2r, 2r, h; sphere: 2r x 3)
+    # full extents along its own x, y, z (cylinder: 2r, 2r, h; sphere: 2r x 3)
+    size: tuple[float, float, float]
     yaw: float = 0.0
 
 
@@ -235,7 +238,7 @@ def _furniture(d: dict, i: int, defaults: dict) -> tuple[Furniture, list[Surface
         bz = [_num(b, f"shelf {name!r} boards[{k}]", positive=True) for k, b in enumerate(boards)]
         if any(b > H + 1e-6 for b in bz):
             raise InputError(f"shelf {name!r}: a board is above the shelf's height {H}; fix boards or size")
-        if any(b2 <= b1 for b1, b2 in zip(bz, bz[1:])):
+        if any(b2 <= b1 for b1, b2 in zip(bz, bz[1:], strict=False)):
             raise InputError(f"shelf {name!r}: boards must be listed from the bottom up, strictly increasing")
         if 2 * pt >= w:
             raise InputError(f"shelf {name!r}: panels ({pt} m each) wider than the shelf ({w} m)")
@@ -359,7 +362,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
         if n in objects:
             return objects[n]
         if n in visiting:
-            raise InputError(f"object {n!r} is part of a support cycle; a stack must end on furniture or floor")
+            raise InputError(f"object {n!r} is part of a support cycle; "
+                             "a stack must end on furniture or floor")
         if len(visiting) >= MAX_STACK:
             raise InputError(f"object {n!r} is in a stack of more than {MAX_STACK} objects; split the stack")
         visiting.add(n)
@@ -384,7 +388,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
             raise InputError(f"object {n!r}: unknown shape {shape!r}; use box, cylinder or sphere")
         sup = d.get("support")
         if not isinstance(sup, str):
-            raise InputError(f"object {n!r} has no \"support\"; name a furniture surface, 'floor' or an object")
+            raise InputError(f"object {n!r} has no \"support\"; "
+                             "name a furniture surface, 'floor' or an object")
         sup = aliases.get(sup, sup)
         if sup in raw and raw[sup].get("shape") == "sphere":
             raise InputError(f"object {n!r} rests on {sup!r}, a sphere, which has no top face to hold it; "
@@ -425,18 +430,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
 
 
 def load_scene_json(path: str | Path, **kw) -> SceneSpec:
-    p = Path(path)
     try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file; check the path") from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"{p}: not valid JSON ({e.msg} at line {e.lineno}); fix the file") from None
-    except UnicodeDecodeError as e:
-        raise InputError(f"{p}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start}); save the "
-                         f"scene as UTF-8 JSON") from None
-    except ValueError as e:  # json's int() refuses a number of more than 4300 digits
-        raise InputError(f"{p}: not a readable JSON scene ({str(e)[:60]}); fix the file") from None
-    except RecursionError:
-        raise InputError(f"{p}: JSON nested too deeply to read; fix the file") from None
-    return parse_scene(data, source=str(p), **kw)
+        data = read_parsed(path, json.loads, "JSON")
+    except RecursionError:  # json.loads of '[[[[...' nested 100000 deep
+        raise InputError(f"{path}: JSON nested too deeply to read; fix the file") from None
+    return parse_scene(data, source=str(Path(path)), **kw)
