@@ -227,7 +227,7 @@ def _header_len(fmt: str, data: bytes) -> int:
     if end is None or end not in data:
         return len(data)
     i = data.index(end) + len(end)
-    return i if fmt == "ply" else data.index(b"\n", i) + 1
+    return i if fmt == "ply" else (data.find(b"\n", i) + 1 or len(data))  # after the DATA line
 
 
 @st.composite
