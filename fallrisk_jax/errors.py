@@ -35,5 +35,7 @@ def read_parsed(path: str | Path, parse: Callable[[str], Any], fmt: str, *, pref
         raise InputError(f"{prefix}{p}: permission denied; make the file readable") from None
     except UnicodeDecodeError:
         raise InputError(f"{prefix}{p}: not valid {fmt} (not UTF-8 text); {invalid_fix}") from None
+    except RecursionError:  # json.loads on '[[[[...' 100000 deep
+        raise InputError(f"{prefix}{p}: not valid {fmt} (nested too deeply); {invalid_fix}") from None
     except ValueError as e:
         raise InputError(f"{prefix}{p}: not valid {fmt} ({_decode_detail(e)}); {invalid_fix}") from None

@@ -20,6 +20,7 @@ def test_parses_valid_text(tmp_path):
     (lambda p: p.mkdir(), "is a folder, not a JSON file"),
     (lambda p: p.write_bytes(b"\xff\xfe\x00binary"), "not valid JSON (not UTF-8 text); fix the file"),
     (lambda p: p.write_text('{"a": 1,\n "b" 2}'), "not valid JSON (Expecting ':' delimiter at line 2)"),
+    (lambda p: p.write_text("[" * 100_000 + "]" * 100_000), "not valid JSON (nested too deeply)"),
 ])
 def test_each_failure_is_one_line(tmp_path, make, expect):
     p = tmp_path / "in.json"
