@@ -118,6 +118,10 @@ class Config:
         return dataclasses.asdict(self)
 
 
+def _show(v) -> str:
+    return ",".join(map(str, v)) if isinstance(v, tuple) else str(v).lower() if isinstance(v, bool) else str(v)
+
+
 def _coerce(value: Any, current: Any, key: str, typ: Any) -> Any:
     allows_none = "None" in str(typ)
     if value is None or (isinstance(value, str) and value.lower() in ("none", "null", "")):
@@ -146,7 +150,9 @@ def _coerce(value: Any, current: Any, key: str, typ: Any) -> Any:
         if isinstance(base, tuple):
             return tuple(value) if not isinstance(value, str) else tuple(v for v in value.split(",") if v)
     except (TypeError, ValueError):
-        raise InputError(f"config key {key}: cannot use {value!r} (expected {type(base).__name__})") from None
+        kind = {bool: "true or false", int: "a whole number", float: "a finite number",
+                tuple: "a list"}.get(type(base), type(base).__name__)
+        raise InputError(f"config key {key}: cannot use {value!r}; give {kind}, e.g. {key}={_show(base)}") from None
     return value
 
 
