@@ -72,10 +72,15 @@ def load_any(path: Path, cfg):
     obj = fio.load_input(path, material_density=cfg.material.density_kg_m3,
                          material_friction=cfg.material.friction)
     if isinstance(obj, SceneSpec):
+        if not obj.objects:
+            raise InputError(f"{path}: the scene has no objects; add the objects to assess to \"objects\"")
         return obj, None, None
     from fallrisk_jax.perception.pipeline import perceive
 
     spec, seg = perceive(obj, cfg)
+    if not spec.objects:
+        raise InputError(f"{path}: no objects found in the scan (no support surface with something on it); "
+                         f"scan the furniture and the objects on it")
     for w in list(getattr(obj, "warnings", [])) + list(getattr(seg, "warnings", [])):
         print(f"warning: {path.name}: {w}", file=sys.stderr)
     return spec, obj, seg
