@@ -41,7 +41,7 @@ def _scale_from_units(units, where):
         return None
     u = str(units).strip().lower()
     if u not in _UNIT_SCALE:
-        raise InputError(f"{where}: unknown units {units!r}; expected mm, cm or m")
+        raise InputError(f"{where}: unknown units {units!r}; give mm, cm or m")
     return _UNIT_SCALE[u]
 
 
@@ -84,19 +84,20 @@ def _to_z_up(pos, up_axis):
         return np.stack([pos[..., 0], -pos[..., 2], pos[..., 1]], axis=-1)
     if up_axis == "x":      # (x, y, z) -> (y, z, x)
         return np.stack([pos[..., 1], pos[..., 2], pos[..., 0]], axis=-1)
-    raise InputError(f"unknown up axis {up_axis!r}; expected x, y or z")
+    raise InputError(f"unknown up axis {up_axis!r}; give --up x, y or z")
 
 
 def _finish(pos, names, rate, where, units=None, up_axis=None):
     pos = np.asarray(pos, np.float64)
     if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] < 3:
-        raise InputError(f"{where}: expected positions [frames>=3, markers, 3], got {pos.shape}")
+        raise InputError(f"{where}: expected positions [frames>=3, markers, 3], got {pos.shape}; "
+                         "give a trial of at least 3 frames of 3-D marker positions")
     if not rate or rate <= 0:
-        raise InputError(f"{where}: missing or invalid frame rate")
+        raise InputError(f"{where}: missing or invalid frame rate; give the rate in the file (DataRate, rate_hz)")
     scale = _scale_from_units(units, where)
     pos, names = _interpolate_gaps(pos, tuple(names), where)
     if pos.shape[1] == 0:
-        raise InputError(f"{where}: no marker has any valid sample")
+        raise InputError(f"{where}: no marker has any valid sample; give a trial with labelled markers")
     pos = pos * (scale if scale is not None else _detect_scale(pos, where))
     pos = _to_z_up(pos, up_axis)
     floor = float(np.percentile(pos[:, :, 2].min(axis=1), 1))
@@ -112,13 +113,14 @@ def load_trc(path, units=None, up_axis="z"):
     path = Path(path)
     lines = path.read_text().splitlines()
     if len(lines) < 6:
-        raise InputError(f"{path.name}: not a TRC file (too short)")
+        raise InputError(f"{path.name}: not a TRC file (too short: {len(lines)} lines, a TRC has a 5-line header "
+                         f"then frames); export the trial as TRC from the capture software")
     keys, vals = lines[1].split("\t"), lines[2].split("\t")
     head = dict(zip([k.strip() for k in keys], [v.strip() for v in vals], strict=False))
     try:
         rate = float(head.get("DataRate") or head.get("CameraRate"))
     except (TypeError, ValueError):
-        raise InputError(f"{path.name}: TRC header has no DataRate") from None
+        raise InputError(f"{path.name}: TRC header has no DataRate; add the frame rate to its header") from None
     units = units or head.get("Units")
     names = [n.strip() for n in lines[3].split("\t")[2:] if n.strip()]
     rows = []
@@ -166,9 +168,13 @@ def load_c3d(path, units=None, up_axis="z"):
 
 def load_npz(path, units="m", up_axis=None):
     path = Path(path)
-    d = np.load(path, allow_pickle=False)
-    if "positions" not in d:
-        raise InputError(f"{path.name}: npz needs 'positions' [frames, joints, 3]")
+    fix = "save with numpy.savez(path, positions=[frames, joints, 3], rate_hz=rate)"
+    try:
+        d = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise InputError(f"{path.name}: not a readable npz ({type(e).__name__}: {e}); {fix}") from None
+    if not hasattr(d, "files") or "positions" not in d:
+        raise InputError(f"{path.name}: npz needs 'positions' [frames, joints, 3]; {fix}")
     pos = d["positions"]
     names = list(d["names"]) if "names" in d else [f"j{i}" for i in range(pos.shape[1])]
     names = names[-pos.shape[1]:]           # CMU files start with the trial id
@@ -177,7 +183,7 @@ def load_npz(path, units="m", up_axis=None):
     elif "rate_hz" in d:
         rate = float(d["rate_hz"])
     else:
-        raise InputError(f"{path.name}: npz needs 't' or 'rate_hz'")
+        raise InputError(f"{path.name}: npz needs 't' or 'rate_hz'; {fix}")
     up = up_axis or (str(d["up_axis"]) if "up_axis" in d else None)
     return _finish(pos, names, rate, path.name, units, up)
 
@@ -200,7 +206,7 @@ def load_bvh(path, units=None, up_axis="y"):
     path = Path(path)
     tok = path.read_text().split()
     if not tok or tok[0] != "HIERARCHY":
-        raise InputError(f"{path.name}: not a BVH file")
+        raise InputError(f"{path.name}: not a BVH file (no HIERARCHY at its start); export the motion as BVH")
     joints, stack, i, nch = [], [], 1, 0     # joint: name, parent, offset, channels, ch_start
     while tok[i] != "MOTION":
         t = tok[i]
@@ -252,13 +258,19 @@ def load_trial(path, **kw):
     """Load any supported file by extension (.trc, .c3d, .bvh, .npz)."""
     path = Path(path)
     if not path.exists():
-        raise InputError(f"{path}: no such file")
+        raise InputError(f"{path}: no such file; check the path")
     ext = path.suffix.lower()
     fn = {".trc": load_trc, ".c3d": load_c3d, ".bvh": load_bvh, ".npz": load_npz}.get(ext)
     if fn is None:
         raise InputError(f"{path.name}: unsupported motion-capture format {ext!r}; "
                          "use .trc, .c3d, .bvh or .npz")
-    return fn(path, **kw)
+    try:
+        return fn(path, **kw)
+    except InputError:
+        raise
+    except (IndexError, KeyError, ValueError, UnicodeDecodeError) as e:
+        raise InputError(f"{path.name}: cannot read it as {ext} ({type(e).__name__}: {str(e)[:80]}); "
+                         f"re-export the trial") from None
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -371,6 +383,9 @@ def mocap_main(argv=None) -> int:
     ap.add_argument("--up", default=None)
     a = ap.parse_args(argv)
     try:
+        _scale_from_units(a.units, "--units")
+        if a.up:
+            _to_z_up(np.zeros((1, 1, 3)), a.up)
         kw = {}
         if a.units:
             kw["units"] = a.units
