@@ -88,14 +88,19 @@ def _bool(s: str) -> bool | None:
     return True if s == "true" else False if s == "false" else None
 
 
-def _read_csv(p: Path) -> list[dict]:
+def _read_csv(p: Path, need: tuple[str, ...] = ("stim_name",)) -> list[dict]:
     if not p.exists():
         raise InputError(f"{p}: no such file; point to the physion_towers folder (human_by_stim.csv, "
                          f"geometry_objects.csv)")
-    with p.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    with p.open(newline="", encoding="utf-8-sig") as fh:
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+        missing = [c for c in need if c not in (reader.fieldnames or [])]
+    if missing:
+        raise InputError(f"{p}: no column {', '.join(missing)}; give the physion_towers CSV "
+                         f"(its header has {', '.join(need)})")
     if not rows:
-        raise InputError(f"{p}: no rows")
+        raise InputError(f"{p}: no rows after the header; give the physion_towers CSV with its stimuli")
     return rows
 
 
