@@ -259,7 +259,8 @@ def load_params_json(path: str | Path, cfg: Config) -> Params:
     d = read_parsed(p, json.loads, "JSON", missing_fix="give the params.json written by `fallrisk fit`",
                     invalid_fix='expected {"params": {"friction_scale": 0.7}}')
     if not isinstance(d, dict) or not isinstance(d.get("params"), dict):
-        raise InputError(f"{p}: expected a JSON object {{\"params\": {{name: value}}}}")
+        raise InputError(f"{p}: expected a JSON object {{\"params\": {{name: value}}}}; give the params.json "
+                         f"written by `fallrisk fit`, e.g. {{\"params\": {{\"friction_scale\": 0.7}}}}")
     try:
         return from_physical(d["params"], base=init_params(cfg))
     except InputError as e:
