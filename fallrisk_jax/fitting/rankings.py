@@ -163,7 +163,9 @@ def load_choices(path: str | Path, scenes: dict[str, list[str]] | None = None) -
         return load_pairs(p, scenes)
     if not first:
         raise InputError(f"{p}: the file is empty; it needs a header and at least one row")
-    raise InputError(f"{p}: header {first!r} is neither {','.join(RANK_COLS)} nor {','.join(PAIR_COLS)}")
+    raise InputError(f"{p}: header {first!r} is neither {','.join(RANK_COLS)} (rankings), {','.join(PAIR_COLS)} "
+                     f"(pairwise choices) nor scene,object,p_yes,n_raters (judgments); fix the header "
+                     f"(calib/README.md)")
 
 
 def load_judgments(path: str | Path, scenes: dict[str, list[str]] | None = None) -> list[Judgment]:
