@@ -247,7 +247,9 @@ def _read_rgbd(d: Path) -> PointCloud:
 
     depth_p, intr_p = d / "depth.png", d / "intrinsics.json"
     if not depth_p.exists() or not intr_p.exists():
-        raise InputError(f"{d}: an RGB-D folder needs depth.png and intrinsics.json (color.png optional)")
+        lacks = " and ".join(q.name for q in (depth_p, intr_p) if not q.exists())
+        raise InputError(f"{d}: no {lacks}; an RGB-D folder needs depth.png and intrinsics.json "
+                         f'({{"fx", "fy", "cx", "cy", "depth_scale"}}; color.png optional)')
     try:
         intr = json.loads(intr_p.read_text())
         fx, fy, cx, cy = (float(intr[k]) for k in ("fx", "fy", "cx", "cy"))
