@@ -262,6 +262,9 @@ def _read_rgbd(d: Path) -> PointCloud:
         raise InputError(f"{depth_p}: cannot read the depth image; give a 16-bit PNG") from None
     if depth.ndim != 2:
         raise InputError(f"{depth_p}: depth must be a single-channel image, got shape {depth.shape}")
+    if Image.open(depth_p).mode in ("1", "L", "P"):
+        raise InputError(f"{depth_p} is 8-bit; a depth image must be 16-bit (millimetres, or depth_scale in "
+                         f"intrinsics.json)")
     z = depth / scale
     h, w = z.shape
     u, v = np.meshgrid(np.arange(w), np.arange(h))
