@@ -275,10 +275,12 @@ def _read_rgbd(d: Path) -> PointCloud:
     if cp.exists():
         try:
             c = np.asarray(Image.open(cp).convert("RGB"))
-            if c.shape[:2] == z.shape:
-                cols = c[ok] / 255.0
         except Exception:
-            cols = None
+            c = None  # colour is optional: an unreadable color.png leaves the scan uncoloured
+        if c is not None and c.shape[:2] != z.shape:
+            raise InputError(f"{cp}: color.png is {c.shape[1]}x{c.shape[0]} but depth.png is {w}x{h}; give "
+                             f"frames of the same size (colour registered to depth), or remove color.png")
+        cols = None if c is None else c[ok] / 255.0
     if not ok.any():
         raise InputError(f"{depth_p}: no valid depth (all zero); give a frame with depth")
     pts, cols = _finite(pts, cols, str(d))
