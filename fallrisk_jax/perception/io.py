@@ -338,6 +338,9 @@ def to_metres(cloud: PointCloud) -> PointCloud:
     lo, hi = np.percentile(sample, [1, 99], axis=0)
     ext = float(np.max(hi - lo))
     src = cloud.source or "the cloud"
+    if len(pts) == 1 or not np.ptp(pts, axis=0).any():
+        what = "1 point" if len(pts) == 1 else f"{len(pts)} points, all the same point"
+        raise InputError(f"{src}: the cloud is {what}; give a scan of the room (floor, furniture, objects)")
     if cloud.units == "m" or (0.02 <= ext <= 100.0):
         cloud.scale = 1.0
         return cloud
