@@ -297,7 +297,8 @@ def load_input(path: str | Path, **scene_kw):
         return _read_rgbd(p)
     ext = p.suffix.lower()
     if p.stat().st_size == 0:
-        raise InputError(f"{p}: the file is empty (0 bytes); give a scan with points")
+        what = "a scene with furniture and objects" if ext == ".json" else "a scan with points"
+        raise InputError(f"{p}: the file is empty (0 bytes); give {what}")
     if ext == ".json":
         from fallrisk_jax.scene.spec import load_scene_json
 
