@@ -67,7 +67,9 @@ def _truth(path: str, field: str) -> dict:
         )
     truth = t["fields"].get(field)
     if not isinstance(truth, dict):
-        raise InputError(f"--truth {p} has no field {field!r}; it has {', '.join(sorted(t['fields']))}")
+        has = ", ".join(sorted(t["fields"])) or "none"
+        raise InputError(f"--truth {p} has no field {field!r}; it has {has}: validate one of those, or give "
+                         f"the truth file of {field!r}")
     return truth
 
 
