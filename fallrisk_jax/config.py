@@ -119,7 +119,9 @@ class Config:
 
 
 def _show(v) -> str:
-    return ",".join(map(str, v)) if isinstance(v, tuple) else str(v).lower() if isinstance(v, bool) else str(v)
+    if isinstance(v, tuple):
+        return ",".join(map(str, v))
+    return str(v).lower() if isinstance(v, bool) else str(v)
 
 
 def _coerce(value: Any, current: Any, key: str, typ: Any) -> Any:
@@ -152,7 +154,8 @@ def _coerce(value: Any, current: Any, key: str, typ: Any) -> Any:
     except (TypeError, ValueError):
         kind = {bool: "true or false", int: "a whole number", float: "a finite number",
                 tuple: "a list"}.get(type(base), type(base).__name__)
-        raise InputError(f"config key {key}: cannot use {value!r}; give {kind}, e.g. {key}={_show(base)}") from None
+        raise InputError(f"config key {key}: cannot use {value!r}; give {kind}, "
+                         f"e.g. {key}={_show(base)}") from None
     return value
 
 

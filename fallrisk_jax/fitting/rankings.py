@@ -163,9 +163,9 @@ def load_choices(path: str | Path, scenes: dict[str, list[str]] | None = None) -
         return load_pairs(p, scenes)
     if not first:
         raise InputError(f"{p}: the file is empty; it needs a header and at least one row")
-    raise InputError(f"{p}: header {first!r} is neither {','.join(RANK_COLS)} (rankings), {','.join(PAIR_COLS)} "
-                     f"(pairwise choices) nor scene,object,p_yes,n_raters (judgments); fix the header "
-                     f"(calib/README.md)")
+    raise InputError(f"{p}: header {first!r} is neither {','.join(RANK_COLS)} (rankings), "
+                     f"{','.join(PAIR_COLS)} (pairwise choices) nor scene,object,p_yes,n_raters (judgments); "
+                     f"fix the header (calib/README.md)")
 
 
 def load_judgments(path: str | Path, scenes: dict[str, list[str]] | None = None) -> list[Judgment]:

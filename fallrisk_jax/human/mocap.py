@@ -93,7 +93,8 @@ def _finish(pos, names, rate, where, units=None, up_axis=None):
         raise InputError(f"{where}: expected positions [frames>=3, markers, 3], got {pos.shape}; "
                          "give a trial of at least 3 frames of 3-D marker positions")
     if not rate or rate <= 0:
-        raise InputError(f"{where}: missing or invalid frame rate; give the rate in the file (DataRate, rate_hz)")
+        raise InputError(f"{where}: missing or invalid frame rate; give the rate in the file "
+                         f"(DataRate, rate_hz)")
     scale = _scale_from_units(units, where)
     pos, names = _interpolate_gaps(pos, tuple(names), where)
     if pos.shape[1] == 0:
@@ -113,14 +114,15 @@ def load_trc(path, units=None, up_axis="z"):
     path = Path(path)
     lines = path.read_text().splitlines()
     if len(lines) < 6:
-        raise InputError(f"{path.name}: not a TRC file (too short: {len(lines)} lines, a TRC has a 5-line header "
-                         f"then frames); export the trial as TRC from the capture software")
+        raise InputError(f"{path.name}: not a TRC file (too short: {len(lines)} lines, a TRC has a 5-line "
+                         f"header then frames); export the trial as TRC from the capture software")
     keys, vals = lines[1].split("\t"), lines[2].split("\t")
     head = dict(zip([k.strip() for k in keys], [v.strip() for v in vals], strict=False))
     try:
         rate = float(head.get("DataRate") or head.get("CameraRate"))
     except (TypeError, ValueError):
-        raise InputError(f"{path.name}: TRC header has no DataRate; add the frame rate to its header") from None
+        raise InputError(f"{path.name}: TRC header has no DataRate; add the frame rate to its "
+                         f"header") from None
     units = units or head.get("Units")
     names = [n.strip() for n in lines[3].split("\t")[2:] if n.strip()]
     rows = []
