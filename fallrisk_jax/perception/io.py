@@ -327,7 +327,9 @@ def _read_rgbd(d: Path) -> PointCloud:
 
     depth_p, intr_p = d / "depth.png", d / "intrinsics.json"
     if not depth_p.exists() or not intr_p.exists():
-        raise InputError(f"{d}: an RGB-D folder needs depth.png and intrinsics.json (color.png optional)")
+        lacks = " and ".join(q.name for q in (depth_p, intr_p) if not q.exists())
+        raise InputError(f"{d}: no {lacks}; an RGB-D folder needs depth.png and intrinsics.json "
+                         f'({{"fx", "fy", "cx", "cy", "depth_scale"}}; color.png optional)')
     try:
         intr = json.loads(intr_p.read_text())
         fx, fy, cx, cy = (float(intr[k]) for k in ("fx", "fy", "cx", "cy"))
@@ -340,6 +342,9 @@ def _read_rgbd(d: Path) -> PointCloud:
         raise InputError(f"{depth_p}: cannot read the depth image; give a 16-bit PNG") from None
     if depth.ndim != 2:
         raise InputError(f"{depth_p}: depth must be a single-channel image, got shape {depth.shape}")
+    if Image.open(depth_p).mode in ("1", "L", "P"):
+        raise InputError(f"{depth_p} is 8-bit; a depth image must be 16-bit (millimetres, or depth_scale in "
+                         f"intrinsics.json)")
     z = depth / scale
     h, w = z.shape
     u, v = np.meshgrid(np.arange(w), np.arange(h))
@@ -350,10 +355,12 @@ def _read_rgbd(d: Path) -> PointCloud:
     if cp.exists():
         try:
             c = np.asarray(Image.open(cp).convert("RGB"))
-            if c.shape[:2] == z.shape:
-                cols = c[ok] / 255.0
         except Exception:
-            cols = None
+            c = None  # colour is optional: an unreadable color.png leaves the scan uncoloured
+        if c is not None and c.shape[:2] != z.shape:
+            raise InputError(f"{cp}: color.png is {c.shape[1]}x{c.shape[0]} but depth.png is {w}x{h}; give "
+                             f"frames of the same size (colour registered to depth), or remove color.png")
+        cols = None if c is None else c[ok] / 255.0
     if not ok.any():
         raise InputError(f"{depth_p}: no valid depth (all zero); give a frame with depth")
     pts, cols = _finite(pts, cols, str(d))
@@ -370,7 +377,8 @@ def load_input(path: str | Path, **scene_kw):
         return _read_rgbd(p)
     ext = p.suffix.lower()
     if p.stat().st_size == 0:
-        raise InputError(f"{p}: the file is empty (0 bytes); give a scan with points")
+        what = "a scene with furniture and objects" if ext == ".json" else "a scan with points"
+        raise InputError(f"{p}: the file is empty (0 bytes); give {what}")
     if ext == ".json":
         from fallrisk_jax.scene.spec import load_scene_json
 
@@ -411,6 +419,9 @@ def to_metres(cloud: PointCloud) -> PointCloud:
     lo, hi = np.percentile(sample, [1, 99], axis=0)
     ext = float(np.max(hi - lo))
     src = cloud.source or "the cloud"
+    if len(pts) == 1 or not np.ptp(pts, axis=0).any():
+        what = "1 point" if len(pts) == 1 else f"{len(pts)} points, all the same point"
+        raise InputError(f"{src}: the cloud is {what}; give a scan of the room (floor, furniture, objects)")
     if cloud.units == "m" or (0.02 <= ext <= 100.0):
         cloud.scale = 1.0
         return cloud
