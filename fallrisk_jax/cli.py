@@ -30,6 +30,7 @@ from fallrisk_jax.commands.output import (
     ranked_rows,
 )
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.report.atomic import write_text_atomic
 
 SCENE_EXT = {".json"}
 
@@ -185,7 +186,7 @@ def _nothing_note(vs, run, i: int, spec, result: dict) -> str | None:
 def _write_errors(out: Path, failed: list[dict]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "errors.jsonl"
-    path.write_text("".join(json.dumps(f) + "\n" for f in failed))
+    write_text_atomic(path, "".join(json.dumps(f, sort_keys=True) + "\n" for f in failed))
     return path
 
 
@@ -362,7 +363,32 @@ def _library_logging() -> None:
         lg.addHandler(logging.NullHandler())
 
 
+def _exit_on_sigterm():
+    """SIGTERM unwinds like Ctrl-C (exit 143), so half-written outputs' temporaries are removed.
+    Returns the previous handler (``None`` off the main thread, where none is installed)."""
+    import signal
+    import threading
+
+    def stop(signum, _frame):
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is threading.main_thread():
+        return signal.signal(signal.SIGTERM, stop)
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
+    prev = _exit_on_sigterm()
+    try:
+        return _main(argv)
+    finally:
+        if prev is not None:
+            signal.signal(signal.SIGTERM, prev)
+
+
+def _main(argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     _library_logging()
     try:

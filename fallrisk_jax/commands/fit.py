@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +9,7 @@ import numpy as np
 from fallrisk_jax.commands.fieldspec import one_each, params_read, parse_fields, variants
 from fallrisk_jax.commands.output import FIELD_HELP, Parser, out_file
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.report.atomic import write_json_atomic
 
 DEFAULT_FIT = ("friction_scale", "motion_scale")  # those of them that the chosen fields read
 
@@ -168,7 +168,7 @@ def fit_main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     write_params_json(out, pf, names, {"fields": list(fields), "final_loss": losses[-1]})
     if cv:
-        (out.parent / "cv.json").write_text(json.dumps(cv, indent=2) + "\n")
+        write_json_atomic(out.parent / "cv.json", cv, indent=2)
     print(
         f"wrote {out}: "
         + ", ".join(f"{n}={to_physical(pf)[n]:.4g}" for n in names)

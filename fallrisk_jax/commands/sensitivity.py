@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +10,7 @@ import numpy as np
 from fallrisk_jax.commands.fieldspec import nothing_at_risk, one_each, parse_fields, stronger, variants
 from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args, out_folder
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.report.atomic import write_json_atomic, write_text_atomic
 
 
 def build_parser() -> Parser:
@@ -34,8 +34,8 @@ def _write(out: Path, names, fields, p, grads, gp, gr, adv, thr) -> None:
 
     K = len(names)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "sensitivity.json").write_text(
-        json.dumps(
+    write_json_atomic(
+        out / "sensitivity.json",
             {
                 "fields": list(fields),
                 "objects": names,
@@ -46,9 +46,7 @@ def _write(out: Path, names, fields, p, grads, gp, gr, adv, thr) -> None:
                 "flag_p_fall": thr,
                 "advice": adv,
             },
-            indent=2,
-        )
-        + "\n"
+        indent=2,
     )
     rows = ["object,p_fall," + ",".join(grads) + ",dp_dx,dp_dy"]
     for j, n in enumerate(names):
@@ -57,7 +55,7 @@ def _write(out: Path, names, fields, p, grads, gp, gr, adv, thr) -> None:
             + ",".join(f"{grads[k][j]:.6g}" for k in grads)
             + f",{gp[j, 0]:.6g},{gp[j, 1]:.6g}"
         )
-    (out / "sensitivity.csv").write_text("\n".join(rows) + "\n")
+    write_text_atomic(out / "sensitivity.csv", "\n".join(rows) + "\n")
     _bar_plot(grads, names, out / "param_gradients.png")
     print(f"wrote {out / 'sensitivity.json'}, {out / 'sensitivity.csv'}, {out / 'param_gradients.png'}")
 

@@ -16,6 +16,7 @@ import numpy as np
 from fallrisk_jax.commands.fieldspec import parse_fields, variants
 from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args, out_folder
 from fallrisk_jax.errors import InputError, read_parsed
+from fallrisk_jax.report.atomic import write_json_atomic
 
 
 def build_parser() -> Parser:
@@ -153,7 +154,7 @@ def validate_main(argv=None) -> int:
             },
             **summary,
         }
-        (out / f"sim_{field}.json").write_text(json.dumps(doc, indent=1))
+        write_json_atomic(out / f"sim_{field}.json", doc)
         write_calib(res, spec.name, field, a.trials, out)
         print(f"wrote {out}/sim_{field}.json, judgments_{field}.csv, pairs_{field}.csv")
     return 0

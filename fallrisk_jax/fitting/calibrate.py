@@ -40,6 +40,7 @@ from fallrisk_jax.engine.pipeline import score, stack_scenes
 from fallrisk_jax.errors import InputError, read_parsed
 from fallrisk_jax.fitting import metrics
 from fallrisk_jax.fitting.rankings import Judgment, Pair, load_choices, load_judgments
+from fallrisk_jax.report.atomic import write_json_atomic
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
 TRACE_COUNT = 0  # incremented each time the loss is traced (tests assert one trace per fit setting)
@@ -274,8 +275,7 @@ def write_params_json(path: str | Path, params: Params, fitted: Sequence[str] = 
     out = {"params": phys, "fitted": list(fitted)}
     if extra:
         out.update(extra)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(out, indent=2) + "\n")
+    write_json_atomic(path, out, indent=2, digits=None)  # full precision: a refit reloads the same Params
 
 
 # ------------------------------------------------------------------------------------------------ CV

@@ -36,6 +36,7 @@ from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import footprint_extent
 from fallrisk_jax.engine.pipeline import score
 from fallrisk_jax.fitting.calibrate import any_of
+from fallrisk_jax.report.atomic import write_savefig_atomic
 from fallrisk_jax.scene.device import EMPTY, Scene
 
 ADVICE_MARGIN = 0.9  # advise places with p_fall < 0.9 x threshold (not on the knife edge)
@@ -312,5 +313,5 @@ def _bar_plot(grads: dict, names: list[str], path: Path):
     ax.axhline(0, color="k", lw=0.5)
     ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_savefig_atomic(fig, path, dpi=110)
     plt.close(fig)

@@ -63,6 +63,7 @@ from fallrisk_jax.human.body import DEFAULT as _BODY
 from fallrisk_jax.human.body import BodyKernel
 from fallrisk_jax.human.paths import FloorGrid, VisitField, primary_field
 from fallrisk_jax.human.walkable import erode_disk, free_columns
+from fallrisk_jax.report.atomic import write_savefig_atomic
 from fallrisk_jax.scene.device import FAR, Scene
 
 Array = jax.Array
@@ -324,7 +325,7 @@ def write_figures(target_dir, spec, cfg: Config, params: Params) -> list[Path]:
 
     def save(fig, name):
         out.append(target / name)
-        fig.savefig(out[-1], dpi=120, bbox_inches="tight")
+        write_savefig_atomic(fig, out[-1], dpi=120, bbox_inches="tight")
         plt.close(fig)
 
     def furniture(ax):

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 from functools import partial
 from pathlib import Path
@@ -25,6 +24,7 @@ from fallrisk_jax.fitting import calibrate, metrics
 from fallrisk_jax.fitting.rankings import Judgment
 from fallrisk_jax.physion.push import SPACE, PushBatch, PushModel, init_theta, push_info
 from fallrisk_jax.physion.stimuli import PhysionStimulus, load_physion
+from fallrisk_jax.report.atomic import atomic_path, write_json_atomic
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
 PHYSION_OVERRIDES = {"grid.voxel_size_m": 0.5, "grid.round_cells": 1}  # the push field needs no occupancy
@@ -130,7 +130,7 @@ def physion_main(argv=None) -> int:
     res = run_cv(stims, cfg, a.folds, fit_names, a.steps, seed=a.seed, progress=True, method=a.method)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "predictions.csv").open("w", newline="") as fh:
+    with atomic_path(out / "predictions.csv") as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["stim_name", "p_model", "fold"])
         for s, p, f in zip(stims, res["p_model"], res["fold"], strict=True):
@@ -138,7 +138,7 @@ def physion_main(argv=None) -> int:
     summ = summarize(stims, res["p_model"])
     summ["per_fold_params"] = res["per_fold"]
     summ["fit"] = fit_names
-    (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
+    write_json_atomic(out / "summary.json", summ, indent=2)
     from fallrisk_jax.report.figures import roc_figure, scatter_model_human, split_half_figure
     hp = np.array([s.human_p_yes for s in stims])
     lab = np.array([s.target_hit_zone_label for s in stims])

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.fitting import metrics
+from fallrisk_jax.report.atomic import write_savefig_atomic
 
 
 def _plt():
@@ -17,7 +18,7 @@ def _plt():
 
 def _save(plt, fig, path: str | Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    write_savefig_atomic(fig, path, dpi=110)
     plt.close(fig)
     return Path(path)
 

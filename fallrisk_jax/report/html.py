@@ -9,12 +9,11 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.report.atomic import write_text_atomic
 
 # figures the score command writes, in page order: (file name, caption)
 FIGURES = (
@@ -183,19 +182,7 @@ def write_html_report(out_dir: str | Path, entries: Iterable[Entry]) -> Path:
     """Write ``out_dir/report.html`` atomically (see ``render_html`` for ``entries``); returns its path."""
     out = Path(out_dir)
     page = render_html(entries)
-    out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".tmp_", suffix=".html")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(page)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the page is for people to open
-        os.replace(tmp, out / "report.html")
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out / "report.html"
+    return write_text_atomic(out / "report.html", page)
 
 
 def entries_from_dir(out_dir: str | Path) -> list[tuple[str, dict, Path]]:

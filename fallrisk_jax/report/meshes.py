@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from fallrisk_jax.report.atomic import atomic_path
 from fallrisk_jax.scene.spec import SceneSpec, Solid
 
 
@@ -58,5 +59,6 @@ def scene_mesh(spec: SceneSpec, risks: dict[str, float] | None = None,
 def write_scene_mesh(path: str | Path, spec: SceneSpec, risks: dict[str, float] | None = None) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    scene_mesh(spec, risks).export(path)
+    with atomic_path(path) as tmp:
+        scene_mesh(spec, risks).export(str(tmp))
     return path

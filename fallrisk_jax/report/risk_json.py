@@ -1,17 +1,13 @@
 """Host-side reports: ``risk.json`` (the CLI contract), the ranked table, atomic writes."""
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
 
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params, to_physical
 from fallrisk_jax.engine.risk import FieldRisk
 from fallrisk_jax.geom2d import polygon_area
+from fallrisk_jax.report.atomic import write_json_atomic  # noqa: F401  (re-exported: the one JSON writer)
 from fallrisk_jax.scene.spec import SceneSpec
 
 
@@ -62,17 +58,3 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
                    "risk": {"indicator": cfg.risk.indicator, "flag_p_fall": cfg.risk.flag_p_fall}},
         "objects": objs,
     }
-
-
-def write_json_atomic(path: Path, data: dict) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path

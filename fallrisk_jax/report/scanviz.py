@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.report.atomic import atomic_path, write_bytes_atomic, write_savefig_atomic
 from fallrisk_jax.report.viz import (
     DPI,
     RISK_VMIN_J,
@@ -60,9 +61,10 @@ def write_risk_cloud(path, cloud, seg, risks: dict) -> Path:
         raise InputError(f"{path}: write a .ply or .glb risk cloud")
     path.parent.mkdir(parents=True, exist_ok=True)
     if ext == ".ply":
-        path.write_bytes(pc.export(file_type="ply"))
+        write_bytes_atomic(path, pc.export(file_type="ply"))
     else:
-        trimesh.Scene([pc]).export(str(path), file_type="glb")
+        with atomic_path(path) as tmp:
+            trimesh.Scene([pc]).export(str(tmp), file_type="glb")
     return path
 
 
@@ -137,6 +139,6 @@ def plot_scan_risk(path, cloud, seg, spec, risks: dict, max_points: int = 60000,
         place_labels(ax, np.array(xy).reshape(-1, 2), texts, colors=colors, fontsize=6.5,
                      avoid=np.array([[o.com[0], o.com[b]] for o in spec.objects]))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    write_savefig_atomic(fig, path, dpi=DPI)
     plt.close(fig)
     return path

@@ -16,6 +16,7 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import LinearSegmentedColormap, LogNorm, Normalize  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
+from fallrisk_jax.report.atomic import write_savefig_atomic
 from fallrisk_jax.scene.spec import SceneSpec, circle_polygon, rect_polygon  # noqa: E402
 
 RISK_VMIN_J, RISK_VMAX_J = 1e-3, 1e2
@@ -194,6 +195,6 @@ def plot_top_view(path: str | Path, spec: SceneSpec, report: dict, fields: list[
                  for i in top]
         place_labels(ax, centres[top], texts, avoid=centres)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    write_savefig_atomic(fig, path, dpi=DPI)
     plt.close(fig)
     return path

@@ -28,6 +28,7 @@ import numpy as np
 
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import circle_polygon, inside_convex, rect_polygon
+from fallrisk_jax.report.atomic import atomic_path
 from fallrisk_jax.scene.spec import SceneSpec
 from fallrisk_jax.validate.model import (
     FOOT_HALF,
@@ -383,14 +384,14 @@ def write_calib(sim: dict, scene: str, field: str, trials: int, out: Path) -> li
     """A simulated panel in the calib formats (calib/README.md): judgments and pairwise choices."""
     out.mkdir(parents=True, exist_ok=True)
     jp = out / f"judgments_{field}.csv"
-    with jp.open("w", newline="") as fh:
+    with atomic_path(jp) as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["scene", "object", "p_yes", "n_raters"])
         for name, (p, *_r) in sim.items():
             w.writerow([scene, name, f"{p:.6g}", trials])
     pp = out / f"pairs_{field}.csv"
     names = list(sim)
-    with pp.open("w", newline="") as fh:
+    with atomic_path(pp) as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["participant", "scene", "a", "b", "winner"])
         for i in range(len(names)):
