@@ -23,6 +23,7 @@ class GridConfig:
     margin_m: float = 0.5  # free space kept around the scene's bounds
     round_cells: int = 8  # grid dims rounded up to a multiple of this (fewer recompiles across scenes)
     max_height_m: float = 2.5  # the grid reaches at least this high (head room for walkers)
+    max_cells: int = 50_000_000  # cells: larger voxel grids are refused before allocation (~200 MB each)
 
 
 # the one source of the material defaults (scene JSON, scans and the validator fall back to these)
@@ -176,6 +177,7 @@ def validate(cfg: Config) -> None:
         if not v > 0:
             raise InputError(f"config key {k} must be > 0, got {v}")
     pos(cfg.grid.voxel_size_m, "grid.voxel_size_m")
+    pos(cfg.grid.max_cells, "grid.max_cells")
     pos(cfg.earthquake.pga_g, "earthquake.pga_g")
     pos(cfg.wind.speed_ms, "wind.speed_ms")
     pos(cfg.risk.tau, "risk.tau")

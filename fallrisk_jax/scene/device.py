@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fallrisk_jax.config import Config
+from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import halfplanes
 from fallrisk_jax.scene.spec import SceneSpec
 
@@ -105,6 +106,7 @@ def needed_shapes(spec: SceneSpec, cfg: Config) -> Shapes:
     vs = cfg.grid.voxel_size_m
     r = cfg.grid.round_cells
     dims = tuple(int(math.ceil(math.ceil((hi[i] - lo[i]) / vs) / r) * r) for i in range(3))
+    check_cells(dims, cfg, f"scene {spec.name!r}")
     return Shapes(
         K=max(1, len(spec.objects)),
         Ns=max(1, len(spec.surfaces)),
@@ -112,6 +114,19 @@ def needed_shapes(spec: SceneSpec, cfg: Config) -> Shapes:
         Q=max(1, len(spec.solids())),
         grid=dims,
     )
+
+
+def check_cells(dims: tuple[int, int, int], cfg: Config, what: str) -> int:
+    """The cell count of a ``dims`` grid; an ``InputError`` (before anything is allocated) past
+    ``grid.max_cells``, naming the settings that shrink it."""
+    n = math.prod(dims)
+    if n > cfg.grid.max_cells:
+        raise InputError(
+            f"{what}: its voxel grid {dims[0]}x{dims[1]}x{dims[2]} = {n:.3g} cells "
+            f"(~{4 * n / 1e9:.3g} GB per grid) exceeds grid.max_cells = {cfg.grid.max_cells:.3g}; "
+            f"raise grid.voxel_size_m (now {cfg.grid.voxel_size_m:g} m), crop the scan, "
+            f"or raise grid.max_cells if the memory is there")
+    return n
 
 
 def common_shapes(shapes: list[Shapes]) -> Shapes:
@@ -135,6 +150,7 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
     """Host -> device. ``shapes`` pads to common sizes for batching (default: this scene's own)."""
     own = needed_shapes(spec, cfg)
     shapes = own if shapes is None else shapes
+    check_cells(shapes.grid, cfg, f"scene {spec.name!r} padded for its batch")
     if any(getattr(own, f) > getattr(shapes, f) for f in ("K", "Ns", "P", "Q")) or any(
             a > b for a, b in zip(own.grid, shapes.grid, strict=True)):
         raise ValueError(f"scene {spec.name!r} needs {own}, more than the padding {shapes}")
