@@ -129,6 +129,24 @@ def check_cells(dims: tuple[int, int, int], cfg: Config, what: str) -> int:
     return n
 
 
+def _own_box(spec: SceneSpec, cfg: Config, own: Shapes) -> tuple[np.ndarray, np.ndarray]:
+    """The xy box of the scene's own (unpadded) grid: padding for a batch adds cells beyond it."""
+    lo, _ = grid_bounds(spec, cfg)
+    return lo[:2], lo[:2] + np.asarray(own.grid[:2]) * cfg.grid.voxel_size_m
+
+
+def _clip_floor(poly: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """An axis-aligned floor rectangle (the room, or the unbounded floor's square) cut to ``box``, so the
+    walkable floor (``human.field``) ends where the scene's own grid ends, however far a batch pads it."""
+    plo, phi = poly.min(axis=0), poly.max(axis=0)
+    if len(poly) != 4 or not np.all(np.isclose(poly, plo) | np.isclose(poly, phi)):
+        return poly  # not an axis-aligned rectangle: left as it is
+    lo, hi = np.maximum(plo, box[0]), np.minimum(phi, box[1])
+    if np.any(hi <= lo):
+        return poly
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+
+
 def common_shapes(shapes: list[Shapes]) -> Shapes:
     return Shapes(*(max(getattr(s, f) for s in shapes) for f in ("K", "Ns", "P", "Q")),
                   tuple(max(s.grid[i] for s in shapes) for i in range(3)))
@@ -194,8 +212,9 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
 
     # surfaces
     normals, offsets, blocked = [], [], []
+    own_box = _own_box(spec, cfg, own)
     for s in spec.surfaces:
-        nrm, b = _halfplanes(s.polygon, P)
+        nrm, b = _halfplanes(_clip_floor(s.polygon, own_box) if s.unbounded else s.polygon, P)
         bl = np.concatenate([s.blocked, np.repeat(s.blocked[-1:], P - len(s.blocked))])
         if s.unbounded:
             b = b + FAR  # the floor is never left
