@@ -7,7 +7,7 @@ from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params, to_physical
 from fallrisk_jax.engine.risk import FieldRisk
 from fallrisk_jax.geom2d import polygon_area
-from fallrisk_jax.report.atomic import write_json_atomic  # noqa: F401  (re-exported: the one JSON writer)
+from fallrisk_jax.report.atomic import round_floats, write_json_atomic  # noqa: F401  (re-export: the JSON writer)
 from fallrisk_jax.scene.spec import SceneSpec
 
 
@@ -48,7 +48,7 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
         }
         objs.append(entry)
     phys = to_physical(params)
-    return {
+    return round_floats({  # the numbers risk.json holds, for every reader (tables, --format json/csv, HTML)
         "scene": _scene_block(spec),
         "params": phys,
         "config": {"fields": list(results), "voxel_size_m": cfg.grid.voxel_size_m,
@@ -57,4 +57,4 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
                             "direction_deg": cfg.wind.direction_deg},
                    "risk": {"indicator": cfg.risk.indicator, "flag_p_fall": cfg.risk.flag_p_fall}},
         "objects": objs,
-    }
+    })
