@@ -1,17 +1,13 @@
 """Host-side reports: ``risk.json`` (the CLI contract), the ranked table, atomic writes."""
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
 
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params, to_physical
 from fallrisk_jax.engine.risk import FieldRisk
 from fallrisk_jax.geom2d import polygon_area
+from fallrisk_jax.report.atomic import round_floats, write_json_atomic  # noqa: F401  (re-export: the JSON writer)
 from fallrisk_jax.scene.spec import SceneSpec
 
 
@@ -58,7 +54,7 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
             entry["seen_fraction"] = round(float(seg.seen_fraction[i]), 4)
         objs.append(entry)
     phys = to_physical(params)
-    return {
+    return round_floats({  # the numbers risk.json holds, for every reader (tables, --format json/csv, HTML)
         "scene": _scene_block(spec),
         "params": phys,
         "config": {"fields": list(results), "voxel_size_m": cfg.grid.voxel_size_m,
@@ -67,18 +63,4 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
                             "direction_deg": cfg.wind.direction_deg},
                    "risk": {"indicator": cfg.risk.indicator, "flag_p_fall": cfg.risk.flag_p_fall}},
         "objects": objs,
-    }
-
-
-def write_json_atomic(path: Path, data: dict) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    })
