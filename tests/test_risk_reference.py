@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -89,13 +90,22 @@ def synthetic(draw, K=3, D=8, S=4):
                 off_after_tip=rng.uniform(0, 1, (K, D)), roll_off=rng.uniform(0, 1, (K, D)))
 
 
+class _Walls(NamedTuple):
+    """What ``risk.evaluate`` reads of the ``physics.Geometry``: the walls [K, D] and the masses [K]."""
+
+    wall: jax.Array
+    mass: jax.Array
+
+
 def _evaluate(x, tau, mode):
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     load = Load(f32(x["weight"]), f32(x["w_slide"]), f32(x["w_tip"]), f32(x["agitation"]))
     out = evaluate(load, Barriers(f32(x["b_tip"]), f32(x["b_slide"])),
                    Release(f32(x["fall"]), f32(x["topple"]), f32(x["off_after_tip"]), f32(x["roll_off"])),
-                   jnp.asarray(x["wall"]), jnp.asarray(tau, jnp.float32), mode)
-    return [np.asarray(v, np.float64) for v in out]
+                   _Walls(jnp.asarray(x["wall"]), jnp.ones(x["wall"].shape[0], jnp.float32)),
+                   jnp.asarray(tau, jnp.float32), mode)
+    np.testing.assert_array_equal(np.asarray(out.mass_kg), 1.0)  # evaluate reports the geometry's masses
+    return [np.asarray(v, np.float64) for v in (out.p_fall, out.risk_J, out.p_topple)]
 
 
 def _as32(x):
