@@ -83,6 +83,19 @@ def test_json_sorted_keys_and_six_significant_digits(tmp_path):
     assert write_json_atomic(tmp_path / "full.json", {"v": 1 / 3}, digits=None).read_text().count("3") > 10
 
 
+_SLOW_REPLACE = """
+import os, sys, time
+_replace = os.replace
+def _slow(src, dst, *a, **k):
+    _replace(src, dst, *a, **k)
+    if os.path.basename(dst) == "risk.json":
+        time.sleep(1.0)
+os.replace = _slow
+from fallrisk_jax.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def _run_and_kill(tmp_path, sig, n=6):
     inp = tmp_path / "in"
     inp.mkdir()
@@ -93,7 +106,10 @@ def _run_and_kill(tmp_path, sig, n=6):
         sizes[f"s{i}"] = len(objs)
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "fallrisk_jax.cli", "score", str(inp), "--out", str(out),
+    # The run pauses after each risk.json lands (a patched os.replace, in the child only), so the signal always
+    # arrives between reports, however loaded the machine is (under pytest-xdist a free-running child could
+    # write all of them before the parent's next poll).
+    proc = subprocess.Popen([sys.executable, "-c", _SLOW_REPLACE, "score", str(inp), "--out", str(out),
                              "--field", "wind", "--figures", "--quiet"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     t0 = time.time()
