@@ -263,3 +263,21 @@ def test_fit_model_on_a_joint_space_recovers_and_respects_bounds(setup):
         assert space.to_physical(fitted)["gain"] == pytest.approx(1.5, rel=1e-5), method
     with pytest.raises(InputError, match="unknown parameter 'gravity'"):
         calibrate.fit_model(start, ToyModel(), x, far, ["gain", "gravity"], space)
+
+
+def test_tol_stops_at_convergence_with_the_full_runs_answer(setup):
+    """``tol`` ends the fit once the loss is flat for ``patience`` steps, at the same optimum as all steps."""
+    cfg, specs, scenes, _, p = setup
+    pairs, juds = generated_data(specs, p)
+    data = calibrate.encode(pairs, juds, [s.name for s in specs], scenes_index(specs))
+    start = init_params(cfg)
+    names = ["friction_scale", "mass_scale"]
+    full, lf = calibrate.fit(start, scenes, data, cfg, FIELDS, names, steps=30)
+    early, le = calibrate.fit(start, scenes, data, cfg, FIELDS, names, steps=30, tol=1e-6)
+    assert len(lf) == 30 and 4 <= len(le) < 30, (len(le), le)
+    assert le == lf[: len(le)]  # the same steps, only fewer
+    tail = le[-4:]
+    assert max(abs(a - b) for a, b in zip(tail, tail[1:], strict=False)) <= 1e-6 * max(1.0, abs(le[-1]))
+    pf, pe = to_physical(full), to_physical(early)
+    for n in names:
+        assert pe[n] == pytest.approx(pf[n], rel=1e-3), (pe, pf)

@@ -27,7 +27,10 @@ def build_parser() -> Parser:
     ap.add_argument("--scenes", default=None, help="folder of scene .json files (default: DATA's folder)")
     ap.add_argument("--field", default="earthquake", help=FIELD_HELP)
     ap.add_argument("--folds", type=int, default=1)
-    ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--steps", type=int, default=60, help="most optimiser steps (default 60)")
+    ap.add_argument("--tol", type=float, default=1e-6,
+                    help="stop once the loss changes by <= TOL x max(1, |loss|) on 3 steps in a row "
+                         "(default 1e-6; 0 runs all --steps)")
     ap.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs")
     ap.add_argument("--lr", type=float, default=0.05)
     ap.add_argument(
@@ -86,6 +89,8 @@ def fit_main(argv=None) -> int:
     cfg, fields, p0 = v.cfg, v.fields, v.params
     if a.steps < 1 or a.folds < 1:
         raise InputError("--steps and --folds must be >= 1")
+    if not a.tol >= 0:
+        raise InputError(f"--tol {a.tol}: must be >= 0 (0 runs all --steps)")
     if a.lr <= 0 or a.temperature <= 0:
         raise InputError("--lr and --temperature must be > 0")
     data_path = Path(a.data)
@@ -119,6 +124,7 @@ def fit_main(argv=None) -> int:
             progress=True,
             desc=desc,
             method=a.method,
+            tol=a.tol,
         )
 
     cv = {}

@@ -220,9 +220,13 @@ def _strong(tree):
 
 def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], space: Space = PARAMS,
               steps: int = 100, lr: float = 0.05, temperature: float = 1.0, progress: bool = False,
-              desc: str = "fit", method: str = "lbfgs"):
+              desc: str = "fit", method: str = "lbfgs", tol: float = 0.0, patience: int = 3):
     """Optimise the named leaves of any parameter pytree ``theta`` (described by ``space``; the others
-    frozen) for ``model(theta, scenes) -> [B, K]`` p_fall, inside the bounds. Returns ``(theta, losses)``."""
+    frozen) for ``model(theta, scenes) -> [B, K]`` p_fall, inside the bounds. Returns ``(theta, losses)``.
+
+    ``tol > 0`` stops early once the loss has changed by at most ``tol x max(1, |loss|)`` on ``patience``
+    steps in a row (converged: L-BFGS typically gets there in a few steps, and each further step costs a
+    full forward and backward pass); ``tol = 0`` runs all ``steps``."""
     step, init = make_step(model, float(lr), float(temperature), method, space.frozen(list(fit_names)))
     lo, hi = space.box()
     theta = _strong(optax.projections.projection_box(theta, lo, hi))
@@ -234,22 +238,30 @@ def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], s
         from tqdm import tqdm
         bar = tqdm(it, desc=desc, leave=False)
         it = bar
+    flat = 0
     for _ in it:
         theta, state, loss = step(theta, state, lo, hi, scenes, data)
         lv = float(loss)
+        if losses:
+            flat = flat + 1 if abs(losses[-1] - lv) <= tol * max(1.0, abs(lv)) else 0
         losses.append(lv)
         if bar is not None:
             bar.set_postfix(loss=f"{lv:.4f}")
+        if tol > 0 and flat >= patience:
+            break
+    if bar is not None:
+        bar.close()
     return theta, losses
 
 
 def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...],
         fit_names: Sequence[str], steps: int = 100, lr: float = 0.05, temperature: float = 1.0,
-        progress: bool = False, desc: str = "fit", method: str = "lbfgs") -> tuple[Params, list[float]]:
+        progress: bool = False, desc: str = "fit", method: str = "lbfgs",
+        tol: float = 0.0) -> tuple[Params, list[float]]:
     """``fit_model`` for the engine's fields and ``Params``: optimise the named leaves (others frozen) inside
     the bounds. Returns ``(params, losses)``."""
     return fit_model(params, EngineModel(cfg, tuple(fields)), scenes, data, fit_names, PARAMS, steps, lr,
-                     temperature, progress, desc, method)
+                     temperature, progress, desc, method, tol)
 
 
 # ------------------------------------------------------------------------------------------------ params.json
