@@ -106,9 +106,9 @@ def _run_and_kill(tmp_path, sig, n=6):
         sizes[f"s{i}"] = len(objs)
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    # The run pauses after each risk.json lands (a patched os.replace, in the child only), so the signal always
-    # arrives between reports, however loaded the machine is (under pytest-xdist a free-running child could
-    # write all of them before the parent's next poll).
+    # The run pauses after each risk.json lands (a patched os.replace, in the child only), so the signal
+    # always arrives between reports, however loaded the machine is (under pytest-xdist a free-running child
+    # could write all of them before the parent's next poll).
     proc = subprocess.Popen([sys.executable, "-c", _SLOW_REPLACE, "score", str(inp), "--out", str(out),
                              "--field", "wind", "--figures", "--quiet"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
