@@ -70,7 +70,7 @@ def load_any(path: Path, cfg):
     from fallrisk_jax.perception import io as fio
     from fallrisk_jax.scene.spec import SceneSpec
 
-    obj = fio.load_input(path, material_density=cfg.material.density_kg_m3,
+    obj = fio.load_input(path, max_points=cfg.input.max_points, material_density=cfg.material.density_kg_m3,
                          material_friction=cfg.material.friction)
     if isinstance(obj, SceneSpec):
         if not obj.objects:

@@ -26,6 +26,13 @@ class GridConfig:
     max_cells: int = 50_000_000  # cells: larger voxel grids are refused before allocation (~200 MB each)
 
 
+@dataclass(frozen=True)
+class InputConfig:
+    # points: larger clouds are refused before their data is read (perceiving takes ~200 B a point, measured:
+    # 10M points peak at 2 GB, so the default stays within 8 GB)
+    max_points: int = 40_000_000
+
+
 # the one source of the material defaults (scene JSON, scans and the validator fall back to these)
 DEFAULT_DENSITY_KG_M3 = 700.0  # the paper's wood-like default, for objects without density/mass
 DEFAULT_FRICTION = 0.6  # the paper's default, for objects (and surfaces) without friction
@@ -107,6 +114,7 @@ class HumanConfig:
 @dataclass(frozen=True)
 class Config:
     grid: GridConfig = field(default_factory=GridConfig)
+    input: InputConfig = field(default_factory=InputConfig)
     material: MaterialConfig = field(default_factory=MaterialConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     risk: RiskConfig = field(default_factory=RiskConfig)
@@ -187,6 +195,7 @@ def validate(cfg: Config) -> None:
             raise InputError(f"config key {k} must be > 0, got {v}")
     pos(cfg.grid.voxel_size_m, "grid.voxel_size_m")
     pos(cfg.grid.max_cells, "grid.max_cells")
+    pos(cfg.input.max_points, "input.max_points")
     pos(cfg.earthquake.pga_g, "earthquake.pga_g")
     pos(cfg.wind.speed_ms, "wind.speed_ms")
     pos(cfg.risk.tau, "risk.tau")

@@ -30,7 +30,8 @@ def read_input(path: str | Path, cfg: Config | None = None) -> Input:
     from fallrisk_jax.scene.spec import SceneSpec
 
     cfg = load_config() if cfg is None else cfg
-    obj = fio.load_input(Path(path), material_density=cfg.material.density_kg_m3,
+    obj = fio.load_input(Path(path), max_points=cfg.input.max_points,
+                         material_density=cfg.material.density_kg_m3,
                          material_friction=cfg.material.friction)
     if isinstance(obj, SceneSpec):
         return Input(obj, None, None, ())

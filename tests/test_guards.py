@@ -4,6 +4,7 @@ import json
 import math
 import time
 
+import numpy as np
 import pytest
 
 from fallrisk_jax.config import load_config
@@ -78,3 +79,73 @@ def test_batch_padding_past_the_limit_is_refused():
 def test_max_cells_must_be_positive():
     with pytest.raises(InputError, match=r"grid\.max_cells must be > 0"):
         load_config(None, {"grid.max_cells": "0"})
+
+
+# ---------------------------------------------------------------------------------------------- point budget
+def _cloud_files(folder, n=2000):
+    """The same n points as binary PLY, ASCII PCD, XYZ text, .npy, .npz and an RGB-D folder of n pixels."""
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 1, (n, 3)).astype("<f4")
+    folder.mkdir(parents=True, exist_ok=True)
+    ply = folder / "a.ply"
+    ply.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex %d\nproperty float x\n"
+                    b"property float y\nproperty float z\nend_header\n" % n + pts.tobytes())
+    pcd = folder / "a.pcd"
+    pcd.write_text(f"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\n"
+                   f"VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA ascii\n"
+                   + "".join(f"{x} {y} {z}\n" for x, y, z in pts))
+    xyz = folder / "a.xyz"
+    xyz.write_text("".join(f"{x} {y} {z}\n" for x, y, z in pts))
+    npy, npz = folder / "a.npy", folder / "a.npz"
+    np.save(npy, pts)
+    np.savez(npz, points=pts)
+    rgbd = folder / "rgbd"
+    rgbd.mkdir()
+    Image.fromarray(np.full((n // 50, 50), 1500, np.uint16)).save(rgbd / "depth.png")
+    (rgbd / "intrinsics.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 25, "cy": n // 100}))
+    return [ply, pcd, xyz, npy, npz, rgbd]
+
+
+def test_point_budget_is_exact_in_every_format(tmp_path):
+    from fallrisk_jax.perception.io import load_input
+
+    for f in _cloud_files(tmp_path):
+        assert len(load_input(f, max_points=2000)) > 0, f  # exactly at the limit: read
+        with pytest.raises(InputError, match=r"2,000 points exceed input\.max_points = 1,999") as e:
+            load_input(f, max_points=1999)
+        msg = str(e.value)
+        assert "\n" not in msg and "downsample" in msg and "crop" in msg, msg
+
+
+def test_point_budget_comes_from_the_header_not_the_data(tmp_path, monkeypatch):
+    """A PLY of 50M points is refused by the budget from its header alone: the reader that would allocate
+    them (Open3D) is never called."""
+    from fallrisk_jax.config import load_config as lc
+    from fallrisk_jax.perception import io as fio
+
+    n = 50_000_000
+    f = tmp_path / "huge.ply"  # 600 MB of points, sparse on disk: the size checks see them, no disk is used
+    with open(f, "wb") as fh:
+        fh.write(b"ply\nformat binary_little_endian 1.0\nelement vertex %d\nproperty float x\n"
+                 b"property float y\nproperty float z\nend_header\n" % n)
+        fh.truncate(fh.tell() + 12 * n)
+
+    def never(*a, **k):
+        raise AssertionError("the data was read before the budget check")
+
+    monkeypatch.setattr(fio, "_o3d_cloud", never)
+    with pytest.raises(InputError, match=r"50,000,000 points exceed input\.max_points = 40,000,000"):
+        fio.load_input(f, max_points=lc(None, {}).input.max_points)
+
+
+def test_cli_point_budget_one_line_exit_2_nothing_written(tmp_path, capsys):
+    from fallrisk_jax.cli import main
+
+    ply = _cloud_files(tmp_path / "in")[0]
+    out = tmp_path / "out"
+    assert main(["score", str(ply), "--out", str(out), "--set", "input.max_points=1000"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and "input.max_points = 1,000" in err
+    assert not out.exists() or not any(out.iterdir())

@@ -26,6 +26,8 @@ CLOUD_EXT = {".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".txt", ".npy",
 MESH_EXT = {".obj", ".stl", ".glb", ".gltf", ".off"}
 MESH_SAMPLES_PER_M2 = 40000  # ~5 mm spacing when a mesh is sampled to points
 MESH_MAX_SAMPLES = 2_000_000
+DEFAULT_MAX_POINTS = 40_000_000  # config input.max_points: ~8 GB to perceive at the ~200 B/point measured
+BYTES_PER_POINT = 200  # peak memory per input point, measured: 10M points -> 1.97 GB peak RSS (score, quake)
 
 
 @dataclass
@@ -114,6 +116,15 @@ def _check_count(p: Path, start: int, n: int, values: int, nbytes: int | None, w
                          f"re-export the file")
 
 
+def _check_budget(p: Path, n: int, max_points: int | None) -> None:
+    """Refuse a cloud of more than ``max_points`` points before its data is read (the count comes from the
+    header, the array shape or a line count), naming the setting and the fixes."""
+    if max_points is not None and n > max_points:
+        raise InputError(f"{p}: {n:,} points exceed input.max_points = {max_points:,} (perceiving them takes "
+                         f"~{n * BYTES_PER_POINT / 1e9:.2g} GB); downsample the scan (e.g. a 5 mm voxel "
+                         f"grid) or crop it to the room, or raise input.max_points if the memory is there")
+
+
 def _pcd_layout(p: Path, head: str, n: int) -> None:
     data = re.search(r"^DATA\s+(\S+)[^\n]*\n?", head, re.M)
     ints = {}
@@ -142,7 +153,7 @@ def _pcd_layout(p: Path, head: str, n: int) -> None:
     _check_count(p, data.end(), n, values, None if kind == "ascii" else nbytes, "PCD")
 
 
-def _read_pcd(p: Path) -> PointCloud:
+def _read_pcd(p: Path, max_points: int | None = None) -> PointCloud:
     head = _header_text(p)
     if not head.lstrip().startswith(("#", "VERSION", "FIELDS")) or "DATA" not in head:
         raise InputError(f"{p}: not a valid PCD file (header has no FIELDS/DATA lines); "
@@ -154,6 +165,7 @@ def _read_pcd(p: Path) -> PointCloud:
     if not npts:  # without it Open3D falls back on WIDTH x HEIGHT, or on no number at all
         raise InputError(f"{p}: PCD header has no POINTS count; re-export it as PCD v0.7")
     _pcd_layout(p, head, int(npts.group(1)))
+    _check_budget(p, int(npts.group(1)), max_points)  # after the layout check: a cut file is corrupt, not big
     pts, cols = _o3d_cloud(p)
     if npts and int(npts.group(1)) > 0 and len(pts) == 0:
         raise InputError(f"{p}: corrupt PCD (header says {npts.group(1)} points, none could be read); "
@@ -172,7 +184,7 @@ def _read_pcd(p: Path) -> PointCloud:
     return PointCloud(pts, cols, str(p), "cloud", "unknown", 1.0, frame, vpt)
 
 
-def _read_ply(p: Path) -> PointCloud:
+def _read_ply(p: Path, max_points: int | None = None) -> PointCloud:
     head = _header_text(p)
     if not head.startswith("ply") or "end_header" not in head:
         raise InputError(f"{p}: not a valid PLY file (no 'ply ... end_header' header); re-export it")
@@ -193,6 +205,7 @@ def _read_ply(p: Path) -> PointCloud:
         start = end.end() if end else len(head)
         nbytes = None if fmt.group(1) == "ascii" else sum(PLY_BYTES[t] for t in types)
         _check_count(p, start, int(verts.group(1)), len(types), nbytes, "PLY")
+    _check_budget(p, int(verts.group(1)), max_points)  # after the count check: a cut file is corrupt, not big
     pts, cols = _o3d_cloud(p)
     if len(pts) == 0:
         raise InputError(f"{p}: corrupt PLY (header says {verts.group(1)} vertices, none could be read); "
@@ -213,7 +226,11 @@ def _read_ply(p: Path) -> PointCloud:
     return cloud
 
 
-def _read_text(p: Path) -> PointCloud:
+def _read_text(p: Path, max_points: int | None = None) -> PointCloud:
+    if max_points is not None:  # parsed rows cost ~100 B a number: count the lines first, in blocks
+        with open(p, "rb") as fh:
+            n = sum(b.count(b"\n") for b in iter(lambda: fh.read(1 << 24), b""))
+        _check_budget(p, n, max_points)
     rows = []
     try:
         with open(p, errors="replace") as fh:
@@ -249,9 +266,33 @@ def _read_text(p: Path) -> PointCloud:
     return PointCloud(pts, cols, str(p), "cloud")
 
 
-def _read_npy(p: Path) -> PointCloud:
+def _npy_points(p: Path, a) -> int:
+    """Points in an .npy (memory-mapped, nothing read) or in an .npz member's header."""
+    if isinstance(a, np.ndarray):
+        shape = a.shape
+    else:
+        keys = list(a.keys())
+        key = "points" if "points" in keys else (keys[0] if keys else None)
+        if key is None:
+            return 0
+        try:
+            with a.zip.open(key + ".npy") as fh:
+                version = np.lib.format.read_magic(fh)
+                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                    np.lib.format.read_array_header_2_0
+                shape = read(fh)[0]
+        except Exception:  # a damaged member: the full read below reports it
+            return 0
+    return int(np.prod(shape[:-1])) if len(shape) >= 2 else 0
+
+
+def _read_npy(p: Path, max_points: int | None = None) -> PointCloud:
     try:
+        if max_points is not None:
+            _check_budget(p, _npy_points(p, np.load(p, allow_pickle=False, mmap_mode="r")), max_points)
         a = np.load(p, allow_pickle=False)
+    except InputError:
+        raise
     except Exception as e:  # numpy raises many types for a broken header (ValueError, TokenError, EOFError)
         why = " ".join(f"{type(e).__name__}: {e}".split())[:100]
         raise InputError(f"{p}: not a readable .npy/.npz array ({why}); save with numpy.save") from None
@@ -322,7 +363,7 @@ def _read_mesh(p: Path) -> PointCloud:
     return PointCloud(pts, cols, str(p), "mesh", frame_hint=frame)
 
 
-def _read_rgbd(d: Path) -> PointCloud:
+def _read_rgbd(d: Path, max_points: int | None = None) -> PointCloud:
     from PIL import Image
 
     depth_p, intr_p = d / "depth.png", d / "intrinsics.json"
@@ -336,6 +377,12 @@ def _read_rgbd(d: Path) -> PointCloud:
         scale = float(intr.get("depth_scale", 1000.0))
     except (ValueError, KeyError, TypeError, OverflowError, RecursionError):
         raise InputError(f"{intr_p}: needs numbers fx, fy, cx, cy (and depth_scale); fix the file") from None
+    try:
+        with Image.open(depth_p) as im:  # lazy: the size comes from the header
+            w, h = im.size
+    except Exception:
+        raise InputError(f"{depth_p}: cannot read the depth image; give a 16-bit PNG") from None
+    _check_budget(depth_p, w * h, max_points)
     try:
         depth = np.asarray(Image.open(depth_p)).astype(np.float64)
     except Exception:
@@ -367,14 +414,15 @@ def _read_rgbd(d: Path) -> PointCloud:
     return PointCloud(pts, cols, str(d), "rgbd", "m", 1.0, "camera", np.zeros((1, 3)))
 
 
-def load_input(path: str | Path, **scene_kw):
+def load_input(path: str | Path, max_points: int | None = DEFAULT_MAX_POINTS, **scene_kw):
     """Read any supported input. Returns ``SceneSpec`` for primitive ``.json`` (``scene_kw`` go to
-    ``spec.load_scene_json``, e.g. the material defaults), else ``PointCloud``."""
+    ``spec.load_scene_json``, e.g. the material defaults), else ``PointCloud``. A cloud of more than
+    ``max_points`` points (config ``input.max_points``; None: no limit) is refused before its data is read."""
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file or folder; check the path")
     if p.is_dir():
-        return _read_rgbd(p)
+        return _read_rgbd(p, max_points)
     ext = p.suffix.lower()
     if p.stat().st_size == 0:
         what = "a scene with furniture and objects" if ext == ".json" else "a scan with points"
@@ -384,21 +432,21 @@ def load_input(path: str | Path, **scene_kw):
 
         return load_scene_json(p, **scene_kw)
     if ext == ".pcd":
-        return _read_pcd(p)
+        return _read_pcd(p, max_points)
     if ext == ".ply":
-        return _read_ply(p)
+        return _read_ply(p, max_points)
     if ext in (".npy", ".npz"):
-        return _read_npy(p)
+        return _read_npy(p, max_points)
     if ext in MESH_EXT:
         return _read_mesh(p)
     if ext in (".xyz", ".xyzn", ".xyzrgb", ".pts", ".txt", ".csv", ".asc"):
-        return _read_text(p)
+        return _read_text(p, max_points)
     # unknown extension: sniff the content
     head = _header_text(p, 512)
     if head.startswith("ply"):
-        return _read_ply(p)
+        return _read_ply(p, max_points)
     if "FIELDS" in head and "DATA" in head:
-        return _read_pcd(p)
+        return _read_pcd(p, max_points)
     raise InputError(f"{p}: unknown input type {ext!r}; give PLY, PCD, XYZ/PTS, NPY, OBJ/STL/GLB, "
                      f"a scene .json or an RGB-D folder (depth.png + intrinsics.json)")
 
