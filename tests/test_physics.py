@@ -53,9 +53,15 @@ def test_pulse_excess_velocity_matches_quadrature(a, ac, T):
         pytest.approx(ref, rel=1e-3, abs=1e-6)
 
 
-def test_pulse_gradient_is_finite_at_threshold():
-    g = jax.grad(lambda a: ph.pulse_excess_velocity(a, 2.0, 0.2))(jnp.float32(2.0))
-    assert np.isfinite(float(g))
+def test_pulse_gradient_at_and_above_threshold():
+    """d/da of the excess velocity is (2T/pi) sqrt(1 - (a_c/a)^2): 0 at the threshold (no NaN from the
+    square root), and that closed form above it."""
+    T, ac = 0.2, 2.0
+    grad = jax.grad(lambda a: ph.pulse_excess_velocity(a, ac, T))
+    assert float(grad(jnp.float32(ac))) == pytest.approx(0.0, abs=1e-6)
+    for a in (2.4, 5.0):
+        assert float(grad(jnp.float32(a))) == pytest.approx(2 * T / math.pi * math.sqrt(1 - (ac / a) ** 2),
+                                                            rel=1e-4)
 
 
 def _geom(objects, furniture=None):

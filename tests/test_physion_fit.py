@@ -48,7 +48,12 @@ def test_physion_main_small(tmp_path):
     assert [int(r["fold"]) for r in rows] == list(calibrate.fold_of([r["stim_name"] for r in rows], 2, 1))
     assert all(0.0 <= float(r["p_model"]) <= 1.0 for r in rows)
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["n_stimuli"] == 12 and -1 <= s["pearson_human"] <= 1
+    assert s["n_stimuli"] == 12
+    # the summary's Pearson is that of the written held-out predictions with the human shares
+    from fallrisk_jax.physion.stimuli import load_physion
+    human = {st.name: st.human_p_yes for st in load_physion(DATA)}
+    ref = np.corrcoef([float(r["p_model"]) for r in rows], [human[r["stim_name"]] for r in rows])[0, 1]
+    assert s["pearson_human"] == pytest.approx(ref, abs=1e-4)
     assert 0.5 < s["accuracy_human"] <= 1.0
     for f in ("model_vs_human.png", "split_half.png"):
         assert (tmp_path / f).stat().st_size > 1000
