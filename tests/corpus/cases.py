@@ -30,6 +30,8 @@ CASES = [
     # -- clouds
     ("ply-truncated", "score {c}/truncated.ply --out {out}", ["truncated.ply", "1000", "re-export"]),
     ("ply-count-short", "score {c}/count_short.ply --out {out}", ["100", "fewer", "re-export"]),
+    ("cloud-over-budget", "score {c}/room.ply --out {out} --set input.max_points=1000",
+     ["exceed input.max_points = 1,000", "downsample", "crop"]),
     ("ply-garbage", "score {c}/not_ply.ply --out {out}", ["not a valid PLY", "re-export"]),
     ("ply-empty", "score {c}/empty.ply --out {out}", ["empty (0 bytes)", "give"]),
     ("pcd-truncated", "score {c}/truncated.pcd --out {out}", ["500", "re-export"]),

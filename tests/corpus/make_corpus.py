@@ -112,6 +112,7 @@ def make(folder: str | Path) -> Path:
         "dup_names.json": _scene(objects=[GOOD["objects"][0], GOOD["objects"][0]]),
         "zero_objects.json": _scene(objects=[]),
         # clouds
+        "room.ply": _ply_binary(room, len(room)),  # a valid scan, refused only by a small input.max_points
         "truncated.ply": _ply_binary(room[:10], 1000)[:-5],
         "count_short.ply": _ply_ascii(room[:50], 100),
         "not_ply.ply": b"\x00\x01garbage",
