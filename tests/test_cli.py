@@ -35,6 +35,19 @@ def test_score_dev_scene_all_fields_schema(tmp_path, capsys):
     assert r["params"]["pga_g"] == pytest.approx(0.3, rel=1e-4)
     table = capsys.readouterr().out
     assert "rank" in table and "vase_2" in table
+    # the report holds the engine's numbers: the same scene scored in-process through the public API
+    import fallrisk_jax as fr
+
+    cfg = fr.load_config()
+    spec = fr.load_scene(scene, cfg)
+    ref = fr.score_jit(fr.build_scene(spec, cfg), fr.init_params(cfg), cfg, ("earthquake", "wind"))
+    by_id = {o["id"]: o for o in r["objects"]}
+    for f in ("earthquake", "wind"):
+        for i, o in enumerate(spec.objects):
+            for key in ("p_fall", "risk_J"):
+                want = float(getattr(ref[f], key)[i])  # the report keeps 6 decimals
+                assert by_id[o.name][key][f] == pytest.approx(want, rel=1e-5, abs=5.1e-7), (f, o.name, key)
+    assert max(o["p_fall"]["wind"] for o in r["objects"]) > 0.1  # a comparison with something at stake
 
 
 def test_set_overrides_reach_the_report(tmp_path):
