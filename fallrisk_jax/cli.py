@@ -271,9 +271,10 @@ def _figures(target: Path, spec, report, fields, cloud, seg, result, cfg, params
 
         write_scene_mesh(target / "risk_scene.glb", spec, risks)
     if cloud is not None and seg is not None:
-        from fallrisk_jax.report.scanviz import plot_scan_risk, write_risk_cloud
+        from fallrisk_jax.report.scanviz import plot_scan_risk, write_label_cloud, write_risk_cloud
 
         write_risk_cloud(target / "risk_cloud.ply", cloud, seg, risks)
+        write_label_cloud(target / "label_cloud.ply", cloud, seg)
         plot_scan_risk(target / "risk_scan.png", cloud, seg, spec, risks)
     if any(f.split(":")[0] == "human" for f in fields):
         from fallrisk_jax.human.field import write_figures

@@ -131,6 +131,7 @@ def eval_rendered(sid: str, cfg=None, score: bool = True) -> dict:
     ious = iou_pairs(gt, seg.labels, n_gt, n_pred)
     row = {"scene": sid, "gt": n_gt, "pred": n_pred, "matched": len(pairs), "matched_iou": len(ious),
            "centre_errs": [float(d[a, b]) for a, b in pairs], "time_s": dt,
+           "iou_errs": [float(d[a, b]) for a, b, _ in ious],
            "missed": [truth.objects[i].name for i in range(n_gt) if i not in {a for a, _ in pairs}],
            "extra": [spec.objects[j].name for j in range(n_pred) if j not in {b for _, b in pairs}],
            "p_scan": [], "p_sim": []}
@@ -189,6 +190,8 @@ def eval_osd(sid: str, cfg=None, score: bool = False) -> dict:
 
 
 def evaluate(sid: str, cfg=None, score: bool = True) -> dict:
+    """One scene's row; ``sid`` "dev:scene_00", "dev2:scene_10", "osd:learn9" (a bare name: oracle_dev)."""
+    sid = sid if ":" in sid else f"dev:{sid}"
     return eval_osd(sid, cfg) if sid.startswith("osd:") else eval_rendered(sid, cfg, score)
 
 

@@ -586,11 +586,11 @@ def test_dev_benchmark():
     sys.path.insert(0, str(ROOT / "scripts"))
     from bench_segmentation import evaluate
 
-    rows = [evaluate(f"scene_0{i}", score=False) for i in range(6)]
+    rows = [evaluate(f"dev:scene_0{i}", score=False) for i in range(6)]
     g = sum(r["gt"] for r in rows)
-    m = sum(r["matched"] for r in rows)
+    m = sum(r["matched_iou"] for r in rows)
     p = sum(r["pred"] for r in rows)
-    errs = [e for r in rows for e in r["com_errs"]]
+    errs = [e for r in rows for e in r["iou_errs"]]
     assert m / g >= 0.9 and m / p >= 0.9 and np.median(errs) <= 0.02
 
 

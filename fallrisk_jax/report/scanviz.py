@@ -26,6 +26,7 @@ GREY = np.array([0.62, 0.62, 0.62])
 FLOOR_C = np.array([0.80, 0.80, 0.78])
 UNSCORED = np.array([0.3, 0.45, 0.9])
 N_LABELS = 8
+INVALID = -3  # perception.segment.INVALID_LABEL: a NaN point of the input
 
 
 def point_colors(cloud, seg, risks: dict) -> np.ndarray:
@@ -66,6 +67,46 @@ def write_risk_cloud(path, cloud, seg, risks: dict) -> Path:
         with atomic_path(path) as tmp:
             trimesh.Scene([pc]).export(str(tmp), file_type="glb")
     return path
+
+
+def label_cloud_bytes(cloud, seg) -> bytes:
+    """Binary little-endian PLY of the scan's valid points (input frame, double x y z), its colours when
+    it has them (uchar red green blue) and an int ``label`` per point: the object's index ``k`` (risk.json's
+    ``objects[k]``; a ``comment label k <id>`` header line names each), -1 furniture or other, -2 floor. The
+    PCL / CloudCompare convention for a segmented cloud (a ``label`` scalar field)."""
+    pts = np.asarray(cloud.points, float)
+    if len(pts) != len(seg.labels):
+        raise InputError(f"cloud ({len(pts)} points) and segmentation ({len(seg.labels)}) differ; pass the "
+                         f"cloud given to perceive()")
+    ok = np.isfinite(pts).all(axis=1) & (np.asarray(seg.labels) > INVALID)
+    cols = getattr(cloud, "colors", None)
+    has_col = cols is not None and len(cols) == len(pts)
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    if has_col:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    fields.append(("label", "<i4"))
+    a = np.empty(int(ok.sum()), np.dtype(fields))
+    a["x"], a["y"], a["z"] = pts[ok].T
+    if has_col:
+        c = np.clip(np.round(np.asarray(cols, float)[ok] * 255), 0, 255).astype(np.uint8)
+        a["red"], a["green"], a["blue"] = c.T
+    a["label"] = np.asarray(seg.labels)[ok]
+    names = "".join(f"comment label {k} {' '.join(str(n).split())}\n" for k, n in enumerate(seg.names))
+    props = "".join(f"property {'double' if t == '<f8' else 'uchar' if t == 'u1' else 'int'} {n}\n"
+                    for n, t in fields)
+    head = (f"ply\nformat binary_little_endian 1.0\ncomment fallrisk_jax segmentation: label -2 floor, -1 "
+            f"furniture or other, k >= 0 object k\n{names}element vertex {len(a)}\n{props}end_header\n")
+    return head.encode("ascii", "replace") + a.tobytes()
+
+
+def write_label_cloud(path, cloud, seg) -> Path:
+    """Write ``label_cloud_bytes`` to ``path`` (a ``.ply``), atomically."""
+    path = Path(path)
+    if path.suffix.lower() != ".ply":
+        raise InputError(f"{path}: write the labelled cloud as a .ply")
+    data = label_cloud_bytes(cloud, seg)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_bytes_atomic(path, data)
 
 
 def _scan_title(spec, risks: dict, field: str | None, n_flagged: int | None, n_labelled: int) -> str:
