@@ -104,6 +104,20 @@ def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
 
 
+def bucket_shapes(spec, cfg):
+    """The scene's padded sizes rounded up to a few buckets, so that one compile of the scorer serves many
+    scans (the earthquake field does not depend on the padding: tests/test_determinism)."""
+    from fallrisk_jax.scene.device import Shapes, needed_shapes
+
+    own = needed_shapes(spec, cfg)
+
+    def up(n: int, b: int) -> int:
+        return -(-n // b) * b
+
+    return Shapes(K=up(own.K, 16), Ns=up(own.Ns, 16), P=up(own.P, 16), Q=up(own.Q, 32),
+                  grid=tuple(up(g, 64) for g in own.grid))
+
+
 def _eq05(spec) -> np.ndarray:
     from fallrisk_jax.config import load_config
     from fallrisk_jax.engine.params import init_params
@@ -111,7 +125,7 @@ def _eq05(spec) -> np.ndarray:
     from fallrisk_jax.scene.device import build_scene
 
     ce = load_config(None, {"earthquake.pga_g": 0.5})
-    r = score_jit(build_scene(spec, ce), init_params(ce), ce, ("earthquake",))
+    r = score_jit(build_scene(spec, ce, bucket_shapes(spec, ce)), init_params(ce), ce, ("earthquake",))
     return np.asarray(r["earthquake"].p_fall)
 
 
