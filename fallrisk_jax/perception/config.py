@@ -13,7 +13,7 @@ from fallrisk_jax.errors import InputError
 
 # fields that must be > 0 (sizes of grids and cells, radii, counts); the others must be finite and >= 0
 _POSITIVE = ("voxel", "normal_voxel", "normal_radius", "normal_nn", "grid", "obj_cell", "cluster_radius",
-             "min_object_points", "column", "max_support_vertices", "seen_step")
+             "min_object_points", "column", "max_support_vertices", "seen_step", "rest_bin")
 
 
 @dataclass(frozen=True)
@@ -111,6 +111,13 @@ class PerceptionConfig:
     board_overlap_margin: float = 0.02  # m, boards overlap when one's outline grown by this reaches the other
     board_thickness: float = 0.06  # m, the search under a board above stops this far under it
     stack_dz: float = 0.03  # m, an object whose base is this close to another's top rests on it (stacks.py)
+    # what a segment rests on (resting.py): an empty height gap in a segment over its support ...
+    rest_gap: float = 0.03  # m, ... at least this tall ...
+    rest_bin: float = 0.01  # m, ... in height bins of this ...
+    rest_gap_points: int = 1  # ... holding at most this many points (depth noise) each: its upper part does
+    #                           not touch the support and rests on a board the scan does not show
+    rest_board_tol: float = 0.025  # m, upper parts over one board with bases this close share a hidden board
+    rest_board_band: float = 0.015  # m, the hidden board's edge: points this close to the upper part's base
     # object search on a support (heightmap.py)
     noise_block: float = 0.15  # m, xy blocks of the support's noise map (robust spread of its heights) ...
     noise_block_points: int = 8  # ... measured where a block holds this many of its points
@@ -189,6 +196,9 @@ class PerceptionConfig:
     under_reach: float = 0.2  # m
     under_margin: float = 0.03  # m, ... with under_share of it in the support's outline shrunk by this: a leg
     under_share: float = 0.2
+    leg_top_tol: float = 0.05  # m, on the floor, narrower than under_narrow, its top this close to a
+    #                            support's height and within support_search of its outline: a leg carrying it
+    leg_share: float = 0.5  # ... (this share of its points within support_search of the outline)
     # completion (complete.py)
     top_radius: float = 0.02  # m, a column's top is the highest point within this
     view_clearance: float = 0.04  # m, the sight line stops this far (plus half its width) short of an object

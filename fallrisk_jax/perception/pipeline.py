@@ -12,6 +12,8 @@ Host only (numpy/scipy/Open3D). Stages of :func:`perceive`:
 4. objects: Euclidean clustering (radius graph + connected components) of what is neither floor nor support;
    a cluster resting on a support is an object (a stack when it rests on another object's top), clusters
    reaching below the support are furniture, from which the parts standing on a support are cut out again;
+4b. resting (``resting``): a segment whose points leave an empty height gap over its support is split there;
+   its upper part rests on a board the scan does not show (inferred with the outline of the board below);
 5. completion: each object's xy footprint (convex hull of its points, extruded away from a single sensor) is
    filled in columns from the surface it rests on up to the observed top; volume and centre of mass are sums
    over those columns. A cluster whose points fit a sphere resting on its support (``_ball``) is that sphere;
@@ -41,6 +43,7 @@ from fallrisk_jax.perception.furniture import scene_parts
 from fallrisk_jax.perception.geometry import _stem, _to_input_list
 from fallrisk_jax.perception.gravity import Frame, gravity_and_floor, normals
 from fallrisk_jax.perception.io import PointCloud
+from fallrisk_jax.perception.resting import split_unsupported
 from fallrisk_jax.perception.segment import (
     FLOOR_LABEL,
     FURNITURE_LABEL,
@@ -79,11 +82,17 @@ def perceive(cloud: PointCloud, cfg=None) -> tuple[SceneSpec, Segmentation]:
     lab_v = np.full(len(p), FURNITURE_LABEL, np.int64)
     objects_pts, support_pt, is_floor, panels = _segment(p, supports, fr.floor_region, cfg, fr.eyes, cl.col_v)
     lab_v[is_floor] = FLOOR_LABEL
+    objects_pts, supports, hidden = split_unsupported(p, objects_pts, supports, cfg)
+    panels = list(panels) + [[] for _ in hidden]
     timings["segment_s"] = time.perf_counter() - t1
 
     t1 = time.perf_counter()
     to_input = _to_input_frame(cl, fr)
     parts = scene_parts(p, supports, panels, to_input, cfg, friction)
+    for k in hidden:  # boards inferred under segments that do not touch their support (resting.py)
+        parts.info_supports[k]["seen"] = False
+        cl.warnings.append(f"{cl.src}: {parts.sup_ids[k]} at {supports[k].z:.2f} m above the floor is a "
+                           f"board the scan does not show (seen edge-on), inferred under what rests on it")
     lab_v[support_pt] = FURNITURE_LABEL
     objects = complete_objects(p, supports, objects_pts, parts, panels, fr.eyes, to_input, lab_v, cl.warnings,
                                cl.src, cfg, density, friction)

@@ -297,6 +297,12 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                     inside_convex(r.hull, q[:, :2], margin=-cfg.under_margin).mean() > cfg.under_share:
                 under = True
                 break
+            # a leg: narrow, from the floor up to the support's height, at the support's seen outline (a
+            # chair's or a table's leg stands at the corner the seen outline cuts off): it carries the support
+            if ext < cfg.under_narrow and abs(zmax - r.z) < cfg.leg_top_tol and \
+                    inside_convex(r.hull, q[:, :2], margin=-cfg.support_search).mean() > cfg.leg_share:
+                under = True
+                break
         in_obj[c] = True
         if not under:
             objects_pts.append((c, -1))
