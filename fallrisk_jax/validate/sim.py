@@ -2,7 +2,8 @@
 
 Optional extra ``sim`` (``pip install 'fallrisk_jax[sim]'``); ``mujoco`` is imported lazily.
 
-It reproduces the oracle of ``../shared/data/oracle_dev`` (see its SUMMARY.md):
+It reproduces the oracle of ``../shared/data/oracle_dev*`` (its SUMMARY.md; the disturbances and the fall
+criterion as ``../shared/notes/physics-sim.md`` states them, constants in ``validate.quake``):
 
 * MuJoCo, dt 0.002, implicitfast, elliptic cones, impratio 3, solref (0.004, 1), solimp (0.95, 0.99, 0.001),
   50 iterations, multiccd. Objects' geoms have priority 1 so their own friction applies.
@@ -15,7 +16,8 @@ It reproduces the oracle of ``../shared/data/oracle_dev`` (see its SUMMARY.md):
   topple = tilt > 45 deg and not fell. Wilson 95 % intervals.
 
 Fields (``field`` string, extra keyword parameters override the defaults): ``fallrisk_jax.validate.quake``
-(field strings, quake records, gusts); the MuJoCo model: ``fallrisk_jax.validate.model``.
+(field strings, quake records, gusts, every constant of the reference disturbances); the MuJoCo model:
+``fallrisk_jax.validate.model``.
 """
 from __future__ import annotations
 
@@ -40,16 +42,22 @@ from fallrisk_jax.validate.model import (
     build_mjcf,
     passer_furniture,
 )
-from fallrisk_jax.validate.quake import DT, FieldConfig, G, _ou, parse_field, quake_accel
+from fallrisk_jax.validate.quake import (
+    DT,
+    FALL_DROP,
+    POST_S,
+    SETTLE_S,
+    TOPPLE_DEG,
+    FieldConfig,
+    G,
+    gust_factor,
+    parse_field,
+    quake_accel,
+    wind_direction,
+)
 
 __all__ = ["DT", "FieldConfig", "SceneSim", "agreement", "build_mjcf", "parse_field", "quake_accel",
            "simulate", "wilson", "write_calib"]
-
-SETTLE_S = 0.5
-POST_S = 1.5
-FALL_DROP = 0.2
-TOPPLE_DEG = 45.0
-
 
 # ----------------------------------------------------------------------------------------------------------
 # a simulator for one scene (one per worker process)
@@ -182,8 +190,8 @@ class SceneSim:
 
     def _earthquake(self, rng):
         p = self.field.params
-        acc = quake_accel(rng, p["pga_g"], DT, p["duration"], p["f_lo"], p["f_hi"], p["zeta"], p["ramp"],
-                          p["strong"])
+        acc = quake_accel(rng, p["pga_g"], DT, p["duration"], p["f_lo"], p["f_hi"], p["zeta_g"],
+                          p["hp_ratio"], p["zeta_f"], p["ramp"], p["strong"], p["decay_rate"])
         grav = self.m.opt.gravity
         for k in range(len(acc)):
             grav[0] = -acc[k, 0]
@@ -192,52 +200,51 @@ class SceneSim:
         grav[:] = self.gravity0
 
     def _wind(self, rng):
+        """physics-sim.md's wind (constants: ``validate.quake.WIND``)."""
         p = self.field.params
         mj, m, d = self.mj, self.m, self.d
         n = int(round(p["duration"] / DT))
-        theta0 = rng.uniform(0, 2 * np.pi)
-        gust = np.clip(_ou(rng, n, DT, p["tau"], p["gust"] / 2), -p["gust"], p["gust"])
-        jit = np.radians(np.clip(_ou(rng, n, DT, p["tau"], p["jitter_deg"] / 2), -p["jitter_deg"],
-                                 p["jitter_deg"]))
+        th = wind_direction(rng, p["direction_deg"], p["jitter_deg"])
+        speed = p["speed"] * gust_factor(rng, n, DT, p["gust"], p["tau"], p["ramp"])
+        dvec = np.array([math.cos(th), math.sin(th), 0.0])
+        side = np.array([-dvec[1], dvec[0], 0.0])
+        up = -dvec
         objs = self.spec.objects
         cd = np.array([o.cd for o in objs])
-        is_box = np.array([o.shape == "box" for o in objs])
-        is_ball = np.array([o.shape == "sphere" for o in objs])
+        shape = np.array([{"box": 0, "cylinder": 1}.get(o.shape, 2) for o in objs])
         sz = np.array([o.size for o in objs], float).reshape(-1, 3)
         face = np.stack([sz[:, 1] * sz[:, 2], sz[:, 0] * sz[:, 2], sz[:, 0] * sz[:, 1]], axis=1)
-        r = sz[:, 0] / 2
-        h = sz[:, 2]
-        lat = 0.4 * 0.5 * np.maximum(sz[:, 0], sz[:, 1])
-        vert = 0.4 * 0.5 * sz[:, 2]
-        expo = np.ones(self.n)
+        r, h = sz[:, 0] / 2, sz[:, 2]
         gid = np.zeros(1, np.int32)
-        every = 10
+        frac, reach, every = p["ray_frac"], p["ray_reach"], int(p["area_every"])
+        k_drag = 0.5 * p["rho"] * cd
+        coef = np.zeros(self.n)
         for k in range(n):
-            th = theta0 + jit[k]
-            dvec = np.array([math.cos(th), math.sin(th), 0.0])
-            U = p["speed"] * (1 + gust[k])
-            com = d.xipos[self.bid]
             if k % every == 0:
-                up = -dvec
-                side = np.array([-dvec[1], dvec[0], 0.0])
+                R = d.xmat[self.bid].reshape(-1, 3, 3)
+                cw = np.abs(np.einsum("nij,i->nj", R, dvec))  # |wind . body axis j|
+                cs = np.abs(np.einsum("nij,i->nj", R, side))
+                cv = np.abs(R[:, 2, :])
+                # projected area normal to the wind and half-extents across it and upward, at the current pose
+                a_cyl = 2 * r * h * np.sqrt(np.clip(1 - cw[:, 2] ** 2, 0, 1)) + np.pi * r * r * cw[:, 2]
+                area = np.select([shape == 0, shape == 1], [(cw * face).sum(axis=1), a_cyl], np.pi * r * r)
+                hw = np.select([shape == 0, shape == 1],
+                               [0.5 * (cs * sz).sum(axis=1),
+                                r * np.sqrt(np.clip(1 - cs[:, 2] ** 2, 0, 1)) + 0.5 * h * cs[:, 2]], r)
+                hh = np.select([shape == 0, shape == 1],
+                               [0.5 * (cv * sz).sum(axis=1),
+                                r * np.sqrt(np.clip(1 - cv[:, 2] ** 2, 0, 1)) + 0.5 * h * cv[:, 2]], r)
+                com = d.xipos[self.bid]
                 for i in range(self.n):
                     clear = 0
-                    for off in ((0, 0), (lat[i], 0), (-lat[i], 0), (0, vert[i]), (0, -vert[i])):
-                        pnt = com[i] + off[0] * side + np.array([0, 0, off[1]])
-                        dist = mj.mj_ray(m, d, pnt, up, None, 1, int(self.bid[i]), gid)
-                        clear += dist < 0
-                    expo[i] = clear / 5.0
-            R = d.xmat[self.bid].reshape(-1, 3, 3)
-            c = np.abs(np.einsum("nij,i->nj", R, dvec))  # |d . axis_j|
-            A_box = (c * face).sum(axis=1)
-            cz = np.clip(c[:, 2], 0, 1)
-            A_cyl = 2 * r * h * np.sqrt(1 - cz * cz) + np.pi * r * r * cz
-            A = np.where(is_box, A_box, np.where(is_ball, np.pi * r * r, A_cyl))
-            v = d.qvel[self.lin_idx]
-            vrel = U * dvec[None, :] - v
-            F = ((0.5 * p["rho"]) * (cd * A * expo)[:, None] * np.sqrt((vrel * vrel).sum(axis=1))[:, None]
-                 * vrel)
-            d.xfrc_applied[self.bid, :3] = F
+                    for off in (np.zeros(3), frac * hw[i] * side, -frac * hw[i] * side,
+                                np.array([0.0, 0.0, frac * hh[i]]), np.array([0.0, 0.0, -frac * hh[i]])):
+                        dist = mj.mj_ray(m, d, com[i] + off, up, None, 1, int(self.bid[i]), gid)
+                        clear += not (0.0 <= dist <= reach)
+                    coef[i] = k_drag[i] * area[i] * clear / 5.0
+            vrel = speed[k] * dvec[None, :] - d.qvel[self.lin_idx]
+            vrel[:, 2] = 0.0  # horizontal drag
+            d.xfrc_applied[self.bid, :3] = (coef * np.sqrt((vrel * vrel).sum(axis=1)))[:, None] * vrel
             mj.mj_step(m, d)
         d.xfrc_applied[:] = 0.0
 
