@@ -100,3 +100,85 @@ def test_binomial_split_half():
     # every item truly 0.5: the observed shares differ by sampling only, so the halves do not agree
     flat = M.binomial_split_half(rng.binomial(86, 0.5, 100) / 86, n, n_splits=50, rng=0)
     assert abs(flat["reliability"]) < 0.4
+
+
+# -- calibration -------------------------------------------------------------------------------------------
+def test_wilson_matches_scipy_and_takes_fractional_counts():
+    for k, n in [(0, 8), (5, 10), (10, 10), (3, 200), (137, 200)]:
+        ci = stats.binomtest(k, n).proportion_ci(method="wilson")
+        assert M.wilson(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
+    # a fractional count lies between its integer neighbours
+    lo, hi = M.wilson(1.4, 2)
+    assert M.wilson(1, 2)[0] < lo < M.wilson(2, 2)[0] and M.wilson(1, 2)[1] < hi <= 1.0
+    assert M.wilson(0, 0) == (0.0, 1.0)
+
+
+def test_brier_decomposition_hand_computed():
+    # bins (10 equal-width): 0.1, 0.1 -> bin 1; 0.6, 0.6 -> bin 6; 0.9 -> bin 9; outcomes are probabilities
+    f = [0.1, 0.1, 0.6, 0.6, 0.9]
+    o = [0.0, 0.2, 1.0, 0.4, 1.0]
+    t = M.reliability_table(f, o, n_bins=10)
+    # brier = (0.01 + 0.01 + 0.16 + 0.04 + 0.01) / 5; o bar = 0.52
+    assert t["brier"] == pytest.approx(0.046, abs=1e-12)
+    # REL = (2 (0.1 - 0.1)^2 + 2 (0.6 - 0.7)^2 + (0.9 - 1)^2) / 5
+    assert t["reliability"] == pytest.approx(0.006, abs=1e-12)
+    # RES = (2 (0.1 - 0.52)^2 + 2 (0.7 - 0.52)^2 + (1 - 0.52)^2) / 5
+    assert t["resolution"] == pytest.approx(0.1296, abs=1e-12)
+    # UNC = variance of the outcomes = (0.52^2 + 0.32^2 + 0.48^2 + 0.12^2 + 0.48^2) / 5
+    assert t["uncertainty"] == pytest.approx(0.1696, abs=1e-12)
+    assert t["within_bin_variance"] == 0.0 and t["within_bin_covariance"] == 0.0
+    # expected Brier score against 0/1 trial outcomes: + mean o (1 - o) = (0.16 + 0.24) / 5
+    assert t["brier_trials"] == pytest.approx(0.126, abs=1e-12)
+    counts = [b["count"] for b in t["bins"]]
+    assert counts == [0, 2, 0, 0, 0, 0, 2, 0, 0, 1]
+    b6 = t["bins"][6]
+    assert b6["lo"] == pytest.approx(0.6) and b6["mean_pred"] == pytest.approx(0.6)
+    assert b6["observed"] == pytest.approx(0.7) and b6["observed_ci"] == list(M.wilson(1.4, 2))
+    assert np.isnan(t["bins"][0]["observed"])
+
+
+def test_binary_outcomes_give_murphys_uncertainty():
+    rng = np.random.default_rng(3)
+    o = (rng.uniform(size=300) < 0.3).astype(float)
+    f = np.round(rng.uniform(size=300), 1)
+    d = M.brier_decomposition(f, o, M.bin_index(f, 10)[0])
+    assert d["uncertainty"] == pytest.approx(o.mean() * (1 - o.mean()), abs=1e-12)
+    assert d["brier_trials"] == pytest.approx(d["brier"], abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("binning", M.BINNINGS)
+def test_decomposition_sums_to_brier(seed, binning):
+    """Property: REL - RES + UNC + WBV - WBC is the Brier score for any predictions and outcomes in [0, 1];
+    where the predictions take one value per bin, REL - RES + UNC alone is (to rounding)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 200))
+    n_bins = int(rng.integers(1, 15))
+    o = rng.uniform(size=n) if seed % 2 else (rng.uniform(size=n) < rng.uniform()).astype(float)
+    f = rng.uniform(size=n) ** 2
+    d = M.brier_decomposition(f, o, M.bin_index(f, n_bins, binning)[0])
+    assert d["brier"] == pytest.approx(((f - o) ** 2).mean(), abs=1e-15)
+    total = d["reliability"] - d["resolution"] + d["uncertainty"]
+    within = d["within_bin_variance"] - d["within_bin_covariance"]
+    assert d["brier"] == pytest.approx(total + within, abs=1e-12)
+    # one value per bin: replace each prediction by a value drawn for its bin
+    idx, _ = M.bin_index(f, n_bins, binning)
+    g = rng.uniform(size=idx.max() + 1)[idx]
+    d = M.brier_decomposition(g, o, idx)
+    assert d["within_bin_variance"] == pytest.approx(0.0, abs=1e-15)
+    assert d["brier"] == pytest.approx(d["reliability"] - d["resolution"] + d["uncertainty"], abs=1e-12)
+
+
+def test_bins_uniform_and_quantile():
+    f = np.array([0.0, 0.05, 0.1, 0.1, 0.1, 0.5, 0.95, 1.0])
+    idx, edges = M.bin_index(f, 10)
+    assert list(idx) == [0, 0, 1, 1, 1, 5, 9, 9] and len(edges) == 11
+    idx, edges = M.bin_index(f, 4, "quantile")
+    # ties never straddle a bin edge: the three 0.1 share a bin
+    assert len(set(idx[2:5])) == 1 and np.all(np.diff(idx) >= 0)
+    idx, edges = M.bin_index(np.zeros(5), 10, "quantile")
+    assert list(idx) == [0] * 5 and len(edges) == 2
+    with pytest.raises(ValueError, match="binning"):
+        M.bin_index(f, 4, "kmeans")
+    with pytest.raises(ValueError, match="n_bins"):
+        M.bin_index(f, 0)

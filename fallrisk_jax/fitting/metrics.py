@@ -2,10 +2,12 @@
 
 ROC / AUC (tie-aware, equal to the Mann-Whitney U statistic / (n_pos n_neg)), TPR at a given FPR, Pearson,
 Spearman (average ranks for ties), Kendall tau-b, percentile bootstrap confidence intervals (explicit
-``numpy.random.Generator`` or seed) and split-half reliability with the Spearman-Brown correction.
+``numpy.random.Generator`` or seed), split-half reliability with the Spearman-Brown correction, and
+calibration: Wilson intervals, reliability bins, the Brier score with its Murphy / Stephenson decomposition.
 """
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable
 
@@ -217,3 +219,110 @@ def binomial_split_half(p_yes, n_raters, n_splits: int = 100,
     lo, hi = np.quantile(rel, [0.025, 0.975])
     return {"r_half": float(np.mean(rh)), "reliability": float(np.mean(rel)), "reliability_lo": float(lo),
             "reliability_hi": float(hi)}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# calibration: Wilson intervals, reliability bins, the Brier score and its decomposition
+# ----------------------------------------------------------------------------------------------------------
+def wilson(k: float, n: float, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval of a share ``k / n`` (``k`` may be fractional: a sum of probabilities).
+
+    ``k = 0`` gives the lower end 0 and ``k = n`` the upper end 1 exactly; ``n <= 0`` gives ``(0, 1)``."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * math.sqrt(max(p * (1 - p), 0.0) / n + z * z / (4 * n * n)) / den
+    lo = 0.0 if k <= 0 else max(0.0, c - h)
+    hi = 1.0 if k >= n else min(1.0, c + h)
+    return lo, hi
+
+
+BINNINGS = ("uniform", "quantile")
+
+
+def bin_index(pred, n_bins: int = 10, binning: str = "uniform") -> tuple[np.ndarray, np.ndarray]:
+    """Bin of each prediction in [0, 1] and the bin edges ``[n_bins + 1]``.
+
+    ``uniform``: equal-width bins over [0, 1], each closed on the left (the last also on the right).
+    ``quantile``: edges at the predictions' quantiles, so bins hold about equal counts; tied predictions never
+    straddle two bins (repeated edges are merged, so there can be fewer bins than asked for)."""
+    f = np.asarray(pred, dtype=float).ravel()
+    if n_bins < 1:
+        raise ValueError(f"n_bins must be >= 1, got {n_bins}")
+    if binning == "uniform":
+        edges = np.linspace(0.0, 1.0, n_bins + 1)
+    elif binning == "quantile":
+        q = np.quantile(f, np.linspace(0.0, 1.0, n_bins + 1)) if f.size else np.array([0.0, 1.0])
+        edges = np.unique(q)
+        if edges.size == 1:
+            edges = np.array([edges[0], edges[0]])
+    else:
+        raise ValueError(f"binning must be one of {BINNINGS}, got {binning!r}")
+    if binning == "uniform":  # floor(f n), not a search of the rounded edges: 0.6 lands in bin 6 of 10
+        idx = np.floor(f * n_bins).astype(int)
+    else:
+        idx = np.searchsorted(edges, f, side="right") - 1
+    return np.clip(idx, 0, edges.size - 2), edges
+
+
+def brier_decomposition(pred, outcome, idx) -> dict:
+    """The Brier score ``mean (f - o)^2`` of predictions ``f`` against outcomes ``o`` in [0, 1] and its
+    decomposition over the bins ``idx``.
+
+    ``o`` may be a probability (an object's simulated P(fall)) rather than 0/1; with ``o_k`` and ``f_k`` the
+    means over bin k (``n_k`` members, N in all, ``o`` the mean outcome):
+
+    * reliability ``REL = sum_k n_k (f_k - o_k)^2 / N``, resolution ``RES = sum_k n_k (o_k - o)^2 / N``,
+    * uncertainty ``UNC = mean (o_i - o)^2`` (the outcomes' variance; ``o (1 - o)`` for 0/1 outcomes, so
+      this is Murphy's 1973 decomposition there),
+    * within-bin terms (Stephenson et al. 2008) ``WBV = sum_k sum_i (f_i - f_k)^2 / N`` and
+      ``WBC = 2 sum_k sum_i (f_i - f_k)(o_i - o_k) / N``,
+
+    and ``brier = REL - RES + UNC + WBV - WBC`` exactly; where the predictions take one value per bin WBV and
+    WBC vanish and ``brier = REL - RES + UNC``. ``brier_trials = brier + mean o_i (1 - o_i)`` is the expected
+    Brier score against the single trials' 0/1 outcomes when ``o`` is each object's fall probability."""
+    f, o = _xy(pred, outcome)
+    idx = np.asarray(idx, dtype=int).ravel()
+    if idx.shape != f.shape:
+        raise ValueError(f"idx must have one bin per prediction, got {idx.size} for {f.size}")
+    if f.size == 0:
+        raise ValueError("the Brier score needs at least one prediction")
+    n = f.size
+    bins = np.unique(idx)
+    om = o.mean()
+    rel = res = wbv = wbc = 0.0
+    for b in bins:
+        m = idx == b
+        fk, ok = f[m].mean(), o[m].mean()
+        rel += m.sum() * (fk - ok) ** 2
+        res += m.sum() * (ok - om) ** 2
+        wbv += ((f[m] - fk) ** 2).sum()
+        wbc += 2 * ((f[m] - fk) * (o[m] - ok)).sum()
+    brier = float(((f - o) ** 2).mean())
+    return {"brier": brier, "reliability": rel / n, "resolution": res / n,
+            "uncertainty": float(((o - om) ** 2).mean()), "within_bin_variance": wbv / n,
+            "within_bin_covariance": wbc / n, "brier_trials": brier + float((o * (1 - o)).mean()), "n": n}
+
+
+def reliability_table(pred, outcome, n_bins: int = 10, binning: str = "uniform",
+                      z: float = 1.959963984540054) -> dict:
+    """Binned predictions against outcomes: ``{"binning", "edges", "bins": [...], **brier_decomposition}``.
+
+    Each bin (empty ones included for uniform bins): ``lo``, ``hi``, ``count``, ``mean_pred``, ``observed``
+    (mean outcome) and its Wilson interval ``observed_ci`` with the bin's members as the sample (k = the sum
+    of their outcomes, n = their count; for probabilistic outcomes this treats each object as one draw)."""
+    f, o = _xy(pred, outcome)
+    idx, edges = bin_index(f, n_bins, binning)
+    rows = []
+    for b in range(edges.size - 1):
+        m = idx == b
+        c = int(m.sum())
+        k = float(o[m].sum())
+        lo, hi = wilson(k, c, z) if c else (float("nan"), float("nan"))
+        rows.append({"lo": float(edges[b]), "hi": float(edges[b + 1]), "count": c,
+                     "mean_pred": float(f[m].mean()) if c else float("nan"),
+                     "observed": k / c if c else float("nan"), "observed_ci": [lo, hi]})
+    return {"binning": binning, "edges": [float(e) for e in edges], "bins": rows,
+            **brier_decomposition(f, o, idx)}

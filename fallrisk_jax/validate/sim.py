@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.fitting.metrics import wilson
 from fallrisk_jax.geom2d import circle_polygon, inside_convex, rect_polygon
 from fallrisk_jax.report.atomic import atomic_path
 from fallrisk_jax.scene.spec import SceneSpec
@@ -323,18 +324,6 @@ def _init_worker(spec, field):
 def _run_trial(seed):
     f, t = _W.trial(seed)
     return f, t
-
-
-def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    if n <= 0:
-        return 0.0, 1.0
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    lo = 0.0 if k == 0 else max(0.0, c - h)
-    hi = 1.0 if k == n else min(1.0, c + h)
-    return lo, hi
 
 
 def simulate(spec: SceneSpec, field: str, trials: int, seed: int = 0, workers: int = 2,
