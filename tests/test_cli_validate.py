@@ -3,6 +3,7 @@ the same loader as score, and bad input as one line (no traceback)."""
 
 import json
 
+import numpy as np
 import pytest
 
 from fallrisk_jax.cli import main
@@ -123,3 +124,64 @@ def test_validate_takes_a_scan_like_score(tmp_path, capsys):
     assert set(v["objects"]) == {o["id"] for o in r["objects"]} and len(v["objects"]) == 3
     for o in r["objects"]:
         assert v["objects"][o["id"]]["model_p_fall"] == pytest.approx(o["p_fall"]["wind"], abs=1e-5)
+
+
+def _truth_doc(field, ps):
+    return {"fields": {field: {n: {"p_fall": p, "ci95": [max(0.0, p - 0.05), min(1.0, p + 0.05)],
+                                   "p_topple": 0.0} for n, p in ps.items()}}}
+
+
+def test_calibration_against_stored_truth(tmp_path, capsys):
+    """Two scenes in a folder, their truth files in another: the JSON holds every object with the engine's
+    p_fall (as `score` gives it) and the stored one, the bins count them all, the Brier score is their mean
+    squared difference, and the decomposition adds up to it; the PNG is written."""
+    scenes, truth = tmp_path / "scenes", tmp_path / "truth"
+    scenes.mkdir()
+    truth.mkdir()
+    two = scene_dict([cup("bottle", (0.55, 0.0), r=0.03, h=0.3), cup("mug", (0.0, 0.0))])
+    (scenes / "a.json").write_text(json.dumps(ONE))
+    (scenes / "b.json").write_text(json.dumps(two))
+    (truth / "a.json").write_text(json.dumps(_truth_doc("wind_12", {"bottle": 0.6})))
+    (truth / "b.json").write_text(json.dumps(_truth_doc("wind_12", {"bottle": 0.4, "mug": 0.0})))
+    out = tmp_path / "out"
+    argv = ["validate", "--calibration", str(scenes), "--field", "wind:speed_ms=12", "--truth", str(truth),
+            "--bins", "5", "--out", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "3 objects in 2 scenes" in printed and "Brier" in printed
+    doc = json.loads((out / "calibration_wind_12.json").read_text())
+    assert (out / "reliability_wind_12.png").stat().st_size > 1000
+    rows = {(r["file"], r["object"]): r for r in doc["objects"]}
+    assert {k: r["p_sim"] for k, r in rows.items()} == {("a.json", "bottle"): 0.6, ("b.json", "bottle"): 0.4,
+                                                        ("b.json", "mug"): 0.0}
+    assert sum(b["count"] for b in doc["bins"]) == 3 and len(doc["bins"]) == 5
+    f = np.array([r["p_model"] for r in doc["objects"]])
+    o = np.array([r["p_sim"] for r in doc["objects"]])
+    assert doc["brier"] == pytest.approx(float(((f - o) ** 2).mean()), abs=1e-6)
+    parts = doc["reliability"] - doc["resolution"] + doc["uncertainty"]
+    assert doc["brier"] == pytest.approx(parts + doc["within_bin_variance"] - doc["within_bin_covariance"],
+                                         abs=1e-6)
+    # the engine's column is the score path's p_fall (scene b scored alone)
+    assert main(["score", str(scenes / "b.json"), "--out", str(tmp_path / "s"), "--field", "wind:speed_ms=12",
+                 "--quiet"]) == 0
+    r = json.loads((tmp_path / "s" / "risk.json").read_text())
+    for ob in r["objects"]:
+        assert rows[("b.json", ob["id"])]["p_model"] == pytest.approx(ob["p_fall"]["wind"], abs=1e-5)
+
+
+def test_calibration_simulates_without_truth(tmp_path, capsys):
+    """Without --truth the simulated P is the validator's, at the given trials and seed."""
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import simulate
+
+    p = tmp_path / "s.json"
+    p.write_text(json.dumps(ONE))
+    out = tmp_path / "out"
+    assert main(["validate", "--calibration", str(p), "--field", "earthquake_0.7g", "--trials", "3",
+                 "--workers", "1", "--no-progress", "--binning", "quantile", "--out", str(out)]) == 0
+    doc = json.loads((out / "calibration_earthquake_0.7g.json").read_text())
+    ref = simulate(parse_scene(ONE), "earthquake_0.7g", 3, 0, workers=1, progress=False)
+    (r,) = doc["objects"]
+    assert (r["object"], r["trials"]) == ("bottle", 3)
+    assert r["p_sim"] == pytest.approx(ref["bottle"][0], abs=1e-6)
+    assert doc["binning"] == "quantile" and "validator, 3 trials" in doc["source"]

@@ -3,7 +3,11 @@
 ``--field`` takes the same syntax as ``score`` (one field): ``earthquake:pga_g=0.5`` simulates the validator's
 ``earthquake_0.5g`` and scores the model at the same strength; the validator's names (``earthquake_0.5g``,
 ``wind_12``) are aliases.  Without a setting the strength is the config's (``earthquake.pga_g``,
-``wind.speed_ms``) for both.
+``wind.speed_ms``) for both; a ``wind.direction_deg`` in the config fixes the simulated wind's heading
+too (+- ``wind.jitter_deg``).
+
+``--calibration`` takes several scenes (or folders of scene JSONs) and bins the model's p_fall against the
+simulated frequency (``commands.calibration``).
 """
 
 from __future__ import annotations
@@ -23,32 +27,46 @@ def build_parser() -> Parser:
     ap = Parser(
         prog="fallrisk validate", description="Monte-Carlo MuJoCo P(fall) of a scene beside the model's"
     )
-    ap.add_argument("scene", help=INPUT_HELP)
+    ap.add_argument("scene", nargs="+", help=INPUT_HELP + "; with --calibration: several, or folders of "
+                    "scene JSONs")
     ap.add_argument(
         "--field",
         required=True,
         help=FIELD_HELP + " (one field: earthquake, wind or human); "
         "the validator's names earthquake_0.5g, wind_12 also work",
     )
-    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--trials", type=int, default=100, help="Monte-Carlo trials per scene")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--truth", default=None, help="stored truth JSON to compare with (oracle format)")
+    ap.add_argument("--truth", default=None, help="stored truth JSON to compare with (oracle format); with "
+                    "--calibration the folder of the truth files, named like the scene files (then nothing "
+                    "is simulated)")
+    ap.add_argument("--calibration", action="store_true",
+                    help="bin the model's p_fall against the simulated frequency over all the scenes: per "
+                    "bin count, mean prediction, observed frequency (Wilson 95 %%); Brier score and its "
+                    "decomposition; --out writes calibration_<field>.json and reliability_<field>.png")
+    ap.add_argument("--bins", type=int, default=10, help="--calibration: number of bins (default 10)")
+    ap.add_argument("--binning", choices=("uniform", "quantile"), default="uniform",
+                    help="--calibration: equal-width bins over [0, 1] (default) or equal-count bins")
     ap.add_argument("--no-progress", action="store_true")
     add_config_args(ap)
     return ap
 
 
-def sim_field(name: str, params) -> tuple[str, dict]:
-    """The validator's field name and extra parameters for the engine's field at ``params``' strength."""
+def sim_field(name: str, params, cfg=None) -> tuple[str, dict]:
+    """The validator's field name and extra parameters for the engine's field at ``params``' strength (and
+    ``cfg``'s wind direction, where it fixes one)."""
     from fallrisk_jax.engine.params import to_physical
 
     phys = to_physical(params)
     if name == "earthquake":
         return f"earthquake_{phys['pga_g']:.4g}g", {}
     if name == "wind":
-        return f"wind_{phys['wind_speed_ms']:.4g}", {}
+        w = cfg.wind if cfg is not None else None
+        heading = {} if w is None or w.direction_deg is None else {"direction_deg": w.direction_deg,
+                                                                  "jitter_deg": w.jitter_deg}
+        return f"wind_{phys['wind_speed_ms']:.4g}", heading
     if name == "human":
         m = phys["motion_scale"]
         return "human", (
@@ -74,12 +92,13 @@ def _truth(path: str, field: str) -> dict:
     return truth
 
 
-def _model_p(spec, v) -> dict[str, float]:
+def _model_p(spec, v, shapes=None) -> dict[str, float]:
+    """The engine's p_fall per object (``shapes``: common padded sizes: several scenes, one compile)."""
     from fallrisk_jax.cli import _walkable
     from fallrisk_jax.engine.pipeline import score_jit
     from fallrisk_jax.scene.device import build_scene
 
-    scene = build_scene(spec, v.cfg)
+    scene = build_scene(spec, v.cfg, shapes)
     if "human" in v.fields:
         _walkable(spec, scene, v.cfg)
     (f,) = v.fields
@@ -134,11 +153,19 @@ def validate_main(argv=None) -> int:
     if a.trials < 1 or a.workers < 1:
         raise InputError("--trials and --workers must be >= 1")
     (v,) = variants(specs_f, a.config, parse_set(a.set))
-    field, extra = sim_field(v.fields[0], v.params)
+    field, extra = sim_field(v.fields[0], v.params, v.cfg)
+    if a.calibration:
+        from fallrisk_jax.commands.calibration import calibration_main
+
+        return calibration_main(a, v, field, extra)
+    if len(a.scene) != 1:
+        raise InputError(f"validate compares one scene with the model, got {len(a.scene)}; give one, or "
+                         f"--calibration to bin the model against the simulation over several")
+    (scene_arg,) = a.scene
     truth = _truth(a.truth, field) if a.truth else None
-    spec, _, _ = load_any(Path(a.scene), v.cfg)
+    spec, _, _ = load_any(Path(scene_arg), v.cfg)
     if not spec.objects:
-        raise InputError(f"{a.scene}: the scene has no objects; nothing to simulate")
+        raise InputError(f"{scene_arg}: the scene has no objects; nothing to simulate")
     model_p = _model_p(spec, v)
     res = simulate(spec, field, a.trials, a.seed, workers=a.workers, progress=not a.no_progress, **extra)
     summary = _print_table(spec, field, a, res, model_p, truth)

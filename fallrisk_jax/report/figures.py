@@ -71,3 +71,34 @@ def split_half_figure(p_yes, n_raters, path: str | Path, seed: int = 0) -> Path:
     fig, _ = _diagonal_scatter(plt, pa, pb, "share yes, half A", "share yes, half B",
                                f"split-half r = {metrics.pearson(pa, pb):.3f}")
     return _save(plt, fig, path)
+
+
+def reliability_diagram(table: dict, path: str | Path, title: str = "reliability") -> Path:
+    """A reliability diagram of ``metrics.reliability_table``: observed frequency (Wilson 95 % bars) against
+    mean prediction per bin with the diagonal, and below it the count of each bin."""
+    plt = _plt()
+    bins = [b for b in table["bins"] if b["count"] > 0]
+    fig, (ax, axc) = plt.subplots(2, 1, figsize=(5, 6), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="perfect calibration")
+    if bins:
+        x = np.array([b["mean_pred"] for b in bins])
+        y = np.array([b["observed"] for b in bins])
+        lo = np.array([b["observed_ci"][0] for b in bins])
+        hi = np.array([b["observed_ci"][1] for b in bins])
+        ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o-", ms=4, capsize=3, label="bins (Wilson 95 %)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("observed frequency")
+    ax.set_title(f"{title}\nBrier {table['brier']:.4f} = REL {table['reliability']:.4f} - RES "
+                 f"{table['resolution']:.4f} + UNC {table['uncertainty']:.4f}\n+ within-bin "
+                 f"{table['within_bin_variance'] - table['within_bin_covariance']:+.4f} (n = {table['n']})",
+                 fontsize=8)
+    ax.legend(fontsize=7, loc="upper left")
+    edges = np.asarray(table["edges"], float)
+    counts = [b["count"] for b in table["bins"]]
+    axc.bar(edges[:-1], counts, width=np.diff(edges), align="edge", edgecolor="k", lw=0.5)
+    axc.set_yscale("symlog", linthresh=1)
+    axc.set_xlabel(f"predicted p_fall ({table['binning']} bins)")
+    axc.set_ylabel("count")
+    return _save(plt, fig, path)

@@ -105,6 +105,21 @@ CASES = [
     ("truth-unknown-field", "validate {c}/good.json --field earthquake --out {out} "
                             "--truth {c}/truth_wind_only.json",
      ['earthquake', 'wind']),
+    # -- validate: several scenes, --calibration
+    ("validate-two-scenes", "validate {c}/good.json {c}/good.json --field wind --out {out}",
+     ["one scene", "--calibration"]),
+    ("calib-bins", "validate --calibration {c}/good.json --field wind --out {out} --bins 0",
+     ["--bins", ">= 1"]),
+    ("calib-binning", "validate --calibration {c}/good.json --field wind --out {out} --binning kmeans",
+     ["invalid choice", "kmeans"]),
+    ("calib-no-scenes", "validate --calibration {c}/physion_empty --field wind --out {out}",
+     ["without scene JSONs", "give the scene files"]),
+    ("calib-truth-folder", "validate --calibration {c}/good.json --field wind --out {out} --truth {c}/fit",
+     ["no truth file good.json", "named like the scene files"]),
+    ("calib-one-truth-file", "validate --calibration {c}/good.json {c}/good.json --field wind --out {out} "
+                             "--truth {c}/truth_wind_only.json", ["one truth file for 2 scenes", "folder"]),
+    ("calib-truth-objects", "validate --calibration {c}/good.json --field wind --out {out} "
+                            "--truth {c}/truth_other_objects.json", ["no object 'mug'", "drop --truth"]),
     # -- mocap
     ("mocap-missing", "mocap {c}/nope.trc", ["no such file", "check the path"]),
     ("mocap-empty-trc", "mocap {c}/empty.trc", ["not a TRC file", "export"]),

@@ -173,6 +173,8 @@ def make(folder: str | Path) -> Path:
     # validate --truth
     (f / "truth_no_fields.json").write_text(json.dumps({"scene": "room"}))
     (f / "truth_wind_only.json").write_text(json.dumps({"fields": {"wind": {"mug": 0.1}}}))
+    (f / "truth_other_objects.json").write_text(
+        json.dumps({"fields": {"wind_12": {"vase": {"p_fall": 0.1, "ci95": [0.05, 0.2]}}}}))
     # mocap
     (f / "empty.trc").write_text("")
     (f / "walk.mp4").write_bytes(b"\x00" * 64)
