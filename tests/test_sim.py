@@ -22,6 +22,80 @@ def test_quake_signal_peak_and_envelope():
     assert mag[:10].max() < 0.1 * mag.max()  # ramps up from 0
 
 
+def test_quake_is_the_notes_clough_penzien_record():
+    """../shared/notes/physics-sim.md: envelope (t / 0.4)^2, 1 to 2 s, exp(-3 (t - 2)); spectrum Kanai-Tajimi
+    (z_g 0.6) x high-pass (w_f = 0.3 w_g, z_f 0.7) on the amplitude. The spectrum is checked through the
+    records: at a fixed f_g = 3 Hz and a flat envelope, the mean periodogram of 300 records (each scaled to
+    unit power) follows |H|^2 written out here from the note, in five bands from 0.3 f_g to 4 f_g (10 %)."""
+    from fallrisk_jax.validate.quake import quake_envelope
+
+    env = quake_envelope(np.array([0.0, 0.2, 0.4, 1.0, 2.0, 2.5, 3.0]))
+    np.testing.assert_allclose(env, [0, 0.25, 1, 1, 1, np.exp(-1.5), np.exp(-3)], rtol=1e-12)
+    fg, n = 3.0, 1500
+    wg = 2 * np.pi * fg
+    rng = np.random.default_rng(0)
+    pw = np.zeros(n // 2 + 1)
+    for _ in range(300):
+        a = quake_accel(rng, 0.5, f_lo=fg, f_hi=fg, ramp=DT, strong=3.0)
+        s = (np.abs(np.fft.rfft(a, axis=0)) ** 2).sum(axis=1)
+        pw += s / s.sum()
+    w = 2 * np.pi * np.fft.rfftfreq(n, DT)
+    kt = (wg ** 4 + (2 * 0.6 * wg * w) ** 2) / ((wg ** 2 - w ** 2) ** 2 + (2 * 0.6 * wg * w) ** 2)
+    wf = 0.3 * wg
+    hp = w ** 4 / ((w ** 2 - wf ** 2) ** 2 + (2 * 0.7 * wf * w) ** 2)
+    ref = kt * hp
+    ref, pw = ref / ref.sum(), pw / pw.sum()
+    f = w / (2 * np.pi)
+    for lo, hi in [(0.3, 0.6), (0.6, 0.9), (0.9, 1.2), (1.2, 2.0), (2.0, 4.0)]:
+        band = (f >= lo * fg) & (f < hi * fg)
+        assert pw[band].sum() == pytest.approx(ref[band].sum(), rel=0.1), (lo, hi)
+    assert pw[f < 0.1 * fg].sum() < 1e-3  # the high-pass: (almost) no drift
+
+
+def test_wind_speed_direction_and_drag_are_the_notes():
+    """physics-sim.md: speed mean x max(0, 1 + 0.25 g), g a unit-variance OU process (0.4 s), ramped over
+    0.3 s; direction uniform per trial or the given one +- 15 deg; drag 0.5 rho C_d A |v| v with C_d 1.05 for
+    a box and 0.9 for a cylinder, each of five upwind rays blocked within 1.0 m removing a fifth."""
+    from fallrisk_jax.validate.quake import gust_factor, wind_direction
+
+    t = np.arange(1500) * DT
+    np.testing.assert_allclose(gust_factor(np.random.default_rng(0), 1500, gust=0.0), np.minimum(t / 0.3, 1))
+    g = np.stack([gust_factor(np.random.default_rng(s), 1500) for s in range(400)])[:, 300:]
+    assert g.mean() == pytest.approx(1.0, abs=0.02) and g.std() == pytest.approx(0.25, rel=0.05)
+    lag = 200  # 0.4 s: correlation exp(-1)
+    x = (g - 1) / 0.25
+    assert (x[:, :-lag] * x[:, lag:]).mean() == pytest.approx(np.exp(-1), abs=0.06)
+    rng = np.random.default_rng(1)
+    th = np.array([wind_direction(rng) for _ in range(4000)])
+    assert abs(np.exp(1j * th).mean()) < 0.05 and th.min() >= 0 and th.max() < 2 * np.pi
+    th = np.degrees([wind_direction(rng, 90.0) for _ in range(4000)])
+    assert 75 <= th.min() < 76 and 104 < th.max() <= 105
+    assert th.std() == pytest.approx(30 / 12 ** 0.5, rel=0.05)  # uniform over 30 deg
+
+    def coef(objects):
+        spec = parse_scene({"furniture": [table("t", 0.0)], "objects": objects})
+        sim = SceneSim(spec, parse_field("wind_12"))
+        sim._reset()
+        return dict(zip([o["name"] for o in objects], sim.drag_coefficients(np.array([1.0, 0.0, 0.0])),
+                        strict=True))
+
+    box = {"name": "box", "shape": "box", "size": [0.1, 0.2, 0.3], "support": "t", "at": [0.0, 0.0]}
+    can = {"name": "can", "shape": "cylinder", "radius": 0.05, "height": 0.2, "support": "t",
+           "at": [0.0, 0.25]}
+    c = coef([box, can])
+    assert c["box"] == pytest.approx(0.5 * 1.2 * 1.05 * 0.2 * 0.3, rel=1e-3)  # along x: the 0.2 x 0.3 face
+    assert c["can"] == pytest.approx(0.5 * 1.2 * 0.9 * 0.1 * 0.2, rel=1e-3)
+    # shelter upwind (wind blows towards +x, so upwind is -x): a wall 0.3 m upwind blocks all five rays,
+    # a low one (0.12 m, the box's centre is at 0.15 m) only the lowest, one 1.1 m away none
+    wall = {"name": "wall", "shape": "box", "size": [0.02, 0.5, 0.4], "support": "t", "at": [-0.3, 0.0]}
+    low = dict(wall, size=[0.02, 0.5, 0.12])
+    assert coef([box, wall])["box"] == 0.0
+    assert coef([box, low])["box"] == pytest.approx(0.8 * c["box"], rel=1e-3)
+    far = {"name": "far", "shape": "box", "size": [0.02, 0.5, 0.4], "support": "t", "at": [-0.5, 0.0]}
+    near_box = dict(box, at=[0.58, 0.0])  # 1.08 m downwind of the far wall's face
+    assert coef([near_box, far])["box"] == pytest.approx(c["box"], rel=1e-3)
+
+
 def test_cup_in_middle_never_falls_in_mild_quake():
     spec = parse_scene({"furniture": [table("t", 0.0)],
                         "objects": [{"name": "cup", "shape": "cylinder", "radius": 0.04, "height": 0.1,

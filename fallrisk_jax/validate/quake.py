@@ -116,8 +116,8 @@ def quake_envelope(t: np.ndarray, ramp: float = QUAKE["ramp"], strong: float = Q
                    decay_rate: float = QUAKE["decay_rate"]) -> np.ndarray:
     """``(t / ramp)^2`` up to ``ramp``, 1 up to ``strong``, then
     ``exp(-decay_rate (t - strong) / (T - strong))`` (T = ``duration``)."""
-    return np.where(t < ramp, (t / ramp) ** 2,
-                    np.where(t <= strong, 1.0, np.exp(-decay_rate * (t - strong) / (duration - strong))))
+    decay = np.exp(-decay_rate * np.maximum(t - strong, 0.0) / max(duration - strong, 1e-12))
+    return np.where(t < ramp, (t / ramp) ** 2, np.where(t <= strong, 1.0, decay))
 
 
 def quake_accel(rng: np.random.Generator, pga_g: float, dt: float = DT, duration: float = QUAKE["duration"],

@@ -208,46 +208,54 @@ class SceneSim:
         th = wind_direction(rng, p["direction_deg"], p["jitter_deg"])
         speed = p["speed"] * gust_factor(rng, n, DT, p["gust"], p["tau"], p["ramp"])
         dvec = np.array([math.cos(th), math.sin(th), 0.0])
-        side = np.array([-dvec[1], dvec[0], 0.0])
-        up = -dvec
+        every = int(p["area_every"])
+        coef = np.zeros(self.n)
+        for k in range(n):
+            if k % every == 0:
+                coef = self.drag_coefficients(dvec)
+            vrel = speed[k] * dvec[None, :] - d.qvel[self.lin_idx]
+            vrel[:, 2] = 0.0  # horizontal drag
+            d.xfrc_applied[self.bid, :3] = (coef * np.sqrt((vrel * vrel).sum(axis=1)))[:, None] * vrel
+            mj.mj_step(m, d)
+        d.xfrc_applied[:] = 0.0
+
+    def drag_coefficients(self, dvec: np.ndarray) -> np.ndarray:
+        """``0.5 rho C_d A x exposure`` per object for wind along the unit vector ``dvec``, at the current
+        pose: A the projected area normal to the wind, exposure the share of the five upwind shelter rays
+        that hit nothing within ``ray_reach``."""
+        p = self.field.params
+        mj, m, d = self.mj, self.m, self.d
         objs = self.spec.objects
         cd = np.array([o.cd for o in objs])
         shape = np.array([{"box": 0, "cylinder": 1}.get(o.shape, 2) for o in objs])
         sz = np.array([o.size for o in objs], float).reshape(-1, 3)
         face = np.stack([sz[:, 1] * sz[:, 2], sz[:, 0] * sz[:, 2], sz[:, 0] * sz[:, 1]], axis=1)
         r, h = sz[:, 0] / 2, sz[:, 2]
-        gid = np.zeros(1, np.int32)
-        frac, reach, every = p["ray_frac"], p["ray_reach"], int(p["area_every"])
-        k_drag = 0.5 * p["rho"] * cd
-        coef = np.zeros(self.n)
-        for k in range(n):
-            if k % every == 0:
-                R = d.xmat[self.bid].reshape(-1, 3, 3)
-                cw = np.abs(np.einsum("nij,i->nj", R, dvec))  # |wind . body axis j|
-                cs = np.abs(np.einsum("nij,i->nj", R, side))
-                cv = np.abs(R[:, 2, :])
-                # projected area normal to the wind and half-extents across it and upward, at the current pose
-                a_cyl = 2 * r * h * np.sqrt(np.clip(1 - cw[:, 2] ** 2, 0, 1)) + np.pi * r * r * cw[:, 2]
-                area = np.select([shape == 0, shape == 1], [(cw * face).sum(axis=1), a_cyl], np.pi * r * r)
-                hw = np.select([shape == 0, shape == 1],
-                               [0.5 * (cs * sz).sum(axis=1),
-                                r * np.sqrt(np.clip(1 - cs[:, 2] ** 2, 0, 1)) + 0.5 * h * cs[:, 2]], r)
-                hh = np.select([shape == 0, shape == 1],
-                               [0.5 * (cv * sz).sum(axis=1),
-                                r * np.sqrt(np.clip(1 - cv[:, 2] ** 2, 0, 1)) + 0.5 * h * cv[:, 2]], r)
-                com = d.xipos[self.bid]
-                for i in range(self.n):
-                    clear = 0
-                    for off in (np.zeros(3), frac * hw[i] * side, -frac * hw[i] * side,
-                                np.array([0.0, 0.0, frac * hh[i]]), np.array([0.0, 0.0, -frac * hh[i]])):
-                        dist = mj.mj_ray(m, d, com[i] + off, up, None, 1, int(self.bid[i]), gid)
-                        clear += not (0.0 <= dist <= reach)
-                    coef[i] = k_drag[i] * area[i] * clear / 5.0
-            vrel = speed[k] * dvec[None, :] - d.qvel[self.lin_idx]
-            vrel[:, 2] = 0.0  # horizontal drag
-            d.xfrc_applied[self.bid, :3] = (coef * np.sqrt((vrel * vrel).sum(axis=1)))[:, None] * vrel
-            mj.mj_step(m, d)
-        d.xfrc_applied[:] = 0.0
+        side = np.array([-dvec[1], dvec[0], 0.0])
+        R = d.xmat[self.bid].reshape(-1, 3, 3)
+        cw = np.abs(np.einsum("nij,i->nj", R, dvec))  # |wind . body axis j|
+        cs = np.abs(np.einsum("nij,i->nj", R, side))
+        cv = np.abs(R[:, 2, :])
+        # projected area normal to the wind and half-extents across it and upward, at the current pose
+        a_cyl = 2 * r * h * np.sqrt(np.clip(1 - cw[:, 2] ** 2, 0, 1)) + np.pi * r * r * cw[:, 2]
+        area = np.select([shape == 0, shape == 1], [(cw * face).sum(axis=1), a_cyl], np.pi * r * r)
+        hw = np.select([shape == 0, shape == 1],
+                       [0.5 * (cs * sz).sum(axis=1),
+                        r * np.sqrt(np.clip(1 - cs[:, 2] ** 2, 0, 1)) + 0.5 * h * cs[:, 2]], r)
+        hh = np.select([shape == 0, shape == 1],
+                       [0.5 * (cv * sz).sum(axis=1),
+                        r * np.sqrt(np.clip(1 - cv[:, 2] ** 2, 0, 1)) + 0.5 * h * cv[:, 2]], r)
+        com = d.xipos[self.bid]
+        up, gid, frac = -dvec, np.zeros(1, np.int32), p["ray_frac"]
+        expo = np.zeros(self.n)
+        for i in range(self.n):
+            clear = 0
+            for off in (np.zeros(3), frac * hw[i] * side, -frac * hw[i] * side,
+                        np.array([0.0, 0.0, frac * hh[i]]), np.array([0.0, 0.0, -frac * hh[i]])):
+                dist = mj.mj_ray(m, d, com[i] + off, up, None, 1, int(self.bid[i]), gid)
+                clear += not (0.0 <= dist <= p["ray_reach"])
+            expo[i] = clear / 5.0
+        return 0.5 * p["rho"] * cd * area * expo
 
     def _human_plan(self, rng):
         """Random pass-bys; None when no limb can touch any object (the trial is then exactly undisturbed)."""
