@@ -161,6 +161,12 @@ def test_calibration_against_stored_truth(tmp_path, capsys):
     parts = doc["reliability"] - doc["resolution"] + doc["uncertainty"]
     assert doc["brier"] == pytest.approx(parts + doc["within_bin_variance"] - doc["within_bin_covariance"],
                                          abs=1e-6)
+    # --truth auto finds the same files (scenes/ and truth/ side by side)
+    argv[argv.index(str(truth))] = "auto"
+    argv[-1] = str(tmp_path / "auto")
+    assert main(argv) == 0
+    auto = json.loads((tmp_path / "auto" / "calibration_wind_12.json").read_text())
+    assert auto["objects"] == doc["objects"] and auto["brier"] == doc["brier"]
     # the engine's column is the score path's p_fall (scene b scored alone)
     assert main(["score", str(scenes / "b.json"), "--out", str(tmp_path / "s"), "--field", "wind:speed_ms=12",
                  "--quiet"]) == 0

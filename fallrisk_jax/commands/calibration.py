@@ -3,8 +3,9 @@ binned against the simulated fall frequency over a set of scenes, with the Brier
 (formulas: ``fitting.metrics``), a reliability diagram PNG and a JSON.
 
 The simulated frequency is the stored oracle truth when ``--truth`` is given (a folder of truth files named
-like the scene files, e.g. ``oracle_dev/truth`` for ``oracle_dev/scenes``; or one truth file for one scene),
-else the validator's Monte Carlo (``validate.sim.simulate``, ``--trials`` per scene).
+like the scene files, e.g. ``oracle_dev/truth`` for ``oracle_dev/scenes``; ``auto``: each scene's
+``../truth/<its file name>``, so scene sets from several folders mix; or one truth file for one scene), else
+the validator's Monte Carlo (``validate.sim.simulate``, ``--trials`` per scene).
 """
 
 from __future__ import annotations
@@ -34,6 +35,14 @@ def scene_inputs(args: list[str]) -> list[Path]:
 
 
 def truth_file(truth: str, scene: Path, n_scenes: int) -> Path:
+    """The truth file of ``scene``: ``DIR/<scene file name>``, the one file given, or with ``auto`` the
+    oracle's layout ``<scene folder>/../truth/<scene file name>``."""
+    if truth == "auto":
+        f = scene.parent.parent / "truth" / scene.name
+        if not f.is_file():
+            raise InputError(f"--truth auto: no truth file {f} for {scene} (the oracle's layout: scenes/ and "
+                             f"truth/ side by side); give the truth folder with --truth DIR")
+        return f
     t = Path(truth)
     if t.is_dir():
         f = t / scene.name

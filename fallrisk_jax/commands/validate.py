@@ -41,7 +41,7 @@ def build_parser() -> Parser:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--truth", default=None, help="stored truth JSON to compare with (oracle format); with "
                     "--calibration the folder of the truth files, named like the scene files (then nothing "
-                    "is simulated)")
+                    "is simulated); auto: each scene's ../truth/<scene file name> (the oracle's layout)")
     ap.add_argument("--calibration", action="store_true",
                     help="bin the model's p_fall against the simulated frequency over all the scenes: per "
                     "bin count, mean prediction, observed frequency (Wilson 95 %%); Brier score and its "
@@ -162,6 +162,10 @@ def validate_main(argv=None) -> int:
         raise InputError(f"validate compares one scene with the model, got {len(a.scene)}; give one, or "
                          f"--calibration to bin the model against the simulation over several")
     (scene_arg,) = a.scene
+    if a.truth == "auto":
+        from fallrisk_jax.commands.calibration import truth_file
+
+        a.truth = str(truth_file("auto", Path(scene_arg), 1))
     truth = _truth(a.truth, field) if a.truth else None
     spec, _, _ = load_any(Path(scene_arg), v.cfg)
     if not spec.objects:

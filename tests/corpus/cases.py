@@ -118,6 +118,8 @@ CASES = [
      ["no truth file good.json", "named like the scene files"]),
     ("calib-one-truth-file", "validate --calibration {c}/good.json {c}/good.json --field wind --out {out} "
                              "--truth {c}/truth_wind_only.json", ["one truth file for 2 scenes", "folder"]),
+    ("calib-truth-auto", "validate --calibration {c}/good.json --field wind --out {out} --truth auto",
+     ["--truth auto", "no truth file", "--truth DIR"]),
     ("calib-truth-objects", "validate --calibration {c}/good.json --field wind --out {out} "
                             "--truth {c}/truth_other_objects.json", ["no object 'mug'", "drop --truth"]),
     # -- mocap
