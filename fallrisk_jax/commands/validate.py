@@ -133,7 +133,7 @@ def _print_table(spec, field, a, res, model_p, truth) -> dict:
         summary["agreement"] = {k: v for k, v in ag.items() if k != "rows"}
         print(
             f"stored p_fall inside simulated CI: {ag['truth_in_sim_ci']:.0%} of {ag['n']}; "
-            f"CIs overlap: {ag['ci_overlap']:.0%}"
+            f"CIs overlap: {ag['ci_overlap']:.0%}; largest |difference| {ag['max_abs_diff']:.3f}"
         )
     return summary
 

@@ -371,7 +371,8 @@ def simulate(spec: SceneSpec, field: str, trials: int, seed: int = 0, workers: i
 # comparison, calib export, CLI
 # ----------------------------------------------------------------------------------------------------------
 def agreement(sim: dict, truth: dict) -> dict:
-    """Share of objects whose stored p_fall lies in the simulated CI or vice versa (CIs overlap)."""
+    """Share of objects whose stored p_fall lies in the simulated CI, share whose two CIs overlap, and the
+    largest ``|p_sim - p_stored|`` (the issue's bar: overlap for >= 90 % of the objects, none over 0.25)."""
     rows = []
     for name, (p, lo, hi, _) in sim.items():
         if name not in truth:
@@ -381,7 +382,8 @@ def agreement(sim: dict, truth: dict) -> dict:
         rows.append((name, p, t["p_fall"], lo <= t["p_fall"] <= hi, not (hi < tlo or thi < lo)))
     n = len(rows)
     return {"n": n, "truth_in_sim_ci": sum(r[3] for r in rows) / max(n, 1),
-            "ci_overlap": sum(r[4] for r in rows) / max(n, 1), "rows": rows}
+            "ci_overlap": sum(r[4] for r in rows) / max(n, 1),
+            "max_abs_diff": max((abs(r[1] - r[2]) for r in rows), default=0.0), "rows": rows}
 
 
 def write_calib(sim: dict, scene: str, field: str, trials: int, out: Path) -> list[Path]:
