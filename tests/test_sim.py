@@ -255,3 +255,25 @@ def test_balls_roll_off_as_in_the_simulator():
     assert np.abs(model - sim).mean() <= 0.08, (model, sim)
     assert (model >= sim - 0.1).all() and (model <= sim + 0.15).all(), (model, sim)
     assert sim[6] >= 0.5 and sim[4] == 0.0  # the simulator: off a 0.2 m edge at 0.5 g, never off 1 m at 0.3 g
+
+
+@pytest.mark.slow  # 2 x 60 MuJoCo trials of a 9-object scene
+@pytest.mark.parametrize("field", ["earthquake_0.5g", "wind_12"])
+def test_the_validator_reproduces_the_stored_truth(field):
+    """The validator simulates the stored truth's disturbances (physics-sim.md): on oracle_dev scene_00, 60
+    trials, every object's Wilson interval overlaps the stored one and no P(fall) differs by more than 0.25.
+    Before it followed the note, vase_2 at 0.5 g had 0.883 against the stored 0.515 (measured with 200
+    trials per field over 16 scenes: scripts/validate_vs_truth.py, README)."""
+    import json
+
+    from fallrisk_jax.scene.spec import load_scene_json
+
+    from .conftest import need_shared
+
+    root = need_shared("oracle_dev")
+    truth = json.loads((root / "truth" / "scene_00.json").read_text())["fields"][field]
+    r = simulate(load_scene_json(root / "scenes" / "scene_00.json"), field, trials=60, seed=0, workers=1,
+                 progress=False)
+    for name, (p, lo, hi, _) in r.items():
+        t = truth[name]
+        assert lo <= t["ci95"][1] and t["ci95"][0] <= hi and abs(p - t["p_fall"]) <= 0.25, (name, p, t)
