@@ -191,3 +191,20 @@ def test_calibration_simulates_without_truth(tmp_path, capsys):
     assert (r["object"], r["trials"]) == ("bottle", 3)
     assert r["p_sim"] == pytest.approx(ref["bottle"][0], abs=1e-6)
     assert doc["binning"] == "quantile" and "validator, 3 trials" in doc["source"]
+
+
+def test_a_fixed_wind_direction_reaches_the_simulator():
+    """A config wind.direction_deg fixes the simulated heading too (+- wind.jitter_deg, as the note's
+    "given direction +- 15 deg"); without one the simulated direction is uniform."""
+    from fallrisk_jax.commands.validate import sim_field
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.validate.quake import parse_field
+
+    cfg = load_config(None, {"wind.direction_deg": 90.0})
+    name, extra = sim_field("wind", init_params(cfg), cfg)
+    assert name == "wind_12" and extra == {"direction_deg": 90.0, "jitter_deg": 15.0}
+    assert parse_field(name, **extra).params["direction_deg"] == 90.0
+    cfg = load_config()
+    assert sim_field("wind", init_params(cfg), cfg) == ("wind_12", {})
+    assert parse_field("wind_12").params["direction_deg"] is None
