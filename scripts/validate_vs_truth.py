@@ -46,11 +46,14 @@ def truth_of(scene: Path, truth_dir: str | None) -> dict:
     return json.loads(t.read_text())["fields"]
 
 
-def run_one(scene: Path, field: str, trials: int, seed: int, workers: int, cache: Path | None) -> tuple:
+def run_one(scene: Path, field: str, trials: int, seed: int, workers: int, cache: Path | None,
+            cached_only: bool = False) -> tuple:
     key = cache / f"{scene.parent.parent.name}_{scene.stem}_{field}_{trials}_{seed}.json" if cache else None
     if key is not None and key.is_file():
         doc = json.loads(key.read_text())
         return {k: tuple(v) for k, v in doc["objects"].items()}, doc["wall_s"]
+    if cached_only:
+        return None, 0.0
     spec = load_scene_json(scene)
     t0 = time.perf_counter()
     res = simulate(spec, field, trials, seed, workers=workers, progress=False)
@@ -85,19 +88,25 @@ def main(argv=None) -> int:
     ap.add_argument("--truth", default=None, help="folder of the truth files (default: ../truth beside them)")
     ap.add_argument("--cache", default=None, help="folder keeping each (scene, field) result")
     ap.add_argument("--rows", action="store_true", help="print every object, not only the disagreeing ones")
+    ap.add_argument("--cached-only", action="store_true",
+                    help="only summarise what --cache holds; (scene, field) pairs not simulated yet are left "
+                    "out")
     a = ap.parse_args(argv)
+    if a.cached_only and not a.cache:
+        sys.exit("error: --cached-only needs --cache DIR")
     fields = [f for f in a.fields.split(",") if f]
     cache = Path(a.cache) if a.cache else None
-    summary = {"trials": a.trials, "seed": a.seed, "scenes": [], "fields": {}}
+    summary = {"trials": a.trials, "seed": a.seed, "fields": {}}
     per_field = {f: [] for f in fields}
     wall = dict.fromkeys(fields, 0.0)
     for scene in scene_files(a.scenes):
         truth = truth_of(scene, a.truth)
-        summary["scenes"].append(f"{scene.parent.parent.name}/{scene.stem}")
         for f in fields:
             if f not in truth:
                 sys.exit(f"error: {scene}: its truth has no field {f!r} (it has {', '.join(sorted(truth))})")
-            res, w = run_one(scene, f, a.trials, a.seed, a.workers, cache)
+            res, w = run_one(scene, f, a.trials, a.seed, a.workers, cache, a.cached_only)
+            if res is None:
+                continue
             wall[f] += w
             rows = compare(res, truth[f])
             for r in rows:
@@ -113,16 +122,20 @@ def main(argv=None) -> int:
                           f"  truth {r['p_truth']:.3f} [{r['ci_truth'][0]:.3f},{r['ci_truth'][1]:.3f}]"
                           f"{'' if r['overlap'] else '  NO OVERLAP'}")
     print()
-    print(f"{'field':<16} {'objects':>7} {'overlap':>8} {'max|diff|':>9} {'mean diff':>9}  worst")
+    print(f"{'field':<16} {'scenes':>6} {'objects':>7} {'overlap':>8} {'max|diff|':>9} {'mean diff':>9}  "
+          f"worst")
     for f in fields:
         rows = per_field[f]
         n = len(rows)
+        if not n:
+            continue
         worst = max(rows, key=lambda r: abs(r["diff"]))
         share = sum(r["overlap"] for r in rows) / n
         mean = sum(r["diff"] for r in rows) / n
-        print(f"{f:<16} {n:>7} {share:>8.1%} {abs(worst['diff']):>9.3f} {mean:>+9.3f}  "
+        n_sc = len({r["scene"] for r in rows})
+        print(f"{f:<16} {n_sc:>6} {n:>7} {share:>8.1%} {abs(worst['diff']):>9.3f} {mean:>+9.3f}  "
               f"{worst['scene']}/{worst['object']} (sim {worst['p_sim']:.3f}, truth {worst['p_truth']:.3f})")
-        summary["fields"][f] = {"objects": n, "overlap_share": round(share, 4),
+        summary["fields"][f] = {"scenes": n_sc, "objects": n, "overlap_share": round(share, 4),
                                 "max_abs_diff": round(abs(worst["diff"]), 4), "mean_diff": round(mean, 4),
                                 "worst": f"{worst['scene']}/{worst['object']}",
                                 "passes": share >= 0.9 and abs(worst["diff"]) <= 0.25,
