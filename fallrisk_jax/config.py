@@ -68,7 +68,7 @@ class EarthquakeConfig:
     freq_hi_hz: float = 5.0
     n_freq: int = 4  # frequency samples (quantile midpoints)
     strong_s: float = 2.0  # duration of strong shaking (seconds): sets the number of half-cycles
-    pgd_per_pga_s2: float = 0.14  # peak ground displacement / peak acceleration (s^2): how far a ball,
+    pgd_per_pga_s2: float = 0.0427  # peak ground displacement / peak acceleration (s^2): how far a ball,
     #                               which stays put while its support moves under it, can roll (sim.py's
     #                               records: median)
 

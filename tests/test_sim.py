@@ -149,8 +149,8 @@ def test_wilson_and_field_errors():
 
 def test_the_models_ground_displacement_is_the_simulators():
     """earthquake.pgd_per_pga_s2, which caps how far a ball rolls, is the median peak ground displacement /
-    peak acceleration of the validator's records (400 of them; the median is 0.139 s^2 and the quartiles 0.09,
-    0.20)."""
+    peak acceleration of the validator's records (400 of them; with the reference quake's high-pass, the
+    median is 0.0427 s^2 and the quartiles 0.024, 0.077)."""
     from fallrisk_jax.config import load_config
 
     rng = np.random.default_rng(1)
@@ -198,14 +198,18 @@ def test_the_newmark_shares_are_the_validators():
 def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
     """A MuJoCo ball (condim 6, rolling friction c_rr r) on a large table, shaken by the validator's quake
     records: its largest excursion equals 5/7 x that of a Newmark sliding block with friction c_rr integrated
-    on the same record, within 6 % on each of 8 records at 0.2 g and 0.5 g (measured: within 4 %). The
-    engine's ball is built on this (mobility 5/7, rolling resistance as friction)."""
+    on the same record, within 6 % + 4 mm on each of 8 records at 0.2 g and 0.5 g. The engine's ball is built
+    on this (mobility 5/7, rolling resistance as friction). Under the reference quake, whose high-pass took
+    most of the old records' displacement, many records move the ball only 1-5 cm, where a few millimetres of
+    start-up and contact differ from the block (measured over 24 records at 0.3-0.7 g: within 5 % above 7 cm,
+    up to 4.5 mm or 14 % below); the old records (3 cm and more) were within 4 %."""
     from fallrisk_jax.config import load_config
 
     c_rr = load_config().physics.rolling_resistance
     spec = parse_scene({"furniture": [{"name": "t", "type": "box", "pos": [0, 0], "size": [8, 8, 0.75]}],
                         "objects": [{"name": "ball", "shape": "sphere", "radius": 0.1, "support": "t",
                                      "at": [0, 0]}]})
+    refs = []
     for pga in (0.2, 0.5):
         sim = SceneSim(spec, parse_field(f"earthquake_{pga}g"))
         for seed in np.random.SeedSequence(3).spawn(8):
@@ -220,16 +224,20 @@ def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
                 most = max(most, float(np.hypot(*(sim.d.xipos[sim.bid[0], :2] - x0))))
             grav[:] = sim.gravity0
             ref = 5 / 7 * float(_newmark(acc[None], DT, c_rr * 9.81)[0])
-            assert ref > 0.03 and most == pytest.approx(ref, rel=0.06), (pga, most, ref)
+            assert abs(most - ref) <= 0.06 * ref + 0.004, (pga, most, ref)
+            refs.append(ref)
+    assert max(refs) > 0.1  # records that roll it far, where the relative bound is the one that bites
 
 
 def test_balls_roll_off_as_in_the_simulator():
-    """A 0.1 m ball centred on square tables with edges 0.1-1 m away, at 0.3 g and 0.5 g: the model's p_fall
-    follows the simulator's (40 trials): Spearman over the 10 cases >= 0.9, mean absolute difference <= 0.08,
-    no case more than 0.1 below or 0.15 above it (measured: model 0.82 0.25 0.04 0 0 / 0.99 0.86 0.43 0.08
-    0.01 against 0.75 0.33 0.10 0 0 / 1.0 0.82 0.42 0.15 0, mean difference 0.035). With the ground
-    displacement alone as the cap the model erred high (mean difference 0.13), with the pulse sum alone it had
-    0.44 at 1 m and 0.3 g, and a ball as a box has 0 everywhere."""
+    """A 0.1 m ball centred on square tables with edges 0.1-1 m away, at 0.3, 0.5 and 0.7 g: the model's
+    p_fall follows the simulator's (40 trials): Spearman over the 15 cases >= 0.9, mean absolute difference
+    <= 0.08, no case more than 0.1 below or 0.15 above it. Measured under the reference quake
+    (physics-sim.md): model 0.008 0.001 0 0 0 / 0.14 0.01 0.001 0 0 / 0.52 0.07 0.008 0.001 0 against
+    0.05 0.025 0 0 0 / 0.175 0.1 0.025 0 0 / 0.425 0.125 0.1 0.025 0 (the model's tail is thin: it rolls a
+    ball the median Newmark displacement). With the ground displacement alone as the cap the model erred
+    high, with the pulse sum alone it had 0.44 at 1 m and 0.3 g (the old records), and a ball as a box has
+    0 everywhere."""
     from scipy.stats import spearmanr
 
     from fallrisk_jax.config import load_config
@@ -244,7 +252,7 @@ def test_balls_roll_off_as_in_the_simulator():
                         "objects": [{"name": f"ball_{i}", "shape": "sphere", "radius": 0.1,
                                      "support": f"t{i}", "at": [0, 0]} for i in range(len(edges))]})
     model, sim = [], []
-    for pga in (0.3, 0.5):
+    for pga in (0.3, 0.5, 0.7):
         r = simulate(spec, f"earthquake_{pga}g", trials=40, seed=0, workers=1, progress=False)
         sim += [r[f"ball_{i}"][0] for i in range(len(edges))]
         cfg = load_config(None, {"earthquake.pga_g": pga})
@@ -254,7 +262,7 @@ def test_balls_roll_off_as_in_the_simulator():
     assert spearmanr(model, sim)[0] >= 0.9, (model, sim)
     assert np.abs(model - sim).mean() <= 0.08, (model, sim)
     assert (model >= sim - 0.1).all() and (model <= sim + 0.15).all(), (model, sim)
-    assert sim[6] >= 0.5 and sim[4] == 0.0  # the simulator: off a 0.2 m edge at 0.5 g, never off 1 m at 0.3 g
+    assert sim[10] >= 0.3 and sim[4] == 0.0  # the simulator: off a 0.1 m edge at 0.7 g; never off 1 m, 0.3 g
 
 
 @pytest.mark.slow  # 2 x 60 MuJoCo trials of a 9-object scene

@@ -66,10 +66,10 @@ def _quantile_midpoints(n: int) -> np.ndarray:
 
 # Displacement of a Newmark sliding block (yield acceleration r x pga) over the validator's quake records
 # (validate.quake.quake_accel: 600 records and the 1.5 s after them), median, as a share of pga x
-# pgd_per_pga_s2 (0.14 s^2): at r -> 0 the block stays put while the ground moves (and drifts on after it);
+# pgd_per_pga_s2 (0.0427 s^2): at r -> 0 the block stays put while the ground moves (and drifts on after it);
 # tests/test_sim.py re-measures it
 NEWMARK_R = (0.005, 0.01, 0.02, 0.035, 0.05, 0.1, 0.2, 0.4)
-NEWMARK_SHARE = (1.1444, 0.983, 0.7466, 0.558, 0.4366, 0.2593, 0.1225, 0.0352)
+NEWMARK_SHARE = (0.8939, 0.6324, 0.4700, 0.3643, 0.3153, 0.2207, 0.1452, 0.0575)
 
 
 def newmark_share(r: Array) -> Array:
