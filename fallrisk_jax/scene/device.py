@@ -164,8 +164,33 @@ def grid_bounds(spec: SceneSpec, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+class HostScene(NamedTuple):
+    """A scene padded on the host (numpy leaves), before its occupancy grid is rasterised: small to pickle
+    (a process pool's workers build these; ``to_device`` finishes them where the device is)."""
+
+    objects: Objects  # numpy leaves
+    surfaces: Surfaces  # numpy leaves
+    solids: Solids  # numpy leaves
+    origin: np.ndarray  # [3]
+    voxel_size: np.ndarray  # []
+    dims: tuple[int, int, int]
+
+
 def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> Scene:
     """Host -> device. ``shapes`` pads to common sizes for batching (default: this scene's own)."""
+    return to_device(host_scene(spec, cfg, shapes, dtype))
+
+
+def to_device(host: HostScene) -> Scene:
+    """``HostScene`` -> device ``Scene``: its arrays moved, its occupancy grid rasterised (jitted)."""
+    objects, surfaces, sol, origin, vs = jax.device_put(
+        (host.objects, host.surfaces, host.solids, host.origin, host.voxel_size))
+    occ, labels = occupancy_from_solids(sol, origin, vs, host.dims)
+    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+
+
+def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> HostScene:
+    """The host half of ``build_scene``: every array padded to ``shapes`` (numpy, ``dtype``)."""
     own = needed_shapes(spec, cfg)
     shapes = own if shapes is None else shapes
     check_cells(shapes.grid, cfg, f"scene {spec.name!r} padded for its batch")
@@ -196,18 +221,18 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
         return np.concatenate([a, np.broadcast_to(np.asarray(fill, dt), (pad,) + np.shape(fill))])
 
     objects = Objects(
-        valid=jnp.asarray(arr([True] * n, False, bool)),
-        shape=jnp.asarray(arr([SHAPE_CODES[x.shape] for x in o], 0, np.int32)),
-        half=jnp.asarray(arr([[s / 2 for s in x.size] for x in o], [0.05, 0.05, 0.05]), dtype),
-        yaw=jnp.asarray(arr([x.yaw for x in o], 0.0), dtype),
-        center=jnp.asarray(arr([x.center for x in o], [0.0, 0.0, 0.05]), dtype),
-        com=jnp.asarray(arr([x.com for x in o], [0.0, 0.0, 0.05]), dtype),
-        base_z=jnp.asarray(arr([x.center[2] - x.size[2] / 2 for x in o], 0.0), dtype),
-        mass=jnp.asarray(arr([x.base_mass for x in o], 1e-3 * cfg.material.density_kg_m3), dtype),  # pad: 1 l
-        friction=jnp.asarray(arr([x.friction for x in o], cfg.material.friction), dtype),
-        cd=jnp.asarray(arr([x.cd for x in o], 1.0), dtype),
-        support=jnp.asarray(arr([sid[x.support] for x in o], 0, np.int32)),
-        support_label=jnp.asarray(arr([owner_label(spec.surface(x.support).owner) for x in o], -2, np.int32)),
+        valid=np.asarray(arr([True] * n, False, bool)),
+        shape=np.asarray(arr([SHAPE_CODES[x.shape] for x in o], 0, np.int32)),
+        half=np.asarray(arr([[s / 2 for s in x.size] for x in o], [0.05, 0.05, 0.05]), dtype),
+        yaw=np.asarray(arr([x.yaw for x in o], 0.0), dtype),
+        center=np.asarray(arr([x.center for x in o], [0.0, 0.0, 0.05]), dtype),
+        com=np.asarray(arr([x.com for x in o], [0.0, 0.0, 0.05]), dtype),
+        base_z=np.asarray(arr([x.center[2] - x.size[2] / 2 for x in o], 0.0), dtype),
+        mass=np.asarray(arr([x.base_mass for x in o], 1e-3 * cfg.material.density_kg_m3), dtype),  # pad: 1 l
+        friction=np.asarray(arr([x.friction for x in o], cfg.material.friction), dtype),
+        cd=np.asarray(arr([x.cd for x in o], 1.0), dtype),
+        support=np.asarray(arr([sid[x.support] for x in o], 0, np.int32)),
+        support_label=np.asarray(arr([owner_label(spec.surface(x.support).owner) for x in o], -2, np.int32)),
     )
 
     # surfaces
@@ -225,13 +250,13 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
     ns = len(spec.surfaces)
     spad = Ns - ns
     surfaces = Surfaces(
-        valid=jnp.asarray(np.r_[np.ones(ns, bool), np.zeros(spad, bool)]),
-        normal=jnp.asarray(np.concatenate([np.array(normals), np.tile([[1.0, 0.0]], (spad, P, 1))]), dtype),
-        offset=jnp.asarray(np.concatenate([np.array(offsets), np.full((spad, P), -FAR)]), dtype),
-        blocked=jnp.asarray(np.concatenate([np.array(blocked), np.zeros((spad, P), bool)])),
-        z=jnp.asarray(np.r_[[s.z for s in spec.surfaces], np.zeros(spad)], dtype),
-        unbounded=jnp.asarray(np.r_[[s.unbounded for s in spec.surfaces], np.zeros(spad, bool)]),
-        landing=jnp.asarray(np.r_[[not s.on_object for s in spec.surfaces], np.zeros(spad, bool)]),
+        valid=np.asarray(np.r_[np.ones(ns, bool), np.zeros(spad, bool)]),
+        normal=np.asarray(np.concatenate([np.array(normals), np.tile([[1.0, 0.0]], (spad, P, 1))]), dtype),
+        offset=np.asarray(np.concatenate([np.array(offsets), np.full((spad, P), -FAR)]), dtype),
+        blocked=np.asarray(np.concatenate([np.array(blocked), np.zeros((spad, P), bool)])),
+        z=np.asarray(np.r_[[s.z for s in spec.surfaces], np.zeros(spad)], dtype),
+        unbounded=np.asarray(np.r_[[s.unbounded for s in spec.surfaces], np.zeros(spad, bool)]),
+        landing=np.asarray(np.r_[[not s.on_object for s in spec.surfaces], np.zeros(spad, bool)]),
     )
 
     # occupancy
@@ -239,23 +264,21 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
     q = len(solids)
     qpad = Q - q
     sol = Solids(
-        valid=jnp.asarray(np.r_[np.ones(q, bool), np.zeros(qpad, bool)]),
-        kind=jnp.asarray(np.r_[[SHAPE_CODES[s.kind] for s in solids], np.zeros(qpad)]
+        valid=np.asarray(np.r_[np.ones(q, bool), np.zeros(qpad, bool)]),
+        kind=np.asarray(np.r_[[SHAPE_CODES[s.kind] for s in solids], np.zeros(qpad)]
                          .astype(np.int32)),
-        center=jnp.asarray(np.concatenate([np.array([s.center for s in solids]).reshape(-1, 3),
+        center=np.asarray(np.concatenate([np.array([s.center for s in solids]).reshape(-1, 3),
                                            np.zeros((qpad, 3))]), dtype),
-        half=jnp.asarray(np.concatenate([np.array([s.size for s in solids]).reshape(-1, 3) / 2,
+        half=np.asarray(np.concatenate([np.array([s.size for s in solids]).reshape(-1, 3) / 2,
                                          np.zeros((qpad, 3))]), dtype),
-        yaw=jnp.asarray(np.r_[[s.yaw for s in solids], np.zeros(qpad)], dtype),
-        label=jnp.asarray(np.r_[[owner_label(s.owner) for s in solids], np.zeros(qpad)].astype(np.int32)),
-        priority=jnp.asarray(np.r_[[1 if s.owner in oid else 0 for s in solids], np.zeros(qpad)]
+        yaw=np.asarray(np.r_[[s.yaw for s in solids], np.zeros(qpad)], dtype),
+        label=np.asarray(np.r_[[owner_label(s.owner) for s in solids], np.zeros(qpad)].astype(np.int32)),
+        priority=np.asarray(np.r_[[1 if s.owner in oid else 0 for s in solids], np.zeros(qpad)]
                              .astype(np.int32)),
     )
     lo, _ = grid_bounds(spec, cfg)
-    origin = jnp.asarray(lo, dtype)
-    vs = jnp.asarray(cfg.grid.voxel_size_m, dtype)
-    occ, labels = occupancy_from_solids(sol, origin, vs, shapes.grid)
-    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+    return HostScene(objects, surfaces, sol, np.asarray(lo, dtype), np.asarray(cfg.grid.voxel_size_m, dtype),
+                     tuple(shapes.grid))
 
 
 def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
@@ -276,18 +299,24 @@ def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int
     pad = 0.5 * voxel_size * 0.999
     code_base = jnp.int32(1 << 20)
 
-    def body(code, q):
+    def ball(hit, c, h):
+        # a sphere: the voxel cube can overlap the ball only when its centre is within r + the cube's
+        # half-diagonal (conservative, as the box and column tests)
+        r2 = ((xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2
+              + (zs[None, None, :] - c[2]) ** 2)
+        return hit & (r2 <= (h[0] + pad * 1.7320508) ** 2)
+
+    def paint(code, q):
         c, h, y, k, v, label, p = q
         in_xy = _inside_xy(c, h, y, k, xs, ys, pad) & v  # [X, Y]
         in_z = jnp.abs(zs - c[2]) <= h[2] + pad  # [Z]
         value = p * code_base + label + 2  # > 0; objects (p = 1) win over furniture
         hit = in_xy[:, :, None] & in_z[None, None, :]
-        # a sphere: the voxel cube can overlap the ball only when its centre is within r + the cube's
-        # half-diagonal (conservative, as the box and column tests)
-        r2 = ((xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2
-              + (zs[None, None, :] - c[2]) ** 2)
-        hit = jnp.where(k == SPHERE, hit & (r2 <= (h[0] + pad * 1.7320508) ** 2), hit)
-        return jnp.maximum(code, jnp.where(hit, value, 0)), None
+        hit = jax.lax.cond(k == SPHERE, ball, lambda hit, c, h: hit, hit, c, h)
+        return jnp.maximum(code, jnp.where(hit, value, 0))
+
+    def body(code, q):  # padding solids (valid False) paint nothing: skipped, as the ball test is for others
+        return jax.lax.cond(q[4], paint, lambda code, q: code, code, q), None
 
     code, _ = jax.lax.scan(body, jnp.zeros(dims, jnp.int32),
                            (solids.center, solids.half, solids.yaw, solids.kind, solids.valid, solids.label,
