@@ -20,7 +20,7 @@ sysdeps:
 $(STAMP): pyproject.toml
 	@test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip "setuptools>=77"
-	$(VPY) -m pip install -q -e '.[dev,sim,mocap]'
+	$(VPY) -m pip install -q -e '.[dev,sim,mocap,cluster]'
 	@touch $(STAMP)
 
 venv: sysdeps $(STAMP)

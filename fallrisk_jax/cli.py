@@ -29,62 +29,27 @@ from fallrisk_jax.commands.output import (
     out_folder,
     ranked_rows,
 )
+from fallrisk_jax.commands.stream import add_cache_arg, add_stream_args
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.report.atomic import write_text_atomic
 
-SCENE_EXT = {".json"}
-
-
-def _expand_one(item: str) -> list[Path]:
-    from fallrisk_jax.perception import io as fio
-
-    p = Path(item)
-    if not p.exists():
-        raise InputError(f"{p}: no such file or folder; check the path")
-    if p.is_dir() and not (p / "depth.png").exists():
-        found = sorted(q for q in p.iterdir() if q.is_file() and (
-            q.suffix.lower() in SCENE_EXT | fio.CLOUD_EXT | fio.MESH_EXT) and not q.name.startswith("."))
-        found += sorted(q for q in p.iterdir() if q.is_dir() and (q / "depth.png").exists())
-        if not found:
-            raise InputError(f"{p}: folder holds no scene, scan or RGB-D frame; "
-                             f"give files or a folder of them")
-        return found
-    return [p]
-
 
 def _expand_inputs(items: list[str], failed: list | None = None) -> list[Path]:
-    """Files and folders -> input paths; with ``failed`` (--keep-going) a bad item is logged there."""
-    out: list[Path] = []
-    for it in items:
-        try:
-            out.extend(_expand_one(it))
-        except InputError as e:
-            if failed is None:
-                raise
-            failed.append({"input": str(it), "error": str(e)})
-    return out
+    """Files, folders and list files -> input paths (``batch.discover``); with ``failed`` (--keep-going) a
+    bad item is logged there."""
+    from fallrisk_jax.batch.discover import expand_inputs
+
+    return expand_inputs(items, failed)
 
 
 def load_any(path: Path, cfg):
-    """Any input -> (SceneSpec, cloud or None, segmentation or None)."""
-    from fallrisk_jax.perception import io as fio
-    from fallrisk_jax.scene.spec import SceneSpec
+    """Any input -> (SceneSpec, cloud or None, segmentation or None); prints its warnings."""
+    from fallrisk_jax.batch.host import read
 
-    obj = fio.load_input(path, material_density=cfg.material.density_kg_m3,
-                         material_friction=cfg.material.friction)
-    if isinstance(obj, SceneSpec):
-        if not obj.objects:
-            raise InputError(f"{path}: the scene has no objects; add the objects to assess to \"objects\"")
-        return obj, None, None
-    from fallrisk_jax.perception.pipeline import perceive
-
-    spec, seg = perceive(obj, cfg)
-    if not spec.objects:
-        raise InputError(f"{path}: no objects found in the scan (no support surface with something on it); "
-                         f"scan the furniture and the objects on it")
-    for w in list(getattr(obj, "warnings", [])) + list(getattr(seg, "warnings", [])):
+    spec, cloud, seg, warns = read(path, cfg)
+    for w in warns:
         print(f"warning: {path.name}: {w}", file=sys.stderr)
-    return spec, obj, seg
+    return spec, cloud, seg
 
 
 def _config(args):
@@ -94,8 +59,9 @@ def _config(args):
 
 
 def _one_line(e: BaseException) -> str:
-    msg = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
-    return " ".join(msg.split())
+    from fallrisk_jax.batch.host import one_line
+
+    return one_line(e)
 
 
 def _attempt(failed: list | None, name: str, fn):
@@ -209,9 +175,16 @@ def cmd_score(args) -> int:
     failed = [] if getattr(args, "keep_going", False) else None
     paths = _expand_inputs(args.inputs, failed)
     many = len(paths) + len(failed or []) > 1
-    stems = [p.stem if p.is_file() else p.name for p in paths]
-    if len(set(stems)) != len(stems):
-        raise InputError("two inputs share a name; their reports would collide in --out; rename one")
+    from fallrisk_jax.batch.discover import check_unique
+    from fallrisk_jax.commands.stream import score_stream, wants_stream
+
+    check_unique(paths)
+    if not args.no_cache:
+        from fallrisk_jax.batch import cache
+
+        cache.enable()
+    if getattr(args, "inputs", None) is not None and wants_stream(args, len(paths)):
+        return score_stream(args, vs, paths, failed or [])
     ready = _prepare(paths, vs, failed, args.quiet)
     out = Path(args.out)
     if not ready:
@@ -316,7 +289,7 @@ def _delegate(module: str, func: str, argv: list[str]) -> int:
         mod = importlib.import_module(f"fallrisk_jax.{module}")
     except ImportError as e:
         raise InputError(f"this command needs fallrisk_jax.{module}, which failed to import ({e}); "
-                         f"reinstall with pip install -e '.[dev,sim,mocap]'") from None
+                         f"reinstall with pip install -e '.[dev,sim,mocap,cluster]'") from None
     # their argparse parsers too: a usage error is one `error:` line (``Parser.error``), not usage + message
     plain = argparse.ArgumentParser.error
     argparse.ArgumentParser.error = Parser.error
@@ -339,9 +312,11 @@ def _score_args(p: argparse.ArgumentParser, need_inputs: bool) -> None:
     p.add_argument("--figures", action="store_true",
                    help="also write PNG figures (and a coloured cloud for scans)")
     p.add_argument("--quiet", action="store_true", help="no table, no progress bars")
+    add_cache_arg(p)
     if need_inputs:
         p.add_argument("--keep-going", action="store_true",
                        help="score the inputs that work; log each failed one in OUT/errors.jsonl; exit 3")
+        add_stream_args(p)
 
 
 def _version() -> str:

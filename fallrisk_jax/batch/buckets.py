@@ -1,0 +1,47 @@
+"""Buckets of padded shapes: each input is padded to its own shape rounded up to a few sizes, so a stream of
+many inputs compiles a few programs, and what bucket an input lands in depends on that input alone (never on
+its batch-mates: the same input gives the same bytes in any run).
+
+Padding never changes the earthquake and wind numbers (padded objects and surfaces are masked, padded cells
+are empty; ``tests/test_determinism.py``). The human field draws its Monte Carlo sources over the padded grid,
+so its numbers move with the bucket's size (the known limitation that test names).
+"""
+from __future__ import annotations
+
+from fallrisk_jax.scene.device import Shapes
+
+K_MIN = 8  # objects: powers of two from 8
+NS_MIN = 16  # support surfaces: powers of two from 16
+P_MIN = 8  # half-planes per surface: powers of two from 8
+Q_MIN = 16  # occupancy solids (the rasteriser only): powers of two from 16
+# grid cells per axis, in units of grid.round_cells: about x1.5 / x1.33 steps (8 cells: 8, 16, 24, 32, 48,
+# 64, 96, 128, 192, ...), so a dimension is padded by at most half of itself
+GRID_STEPS = (1, 2, 3)
+
+
+def pow2(n: int, lo: int) -> int:
+    """The smallest power of two >= ``n`` and >= ``lo``."""
+    return max(lo, 1 << max(0, n - 1).bit_length())
+
+
+def grid_size(cells: int, round_cells: int) -> int:
+    """``cells`` (a multiple of ``round_cells``) rounded up to the ladder ``round_cells x {1, 2, 3, 4, 6, 8,
+    12, 16, ...}``."""
+    units = -(-cells // round_cells)
+    scale = 1
+    while True:
+        for s in GRID_STEPS if scale == 1 else (2, 3):
+            if s * scale >= units:
+                return s * scale * round_cells
+        scale *= 2
+
+
+def bucket(own: Shapes, round_cells: int) -> Shapes:
+    """The bucket of a scene whose own padded sizes are ``own`` (``scene.device.needed_shapes``)."""
+    return Shapes(K=pow2(own.K, K_MIN), Ns=pow2(own.Ns, NS_MIN), P=pow2(own.P, P_MIN), Q=pow2(own.Q, Q_MIN),
+                  grid=tuple(grid_size(c, round_cells) for c in own.grid))
+
+
+def score_key(s: Shapes) -> tuple:
+    """What the scoring program's compile depends on (the solids' count Q only enters the rasteriser)."""
+    return (s.K, s.Ns, s.P, s.grid)

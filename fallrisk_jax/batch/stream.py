@@ -1,0 +1,237 @@
+"""The streaming runner: many inputs -> per-input ``risk.json`` and summary rows, in bounded memory.
+
+Host work (parsing, perception, padding: ``batch.host.prepare``) runs in a pool of processes beside the
+device; each prepared input joins the bucket of its padded shape (``batch.buckets``), and a bucket that holds
+``batch_size`` inputs is stacked and scored in one ``score_batch`` call (a bucket's last, partial chunk is
+filled with copies of its first scene, so every bucket compiles one program). While the device scores one
+chunk the host writes the previous one, and at most a few chunks of inputs are in memory at any time,
+however many inputs there are. Each input's ``risk.json`` is byte-identical to scoring it alone (padding is
+masked; ``tests/test_batch.py``).
+
+The runner calls back ``on_done(input, rows)`` and ``on_fail(input, error)``; the CLI appends these to
+``OUT/summary.csv`` and ``OUT/errors.jsonl`` (``batch.outputs``), a Dask worker returns them to its client
+(``batch.cluster``).
+"""
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Executor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+from fallrisk_jax.batch.discover import stem
+from fallrisk_jax.batch.host import Failed, Prepared, Settings, prepare, prepare_many
+from fallrisk_jax.errors import InputError
+
+PER_TASK = 4  # inputs per pool task (fewer round trips)
+
+
+def default_jobs() -> int:
+    """Host worker processes: one per core beside the main process (at least 1, at most 8)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        n = os.cpu_count() or 1
+    return max(1, min(8, n - 1))
+
+
+@dataclass(frozen=True)
+class Options:
+    out: str
+    field: str = "all"
+    config: str | None = None
+    sets: tuple[tuple[str, str], ...] = ()
+    params: str | None = None
+    batch_size: int = 32
+    jobs: int = 0  # host worker processes; 0: host work in this process
+    pool: str = "process"  # or "thread"
+    resume: bool = False
+    keep_going: bool = False
+    figures: bool = False
+    progress: bool = False
+    no_cache: bool = False  # (Dask workers) leave the persistent compilation cache off
+
+    def settings(self) -> Settings:
+        return Settings(self.config, self.sets, keep_cloud=self.figures)
+
+
+def target(out: str | Path, path: str | Path) -> Path:
+    """Where an input's report goes: ``OUT/<stem>/risk.json``."""
+    return Path(out) / stem(Path(path)) / "risk.json"
+
+
+def todo(paths: list[Path], opts: Options) -> list[Path]:
+    """The inputs to score: with ``resume``, those without a ``risk.json`` yet."""
+    return [p for p in paths if not (opts.resume and target(opts.out, p).is_file())]
+
+
+def _pool(opts: Options) -> Executor | None:
+    if opts.jobs <= 0:
+        return None
+    if opts.pool == "thread":
+        from concurrent.futures import ThreadPoolExecutor
+
+        return ThreadPoolExecutor(opts.jobs)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from fallrisk_jax.batch.host import init_worker
+
+    return ProcessPoolExecutor(opts.jobs, mp_context=mp.get_context("spawn"), initializer=init_worker)
+
+
+def _prepared(paths: list[Path], settings: Settings, pool: Executor | None, window: int
+              ) -> Iterator[Prepared | Failed]:
+    """Each input prepared (in the pool when there is one, at most ``window`` inputs in flight), in the
+    order they finish."""
+    if pool is None:
+        for p in paths:
+            yield prepare(str(p), settings)
+        return
+    tasks = [[str(p) for p in paths[i:i + PER_TASK]] for i in range(0, len(paths), PER_TASK)]
+    queue = iter(tasks)
+    running: set = set()
+    while True:
+        while len(running) * PER_TASK < window:
+            t = next(queue, None)
+            if t is None:
+                break
+            running.add(pool.submit(prepare_many, t, settings))
+        if not running:
+            return
+        finished, running = wait(running, return_when=FIRST_COMPLETED)
+        for f in finished:
+            yield from f.result()
+
+
+class Scorer:
+    """Stacks one bucket's chunk, scores every variant (async on the device), then collects host results."""
+
+    def __init__(self, vs, batch_size: int):
+        self.vs = vs
+        self.batch_size = batch_size
+        self.human = [v for v in vs if "human" in v.fields]
+
+    def dispatch(self, items: list[Prepared], on_fail: Callable[[str, str], None]):
+        from fallrisk_jax.batch.host import one_line
+        from fallrisk_jax.engine.pipeline import score_batch, stack_scenes
+        from fallrisk_jax.scene.device import to_device
+
+        kept, scenes = [], []
+        for it in items:
+            try:
+                sc = to_device(it.host)
+                for v in self.human:
+                    _check_walkable(it.spec, sc, v.cfg)
+            except Exception as e:  # noqa: BLE001 - that input's failure
+                on_fail(it.path, one_line(e))
+                continue
+            kept.append(it)
+            scenes.append(sc)
+        if not kept:
+            return None
+        scenes += [scenes[0]] * (self.batch_size - len(scenes))  # one program per bucket
+        stacked = stack_scenes(scenes)
+        return kept, [score_batch(stacked, v.params, v.cfg, v.fields) for v in self.vs]
+
+    def collect(self, pending) -> list[tuple[Prepared, dict]]:
+        import jax
+
+        from fallrisk_jax.engine.risk import FieldRisk
+
+        kept, device = pending
+        host = jax.device_get(device)
+        out = []
+        for i, it in enumerate(kept):
+            res: dict = {}
+            for v, batch in zip(self.vs, host, strict=True):
+                for f, lab in zip(v.fields, v.labels, strict=True):
+                    res[lab] = FieldRisk(*(x[i] for x in batch[f]))
+            out.append((it, res))
+        return out
+
+
+def _check_walkable(spec, scene, cfg) -> None:
+    from fallrisk_jax.human.field import check_walkable
+
+    try:
+        check_walkable(scene, cfg)
+    except InputError as e:
+        raise InputError(f"{spec.name}: {e}".replace(f"{spec.name}: the scene: ", f"{spec.name}: ")) from None
+
+
+def _write(it: Prepared, res: dict, vs, opts: Options) -> list[list]:
+    """Write one input's ``risk.json`` (and figures); its summary rows."""
+    from fallrisk_jax.batch.outputs import summary_rows
+    from fallrisk_jax.report.risk_json import build_report, write_json_atomic
+
+    folder = target(opts.out, it.path).parent
+    report = build_report(it.spec, res, vs[0].params, vs[0].cfg, it.seg)
+    write_json_atomic(folder / "risk.json", report)
+    labels = list(res)
+    if opts.figures:
+        from fallrisk_jax.cli import _figures
+
+        _figures(folder, it.spec, report, labels, it.cloud, it.seg, res, vs[0].cfg, vs[0].params)
+    return summary_rows(it.path, report, labels)
+
+
+def run_stream(paths: list[Path], opts: Options, on_done: Callable[[str, list], None],
+               on_fail: Callable[[str, str], None], on_tick: Callable[[int], None] | None = None) -> int:
+    """Score ``paths`` (already filtered by ``todo``); returns how many were scored. Without
+    ``opts.keep_going`` the first failure raises ``InputError`` (what was written before it stays)."""
+    from fallrisk_jax.commands.fieldspec import parse_fields, variants
+
+    vs = variants(parse_fields(opts.field), opts.config, dict(opts.sets), opts.params)
+    tick = on_tick or (lambda n: None)
+    scored = 0
+
+    def fail(path: str, error: str) -> None:
+        if not opts.keep_going:
+            raise InputError(error if error.startswith(str(path)) else f"{path}: {error}")
+        on_fail(path, error)
+        tick(1)
+
+    if not paths:
+        return 0
+    B = max(1, min(opts.batch_size, len(paths)))
+    scorer = Scorer(vs, B)
+    buckets: dict[tuple, list[Prepared]] = {}
+    pending = None
+
+    def finish(p) -> None:
+        nonlocal scored
+        for it, res in scorer.collect(p):
+            on_done(it.path, _write(it, res, vs, opts))
+            scored += 1
+            tick(1)
+
+    def launch(items: list[Prepared]) -> None:
+        nonlocal pending
+        new = scorer.dispatch(items, fail)
+        if pending is not None:
+            finish(pending)
+        pending = new
+
+    pool = _pool(opts)
+    try:
+        for r in _prepared(paths, opts.settings(), pool, window=2 * B + 2 * PER_TASK * max(1, opts.jobs)):
+            if isinstance(r, Failed):
+                fail(r.path, r.error)
+                continue
+            for w in r.warnings:
+                print(f"warning: {Path(r.path).name}: {w}", file=sys.stderr)
+            group = buckets.setdefault(r.key, [])
+            group.append(r)
+            if len(group) == B:
+                launch(buckets.pop(r.key))
+        for key in list(buckets):
+            launch(buckets.pop(key))
+        if pending is not None:
+            finish(pending)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return scored

@@ -1,0 +1,154 @@
+"""Benchmark: stream 1,000 dev-kind rooms from scene JSON to risk.json and summary.csv (earthquake + wind at
+10 cm voxels), end to end, as ``fallrisk score DIR --out OUT --stream`` runs them.
+
+The rooms are the 16 dev scenes (``../shared/data/oracle_dev/scenes`` 00-05 and ``oracle_dev2`` 00-09; never
+the validation scenes 10-15) with every object's size scaled by U(0.97, 1.03) and its yaw turned by
+U(-5, 5) deg (seeded). Two runs of the CLI in fresh processes share one temporary persistent compilation
+cache: the first compiles (cold), the second finds every program in the cache (warm, "after compile"). For
+each, the wall time of the whole process (Python start, imports and cache loads included), the runner's own
+rate (its closing line: from the first input read to the last risk.json written), and the peak memory of the
+process tree (main + host workers, RSS summed, sampled every 50 ms). Then ``--check`` rooms are scored alone
+(``fallrisk score room.json``, their own padded shape: the plain path, side by side as the baseline) and
+their risk.json compared byte for byte with the streamed ones. Last line: one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+
+
+def base_scenes() -> list[dict]:
+    files = sorted((SHARED / "oracle_dev" / "scenes").glob("scene_0[0-5].json"))
+    files += sorted((SHARED / "oracle_dev2" / "scenes").glob("scene_0[0-9].json"))
+    if not files:
+        sys.exit(f"error: {SHARED} holds no dev scenes; the shared data folder is needed")
+    return [json.loads(f.read_text()) for f in files]
+
+
+def perturb(d: dict, rng: np.random.Generator, name: str) -> dict:
+    d = copy.deepcopy(d)
+    d["name"] = name
+    for o in d["objects"]:
+        s = float(rng.uniform(0.97, 1.03))
+        for k in ("radius", "height"):
+            if k in o:
+                o[k] = round(o[k] * s, 5)
+        if "size" in o:
+            o["size"] = [round(v * s, 5) for v in o["size"]]
+        o["yaw_deg"] = round(o.get("yaw_deg", 0.0) + float(rng.uniform(-5, 5)), 4)
+    return d
+
+
+def make_rooms(folder: Path, n: int, seed: int = 0) -> None:
+    rng = np.random.default_rng(seed)
+    base = base_scenes()
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        room = perturb(base[i % len(base)], rng, f"room_{i:04d}")
+        (folder / f"room_{i:04d}.json").write_text(json.dumps(room))
+
+
+def _tree_rss(pid: int) -> int:
+    import psutil
+
+    try:
+        p = psutil.Process(pid)
+        procs = [p] + p.children(recursive=True)
+    except psutil.NoSuchProcess:
+        return 0
+    total = 0
+    for q in procs:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            total += q.memory_info().rss
+    return total
+
+
+def run_cli(args: list[str], env: dict) -> dict:
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "fallrisk_jax.cli", *args], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    peak = [0]
+
+    def sample():
+        while proc.poll() is None:
+            peak[0] = max(peak[0], _tree_rss(proc.pid))
+            time.sleep(0.05)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    err = proc.communicate()[1]
+    wall = time.perf_counter() - t0
+    th.join()
+    if proc.returncode != 0:
+        sys.exit(f"error: fallrisk {' '.join(args)} exited {proc.returncode}:\n{err[-2000:]}")
+    m = re.search(r"scored (\d+) inputs in ([\d.]+) s", err)
+    n, t = (int(m.group(1)), float(m.group(2))) if m else (0, float("nan"))
+    return {"wall_s": round(wall, 2), "runner_s": t, "scored": n, "rooms_per_s_runner": round(n / t, 1),
+            "rooms_per_s_wall": round(n / wall, 1), "peak_rss_mb": round(peak[0] / 2**20, 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--voxel", type=float, default=0.1)
+    ap.add_argument("--fields", default="earthquake,wind")
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--jobs", type=int, default=None, help="host workers (default: the CLI's)")
+    ap.add_argument("--check", type=int, default=8, help="rooms scored alone and compared byte for byte")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as td:
+        td = Path(td)
+        make_rooms(td / "rooms", a.n)
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "FALLRISK_JAX_CACHE_DIR": str(td / "cache")}
+        common = ["--field", a.fields, "--set", f"grid.voxel_size_m={a.voxel}", "--quiet", "--stream",
+                  "--batch-size", str(a.batch_size)] + ([] if a.jobs is None else ["--jobs", str(a.jobs)])
+        cold = run_cli(["score", str(td / "rooms"), "--out", str(td / "cold"), *common], env)
+        print("cold", json.dumps(cold), flush=True)
+        warm = run_cli(["score", str(td / "rooms"), "--out", str(td / "warm"), *common], env)
+        print("warm", json.dumps(warm), flush=True)
+        # the baseline: rooms scored alone (the plain path), one process, each its own padded shape
+        from fallrisk_jax.cli import main as cli
+
+        idx = np.linspace(0, a.n - 1, a.check).astype(int) if a.check else []
+        same, t_alone = 0, []
+        for i in idx:
+            name = f"room_{i:04d}"
+            t0 = time.perf_counter()
+            assert cli(["score", str(td / "rooms" / f"{name}.json"), "--out", str(td / "alone" / name),
+                        "--field", a.fields, "--set", f"grid.voxel_size_m={a.voxel}", "--quiet",
+                        "--no-cache"]) == 0
+            t_alone.append(time.perf_counter() - t0)
+            same += (td / "alone" / name / "risk.json").read_bytes() == (td / "warm" / name / "risk.json"
+                                                                          ).read_bytes()
+        rows = sum(1 for _ in (td / "warm" / "summary.csv").open()) - 1
+        n_obj = sum(len(json.loads((td / "warm" / f"room_{i:04d}" / "risk.json").read_text())["objects"])
+                    for i in range(a.n))
+    import jax
+
+    print(json.dumps({
+        "rooms": a.n, "voxel_m": a.voxel, "fields": a.fields.split(","), "batch_size": a.batch_size,
+        "jobs": a.jobs, "cpu_count": os.cpu_count(), "device": str(jax.devices()[0]),
+        "cold": cold, "warm": warm, "summary_rows": rows, "objects": n_obj,
+        "alone_checked": len(idx), "alone_identical": same,
+        "alone_s_per_room_median": round(float(np.median(t_alone)), 3) if t_alone else None,
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+    }))
+
+
+if __name__ == "__main__":
+    main()
