@@ -116,24 +116,24 @@ class Scorer:
 
     def dispatch(self, items: list[Prepared], on_fail: Callable[[str, str], None]):
         from fallrisk_jax.batch.host import one_line
-        from fallrisk_jax.engine.pipeline import score_batch, stack_scenes
-        from fallrisk_jax.scene.device import to_device
+        from fallrisk_jax.engine.pipeline import score_batch
+        from fallrisk_jax.scene.device import stack_to_device, to_device
 
-        kept, scenes = [], []
+        kept = []
         for it in items:
             try:
-                sc = to_device(it.host)
-                for v in self.human:
-                    _check_walkable(it.spec, sc, v.cfg)
+                if self.human:  # the walkable-floor check needs the scene's occupancy
+                    sc = to_device(it.host)
+                    for v in self.human:
+                        _check_walkable(it.spec, sc, v.cfg)
             except Exception as e:  # noqa: BLE001 - that input's failure
                 on_fail(it.path, one_line(e))
                 continue
             kept.append(it)
-            scenes.append(sc)
         if not kept:
             return None
-        scenes += [scenes[0]] * (self.batch_size - len(scenes))  # one program per bucket
-        stacked = stack_scenes(scenes)
+        hosts = [it.host for it in kept]
+        stacked = stack_to_device(hosts + [hosts[0]] * (self.batch_size - len(hosts)))  # one program a bucket
         return kept, [score_batch(stacked, v.params, v.cfg, v.fields) for v in self.vs]
 
     def collect(self, pending) -> list[tuple[Prepared, dict]]:
@@ -162,26 +162,34 @@ def _check_walkable(spec, scene, cfg) -> None:
         raise InputError(f"{spec.name}: {e}".replace(f"{spec.name}: the scene: ", f"{spec.name}: ")) from None
 
 
-def _write(it: Prepared, res: dict, vs, opts: Options) -> list[list]:
+def _write(it: Prepared, res: dict, params, cfg, out: str, figures: bool) -> list[list]:
     """Write one input's ``risk.json`` (and figures); its summary rows."""
     from fallrisk_jax.batch.outputs import summary_rows
     from fallrisk_jax.report.risk_json import build_report, write_json_atomic
 
-    folder = target(opts.out, it.path).parent
-    report = build_report(it.spec, res, vs[0].params, vs[0].cfg, it.seg)
+    folder = target(out, it.path).parent
+    report = build_report(it.spec, res, params, cfg, it.seg)
     write_json_atomic(folder / "risk.json", report)
     labels = list(res)
-    if opts.figures:
+    if figures:
         from fallrisk_jax.cli import _figures
 
-        _figures(folder, it.spec, report, labels, it.cloud, it.seg, res, vs[0].cfg, vs[0].params)
+        _figures(folder, it.spec, report, labels, it.cloud, it.seg, res, cfg, params)
     return summary_rows(it.path, report, labels)
+
+
+def write_many(pairs: list[tuple[Prepared, dict]], params, cfg, out: str, figures: bool
+               ) -> list[tuple[str, list]]:
+    """A pool task: write a scored chunk's reports; ``[(input, summary rows)]``."""
+    return [(it.path, _write(it, res, params, cfg, out, figures)) for it, res in pairs]
 
 
 def run_stream(paths: list[Path], opts: Options, on_done: Callable[[str, list], None],
                on_fail: Callable[[str, str], None], on_tick: Callable[[int], None] | None = None) -> int:
     """Score ``paths`` (already filtered by ``todo``); returns how many were scored. Without
     ``opts.keep_going`` the first failure raises ``InputError`` (what was written before it stays)."""
+    import jax
+
     from fallrisk_jax.commands.fieldspec import parse_fields, variants
 
     vs = variants(parse_fields(opts.field), opts.config, dict(opts.sets), opts.params)
@@ -198,15 +206,35 @@ def run_stream(paths: list[Path], opts: Options, on_done: Callable[[str, list], 
         return 0
     B = max(1, min(opts.batch_size, len(paths)))
     scorer = Scorer(vs, B)
+    pool = _pool(opts)
     buckets: dict[tuple, list[Prepared]] = {}
     pending = None
 
-    def finish(p) -> None:
+    params, cfg = jax.device_get(vs[0].params), vs[0].cfg
+    writes: set = set()  # chunks being written by the pool
+
+    def written(done) -> None:
         nonlocal scored
-        for it, res in scorer.collect(p):
-            on_done(it.path, _write(it, res, vs, opts))
+        for path, rows in done:
+            on_done(path, rows)
             scored += 1
             tick(1)
+
+    def drain(block: bool) -> None:
+        nonlocal writes
+        if not writes:
+            return
+        finished, writes = wait(writes, timeout=None if block else 0, return_when=FIRST_COMPLETED)
+        for f in finished:
+            written(f.result())
+
+    def finish(p) -> None:
+        pairs = scorer.collect(p)
+        if pool is None:
+            written(write_many(pairs, params, cfg, opts.out, opts.figures))
+            return
+        writes.add(pool.submit(write_many, pairs, params, cfg, opts.out, opts.figures))
+        drain(block=len(writes) > 2)
 
     def launch(items: list[Prepared]) -> None:
         nonlocal pending
@@ -215,7 +243,6 @@ def run_stream(paths: list[Path], opts: Options, on_done: Callable[[str, list], 
             finish(pending)
         pending = new
 
-    pool = _pool(opts)
     try:
         for r in _prepared(paths, opts.settings(), pool, window=2 * B + 2 * PER_TASK * max(1, opts.jobs)):
             if isinstance(r, Failed):
@@ -231,6 +258,8 @@ def run_stream(paths: list[Path], opts: Options, on_done: Callable[[str, list], 
             launch(buckets.pop(key))
         if pending is not None:
             finish(pending)
+        while writes:
+            drain(block=True)
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)

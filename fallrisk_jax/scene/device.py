@@ -189,6 +189,20 @@ def to_device(host: HostScene) -> Scene:
     return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
 
 
+def stack_to_device(hosts: list[HostScene]) -> Scene:
+    """Equally padded ``HostScene``s -> one stacked device ``Scene`` (leading axis: the list), the same
+    arrays as ``stack_scenes([to_device(h) for h in hosts])`` in one transfer of the tables: each scene's
+    occupancy is rasterised alone (the one rasteriser: the grids are bit for bit those of ``build_scene``)."""
+    tables = jax.tree_util.tree_map(lambda *x: np.stack(x), *[(h.objects, h.surfaces) for h in hosts])
+    origin = np.stack([h.origin for h in hosts])
+    vs = np.stack([h.voxel_size for h in hosts])
+    grids = [occupancy_from_solids(h.solids, h.origin, h.voxel_size, h.dims) for h in hosts]
+    (objects, surfaces), origin, vs = jax.device_put((tables, origin, vs))
+    occ = jnp.stack([g[0] for g in grids])
+    labels = jnp.stack([g[1] for g in grids])
+    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+
+
 def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> HostScene:
     """The host half of ``build_scene``: every array padded to ``shapes`` (numpy, ``dtype``)."""
     own = needed_shapes(spec, cfg)
