@@ -9,7 +9,9 @@ each, the wall time of the whole process (Python start, imports and cache loads 
 rate (its closing line: from the first input read to the last risk.json written), and the peak memory of the
 process tree (main + host workers, RSS summed, sampled every 50 ms). Then ``--check`` rooms are scored alone
 (``fallrisk score room.json``, their own padded shape: the plain path, side by side as the baseline) and
-their risk.json compared byte for byte with the streamed ones. Last line: one JSON object.
+their risk.json compared byte for byte with the streamed ones. ``--pools N`` instead times N rooms streamed
+in this process, warm, with the host work inline, in one spawned process and in one thread. Last line: one
+JSON object.
 """
 from __future__ import annotations
 
@@ -102,6 +104,27 @@ def run_cli(args: list[str], env: dict) -> dict:
             "rooms_per_s_wall": round(n / wall, 1), "peak_rss_mb": round(peak[0] / 2**20, 1)}
 
 
+def compare_pools(a) -> None:
+    from fallrisk_jax.batch import stream
+
+    with tempfile.TemporaryDirectory() as td:
+        td = Path(td)
+        make_rooms(td / "rooms", a.pools)
+        paths = sorted((td / "rooms").glob("*.json"))
+        out = {}
+        for label, jobs, pool in (("warm-up", 0, "process"), ("inline", 0, "process"),
+                                  ("process", 1, "process"), ("thread", 1, "thread")):
+            o = stream.Options(out=str(td / label), field=a.fields, batch_size=a.batch_size, jobs=jobs,
+                               sets=(("grid.voxel_size_m", str(a.voxel)),), pool=pool, keep_going=True)
+            t0 = time.perf_counter()
+            n = stream.run_stream(paths, o, lambda i, r: None, lambda i, e: None)
+            dt = time.perf_counter() - t0
+            out[label] = {"rooms": n, "s": round(dt, 2), "rooms_per_s": round(n / dt, 1)}
+            print(label, json.dumps(out[label]), flush=True)
+    print(json.dumps({"pools": out, "voxel_m": a.voxel, "batch_size": a.batch_size,
+                      "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=1000)
@@ -110,12 +133,18 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--jobs", type=int, default=None, help="host workers (default: the CLI's)")
     ap.add_argument("--check", type=int, default=8, help="rooms scored alone and compared byte for byte")
+    ap.add_argument("--pools", type=int, default=0, metavar="N",
+                    help="only compare host pools: N rooms in this process, warm, with host work inline "
+                         "(--jobs 0), in one spawned process and in one thread")
     a = ap.parse_args()
+    if a.pools:
+        return compare_pools(a)
     with tempfile.TemporaryDirectory() as td:
         td = Path(td)
         make_rooms(td / "rooms", a.n)
         env = {**os.environ, "PYTHONPATH": str(ROOT), "FALLRISK_JAX_CACHE_DIR": str(td / "cache")}
-        common = ["--field", a.fields, "--set", f"grid.voxel_size_m={a.voxel}", "--quiet", "--stream",
+        # not --quiet: the closing line has the runner's count and time (no progress bar: stderr is a pipe)
+        common = ["--field", a.fields, "--set", f"grid.voxel_size_m={a.voxel}", "--stream",
                   "--batch-size", str(a.batch_size)] + ([] if a.jobs is None else ["--jobs", str(a.jobs)])
         cold = run_cli(["score", str(td / "rooms"), "--out", str(td / "cold"), *common], env)
         print("cold", json.dumps(cold), flush=True)
@@ -125,7 +154,7 @@ def main() -> None:
         from fallrisk_jax.cli import main as cli
 
         idx = np.linspace(0, a.n - 1, a.check).astype(int) if a.check else []
-        same, t_alone = 0, []
+        same, t_alone, diffs = 0, [], []
         for i in idx:
             name = f"room_{i:04d}"
             t0 = time.perf_counter()
@@ -133,8 +162,12 @@ def main() -> None:
                         "--field", a.fields, "--set", f"grid.voxel_size_m={a.voxel}", "--quiet",
                         "--no-cache"]) == 0
             t_alone.append(time.perf_counter() - t0)
+            ra, rs = (json.loads((td / d / name / "risk.json").read_text()) for d in ("alone", "warm"))
             same += (td / "alone" / name / "risk.json").read_bytes() == (td / "warm" / name / "risk.json"
                                                                           ).read_bytes()
+            diffs += [abs(oa[q][f] - os_[q][f]) / max(abs(oa[q][f]), 1e-12)
+                      for oa, os_ in zip(ra["objects"], rs["objects"], strict=True)
+                      for q in ("p_fall", "risk_J") for f in oa[q]]
         rows = sum(1 for _ in (td / "warm" / "summary.csv").open()) - 1
         n_obj = sum(len(json.loads((td / "warm" / f"room_{i:04d}" / "risk.json").read_text())["objects"])
                     for i in range(a.n))
@@ -145,6 +178,7 @@ def main() -> None:
         "jobs": a.jobs, "cpu_count": os.cpu_count(), "device": str(jax.devices()[0]),
         "cold": cold, "warm": warm, "summary_rows": rows, "objects": n_obj,
         "alone_checked": len(idx), "alone_identical": same,
+        "alone_max_rel_diff": max(diffs, default=0.0),
         "alone_s_per_room_median": round(float(np.median(t_alone)), 3) if t_alone else None,
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }))

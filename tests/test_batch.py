@@ -1,8 +1,8 @@
 """Streaming many inputs (``fallrisk score --stream``, ``fallrisk_jax.batch``): each risk.json is
-byte-identical to scoring that input alone, whatever bucket, chunk, batch-mates or pool; --keep-going logs
-bad inputs (errors.jsonl, exit 3); --resume scores only what is missing; summary.csv holds each object's
-numbers; list files; bad flags are one error line with nothing written; the persistent compilation cache;
-a Dask LocalCluster gives the same bytes."""
+byte-identical to scoring that input alone (small chunks: a bucket's padding, batch-mates and the pool leave
+the bytes alone); --keep-going logs bad inputs (errors.jsonl, exit 3); --resume scores only what is missing;
+summary.csv holds each object's numbers; list files; bad flags are one error line with nothing written; the
+persistent compilation cache; a Dask LocalCluster gives the same bytes."""
 import csv
 import json
 import os
@@ -188,6 +188,7 @@ def test_cache_folder_from_the_environment(monkeypatch, tmp_path):
     assert cache.cache_dir() == tmp_path / "c"
 
 
+@pytest.mark.slow
 def test_persistent_cache_is_written_and_no_cache_skips_it(inputs, tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "FALLRISK_JAX_CACHE_DIR": str(tmp_path / "cache")}
     cmd = [sys.executable, "-m", "fallrisk_jax.cli", "score", str(inputs / "a.json"), "--field", "wind",
@@ -200,6 +201,7 @@ def test_persistent_cache_is_written_and_no_cache_skips_it(inputs, tmp_path):
     assert (tmp_path / "o1" / "risk.json").read_bytes() == (tmp_path / "o2" / "risk.json").read_bytes()
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_bytes_of_a_plain_run(inputs, alone, tmp_path):
     distributed = pytest.importorskip("distributed", reason="Dask distributed not installed (extra: cluster)")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,

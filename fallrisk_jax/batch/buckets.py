@@ -1,10 +1,13 @@
 """Buckets of padded shapes: each input is padded to its own shape rounded up to a few sizes, so a stream of
 many inputs compiles a few programs, and what bucket an input lands in depends on that input alone (never on
-its batch-mates: the same input gives the same bytes in any run).
+its batch-mates).
 
-Padding never changes the earthquake and wind numbers (padded objects and surfaces are masked, padded cells
-are empty; ``tests/test_determinism.py``). The human field draws its Monte Carlo sources over the padded grid,
-so its numbers move with the bucket's size (the known limitation that test names).
+Padding does not change what the earthquake and wind numbers mean (padded objects and surfaces are masked,
+padded cells are empty; ``tests/test_determinism.py``), but float32 reductions over other shapes and batch
+sizes may round differently in the 7th digit: rarely, a value of risk.json (6 significant digits) then differs
+from scoring alone by one unit in its last digit (measured: ``scripts/bench_stream.py``). The human field
+draws its Monte Carlo sources over the padded grid, so its numbers move with the bucket's size (the known
+limitation that test names).
 """
 from __future__ import annotations
 
