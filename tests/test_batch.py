@@ -90,7 +90,7 @@ def test_stream_gives_the_bytes_of_scoring_each_alone(inputs, alone, tmp_path):
 
 
 def test_process_pool_gives_the_same_bytes(inputs, alone, tmp_path):
-    assert _stream(inputs, tmp_path / "p", "--batch-size", "2", "--jobs", "1") == 0  # a spawned worker
+    assert _stream(inputs, tmp_path / "p", "--batch-size", "2", "--jobs", "1", "--pool", "process") == 0
     for k in SCENES:
         assert (tmp_path / "p" / k / "risk.json").read_bytes() == alone[k], k
 
@@ -134,7 +134,7 @@ def test_keep_going_logs_broken_inputs_and_resume_scores_only_the_missing(inputs
 def test_list_file_relative_paths_and_missing_entries(inputs, alone, tmp_path, capsys):
     lst = inputs / "some.lst"
     lst.write_text("# two of them\na.json\n\ne.json\n")
-    assert _stream(f"@{lst}", tmp_path / "l", "--jobs", "0") == 0
+    assert _stream(f"@{lst}", tmp_path / "l", "--jobs", "1") == 0  # a thread pool
     assert sorted(p.parent.name for p in (tmp_path / "l").glob("*/risk.json")) == ["a", "e"]
     assert (tmp_path / "l" / "e" / "risk.json").read_bytes() == alone["e"]
     capsys.readouterr()

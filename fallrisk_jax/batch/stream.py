@@ -1,14 +1,15 @@
-"""The streaming runner: many inputs -> per-input ``risk.json`` and summary rows, in bounded memory.
-
-Host work (parsing, perception, padding: ``batch.host.prepare``) runs in a pool of processes beside the
-device; each prepared input joins the bucket of its padded shape (``batch.buckets``), and a bucket that holds
-``batch_size`` inputs is stacked and scored in one ``score_batch`` call (a bucket's last, partial chunk is
-filled with copies of its first scene, so every bucket compiles one program). While the device scores one
-chunk the host writes the previous one, and at most a few chunks of inputs are in memory at any time,
-however many inputs there are. Each input's ``risk.json`` holds the numbers of scoring it alone (padding is
-masked): byte-identical in ``tests/test_batch.py``; at ``--batch-size 32`` float32 rounding moved the 6th
-significant digit of a value by one in 2 of 6 rooms checked by ``scripts/bench_stream.py`` (relative
-differences about 1e-6).
+"""The streaming runner: many inputs -> per-input ``risk.json`` and summary rows, in bounded memory. Host work
+(parsing, perception, padding: ``batch.host.prepare``) and writing runs in a pool beside the device (threads
+by default: on 2 cores, 96 warm rooms took 9.7 s with one thread, 10.9 s inline and 21.8 s with one spawned
+process, whose start and pickling cost more than it saved; ``--pool process`` for many cores or heavy
+perception); each prepared input joins the bucket of its padded shape (``batch.buckets``), and a bucket that
+holds ``batch_size`` inputs is stacked and scored in one ``score_batch`` call (a bucket's last, partial
+chunk is filled with copies of its first scene, so every bucket compiles one program). While the device
+scores one chunk the host writes the previous one, and at most a few chunks of inputs are in memory at any
+time, however many inputs there are. Each input's ``risk.json`` holds the numbers of scoring it alone
+(padding is masked): byte-identical in ``tests/test_batch.py``; at ``--batch-size 32`` float32 rounding
+moved the 6th significant digit of a value by one in 2 of 6 rooms checked by ``scripts/bench_stream.py``
+(relative differences about 1e-6).
 
 The runner calls back ``on_done(input, rows)`` and ``on_fail(input, error)``; the CLI appends these to
 ``OUT/summary.csv`` and ``OUT/errors.jsonl`` (``batch.outputs``), a Dask worker returns them to its client
@@ -31,7 +32,7 @@ PER_TASK = 4  # inputs per pool task (fewer round trips)
 
 
 def default_jobs() -> int:
-    """Host worker processes: one per core beside the main process (at least 1, at most 8)."""
+    """Host workers: one per core beside the main process (at least 1, at most 8)."""
     try:
         n = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
@@ -47,8 +48,8 @@ class Options:
     sets: tuple[tuple[str, str], ...] = ()
     params: str | None = None
     batch_size: int = 32
-    jobs: int = 0  # host worker processes; 0: host work in this process
-    pool: str = "process"  # or "thread"
+    jobs: int = 0  # host workers; 0: host work in this process
+    pool: str = "thread"  # or "process" (spawned); on 2 cores threads measured faster (bench_stream.py)
     resume: bool = False
     keep_going: bool = False
     figures: bool = False
@@ -232,7 +233,7 @@ def run_stream(paths: list[Path], opts: Options, on_done: Callable[[str, list], 
 
     def finish(p) -> None:
         pairs = scorer.collect(p)
-        if pool is None:
+        if pool is None or (opts.figures and opts.pool == "thread"):  # pyplot is not thread-safe
             written(write_many(pairs, params, cfg, opts.out, opts.figures))
             return
         writes.add(pool.submit(write_many, pairs, params, cfg, opts.out, opts.figures))

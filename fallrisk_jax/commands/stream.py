@@ -22,7 +22,9 @@ def add_stream_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--batch-size", type=int, metavar="N",
                    help="inputs scored in one device program (default 32)")
     g.add_argument("--jobs", type=int, metavar="N",
-                   help="host worker processes for parsing and perception (default: cores - 1; 0: none)")
+                   help="host workers for parsing, perception and writing (default: cores - 1; 0: none)")
+    g.add_argument("--pool", choices=("thread", "process"), default="thread",
+                   help="the host workers: threads (default; faster on 2 cores) or spawned processes")
     g.add_argument("--resume", action="store_true", help="skip inputs whose OUT/<input>/risk.json exists")
     g.add_argument("--scheduler", metavar="ADDR",
                    help="score on Dask workers: tcp://HOST:8786, or local:N for N workers on this machine")
@@ -75,7 +77,7 @@ def score_stream(args, vs, paths: list[Path], failed: list[dict]) -> int:
     opts = Options(out=args.out, field=args.field, config=args.config,
                    sets=tuple(parse_set(args.set).items()), params=args.params,
                    batch_size=args.batch_size or 32, jobs=default_jobs() if args.jobs is None else args.jobs,
-                   resume=args.resume, keep_going=args.keep_going, figures=args.figures,
+                   pool=args.pool, resume=args.resume, keep_going=args.keep_going, figures=args.figures,
                    no_cache=args.no_cache)
     connection = None
     if args.scheduler:  # a bad or unreachable scheduler is refused before anything is written
