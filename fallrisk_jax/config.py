@@ -44,6 +44,10 @@ class PhysicsConfig:
     restitution: float = 0.5  # initial value of Params.restitution (1 = the paper's elastic collision)
     # a ball's c_rr (force / weight): firm ball on wood; steel ~0.001, rubber ~0.03
     rolling_resistance: float = 0.01
+    # room walls (scene JSON "room": {"size": .., "walls": true}, or room_walls for every room size): a
+    # support edge whose whole length lies within wall_gap_m of a wall, facing it, cannot be left that way
+    room_walls: bool = False
+    wall_gap_m: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,7 @@ class RiskConfig:
     tau: float = 0.25  # initial Params.tau: log-ratio softness (ratio) or joules (difference)
     length_softness_m: float = 0.01  # softness of "does a toppled object land off its support"
     flag_p_fall: float = 0.2  # an object is flagged in a field when p_fall >= this
+    max_stack_depth: int = 8  # objects in the tallest stack (resting one on another) the risk stage carries
 
 
 @dataclass(frozen=True)
@@ -191,6 +196,8 @@ def validate(cfg: Config) -> None:
     pos(cfg.wind.speed_ms, "wind.speed_ms")
     pos(cfg.risk.tau, "risk.tau")
     pos(cfg.physics.rolling_resistance, "physics.rolling_resistance")
+    pos(cfg.physics.wall_gap_m, "physics.wall_gap_m")
+    pos(cfg.risk.max_stack_depth, "risk.max_stack_depth")
     pos(cfg.earthquake.pgd_per_pga_s2, "earthquake.pgd_per_pga_s2")
     pos(cfg.physics.restitution + 1e-9, "physics.restitution")
     if not 0 <= cfg.physics.restitution <= 1:

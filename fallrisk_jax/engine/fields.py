@@ -51,12 +51,17 @@ class Load(NamedTuple):
     agitation: [] or [K]: does the disturbance go on shaking an object after it toppled, in every horizontal
              direction (1: an earthquake; 0: a gust along the axis of a fallen bottle, a single blow)? A
              toppled cylinder that is still shaken rolls off its support unless walls stop it.
+    common:  are the samples scene-wide events (sample ``(d, s)`` is the same quake or gust at every object,
+             with the same weight)? Then an object resting on another falls with it in the very sample that
+             drops its support (``risk.carry``); otherwise (the human field's per-object hits) the two falls
+             combine as independent events.
     """
 
     weight: Array
     w_slide: Array
     w_tip: Array
     agitation: Array | float = 0.0
+    common: bool = False
 
 
 # ------------------------------------------------------------------------------------------------ earthquake
@@ -119,7 +124,7 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     i_pivot = geom.inertia[:, None] + geom.mass[:, None] * (geom.d_tip ** 2 + h * h)  # [K, D]
     w_tip = (0.5 * (geom.mass[:, None] * h) ** 2 / i_pivot)[..., None] * jnp.sum(dv_tip ** 2, axis=-1)
     weight = jnp.full(w_tip.shape, 1.0 / (D * q.n_freq), dtype)
-    return Load(weight, w_slide, w_tip, jnp.asarray(1.0, dtype))
+    return Load(weight, w_slide, w_tip, jnp.asarray(1.0, dtype), common=True)
 
 
 # ------------------------------------------------------------------------------------------------ wind
@@ -214,7 +219,7 @@ def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     tip_ratio = jnp.where(geom.ball[:, None, None], 0.0,
                           force * geom.h[:, None, None] / (mg * geom.d_tip[..., None]))
     weight = dirw[None, :, None] * jnp.full(force.shape, 1.0 / w.n_speed, dtype)
-    return Load(weight, w_slide, tip_ratio * b.tip[..., None])
+    return Load(weight, w_slide, tip_ratio * b.tip[..., None], common=True)
 
 
 FieldFn = Callable[[Scene, Geometry, Params, Config], Load]

@@ -28,7 +28,8 @@ def score(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = (
     out = {}
     for name in fields:
         load = get_field(name)(scene, geom, params, cfg)
-        out[name] = evaluate(load, bar, rel, geom, params.tau, cfg.risk.indicator, scene.objects.valid)
+        out[name] = evaluate(load, bar, rel, geom, params.tau, cfg.risk.indicator, scene.objects.valid,
+                             scene.objects.parent, cfg.physics.gravity, cfg.risk.max_stack_depth)
     return out
 
 

@@ -19,6 +19,7 @@ from fallrisk_jax.config import Config
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import halfplanes
 from fallrisk_jax.scene.spec import SceneSpec
+from fallrisk_jax.scene.walls import wall_edges, walls_on
 
 Array = jax.Array
 BOX, CYLINDER, SPHERE = 0, 1, 2
@@ -42,6 +43,7 @@ class Objects(NamedTuple):
     cd: Array  # [K] drag coefficient
     support: Array  # [K] int32 index into Surfaces
     support_label: Array  # [K] int32 label of the support's owner in the label grid
+    parent: Array  # [K] int32: the object it rests on (the support graph), EMPTY on furniture or the floor
 
 
 class Surfaces(NamedTuple):
@@ -129,6 +131,24 @@ def check_cells(dims: tuple[int, int, int], cfg: Config, what: str) -> int:
     return n
 
 
+def stack_parents(spec: SceneSpec, cfg: Config) -> list[int]:
+    """Each object's parent in the support graph: the index of the object it rests on, ``EMPTY`` on
+    furniture or the floor. A stack of more than ``cfg.risk.max_stack_depth`` objects is an ``InputError``
+    (the risk stage carries falls up a stack that many levels, a static bound)."""
+    index = {o.name: i for i, o in enumerate(spec.objects)}
+    owners = {s.id: s.owner for s in spec.surfaces if s.on_object}
+    parent = [index.get(owners.get(o.support, ""), EMPTY) for o in spec.objects]
+    for i, o in enumerate(spec.objects):
+        depth, j = 1, parent[i]
+        while j != EMPTY and depth <= len(parent):
+            depth, j = depth + 1, parent[j]
+        if depth > cfg.risk.max_stack_depth:
+            raise InputError(f"object {o.name!r} tops a stack of {depth} objects, more than "
+                             f"risk.max_stack_depth = {cfg.risk.max_stack_depth}; raise it "
+                             f"(--set risk.max_stack_depth={depth})")
+    return parent
+
+
 def _own_box(spec: SceneSpec, cfg: Config, own: Shapes) -> tuple[np.ndarray, np.ndarray]:
     """The xy box of the scene's own (unpadded) grid: padding for a batch adds cells beyond it."""
     lo, _ = grid_bounds(spec, cfg)
@@ -208,14 +228,19 @@ def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtyp
         cd=jnp.asarray(arr([x.cd for x in o], 1.0), dtype),
         support=jnp.asarray(arr([sid[x.support] for x in o], 0, np.int32)),
         support_label=jnp.asarray(arr([owner_label(spec.surface(x.support).owner) for x in o], -2, np.int32)),
+        parent=jnp.asarray(arr(stack_parents(spec, cfg), EMPTY, np.int32)),
     )
 
     # surfaces
     normals, offsets, blocked = [], [], []
     own_box = _own_box(spec, cfg, own)
+    walls = walls_on(spec, cfg)
     for s in spec.surfaces:
         nrm, b = _halfplanes(_clip_floor(s.polygon, own_box) if s.unbounded else s.polygon, P)
-        bl = np.concatenate([s.blocked, np.repeat(s.blocked[-1:], P - len(s.blocked))])
+        bl = np.asarray(s.blocked, bool)
+        if walls and not s.unbounded:
+            bl = bl | wall_edges(s.polygon, spec.room_size, cfg.physics.wall_gap_m)
+        bl = np.concatenate([bl, np.repeat(bl[-1:], P - len(bl))])
         if s.unbounded:
             b = b + FAR  # the floor is never left
             bl = np.zeros(P, bool)

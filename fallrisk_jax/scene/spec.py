@@ -108,6 +108,9 @@ class SceneSpec:
     furniture: list[Furniture]
     objects: list[ObjectSpec]
     room_size: tuple[float, float] | None = None
+    # walls stand at the room's bounds (scene JSON "room": {"walls": true}); None: as config
+    # ``physics.room_walls`` says (the shared format's rooms have none)
+    room_walls: bool | None = None
     floor_friction: float = DEFAULT_FRICTION
     # engine frame -> input frame (4x4); identity for primitive scenes
     to_input_frame: np.ndarray = field(default_factory=lambda: np.eye(4))
@@ -312,10 +315,14 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
     floor_fric = _num(floor.get("friction", fric0), "floor.friction", nonneg=True)
     room = data.get("room")
     room_size = None
+    room_walls = None
     if room is not None:
         if not isinstance(room, dict) or "size" not in room:
             raise InputError("\"room\" must be an object like {\"size\": [sx, sy]}")
         room_size = _vec(room["size"], 2, "room.size", positive=True)
+        room_walls = room.get("walls")
+        if room_walls is not None and not isinstance(room_walls, bool):
+            raise InputError(f"room.walls must be true or false, got {room_walls!r}; fix the scene file")
 
     furn_in = data.get("furniture", [])
     objs_in = data.get("objects", [])
@@ -426,7 +433,8 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
         build(n)
     # tops of objects that support others were added lazily; keep a stable order
     ordered = [objects[n] for n in raw]
-    return SceneSpec(name, list(surfaces.values()), furniture, ordered, room_size, floor_fric, source=source)
+    return SceneSpec(name, list(surfaces.values()), furniture, ordered, room_size, room_walls, floor_fric,
+                     source=source)
 
 
 def load_scene_json(path: str | Path, **kw) -> SceneSpec:
