@@ -33,6 +33,7 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
     ``perception.segment.Segmentation``) adds each object's ``n_points`` (input points labelled with it) and
     ``seen_fraction`` (share of its completed surface the scan saw)."""
     objs = []
+    tops = {s.id: s.owner for s in spec.surfaces if s.on_object}  # an object's top face -> that object
     host = {f: {k: np.asarray(getattr(r, k)) for k in FieldRisk._fields} for f, r in results.items()}
     mass = next(iter(host.values()))["mass_kg"] if host else None  # the same in every field
     for i, o in enumerate(spec.objects):
@@ -43,10 +44,12 @@ def build_report(spec: SceneSpec, results: dict[str, FieldRisk], params: Params,
             "centroid": np.round(spec.to_input(np.asarray(o.com))[0], 4).tolist(),
             "extent": [round(float(s), 4) for s in o.size],
             "support": o.support,
+            "carried_by": tops.get(o.support),  # the object it rests on (its fall carries this one), or None
             "mass_kg": None if mass is None else round(float(mass[i]), 4),
             "p_fall": {f: round(float(h["p_fall"][i]), 6) for f, h in host.items()},
             "risk_J": {f: round(float(h["risk_J"][i]), 6) for f, h in host.items()},
             "p_topple": {f: round(float(h["p_topple"][i]), 6) for f, h in host.items()},
+            "p_fall_own": {f: round(float(h["p_fall_own"][i]), 6) for f, h in host.items()},
             "flagged": {f: bool(h["p_fall"][i] >= cfg.risk.flag_p_fall) for f, h in host.items()},
         }
         if seg is not None and len(seg.n_points) == len(spec.objects):

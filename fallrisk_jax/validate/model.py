@@ -31,12 +31,31 @@ def passer_furniture(spec: SceneSpec) -> list:
     return [f for f in spec.furniture if f.open_sides]
 
 
+WALL_T, WALL_H = 0.1, 2.5  # room walls: thickness and height (m)
+
+
+def wall_geoms(room_size: tuple[float, float]) -> list[str]:
+    """Four static boxes whose inner faces stand at ``x = +-sx/2``, ``y = +-sy/2`` (``scene.walls``)."""
+    sx, sy = room_size
+    out = []
+    for k, (cx, cy, hx, hy) in enumerate([(sx / 2 + WALL_T / 2, 0.0, WALL_T / 2, sy / 2 + WALL_T),
+                                          (-sx / 2 - WALL_T / 2, 0.0, WALL_T / 2, sy / 2 + WALL_T),
+                                          (0.0, sy / 2 + WALL_T / 2, sx / 2 + WALL_T, WALL_T / 2),
+                                          (0.0, -sy / 2 - WALL_T / 2, sx / 2 + WALL_T, WALL_T / 2)]):
+        out.append(f'    <geom name="wall_{k}" type="box" pos="{cx:.9g} {cy:.9g} {WALL_H / 2:.9g}" '
+                   f'size="{hx:.9g} {hy:.9g} {WALL_H / 2:.9g}" '
+                   f'friction="{DEFAULT_FRICTION:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>')
+    return out
+
+
 def build_mjcf(spec: SceneSpec, limbs: bool = False,
-               rolling_resistance: float = PhysicsConfig.rolling_resistance) -> str:
+               rolling_resistance: float = PhysicsConfig.rolling_resistance,
+               walls: bool | None = None) -> str:
     """MJCF text for ``spec`` (objects are bodies ``obj_<i>``; limbs ``hand_<k>``/``foot_<k>`` if asked).
 
     A sphere rolls against ``rolling_resistance`` (force / weight), the engine's
-    ``physics.rolling_resistance``."""
+    ``physics.rolling_resistance``. ``walls`` (default: ``spec.room_walls``) stands walls at the room's bounds
+    (the stored truth's rooms have none)."""
     lo, hi = spec.bounds()
     if spec.room_size is not None:
         hx, hy = spec.room_size[0] / 2 + 2.0, spec.room_size[1] / 2 + 2.0
@@ -50,6 +69,8 @@ def build_mjcf(spec: SceneSpec, limbs: bool = False,
            '  <worldbody>',
            f'    <geom name="floor" type="box" pos="0 0 -0.05" size="{hx:.6g} {hy:.6g} 0.05" '
            f'friction="{spec.floor_friction:.6g} 0.005 0.0001" contype="1" conaffinity="1"/>']
+    if (spec.room_walls if walls is None else walls) and spec.room_size is not None:
+        out += wall_geoms(spec.room_size)
     for fi, f in enumerate(spec.furniture):
         sf = [spec.surface(s).friction for s in f.surfaces]
         fr = next((x for x in sf if x is not None), DEFAULT_FRICTION)
