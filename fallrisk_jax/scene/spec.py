@@ -15,6 +15,8 @@ Conventions
 * Shapes: ``"box"`` (stands with z up, turned by yaw), ``"cylinder"`` (upright), ``"sphere"`` (a ball,
   touching its support at one point; scene JSON ``{"shape": "sphere", "radius": r}``, an extension of the
   shared format).
+* ``"room": {"size": [sx, sy], "walls": true}`` (an extension; the shared format's rooms have no walls) sets
+  ``SceneSpec.room_walls``: walls at the room's bounds block the support edges along them (``scene.walls``).
 """
 from __future__ import annotations
 
