@@ -1,12 +1,14 @@
 """The jitted entry points: one scene or a padded batch of scenes -> per-field ``FieldRisk``.
 
 ``score(scene, params, cfg, fields)`` is a pure function of device data; ``cfg`` and ``fields`` are static.
-``score_jit`` / ``score_batch`` are the compiled forms (``score_batch`` vmaps over a leading scene axis).
+``score_jit`` / ``score_batch`` are the compiled forms (``score_batch`` vmaps over a leading scene axis and,
+when JAX sees several devices, shards that axis over them: ``engine.sharding``).
 ``total_risk`` is a scalar convenience for gradients ("what if" questions).
 """
 from __future__ import annotations
 
-from functools import partial
+from collections.abc import Sequence
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -16,6 +18,7 @@ from fallrisk_jax.engine.fields import get_field
 from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import barriers, object_geometry, release
 from fallrisk_jax.engine.risk import FieldRisk, evaluate
+from fallrisk_jax.engine.sharding import batch_size, map_sharded
 from fallrisk_jax.scene.device import Scene
 
 
@@ -48,13 +51,31 @@ def _score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, 
     return jax.vmap(lambda s: score(s, params, cfg, fields))(scenes)
 
 
-def score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
-                ) -> dict[str, FieldRisk]:
+@lru_cache(maxsize=64)
+def _vmapped(cfg: Config, fields: tuple[str, ...]):
+    """One stable (hashable) per-shard function per config and field tuple, for ``map_sharded``."""
+    def run(scenes: Scene, params: Params) -> dict[str, FieldRisk]:
+        return jax.vmap(lambda s: score(s, params, cfg, fields))(scenes)
+    return run
+
+
+def score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind"),
+                *, devices: Sequence[jax.Device] | None = None) -> dict[str, FieldRisk]:
     """``scenes`` stacked along a leading axis (same padded shapes) -> ``FieldRisk`` with ``[B, K]``
-    leaves."""
+    leaves.
+
+    ``devices`` (default ``jax.devices()``): with more than one (and more than one scene) the batch is
+    sharded over a ``scenes`` mesh axis, padded to a multiple of the device count with copies of its last
+    scene, and comes back unpadded (``engine.sharding``); one device is the plain jitted vmap."""
     for name in fields:
         get_field(name)
-    return _score_batch(scenes, params, cfg, fields)
+    devs = list(jax.devices() if devices is None else devices)
+    n = min(len(devs), batch_size(scenes))
+    if n <= 1:
+        if devices is not None and devs:
+            scenes, params = jax.device_put((scenes, params), devs[0])
+        return _score_batch(scenes, params, cfg, fields)
+    return map_sharded(_vmapped(cfg, tuple(fields)), scenes, params, devs[:n])
 
 
 def total_risk(params: Params, scene: Scene, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind"),
