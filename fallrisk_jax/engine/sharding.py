@@ -81,7 +81,7 @@ def strategy(fn, batched, replicated, rows: int | None = None) -> str:
     """``"spmd"``: one program partitioned over the mesh (``shard_map``); ``"per_device"``: the same program
     dispatched to every device on its own shard, for programs with host callbacks (the human field's
     Dijkstra and schedule sorts). In one SPMD program on two CPU devices such a callback hung (JAX 0.10, 2
-    cores; a toy callback on 4 x 100,000 floats already does): every callback waited forever to read its
+    cores; a toy callback on 4 x 100,000 floats did not return in 40 s): every callback waited to read its
     arguments, which JAX first copies to CPU device 0."""
     leaves, tree = jax.tree_util.tree_flatten((batched, replicated))
     nb = len(jax.tree_util.tree_leaves(batched))
