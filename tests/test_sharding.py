@@ -116,6 +116,7 @@ def test_earthquake_and_wind_sharded_over_two_devices_equal_one_device():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1500)  # three compiles of the human field (one per device, one per room alone)
 def test_human_field_sharded_over_two_devices_equals_one_device():
     """The human field calls the host (Dijkstra, schedule sorts): dispatched per device, not one program."""
     doc = _two_devices("human", {"grid.voxel_size_m": 0.1, "human.n_sources": 8})

@@ -75,7 +75,9 @@ def score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, .
         if devices is not None and devs:
             scenes, params = jax.device_put((scenes, params), devs[0])
         return _score_batch(scenes, params, cfg, fields)
-    return map_sharded(_vmapped(cfg, tuple(fields)), scenes, params, devs[:n])
+    fields = tuple(fields)
+    return map_sharded(_vmapped(cfg, fields), scenes, params, devs[:n],
+                       local=partial(_score_batch, cfg=cfg, fields=fields))  # shares one-device compiles
 
 
 def total_risk(params: Params, scene: Scene, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind"),

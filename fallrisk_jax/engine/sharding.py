@@ -94,10 +94,9 @@ def strategy(fn, batched, replicated, rows: int | None = None) -> str:
 _LOCAL: dict = {}
 
 
-def _per_device(padded, rep, fn, mesh: Mesh, sharding: NamedSharding):
-    """Run ``jit(fn)`` on every device's own shard (asynchronously), then join the shards back into arrays
-    sharded like the input."""
-    local = _LOCAL.setdefault(fn, jax.jit(fn))
+def _per_device(padded, rep, local, mesh: Mesh, sharding: NamedSharding):
+    """Run the jitted ``local`` on every device's own shard (asynchronously), then join the shards back into
+    arrays sharded like the input."""
     devices = list(mesh.devices.flat)
     leaves, tree = jax.tree_util.tree_flatten(padded)
     per = [{s.device: s.data for s in x.addressable_shards} for x in leaves]
@@ -109,18 +108,19 @@ def _per_device(padded, rep, fn, mesh: Mesh, sharding: NamedSharding):
         *outs)
 
 
-def map_sharded(fn, batched, replicated, devices: Sequence[jax.Device], how: str | None = None):
+def map_sharded(fn, batched, replicated, devices: Sequence[jax.Device], how: str | None = None, local=None):
     """``fn(batched, replicated)`` with ``batched`` (leading scene axis) sharded over ``devices``.
 
     ``fn`` must map its batch rows independently (a ``vmap``) and be hashable and stable across calls (one
-    compile per ``fn``, mesh and padded shape; ``"per_device"`` compiles once per device). ``how`` forces a
-    ``strategy``."""
+    compile per ``fn``, mesh and padded shape). ``"per_device"`` runs ``local`` (a jitted ``fn``; default
+    ``jax.jit(fn)``), compiled once per device. ``how`` forces a ``strategy``."""
     b = batch_size(batched)
     mesh = scene_mesh(devices)
     sh = NamedSharding(mesh, P(AXIS))
     padded = jax.device_put(pad_batch(batched, len(devices)), sh)
     how = how or strategy(fn, batched, replicated, rows=batch_size(padded) // len(devices))
     if how == "per_device":
-        return unpad(_per_device(padded, replicated, fn, mesh, sh), b)
+        local = local or _LOCAL.setdefault(fn, jax.jit(fn))
+        return unpad(_per_device(padded, replicated, local, mesh, sh), b)
     rep = jax.device_put(replicated, NamedSharding(mesh, P()))
     return unpad(_spmd(padded, rep, fn, mesh), b)
