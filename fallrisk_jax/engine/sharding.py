@@ -84,10 +84,15 @@ def strategy(fn, batched, replicated, rows: int | None = None) -> str:
     cores; a toy callback on 4 x 100,000 floats did not return in 40 s): every callback waited to read its
     arguments, which JAX first copies to CPU device 0."""
     leaves, tree = jax.tree_util.tree_flatten((batched, replicated))
-    nb = len(jax.tree_util.tree_leaves(batched))
-    avals = tuple(jax.ShapeDtypeStruct((rows if rows is not None and i < nb else np.shape(x)[0],)
-                                       + np.shape(x)[1:] if i < nb else np.shape(x), jnp.result_type(x))
-                  for i, x in enumerate(leaves))
+    nb = len(jax.tree_util.tree_leaves(batched))  # the batched leaves come first
+
+    def aval(i, x):  # one device's rows of a batched leaf (``rows``), a replicated leaf as it is
+        shape = tuple(np.shape(x))
+        if i < nb and rows is not None:
+            shape = (rows,) + shape[1:]
+        return jax.ShapeDtypeStruct(shape, jnp.result_type(x))
+
+    avals = tuple(aval(i, x) for i, x in enumerate(leaves))
     return "per_device" if _has_host_callback(fn, (tree, avals)) else "spmd"
 
 
