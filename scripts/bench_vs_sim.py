@@ -62,7 +62,8 @@ def engine_time(spec, cfg, params, field: str, repeat: int) -> tuple[dict, float
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rooms", type=int, default=2, help="the first N oracle_dev scenes")
+    ap.add_argument("--rooms", type=int, default=2, help="N oracle_dev scenes (from --start)")
+    ap.add_argument("--start", type=int, default=0, help="index of the first oracle_dev scene")
     ap.add_argument("--objects", type=int, default=None, help="only each room's first N objects")
     ap.add_argument("--fields", default="earthquake,wind,human")
     ap.add_argument("--trials", type=int, default=300)
@@ -76,7 +77,7 @@ def main() -> None:
     a = ap.parse_args()
     from fallrisk_jax.validate.sim import simulate
 
-    files = sorted((a.data / "oracle_dev" / "scenes").glob("scene_*.json"))[:a.rooms]
+    files = sorted((a.data / "oracle_dev" / "scenes").glob("scene_*.json"))[a.start:a.start + a.rooms]
     if not files:
         raise SystemExit(f"error: no oracle_dev scenes under {a.data}; put the shared data beside the "
                          f"repository (../shared/data) or pass --data")
