@@ -77,6 +77,60 @@ def pulse_excess_velocity(a: Array, a_crit: Array, half_period: Array) -> Array:
     return (2.0 * half_period / jnp.pi) * a * jnp.maximum(root - r * acos, 0.0)
 
 
+def _sinhc(x: Array) -> Array:
+    """``sinh(x) / x`` (1 at 0), accurate for small ``x``."""
+    small = jnp.abs(x) < 1e-3
+    xs = jnp.where(small, 1.0, x)
+    return jnp.where(small, 1.0 + x * x / 6.0, jnp.sinh(xs) / xs)
+
+
+def rocking_pulse_ratio(a: Array, d: Array, h: Array, half_period: Array, rho2: Array, gravity: float
+                        ) -> Array:
+    """Share of its tipping barrier that one half-sine ground pulse ``a sin(pi t / T)`` gives a rigid block
+    resting on a pivot edge (Housner's rocking block), dimensionless (>= 1: it goes over).
+
+    ``d``, ``h``: the COM's horizontal lever and height over the pivot edge (``R = sqrt(d^2 + h^2)``,
+    ``alpha = atan(d / h)``), ``rho2 = I_O / m`` (squared radius of gyration about the edge).  Lifted
+    (``theta > 0``) the block obeys, linearised, ``I_O theta'' = m h (a(t) - a_c) + m g R theta``: the
+    ground's inertial load beyond the uplift threshold ``a_c = g d / h`` tips it, and as it tilts its COM
+    moves over the pivot, so the restoring moment falls (``+ m g R theta``: a negative stiffness, rate
+    ``p = sqrt(g R / rho2)``).  From rest at the uplift time ``t0`` (``a sin(pi t0 / T) = a_c``) the response
+    to the end of the pulse is closed form (``theta = c1 sin(w t) + a_c / p^2`` plus ``cosh``/``sinh`` in
+    ``p (t - t0)``).  Returned: the energy the block then holds, kinetic ``1/2 I_O theta'^2`` plus the exact
+    rise of its COM ``m g (h cos theta + d sin theta - h)`` (``theta`` held at ``alpha`` past the crest), over
+    the exact barrier ``m g (R - h)`` (``barriers``).  Counting only the velocity the excess acceleration
+    builds at ``theta = 0`` (``pulse_excess_velocity``) misses both the climb during the pulse and the loss
+    of restoring moment, and under-rates the overturning of slender blocks by pulses longer than ``1 / p``
+    several times over.
+    """
+    g = gravity
+    a_crit = g * d / h
+    R = jnp.sqrt(d * d + h * h)
+    p2 = g * R / rho2
+    b = h / rho2
+    w = jnp.pi / half_period
+    r = jnp.clip(a_crit / jnp.maximum(a, EPS), 0.0, 1.0)
+    root = safe_sqrt(1.0 - r * r)  # cos(w t0)
+    t0 = jnp.arctan2(r, root) / w
+    p = jnp.sqrt(jnp.maximum(p2, EPS))
+    # theta_p = b (c1 sin(w t) + a_c / p^2)
+    c1 = -a / (w * w + p2)
+    dth0 = c1 * w * root  # theta_p'(t0) / b
+    # homogeneous part from rest at t0: -theta_p(t0) cosh(p tau) - theta_p'(t0) sinh(p tau) / p, written so
+    # that the large a_c / p^2 of a slow block cancels analytically (1 - cosh x = -2 sinh^2(x / 2))
+    tau = half_period - t0
+    pt = jnp.minimum(p * tau, 30.0)  # e^30: far past any barrier, still finite squared in float32
+    ch, sh = jnp.cosh(pt), jnp.sinh(pt)
+    sh_p = tau * _sinhc(pt)  # sinh(p tau) / p
+    half = 0.5 * tau * _sinhc(0.5 * pt)  # sinh(p tau / 2) / p
+    theta = b * (-2.0 * a_crit * half * half - c1 * r * ch - dth0 * sh_p)  # at t = T (sin = 0)
+    omega = b * (-c1 * r * p * sh - a_crit * sh_p - dth0 * ch - c1 * w)  # cos(w T) = -1
+    th = jnp.clip(theta, 0.0, jnp.arctan2(d, h))
+    climbed = g * (h * jnp.cos(th) + d * jnp.sin(th) - h)
+    ratio = (0.5 * rho2 * omega * omega + climbed) / jnp.maximum(g * (R - h), EPS)
+    return jnp.where(r < 1.0, ratio, 0.0)
+
+
 # ------------------------------------------------------------------------------------------------ geometry
 class Geometry(NamedTuple):
     """Per object (``[K]``) and per direction (``[K, D]``) mechanics inputs."""
