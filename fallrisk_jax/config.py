@@ -60,10 +60,19 @@ class EarthquakeConfig:
     freq_lo_hz: float = 1.5  # dominant ground frequency, uniform over [lo, hi] across quakes
     freq_hi_hz: float = 5.0
     n_freq: int = 4  # frequency samples (quantile midpoints)
-    strong_s: float = 2.0  # duration of strong shaking (seconds): sets the number of half-cycles
+    strong_s: float = 1.6  # initial Params.strong_motion_s: effective duration of strong shaking (s); sets
+    #                        the number of half-cycles. Fitted to the simulated truth (calib/README.md) at
+    #                        its lower bound, the envelope's flat 0.4-2 s (energy-equivalent: 1.85 s)
+    pulse_freq_ratio: float = 0.5  # initial Params.pulse_freq_ratio: the damaging pulses' frequency / f_g.
+    #                                Fitted (calib/README.md) at its lower bound, the median frequency of
+    #                                the reference's velocity spectrum (acceleration spectrum: 0.83 f_g)
     pgd_per_pga_s2: float = 0.14  # peak ground displacement / peak acceleration (s^2): how far a ball,
     #                               which stays put while its support moves under it, can roll (sim.py's
     #                               records: median)
+    component_peak_share: float = 0.87  # peak of the shaking along one direction / pga (pga: the peak of the
+    #                                     horizontal magnitude |(a_x, a_y)|; scripts/derive_quake_defaults.py)
+    roll_after_share: float = 0.5  # share of that displacement still to come when an object topples (on
+    #                                the strongest pulse, mid-record): how far a toppled cylinder rolls
 
 
 @dataclass(frozen=True)

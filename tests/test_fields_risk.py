@@ -123,12 +123,16 @@ def test_quake_work_on_a_ball_closed_form(pga):
     cap = c * m * g * k * share * pga * g * q.pgd_per_pga_s2
     freqs = q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * (np.arange(q.n_freq) + 0.5) / q.n_freq
     for i, f in enumerate(freqs):
-        n = max(int(round(2 * f * q.strong_s)), 1)
-        ray = np.sqrt(-2 * np.log1p(-(np.arange(n) + 0.5) / n))
+        # n = 2 f T pulses (not an integer: the last counts by its fraction), the k-th largest at the
+        # Rayleigh quantile 1 - (k - 1/2) / n, the largest scaled to the peak
+        n = max(2 * f * q.strong_s, 1.0)
+        kk = np.arange(1, int(np.ceil(n)) + 1)
+        ray = np.sqrt(-2 * np.log(np.minimum((kk - 0.5) / n, 1.0)))
+        count = np.clip(n - kk + 1, 0, 1)
         T = 0.5 / f
         dv = [quad(lambda t, a=a, T=T: max(a * math.sin(math.pi * t / T) - c * g, 0.0), 0, T, limit=200)[0]
-              for a in pga * g * ray / ray[-1]]
-        energy = 0.5 * m * k * float(np.sum(np.square(dv)))
+              for a in pga * g * ray / ray[0]]
+        energy = 0.5 * m * k * float(np.sum(count * np.square(dv)))
         assert (energy < cap) == (pga < 0.1)
         assert float(load.w_slide[0, 0, i]) == pytest.approx(min(energy, cap), rel=2e-3)
     from fallrisk_jax.engine.pipeline import score_jit

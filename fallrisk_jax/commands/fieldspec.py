@@ -24,6 +24,8 @@ ALL = ("earthquake", "wind", "human")
 # config key -> Params physical name (init_params reads these keys)
 PARAM_KEYS = {
     "earthquake.pga_g": "pga_g",
+    "earthquake.strong_s": "strong_motion_s",
+    "earthquake.pulse_freq_ratio": "pulse_freq_ratio",
     "wind.speed_ms": "wind_speed_ms",
     "human.motion_scale": "motion_scale",
     "human.hand_mass_kg": "hand_mass_kg",

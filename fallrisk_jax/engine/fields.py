@@ -35,8 +35,15 @@ from scipy.special import ndtri
 
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params
-from fallrisk_jax.engine.physics import Geometry, barriers, directions, pulse_excess_velocity
-from fallrisk_jax.scene.device import EMPTY, Scene
+from fallrisk_jax.engine.physics import (
+    Geometry,
+    barriers,
+    directions,
+    pulse_excess_velocity,
+    rocking_pulse_ratio,
+    safe_sqrt,
+)
+from fallrisk_jax.scene.device import EMPTY, FAR, Scene
 
 Array = jax.Array
 
@@ -69,6 +76,7 @@ def _quantile_midpoints(n: int) -> np.ndarray:
 # pgd_per_pga_s2 (0.14 s^2): at r -> 0 the block stays put while the ground moves (and drifts on after it);
 # tests/test_sim.py re-measures it
 NEWMARK_R = (0.005, 0.01, 0.02, 0.035, 0.05, 0.1, 0.2, 0.4)
+CYLINDER_MOBILITY = 2.0 / 3.0  # m / (m + I / r^2), I = 1/2 m r^2: a solid cylinder rolling on its side
 NEWMARK_SHARE = (1.1444, 0.983, 0.7466, 0.558, 0.4366, 0.2593, 0.1225, 0.0352)
 
 
@@ -79,31 +87,42 @@ def newmark_share(r: Array) -> Array:
                       jnp.asarray(NEWMARK_SHARE, log_r.dtype))
 
 
+STRONG_MOTION_MAX_S = 2.6  # the upper bound of Params.strong_motion_s (params.BOUNDS): the static pulse slots
+
+
+def pulse_amplitudes(freqs: Array, strong_s: Array, freq_hi_hz: float) -> tuple[Array, Array]:
+    """``(amp, count)`` ``[F, N]``: the half-cycle pulses of a quake of dominant frequency ``f`` and
+    strong-motion duration ``T``, largest first: ``n = 2 f T`` of them (continuous in ``T``: the last one
+    counts by its fraction, ``count = clip(n - k + 1, 0, 1)`` for the ``k``-th), amplitudes the Rayleigh
+    quantiles ``sqrt(2 ln(n / (k - 1/2)))`` of a narrow-band Gaussian process's peaks, over the largest's
+    ``sqrt(2 ln 2n)`` so that it is the peak ground acceleration. At an integer ``n`` these are the ``n``
+    quantile midpoints ``(i + 1/2) / n`` of the Rayleigh law. ``N`` is static: ``2 f_hi x 2.6 s``."""
+    n_max = int(np.ceil(2 * freq_hi_hz * STRONG_MOTION_MAX_S))
+    n = jnp.maximum(2.0 * freqs * strong_s, 1.0)[:, None]  # [F, 1]
+    k = jnp.arange(1, n_max + 1, dtype=freqs.dtype)[None, :]
+    count = jnp.clip(n - k + 1.0, 0.0, 1.0)
+    r = safe_sqrt(2.0 * jnp.log(n / jnp.minimum(k - 0.5, n)))
+    return r / jnp.sqrt(2.0 * jnp.log(2.0 * n)), count
+
+
 def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     q = cfg.earthquake
     g = cfg.physics.gravity
     D = cfg.physics.n_directions
     dtype = geom.mass.dtype
     f_np = q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * _quantile_midpoints(q.n_freq)
-    freqs = jnp.asarray(f_np, dtype)
-    a_peak = params.pga_g * g
-    # half-cycle pulses per quake at each frequency (padded to a static maximum with zero amplitude)
-    n_max = int(np.ceil(2 * q.freq_hi_hz * q.strong_s))
-    n_f = np.maximum(np.round(2 * f_np * q.strong_s), 1).astype(int)
-    # Rayleigh quantiles of N pulse amplitudes, the largest mapped to the peak
-    amp = np.zeros((q.n_freq, n_max))
-    for i, n in enumerate(n_f):
-        qq = (np.arange(n) + 0.5) / n
-        r = np.sqrt(-2 * np.log1p(-qq))
-        amp[i, :n] = r / r[-1]
-    amp = jnp.asarray(amp, dtype)  # [F, N] share of the peak (0 = no pulse)
+    freqs = jnp.asarray(f_np, dtype) * params.pulse_freq_ratio  # the pulses' frequency at each f_g sample
+    # the pulses act along u_d: the shaking's component there peaks at a share of the magnitude's peak (pga)
+    a_peak = params.pga_g * g * q.component_peak_share
+    # [F, N]: the pulses' shares of the peak and how much each counts
+    amp, count = pulse_amplitudes(freqs, params.strong_motion_s, q.freq_hi_hz)
     half_period = 0.5 / freqs  # [F]
     a = a_peak * amp  # [F, N]
 
     mu_g = (geom.friction * g)[:, None, None, None]  # [K,1,1,1]
     dv_slide = pulse_excess_velocity(a[None, None], mu_g, half_period[None, None, :, None])  # [K,1,F,N]
     # a ball rolls (threshold c_rr g) and keeps only ``mobility`` of that energy in its COM's motion
-    w_slide = 0.5 * (geom.mass * geom.mobility)[:, None, None] * jnp.sum(dv_slide ** 2, axis=-1)  # [K,1,F]
+    w_slide = 0.5 * (geom.mass * geom.mobility)[:, None, None] * jnp.sum(count * dv_slide ** 2, axis=-1)
     # ... and, barely resisted, it stays put while the ground moves under it: it rolls ``mobility`` x the
     # displacement of a Newmark block with yield c_rr g, a share of the peak ground displacement that falls
     # with r = c_rr g / pga (work c_rr m g x against the barrier c_rr m g s)
@@ -114,12 +133,38 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     w_slide = jnp.broadcast_to(w_slide, (geom.mass.shape[0], D, q.n_freq))
 
     h = geom.h[:, None]
-    a_tip = g * geom.d_tip / h  # [K, D]
-    dv_tip = pulse_excess_velocity(a[None, None], a_tip[:, :, None, None], half_period[None, None, :, None])
     i_pivot = geom.inertia[:, None] + geom.mass[:, None] * (geom.d_tip ** 2 + h * h)  # [K, D]
-    w_tip = (0.5 * (geom.mass[:, None] * h) ** 2 / i_pivot)[..., None] * jnp.sum(dv_tip ** 2, axis=-1)
+    rho2 = (i_pivot / geom.mass[:, None])[:, :, None, None]  # I_O / m
+    ratio = rocking_pulse_ratio(a[None, None], geom.d_tip[:, :, None, None], h[:, :, None, None],
+                                half_period[None, None, :, None], rho2, g)  # [K, D, F, N]
+    w_tip = barriers(geom, g).tip[..., None] * jnp.sum(count * ratio, axis=-1)
     weight = jnp.full(w_tip.shape, 1.0 / (D * q.n_freq), dtype)
-    return Load(weight, w_slide, w_tip, jnp.asarray(1.0, dtype))
+    return Load(weight, w_slide, w_tip, lying_roll_off(geom, params, cfg))
+
+
+def lying_roll_off(geom: Geometry, params: Params, cfg: Config) -> Array:
+    """``[K, D]``: the earthquake's ``agitation`` of a cylinder toppled toward ``u_d``, the share of its open
+    rolling sides (``+-90 deg``, no wall, not the floor) toward which the rest of the quake rolls it off.
+
+    Lying on its side it is a rolling body (mobility ``m / (m + I / r^2) = 2/3`` for a solid cylinder,
+    resistance ``c_rr``) that, like the ball, stays put while its support moves under it: it rolls ``2/3`` of
+    a Newmark block's displacement (``newmark_share(c_rr / pga) x pgd``), of which only the share left after
+    it toppled (``earthquake.roll_after_share``; it topples on the strongest pulse, mid-record) carries it
+    further.  It leaves toward a side when that distance beats the side's edge distance ``s_exit`` (compared
+    as rolling work against the rolling barrier ``c_rr m g s``, with the risk indicator's ratio softness
+    ``tau``).  Without this (agitation 1) every bottle that toppled on a large table rolled off it.
+    """
+    q, g = cfg.earthquake, cfg.physics.gravity
+    D = geom.s_exit.shape[1]
+    c_rr = cfg.physics.rolling_resistance
+    pgd = params.pga_g * g * q.pgd_per_pga_s2
+    x_roll = CYLINDER_MOBILITY * newmark_share(c_rr / params.pga_g) * pgd * q.roll_after_share
+    open_ = (1.0 - geom.wall.astype(x_roll.dtype)) * (geom.s_exit < 0.5 * FAR)
+    ind = jax.nn.sigmoid((jnp.log(jnp.maximum(x_roll, 1e-9)) - jnp.log(jnp.maximum(geom.s_exit, 1e-9)))
+                         / params.tau)
+    sides = [jnp.roll(x, shift, axis=1) for x in (open_, open_ * ind) for shift in (-(D // 4), D // 4)]
+    n_open = sides[0] + sides[1]
+    return jnp.where(n_open > 0, (sides[2] + sides[3]) / jnp.maximum(n_open, 1e-9), 0.0)
 
 
 # ------------------------------------------------------------------------------------------------ wind

@@ -37,6 +37,11 @@ class Params(NamedTuple):
     log_path_temperature: log temperature of the soft shortest paths (units of one step's cost).
     log_pga_g:           log peak ground acceleration of the earthquake field, in g.
     log_wind_speed:      log mean wind speed, m/s.
+    log_strong_motion_s: log effective strong-motion duration of the earthquake, s (sets its pulse count
+                         ``2 f T``; the reference envelope's energy-equivalent duration is 1.85 s).
+    log_pulse_freq_ratio: log frequency of the quake's damaging half-cycle pulses over its ground-filter
+                         frequency f_g (the Clough-Penzien acceleration spectrum peaks at 0.83 f_g, its
+                         velocity spectrum's median is 0.51 f_g).
     """
 
     log_mass_scale: Array
@@ -49,6 +54,8 @@ class Params(NamedTuple):
     log_path_temperature: Array
     log_pga_g: Array
     log_wind_speed: Array
+    log_strong_motion_s: Array
+    log_pulse_freq_ratio: Array
 
     @property
     def mass_scale(self):
@@ -90,6 +97,14 @@ class Params(NamedTuple):
     def wind_speed(self):
         return jnp.exp(self.log_wind_speed)
 
+    @property
+    def strong_motion_s(self):
+        return jnp.exp(self.log_strong_motion_s)
+
+    @property
+    def pulse_freq_ratio(self):
+        return jnp.exp(self.log_pulse_freq_ratio)
+
 
 # physical name -> (leaf, to unconstrained, from unconstrained)
 PHYSICAL = {
@@ -103,6 +118,8 @@ PHYSICAL = {
     "path_temperature": ("log_path_temperature", math.log, math.exp),
     "pga_g": ("log_pga_g", math.log, math.exp),
     "wind_speed_ms": ("log_wind_speed", math.log, math.exp),
+    "strong_motion_s": ("log_strong_motion_s", math.log, math.exp),
+    "pulse_freq_ratio": ("log_pulse_freq_ratio", math.log, math.exp),
 }
 # bounds on the physical values (fitting clips to these; params.json outside them is refused)
 BOUNDS = {
@@ -116,6 +133,11 @@ BOUNDS = {
     "path_temperature": (1e-3, 0.5),
     "pga_g": (0.01, 3.0),
     "wind_speed_ms": (0.1, 60.0),
+    # the reference quake's envelope: a flat 1.6 s (0.4-2 s) plus the ramp and the decay at most (2.6 s)
+    "strong_motion_s": (1.6, 2.6),
+    # the reference's Clough-Penzien spectrum (scripts/derive_quake_defaults.py): from its velocity spectrum's
+    # median (0.51 f_g) to the ground filter's own frequency
+    "pulse_freq_ratio": (0.5, 1.0),
 }
 
 
@@ -132,6 +154,8 @@ def init_params(cfg: Config, dtype=jnp.float32) -> Params:
         "path_temperature": cfg.human.path_temperature,
         "pga_g": cfg.earthquake.pga_g,
         "wind_speed_ms": cfg.wind.speed_ms,
+        "strong_motion_s": cfg.earthquake.strong_s,
+        "pulse_freq_ratio": cfg.earthquake.pulse_freq_ratio,
     }
     return from_physical(phys, dtype=dtype)
 
