@@ -101,7 +101,8 @@ def test_shelf_walls_keep_objects_in():
 
 @pytest.mark.parametrize("pga", [0.012, 0.5])
 def test_quake_work_on_a_ball_closed_form(pga):
-    """A ball's quake work toward each direction: the pulses' excess velocities over the rolling threshold
+    """A ball's quake work toward each direction: the pulses' (peak: component_peak_share x pga) excess
+    velocities over the rolling threshold
     c_rr g (by quadrature), summed as for a block, at mobility 5/7, 1/2 m k sum dv^2; but no more than rolling
     k x the Newmark block's displacement, NEWMARK_SHARE(r = c_rr / pga) x pga g tau^2, against c_rr m g. At
     0.012 g the sum is the smaller, at 0.5 g the cap; the tipping work meets a FAR barrier (p_topple 0)."""
@@ -121,7 +122,9 @@ def test_quake_work_on_a_ball_closed_form(pga):
     share = np.interp(np.log(np.clip(c / pga, F.NEWMARK_R[0], F.NEWMARK_R[-1])), np.log(F.NEWMARK_R),
                       F.NEWMARK_SHARE)
     cap = c * m * g * k * share * pga * g * q.pgd_per_pga_s2
-    freqs = q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * (np.arange(q.n_freq) + 0.5) / q.n_freq
+    # pulses at pulse_freq_ratio x each ground frequency, peaking at the one-direction share of the pga
+    f_g = q.freq_lo_hz + (q.freq_hi_hz - q.freq_lo_hz) * (np.arange(q.n_freq) + 0.5) / q.n_freq
+    freqs = f_g * q.pulse_freq_ratio
     for i, f in enumerate(freqs):
         # n = 2 f T pulses (not an integer: the last counts by its fraction), the k-th largest at the
         # Rayleigh quantile 1 - (k - 1/2) / n, the largest scaled to the peak
@@ -131,7 +134,7 @@ def test_quake_work_on_a_ball_closed_form(pga):
         count = np.clip(n - kk + 1, 0, 1)
         T = 0.5 / f
         dv = [quad(lambda t, a=a, T=T: max(a * math.sin(math.pi * t / T) - c * g, 0.0), 0, T, limit=200)[0]
-              for a in pga * g * ray / ray[0]]
+              for a in q.component_peak_share * pga * g * ray / ray[0]]
         energy = 0.5 * m * k * float(np.sum(count * np.square(dv)))
         assert (energy < cap) == (pga < 0.1)
         assert float(load.w_slide[0, 0, i]) == pytest.approx(min(energy, cap), rel=2e-3)

@@ -6,12 +6,15 @@ the work available against each barrier (sliding, tipping) in joules.  The risk 
 ``Load`` into ``p_fall`` / ``risk_J`` without knowing which field made it, so new fields (the human field)
 plug in by registering a function in ``FIELDS``.
 
-* ``earthquake``: horizontal ground shaking through the contact surface; per quake a dominant frequency
-  f ~ U[lo, hi] and ``N = 2 f T_strong`` half-cycle pulses whose amplitudes follow the Rayleigh law of a
-  narrow-band Gaussian process scaled so the largest is the peak ground acceleration.  Each pulse pumps
-  ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and ``(m h)^2 dv_tip^2 / 2 I_pivot`` into
-  rocking about the pivot edge (``dv_tip = integral (a - g d / h)^+``, Housner's rocking block); pulses of
-  random phase add their energies. A ball rolls (``physics``): in its support's frame it moves as ``mobility``
+* ``earthquake``: horizontal ground shaking through the contact surface; per quake a ground frequency
+  f_g ~ U[lo, hi], pulses at ``f = pulse_freq_ratio x f_g`` and ``N = 2 f T_strong`` half-cycle pulses whose
+  amplitudes follow the Rayleigh law of a narrow-band Gaussian process scaled so the largest is the peak of
+  the shaking along one direction (``component_peak_share x pga``: pga is the peak of the horizontal
+  magnitude).  Each pulse pumps ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and, into
+  rocking about the pivot edge, the energy of Housner's rocking block at the end of the pulse
+  (``physics.rocking_pulse_ratio``); pulses of random phase add their energies. A toppled cylinder rolls
+  off only toward an edge the rest of the quake carries it to (``lying_roll_off``, the Load's agitation).
+  A ball rolls (``physics``): in its support's frame it moves as ``mobility``
   (5/7) x a sliding block whose friction is the rolling resistance (Newmark's block; the validator's MuJoCo
   ball follows it within 4 %, tests/test_sim.py). Its energy is the same pulse sum at ``mobility`` with
   ``c_rr g`` as the threshold, but no more than what rolling ``mobility x`` the block's displacement takes: a
@@ -55,9 +58,10 @@ class Load(NamedTuple):
              its own rate).
     w_slide: work available against the sliding barrier (J).
     w_tip:   work available against the tipping barrier toward ``u_d`` (J).
-    agitation: [] or [K]: does the disturbance go on shaking an object after it toppled, in every horizontal
-             direction (1: an earthquake; 0: a gust along the axis of a fallen bottle, a single blow)? A
-             toppled cylinder that is still shaken rolls off its support unless walls stop it.
+    agitation: [], [K] or [K, D]: does the disturbance go on shaking an object after it toppled toward u_d
+             far enough to roll it off (the earthquake: ``lying_roll_off``; 0: a gust along the axis of a
+             fallen bottle, a single blow)? A toppled cylinder that is still shaken rolls off its support
+             unless walls stop it.
     """
 
     weight: Array
