@@ -46,12 +46,13 @@ MARGIN = 40.0
 def reference(weight, w_slide, w_tip, agitation, b_slide, b_tip, wall, fall, topple, off_after_tip, roll_off):
     """Exhaustive sum over (object, direction, sample, lands-off branch, rolls-off branch): float64 numpy."""
     K, D, S = weight.shape
-    agitation = np.broadcast_to(np.asarray(agitation, float), (K,))
+    agitation = np.asarray(agitation, float)  # [], [K] or [K, D] (the earthquake's per-direction roll-off)
+    agitation = np.broadcast_to(agitation[:, None] if agitation.ndim == 1 else agitation, (K, D))
     p_fall, risk, p_topple = np.zeros(K), np.zeros(K), np.zeros(K)
     for k, d, s in itertools.product(range(K), range(D), range(S)):
         slides = (not wall[k, d]) and w_slide[k, d, s] >= b_slide[k, d]
         tips = w_tip[k, d, s] >= b_tip[k, d]
-        p_land, p_roll = off_after_tip[k, d], agitation[k] * roll_off[k, d]
+        p_land, p_roll = off_after_tip[k, d], agitation[k, d] * roll_off[k, d]
         for lands_off, rolls_off in itertools.product((False, True), repeat=2):
             p = weight[k, d, s] * (p_land if lands_off else 1 - p_land) \
                 * (p_roll if rolls_off else 1 - p_roll)

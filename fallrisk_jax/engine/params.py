@@ -197,7 +197,10 @@ class Space:
         return self.cls(**{k: jnp.asarray(leaves[k], dtype) for k in self.cls._fields})
 
     def to_physical(self, theta) -> dict[str, float]:
-        return {name: float(back(float(getattr(theta, leaf))))
+        """Physical values, clamped to the bounds: a default on a bound (the fitted quake pulses) must survive
+        the float32 round trip through its unconstrained leaf and back (``from_physical`` refuses outside)."""
+        return {name: min(max(float(back(float(getattr(theta, leaf)))), self.bounds[name][0]),
+                          self.bounds[name][1])
                 for name, (leaf, _, back) in self.physical.items()}
 
     def box(self, dtype=jnp.float32):
