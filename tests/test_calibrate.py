@@ -208,14 +208,26 @@ def test_any_of_is_the_union_of_independent_events():
 
 
 def test_engine_loss_gradient_matches_finite_differences(setup):
-    """jax.test_util.check_grads of the calibration loss w.r.t. every Params leaf (wind field)."""
+    """jax.test_util.check_grads of the calibration loss w.r.t. every Params leaf (wind field), in float64
+    (eps 1e-4, rtol 1e-3): in float32 the eps = 1e-2 that rounding needs leaves a ~6 % truncation error in
+    some random directions, which no tolerance separates from a wrong gradient."""
     from jax.test_util import check_grads
-    cfg, specs, scenes, truth, p = setup
+
+    from fallrisk_jax.engine.pipeline import stack_scenes
+    from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
+
+    cfg, specs, _, truth, p = setup
     pairs, juds = generated_data(specs, p, n=50)
-    data = calibrate.encode(pairs[::50], juds, [s.name for s in specs], scenes_index(specs))
-    start = from_physical({"friction_scale": 0.9, "mass_scale": 1.2, "tau": 0.3}, base=init_params(cfg))
-    check_grads(jax.jit(lambda q: calibrate.loss_fn(q, scenes, data, cfg, FIELDS)), (start,), order=1,
-                modes=("rev",), eps=1e-2, atol=2e-3, rtol=2e-2)
+    with jax.enable_x64(True):
+        sh = common_shapes([needed_shapes(s, cfg) for s in specs])
+        scenes = stack_scenes([build_scene(s, cfg, sh, dtype=jnp.float64) for s in specs])
+        data = calibrate.encode(pairs[::50], juds, [s.name for s in specs], scenes_index(specs))
+        data = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64) if x.dtype == jnp.float32 else x, data)
+        start = from_physical({"friction_scale": 0.9, "mass_scale": 1.2, "tau": 0.3},
+                              base=init_params(cfg, dtype=jnp.float64))
+        f = jax.jit(lambda q: calibrate.loss_fn(q, scenes, data, cfg, FIELDS))
+        assert f(start).dtype == jnp.float64
+        check_grads(f, (start,), order=1, modes=("rev",), eps=1e-4, atol=1e-6, rtol=1e-3)
 
 
 class Gain(NamedTuple):

@@ -83,9 +83,11 @@ def test_pulse_amplitudes_are_rayleigh_quantile_midpoints_at_an_integer_count():
 
 def test_a_toppled_bottle_rolls_off_near_an_edge_not_from_the_middle():
     """Two slender bottles (r 3 cm, 30 cm tall: they topple at 0.7 g) on a 1.2 x 0.8 m table: one in the
-    middle, 0.4 m from the long edges it would roll toward, one 7 cm from a long edge. Both topple about as
-    often; the middle one mostly stays on the table (rolled ~0.1 m), the edge one leaves."""
-    d = scene_dict([cup("middle", (0.0, 0.0), r=0.03, h=0.3), cup("edge", (0.0, 0.33), r=0.03, h=0.3)])
+    middle, 0.4 m from the long edges it would roll toward, one 4 cm from a long edge. Both topple about as
+    often; the middle one stays on the table, the edge one leaves (a toppled bottle rolls ~5 cm: 2/3 x the
+    Newmark displacement of the reference quake, whose ground displacement, 0.0427 s^2 x pga, is a third of
+    the old records'; at 7 cm from the edge it leaves in 0.41)."""
+    d = scene_dict([cup("middle", (0.0, 0.0), r=0.03, h=0.3), cup("edge", (0.0, 0.36), r=0.03, h=0.3)])
     r, *_ = run(d, ("earthquake",), {"earthquake.pga_g": 0.7})
     p_mid, p_edge = r["middle"]["earthquake"][0], r["edge"]["earthquake"][0]
     assert p_edge > 0.5 and p_mid < 0.25, (p_mid, p_edge)
