@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import lru_cache, partial
+from typing import Any  # jax.Device is a variable to type checkers: devices are typed Any
 
 import jax
 import jax.numpy as jnp
@@ -61,7 +62,7 @@ def _vmapped(cfg: Config, fields: tuple[str, ...]):
 
 
 def score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind"),
-                *, devices: Sequence[jax.Device] | None = None) -> dict[str, FieldRisk]:
+                *, devices: Sequence[Any] | None = None) -> dict[str, FieldRisk]:
     """``scenes`` stacked along a leading axis (same padded shapes) -> ``FieldRisk`` with ``[B, K]``
     leaves.
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import lru_cache, partial
+from typing import Any  # jax.Device is a variable to type checkers: devices are typed Any
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +32,7 @@ def batch_size(tree) -> int:
     return int(np.shape(leaves[0])[0])
 
 
-def scene_mesh(devices: Sequence[jax.Device]) -> Mesh:
+def scene_mesh(devices: Sequence[Any]) -> Mesh:
     """A one-axis mesh named ``scenes`` over ``devices``."""
     return Mesh(np.asarray(list(devices), dtype=object), (AXIS,))
 
@@ -113,7 +114,7 @@ def _per_device(padded, rep, local, mesh: Mesh, sharding: NamedSharding):
         *outs)
 
 
-def map_sharded(fn, batched, replicated, devices: Sequence[jax.Device], how: str | None = None, local=None):
+def map_sharded(fn, batched, replicated, devices: Sequence[Any], how: str | None = None, local=None):
     """``fn(batched, replicated)`` with ``batched`` (leading scene axis) sharded over ``devices``.
 
     ``fn`` must map its batch rows independently (a ``vmap``) and be hashable and stable across calls (one
