@@ -12,7 +12,6 @@ Grid conventions
 """
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -70,11 +69,28 @@ def direction_costs(walk, cost):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# exact distances (host, scipy: the solver's starting upper bound and the tests' reference)
+# exact distances (device: min-plus raster sweeps) and the scipy graph of the same steps (host reference)
 # ----------------------------------------------------------------------------------------------------------
+def hard_distances(c, sources):
+    """Exact shortest-path distances [S, X, Y] from ``sources`` ([S, 2] int; BIG where unreachable): the
+    min-plus fixed point D = min(source term, min_k D(v - d_k) + c_k(v)) by raster sweeps on device
+    (``sweep.minplus_solve``, until nothing changes; equal to scipy's Dijkstra on ``grid_graph(c)``, tested).
+    Jit- and vmap-compatible; no gradient."""
+    from fallrisk_jax.human.sweep import minplus_solve
+
+    c = lax.stop_gradient(jnp.asarray(c))
+    X, Y = c.shape[1:]
+    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
+    onehot = (jnp.arange(X)[None, :, None] == sources[:, 0, None, None]) & \
+             (jnp.arange(Y)[None, None, :] == sources[:, 1, None, None])
+    b = jnp.where(onehot, 0.0, BIG).astype(c.dtype)
+    big = jnp.asarray(BIG, c.dtype)
+    return minplus_solve(jnp.minimum(c, big)[:, None], b, big)     # the costs broadcast over the sources
+
+
 def grid_graph(c):
     """Host: direction costs ``c [8, X, Y]`` (``direction_costs``) -> scipy CSR graph over cells ``x * Y + y``
-    (blocked steps, cost >= BIG / 2, left out). Used for the hard distances and by the benchmark's
+    (blocked steps, cost >= BIG / 2, left out): the independent reference of the tests and the benchmark's
     Dijkstra."""
     from scipy.sparse import csr_matrix
 
@@ -88,28 +104,3 @@ def grid_graph(c):
         w.append(c[k][vx, vy])
     N = X * Y
     return csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(N, N))
-
-
-def _dijkstra_host(c, sources):
-    from scipy.sparse.csgraph import dijkstra
-    c = np.asarray(c, np.float64)
-    _, X, Y = c.shape
-    sources = np.asarray(sources).reshape(-1, 2).astype(np.int64)
-    sx = np.clip(sources[:, 0], 0, X - 1)
-    sy = np.clip(sources[:, 1], 0, Y - 1)
-    D = dijkstra(grid_graph(c), indices=sx * Y + sy, min_only=False).reshape(-1, X, Y)
-    D = np.where(np.isfinite(D), D, BIG)
-    D32 = D.astype(np.float32)
-    return np.where(D32 < D, np.nextafter(D32, np.float32(np.inf)), D32)  # rounded up: still an upper bound
-
-
-def hard_distances(c, sources):
-    """Exact shortest-path distances [S, X, Y] from ``sources`` (scipy Dijkstra on the host; BIG where
-    unreachable), rounded up to float32 (the callback returns float32 in either precision mode). No
-    gradient."""
-    c = lax.stop_gradient(jnp.asarray(c))
-    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
-    D = jax.pure_callback(_dijkstra_host,
-                          jax.ShapeDtypeStruct((sources.shape[0],) + c.shape[1:], jnp.float32),
-                          c, sources, vmap_method="sequential")
-    return D.astype(c.dtype)

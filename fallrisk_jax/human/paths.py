@@ -16,7 +16,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from fallrisk_jax.human.grid import (
@@ -80,14 +79,13 @@ def _source_costs(shape, sources, dtype):
 
 
 def _soft_from_sources(c, sources, T, tol, max_rounds):
-    """``(c, T, srcc, V, sched)``: the inputs as arrays, the source term, the soft distances from ``sources``
-    and the schedule of their last pass."""
+    """``(c, T, srcc, V)``: the inputs as arrays, the source term and the soft distances from ``sources``."""
     c = jnp.asarray(c)
     T = jnp.asarray(T, c.dtype)
     sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
     srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    V, sched = _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), int(max_rounds))
-    return c, T, srcc, V, sched
+    V = _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), int(max_rounds))
+    return c, T, srcc, V
 
 
 @partial(jax.jit, static_argnames=("tol", "max_rounds"))
@@ -110,7 +108,7 @@ def soft_distances(grid: FloorGrid, sources, T, tol=1e-4, max_rounds=100):
 def _flows(c, sources, T, targets, tol, lin_rtol, half=False):
     """(visits, inflow, V, g) as in ``edge_flows``; half=True: targets weighted g_t = 1 / V_s(t) (t != s), for
     the half-trip estimator of ``primary_field``."""
-    c, T, srcc, V, sched = _soft_from_sources(c, sources, T, tol, 100)
+    c, T, srcc, V = _soft_from_sources(c, sources, T, tol, 100)
     reach = V < BIG / 2
     if half:
         ok = reach & (srcc > 0) & (V > 0)
@@ -120,7 +118,7 @@ def _flows(c, sources, T, targets, tol, lin_rtol, half=False):
     else:
         g = jnp.where(reach, targets, 0.0).astype(c.dtype)
     P = _pred_weights(V, c, T, srcc)
-    lam = _lin_solve_T(P, g, sched, float(lin_rtol))
+    lam = _lin_solve_T(P, g, float(lin_rtol))
     return lam, jnp.moveaxis(P * lam[None], 0, 1), V, g
 
 
@@ -137,25 +135,49 @@ def edge_flows(c, sources, T, targets=None, tol=1e-4, lin_rtol=2e-6):
     return _flows(c, sources, T, targets, tol, lin_rtol)
 
 
-def stratified_sources(walk, key, n_sources):
-    """One random walkable cell per block of a ~sqrt(n) x sqrt(n) partition of the grid (jittable).
+def _cell_gumbel(key, X, Y):
+    """[X, Y] Gumbel noise keyed by each cell's coordinates (``fold_in(fold_in(key, x), y)``): the noise of a
+    cell does not depend on the grid's size, so a room padded for a batch draws the same numbers."""
+    def at(x, y):
+        return jax.random.gumbel(jax.random.fold_in(jax.random.fold_in(key, x), y))
 
-    Returns (sources [B, 2] int, weights [B] = walkable cells in each block; 0 for empty blocks).
-    Weighting each source by its block's size keeps the all-pairs average unbiased with less variance
-    than plain random sources.
+    return jax.vmap(lambda x: jax.vmap(lambda y: at(x, y))(jnp.arange(Y)))(jnp.arange(X))
+
+
+def _extent(any_line):
+    """(first index, count) of the True span of a 1-D mask (0, len) when empty."""
+    n = any_line.shape[0]
+    lo = jnp.argmax(any_line)
+    hi = n - 1 - jnp.argmax(any_line[::-1])
+    ok = jnp.any(any_line)
+    return jnp.where(ok, lo, 0), jnp.where(ok, hi - lo + 1, n)
+
+
+def stratified_sources(walk, key, n_sources):
+    """One random walkable cell per block of a ~sqrt(n) x sqrt(n) partition of the walkable cells' bounding
+    box (jittable).
+
+    Returns (sources [n_sources, 2] int, weights [n_sources] = walkable cells in each block; 0 for empty
+    blocks and for the slots beyond the kx * ky <= n_sources blocks). Weighting each source by its block's
+    size keeps the all-pairs average unbiased with less variance than plain random sources. The blocks
+    (kx x ky, kx from the box's aspect ratio) and the per-cell noise (``_cell_gumbel``) depend only on the
+    walkable cells and their coordinates, not on the grid's size: the same room alone or padded with blocked
+    cells for a batch gets the same sources.
     """
     walk = jnp.asarray(walk).astype(bool)
     X, Y = walk.shape
-    kx = max(1, int(round(np.sqrt(n_sources * X / Y))))
-    ky = max(1, int(round(n_sources / kx)))
-    bx = (jnp.arange(X) * kx) // X
-    by = (jnp.arange(Y) * ky) // Y
-    block = (bx[:, None] * ky + by[None, :]).reshape(-1)
-    score = jnp.where(walk.reshape(-1), jax.random.gumbel(key, (X * Y,)), -jnp.inf)
-    B = kx * ky
-    member = block[None, :] == jnp.arange(B)[:, None]               # [B, N]
+    n = int(n_sources)
+    x0, nx = _extent(jnp.any(walk, axis=1))
+    y0, ny = _extent(jnp.any(walk, axis=0))
+    kx = jnp.clip(jnp.round(jnp.sqrt(n * nx / ny)), 1, n).astype(jnp.int32)
+    ky = jnp.maximum(n // kx, 1)
+    bx = ((jnp.arange(X) - x0) * kx) // nx
+    by = ((jnp.arange(Y) - y0) * ky) // ny
+    block = jnp.where(walk, bx[:, None] * ky + by[None, :], -1).reshape(-1)   # -1: not walkable
+    score = jnp.where(block >= 0, _cell_gumbel(key, X, Y).reshape(-1), -jnp.inf)
+    member = block[None, :] == jnp.arange(n)[:, None]                # [n, N]
     idx = jnp.argmax(jnp.where(member, score[None, :], -jnp.inf), axis=1)
-    weights = jnp.sum(member & walk.reshape(-1)[None, :], axis=1)
+    weights = jnp.sum(member, axis=1)
     return jnp.stack([idx // Y, idx % Y], axis=1), weights
 
 

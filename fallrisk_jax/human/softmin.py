@@ -2,14 +2,17 @@
 
 Numerics
 --------
-Soft distances are solved by Gauss-Seidel passes over the cells sorted by distance from each source (buckets
-of width <= half a step cost, all sources vectorised per window; the sort runs on the host via
-``pure_callback``, no gradient). The first pass follows the exact (hard) distances from scipy's Dijkstra,
-which are also the starting upper bound; the next passes are re-sorted by the current soft estimate (the hard
-order misplaces cells where the path entropy jumps), and each pass is linear (E = exp(-(V - r) / T) relative
-to the previous estimate r, so no exp inside the sequential loop). About 5 passes reach tol; the order only
-sets the speed, not the fixed point of the full all-paths recursion. The flow solves use the same schedule
-(reverse order for the flow toward the source).
+Everything runs on device, jit- and vmap-compatible (no host callback, no sort). The exact (hard) distances
+come from a min-plus fixed point (``grid.hard_distances``: raster sweeps until nothing changes). The soft
+distances are a linear system in the exp domain relative to a reference r, E = exp(-(V - r) / T),
+E = b + A E, solved by alternating raster Gauss-Seidel sweeps (``sweep.linear_solve``: +x, -x, +y, -y per
+round; each sweep carries the solution along every path whose steps all advance along its axis, so a few
+rounds converge, and no exp runs inside the sweeps). The first round runs relative to the hard distances (an
+upper bound, E grows monotonically from 1), then the estimate becomes the reference (on a 128 x 128 grid the
+tied shortest paths alone make E reach e^86 relative to the hard distances, near the float32 limit) and the
+rounds go on until no V changes by more than ``tol``. The sweep order only sets the speed, not the fixed
+point of the full all-paths recursion. The flow solves (expected visits) are linear systems of the same form
+solved by the same sweeps.
 Gradients never go through the iterations: the soft distances carry a custom VJP at the fixed point (one
 linear adjoint solve with the soft-min policy), and the expected-visit flow is a linear solve with its own
 custom VJP, so ``primary_field`` is itself differentiable in ``T`` and ``grid.cost``.
@@ -17,14 +20,13 @@ custom VJP, so ``primary_field`` is itself differentiable in ``T`` and ``grid.co
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from fallrisk_jax.human.grid import BIG, OFFSETS, OPPOSITE, _shift, _shifted_all
+from fallrisk_jax.human.sweep import _to_lines, linear_rounds, linear_solve
 
 
 def _softmin_exps(terms, T):
@@ -64,194 +66,57 @@ def _jacobi(V, c, T, srcc):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# ordered Gauss-Seidel schedule (cells sorted by distance from each source; order from the host, no gradient)
+# soft distances in the exp domain, relative to a reference r (raster sweeps, ``sweep.linear_solve``)
 # ----------------------------------------------------------------------------------------------------------
-# Layout: S sources on the *padded* grid [S, X + 2, Y + 2] (a blocked border, so every neighbour of a cell is
-# a slot) flattened, plus one "nowhere" slot at S * Np. A schedule lists the reachable (source, cell) slots
-# sorted by floor(key / delta), key = the current distance estimate, delta <= half the smallest step cost: a
-# step with weight above exp(-(c_min - delta) / T) always comes from an earlier bucket. Values live in
-# *schedule order* (positions 0 .. S X Y + W - 1, then a sentinel position that stays 0 or BIG), so a window
-# of W consecutive positions is read with one gather of its 8 neighbour positions and written with one
-# dynamic_update_slice. Every bucket starts a window (larger buckets are split); a window running into the
-# next bucket is harmless (those entries are recomputed in their own window).
-#
-# Soft distances are solved in the linear domain relative to a reference r (the previous estimate):
-# E(v) = exp(-(V(v) - r(v)) / T) obeys E = b + A E with A_k(v) = exp(-(r(v - d_k) + c_k(v) - r(v)) / T), a
-# linear Gauss-Seidel pass needs no exp, and E stays O(1). Starting from the hard distances (an upper bound;
-# the soft-min operator is monotone, so the passes decrease monotonically to the fixed point), the first pass
-# runs in the hard order, which misorders cells near ridges of the path entropy (it leaves errors of 4
-# step-costs on the benchmark grid, hence 9-10 passes in that order alone); the schedule is then re-sorted
-# (and re-referenced) by the current estimate after each of the first two passes, after which 2-3 more passes
-# reach tol = 1e-3 (5 in all on the benchmark grid). Re-sorting costs about three passes (host sort, new
-# neighbour table, new weights), so it is not repeated after that unless E grows large.
+# E(v) = exp(-(V(v) - r(v)) / T) obeys the linear system E = b + A E with
+# A_k(v) = exp(-(r(v - d_k) + c_k(v) - r(v)) / T), b(v) = exp(-(srcc(v) - r(v)) / T): the sweeps need no exp.
+# The reference only scales the unknowns (Gauss-Seidel iterates are the same for any r); it keeps E in range.
+# The first reference is the hard distance D (an upper bound: E starts at 1 and grows monotonically); after
+# the first round, which already carries most of the path entropy, the estimate becomes the reference, so E
+# stays O(1) while the remaining rounds converge.
 
 
-def _window(S, X, Y):
-    """Static window width: about the mean bucket size (S X Y entries over ~2 (X + Y) buckets)."""
-    n = S * X * Y / (2.0 * (X + Y))
-    return int(min(8192, max(128, 1 << int(np.round(np.log2(max(n, 1.0)))))))
+def _exp_coeffs(r, c, T, srcc, reach):
+    """(A [8, S, X, Y], b [S, X, Y]) of the exp-domain system relative to r; zero off the reachable set."""
+    sh = _shifted_all(r, BIG)
+    A = jnp.stack([jnp.where(reach, jnp.exp(-jnp.minimum(sh[k] + c[k] - r, BIG) / T), 0.0) for k in range(8)])
+    b = jnp.where(reach, jnp.exp(-jnp.minimum(srcc - r, BIG) / T), 0.0)
+    return A, b
 
 
-def _bucket_width(c_min, T):
-    """delta: in-bucket couplings weigh at most exp(-(c_min - delta) / T)."""
-    return float(np.clip(c_min - 5.0 * T, 0.25 * c_min, 0.5 * c_min))
-
-
-def _order_host(keys, c_min, T, W):
-    """Host: keys [S, X, Y] (>= BIG / 2: not scheduled) -> (idx [M] natural flat entry s X Y + x Y + y of each
-    position, S X Y (nowhere) for the dummies and the sentinel; pidx [M] the same in the padded layout,
-    nowhere S Np; starts [S X Y + 1] window starts; K number of windows), M = S X Y + W + 1."""
-    keys = np.asarray(keys)
-    S, X, Y = keys.shape
-    n, Yp, Np = S * X * Y, Y + 2, (X + 2) * (Y + 2)
-    delta = _bucket_width(float(c_min), float(T))
-    kf = keys.reshape(-1)
-    ent = np.flatnonzero(kf < BIG / 2)
-    b = np.floor(kf[ent] * (1.0 / delta))
-    if b.size:
-        b -= b.min()
-    b = b.astype(np.uint16 if b.size and b.max() < 65535 else np.int64)
-    o = np.argsort(b, kind="stable")                           # radix sort for uint16
-    b, ent = b[o], ent[o].astype(np.int32)
-    L = ent.size
-    idx = np.full(n + W + 1, n, np.int32)
-    idx[:L] = ent
-    s, cell = np.divmod(ent, np.int32(X * Y))
-    x, y = np.divmod(cell, np.int32(Y))
-    pidx = np.full(n + W + 1, S * Np, np.int32)
-    pidx[:L] = s * Np + (x + 1) * Yp + y + 1
-    first = np.flatnonzero(np.r_[True, b[1:] != b[:-1]]) if L else np.zeros(0, np.int64)
-    sizes = np.diff(np.r_[first, L])
-    nw = -(-sizes // W)
-    starts = np.repeat(first, nw) + W * (np.arange(nw.sum()) - np.repeat(np.cumsum(nw) - nw, nw))
-    st = np.zeros(n + 1, np.int32)
-    st[:starts.size] = starts
-    return idx, pidx, st, np.int32(starts.size)
-
-
-class _Sched(NamedTuple):
-    idx: jnp.ndarray      # [M] natural flat entry of each position (S X Y = nowhere: dummies, sentinel M - 1)
-    pos: jnp.ndarray      # [S X Y] position of each natural entry (sentinel M - 1 if not scheduled)
-    nbr: jnp.ndarray      # [8, M] position of the neighbour v - d_k (sentinel if none)
-    starts: jnp.ndarray   # [S X Y + 1] window starts
-    K: jnp.ndarray        # number of windows
-
-
-def _schedule(keys, c_min, T, W):
-    """Schedule sorted by ``keys`` [S, X, Y] (no gradient)."""
-    keys = lax.stop_gradient(keys)
-    S, X, Y = keys.shape
-    n, Np = S * X * Y, (X + 2) * (Y + 2)
-    M = n + W + 1
-    shapes = (jax.ShapeDtypeStruct((M,), jnp.int32), jax.ShapeDtypeStruct((M,), jnp.int32),
-              jax.ShapeDtypeStruct((n + 1,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
-    idx, pidx, st, K = jax.pure_callback(partial(_order_host, W=W), shapes, keys, lax.stop_gradient(c_min),
-                                         lax.stop_gradient(T), vmap_method="sequential")
-    sent = jnp.int32(M - 1)
-    ar = jnp.arange(M, dtype=jnp.int32)
-    pos = jnp.full((n,), sent, jnp.int32).at[idx].set(ar, mode="drop")
-    ppos = jnp.full((S * Np,), sent, jnp.int32).at[pidx].set(ar, mode="drop")
-    off = _offsets_flat(Y)
-    nbr = jnp.take(ppos, pidx[None, :] - off[:, None], mode="fill", fill_value=M - 1)
-    nbr = jnp.where(pidx[None, :] < S * Np, nbr, sent)
-    return _Sched(idx, pos, nbr, st, K)
-
-
-def _to_sched(a, sched, fill):
-    """Natural [..., S, X, Y] -> schedule order [..., M] (dummies and the sentinel hold fill)."""
-    a = a.reshape(a.shape[:-3] + (-1,))
-    return jnp.take(a, sched.idx, axis=-1, mode="fill", fill_value=fill)
-
-
-def _from_sched(v, sched, S, X, Y):
-    """Schedule order [..., M] -> natural [..., S, X, Y] (unscheduled entries get the sentinel's value)."""
-    return jnp.take(v, sched.pos, axis=-1, mode="clip").reshape(v.shape[:-1] + (S, X, Y))
-
-
-def _offsets_flat(Y):
-    return jnp.asarray(OFFSETS[:, 0] * (Y + 2) + OFFSETS[:, 1], jnp.int32)
-
-
-def _linear_pass(x, A, b, sched, reverse, cap=None):
-    """One ordered Gauss-Seidel pass of x = b + A x, (A x)(p) = sum_k A[k, p] x[nbr[k, p]];
-    x, b: [M], A: [8, M]."""
-    W = sched.idx.shape[0] - sched.starts.shape[0]
-    K = sched.K
-
-    def body(i, x):
-        s0 = sched.starts[K - 1 - i if reverse else i]
-        z = jnp.zeros((), s0.dtype)
-        nb = jnp.take(x, lax.dynamic_slice(sched.nbr, (z, s0), (8, W)), mode="clip")
-        new = lax.dynamic_slice(b, (s0,), (W,)) + jnp.sum(lax.dynamic_slice(A, (z, s0), (8, W)) * nb, axis=0)
-        if cap is not None:
-            new = jnp.minimum(new, cap)
-        return lax.dynamic_update_slice(x, new, (s0,))
-
-    return lax.fori_loop(0, K, body, x)
-
-
-def _soft_fixed_point(c, T, srcc, D, tol, max_rounds, n_resort=2):
-    """Soft distances [S, X, Y] from the hard distances D (an upper bound) by linear Gauss-Seidel passes,
-    re-sorted and re-referenced after each of the first ``n_resort`` passes (and whenever E grows large);
-    returns them with the schedule of the last pass for the flow solves. Stops when a pass changes no V by
-    more than tol."""
-    S, X, Y = srcc.shape
-    W = _window(S, X, Y)
-    c_min = jnp.min(c)
-    cap = jnp.asarray(1e30 if c.dtype == jnp.float32 else 1e250, c.dtype)
+def _soft_fixed_point(c, T, srcc, D, tol, max_rounds):
+    """Soft distances [S, X, Y] from the hard distances D: one round relative to D, then rounds relative to
+    that estimate until no V changes by more than tol (at most max_rounds)."""
     reach = D < BIG / 2
+    one = reach.astype(c.dtype)
+    tiny = jnp.asarray(1e-30, c.dtype)
+    huge = jnp.asarray(jnp.finfo(c.dtype).max / 16, c.dtype)
 
-    def prep(V):
-        """Schedule sorted by V, reference r = V: A_k = exp(-(r(v - d_k) + c_k - r(v)) / T), b, E = 1."""
-        sched = _schedule(V, c_min, T, W)
-        sh = _shifted_all(V, BIG)
-        A = jnp.stack([jnp.exp(-jnp.minimum(sh[k] + c[k] - V, BIG) / T) for k in range(8)])   # [8, S, X, Y]
-        b = jnp.exp(-jnp.minimum(srcc - V, BIG) / T)
-        x = (sched.idx < S * X * Y).astype(c.dtype)                   # E = 1 on the scheduled entries
-        return sched, _to_sched(A, sched, 0.0), _to_sched(b, sched, 0.0), x, V
+    def to_v(r, E):
+        return jnp.where(reach, r - T * jnp.log(jnp.clip(E, tiny, huge)), BIG)
 
-    def cond(s):
-        it, err = s[0], s[-1]
-        return (it < max_rounds) & (err > tol)
+    r = jnp.where(reach, D, BIG).astype(c.dtype)
+    A, b = _exp_coeffs(r, c, T, srcc, reach)
+    r = to_v(r, linear_rounds(A, b, one, 1))
+    A, b = _exp_coeffs(r, c, T, srcc, reach)
 
-    def body(s):
-        it, V, resort, sched, A, b, x, r, _ = s
-        # one trace of prep
-        sched, A, b, x, r = lax.cond(resort, lambda: prep(V), lambda: (sched, A, b, x, r))
-        xn = _linear_pass(x, A, b, sched, False, cap)
-        Vn = jnp.where(reach, r - T * jnp.log(jnp.maximum(_from_sched(xn, sched, S, X, Y), 1e-30)), BIG)
-        err = jnp.max(jnp.where(reach, jnp.abs(Vn - V), 0.0))
-        resort = (it < n_resort) | (jnp.max(xn) > 1e-6 * cap)
-        return it + 1, Vn, resort, sched, A, b, xn, r, err
+    reach_l = _to_lines(reach)
 
-    V0 = jnp.where(reach, D, BIG).astype(c.dtype)
-    init = jax.eval_shape(prep, V0)                         # placeholders, replaced in the first round
-    init = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), init)
-    s = (jnp.int32(0), V0, jnp.bool_(True)) + tuple(init) + (jnp.asarray(jnp.inf, c.dtype),)
-    s = lax.while_loop(cond, body, s)
-    return s[1], s[3]
+    def err(new, old):            # max |dV| = T max |d log E| (E grows monotonically from a lower bound)
+        return T * jnp.max(jnp.where(reach_l, jnp.abs(new - old) / jnp.maximum(new, tiny), 0.0))
+
+    E, _ = linear_solve(A, b, one, err, tol, max_rounds)
+    return to_v(r, E)
 
 
-def _lin_iterate(Pw, h, sched, reverse, rtol=2e-6, max_rounds=200):
-    """mu = h + Pw mu, (Pw mu)(v) = sum_k Pw_k(v) mu(v - d_k); Pw: [8, S, X, Y]. Passes in schedule order
-    (predecessor weights) or reverse order (transposed, successor weights) until the max change relative to
-    max |mu| drops below rtol."""
-    S, X, Y = h.shape
-    A = _to_sched(Pw, sched, 0.0)
-    b = _to_sched(h, sched, 0.0)
+def _lin_iterate(Pw, h, rtol, max_rounds=200):
+    """mu = h + Pw mu, (Pw mu)(v) = sum_k Pw_k(v) mu(v - d_k); Pw: [8, S, X, Y]. Rounds of raster sweeps from
+    mu = h until the max change relative to max |mu| drops below rtol."""
 
-    def cond(s):
-        it, _, err = s
-        return (it < max_rounds) & (err > rtol)
+    def err(new, old):
+        return jnp.max(jnp.abs(new - old)) / jnp.maximum(jnp.max(jnp.abs(new)), 1e-30)
 
-    def body(s):
-        it, x, _ = s
-        xn = _linear_pass(x, A, b, sched, reverse)
-        err = jnp.max(jnp.abs(xn - x)) / jnp.maximum(jnp.max(jnp.abs(xn)), 1e-30)
-        return it + 1, xn, err
-
-    _, mu, _ = lax.while_loop(cond, body, (jnp.int32(0), b, jnp.asarray(jnp.inf, h.dtype)))
-    return _from_sched(mu, sched, S, X, Y)
+    return linear_solve(Pw, h, h, err, rtol, max_rounds)[0]
 
 
 def _pred_weights(V, c, T, srcc):
@@ -267,33 +132,33 @@ def _pred_weights(V, c, T, srcc):
 
 
 @jax.custom_vjp
-def _at_fixed_point(c, T, srcc, V, sched):
+def _at_fixed_point(c, T, srcc, V):
     """Identity on the converged V with the implicit VJP of the fixed point V = F(V; c, T)."""
     return V
 
 
-def _at_fixed_point_fwd(c, T, srcc, V, sched):
-    return V, (V, c, T, srcc, sched)
+def _at_fixed_point_fwd(c, T, srcc, V):
+    return V, (V, c, T, srcc)
 
 
 def _at_fixed_point_bwd(res, Vbar):
-    V, c, T, srcc, sched = res
+    V, c, T, srcc = res
     P = _pred_weights(V, c, T, srcc)
     Vbar = jnp.where(V < BIG / 2, Vbar, 0.0)
-    lam = _lin_solve_T(P, Vbar, sched)
+    lam = _lin_solve_T(P, Vbar)
     _, vjp = jax.vjp(lambda c_, T_: _jacobi(V, c_, T_, srcc), c, T)
     cbar, Tbar = vjp(lam)
-    return cbar, Tbar, jnp.zeros_like(srcc), jnp.zeros_like(V), None
+    return cbar, Tbar, jnp.zeros_like(srcc), jnp.zeros_like(V)
 
 
 _at_fixed_point.defvjp(_at_fixed_point_fwd, _at_fixed_point_bwd)
 
 
 def _soft_solve(c, T, srcc, D, tol, max_rounds):
-    """(V [S, X, Y], schedule): soft distances (differentiable in c and T at the fixed point) and the schedule
-    of the last pass (no gradient)."""
-    V, sched = _soft_fixed_point(lax.stop_gradient(c), lax.stop_gradient(T), srcc, D, tol, max_rounds)
-    return _at_fixed_point(c, T, srcc, V, sched), sched
+    """Soft distances V [S, X, Y] from the hard distances D, differentiable in c and T at the fixed point."""
+    V = _soft_fixed_point(lax.stop_gradient(c), lax.stop_gradient(T), srcc, lax.stop_gradient(D), tol,
+                          max_rounds)
+    return _at_fixed_point(c, T, srcc, V)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -304,27 +169,27 @@ def _transpose_weights(P):
     return jnp.stack([_shift(P[OPPOSITE[j]], -OFFSETS[OPPOSITE[j]], 0.0) for j in range(8)])
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def _lin_solve(P, h, sched, reverse, rtol=2e-6):
-    return _lin_iterate(P, h, sched, reverse, rtol)
+@partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _lin_solve(P, h, rtol=2e-6):
+    return _lin_iterate(P, h, rtol)
 
 
-def _lin_solve_fwd(P, h, sched, reverse, rtol=2e-6):
-    mu = _lin_iterate(P, h, sched, reverse, rtol)
-    return mu, (P, mu, sched)
+def _lin_solve_fwd(P, h, rtol=2e-6):
+    mu = _lin_iterate(P, h, rtol)
+    return mu, (P, mu)
 
 
-def _lin_solve_bwd(reverse, rtol, res, mubar):
-    P, mu, sched = res
-    nu = _lin_iterate(_transpose_weights(P), mubar, sched, not reverse, rtol)
+def _lin_solve_bwd(rtol, res, mubar):
+    P, mu = res
+    nu = _lin_iterate(_transpose_weights(P), mubar, rtol)
     sh = _shifted_all(mu, 0.0)
     Pbar = jnp.stack([nu * sh[k] for k in range(8)])
-    return Pbar, nu, None
+    return Pbar, nu
 
 
 _lin_solve.defvjp(_lin_solve_fwd, _lin_solve_bwd)
 
 
-def _lin_solve_T(P, g, sched, rtol=2e-6):
-    """lam = g + P^T lam (reverse flow from targets toward the source; reverse schedule order)."""
-    return _lin_solve(_transpose_weights(P), g, sched, True, rtol)
+def _lin_solve_T(P, g, rtol=2e-6):
+    """lam = g + P^T lam (the flow from the targets back toward the source)."""
+    return _lin_solve(_transpose_weights(P), g, rtol)
