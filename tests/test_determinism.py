@@ -54,9 +54,6 @@ def test_the_same_run_twice_gives_identical_bytes(inputs, tmp_path):
         assert (tmp_path / "two" / k / "risk.json").read_bytes() == b, f"{k}: two runs differ"
 
 
-@pytest.mark.xfail(strict=True, reason="human.paths.stratified_sources draws its sources over the whole "
-                   "padded grid (blocks and Gumbel noise sized X x Y), so a batch-mate's size moves the "
-                   "Monte Carlo estimate (measured: scene a p_fall 0.2199 batched vs 0.2231 alone)")
 def test_human_field_batch_and_alone_agree(inputs, tmp_path):
     _score(inputs, tmp_path / "batch", "human")
     _score(inputs / "a.json", tmp_path / "alone", "human")

@@ -258,3 +258,55 @@ def test_half_trip_estimator_over_all_sources_is_the_all_pairs_field():
     np.testing.assert_allclose(a, b, rtol=0.015)
     np.testing.assert_allclose(np.asarray(half.directions)[walk], np.asarray(full.directions)[walk],
                                atol=2e-3)
+
+
+def test_device_hard_distances_equal_scipy_dijkstra():
+    # the min-plus raster sweeps are exact: random grids with obstacles and random cell costs
+    rng = np.random.default_rng(7)
+    for X, Y, p in ((17, 23, 0.25), (30, 12, 0.35)):
+        walk = rng.random((X, Y)) > p
+        cost = (1.0 + rng.random((X, Y))).astype(np.float32)
+        src = np.argwhere(walk)[rng.choice(int(walk.sum()), 6, replace=False)]
+        c = P.direction_costs(jnp.asarray(walk), jnp.asarray(cost))
+        D = np.asarray(jax.jit(P.hard_distances)(c, src))
+        ref = dijkstra(P.grid_graph(c), indices=src[:, 0] * Y + src[:, 1]).reshape(D.shape)
+        m = np.isfinite(ref)
+        assert (~m).any() and m.sum() > 100                     # some cells are cut off: not vacuous
+        np.testing.assert_allclose(D[m], ref[m], rtol=1e-6, atol=1e-5)
+        assert np.all(D[~m] >= P.BIG / 2)
+
+
+def test_jitted_field_has_no_host_callback_and_vmaps_over_rooms():
+    rooms = []
+    for shift in range(3):                                      # three rooms, one shape (a batch)
+        walk = np.zeros((14, 16), bool)
+        walk[1:-1, 1:-1] = True
+        walk[4 + shift:7 + shift, 5:10 - shift] = False
+        rooms.append(walk)
+    walks = jnp.asarray(np.stack(rooms))
+    costs = jnp.ones(walks.shape, jnp.float32)
+    key = jax.random.PRNGKey(3)
+
+    def field(w, c):
+        return P.primary_field(P.FloorGrid(w, c, 0.1), key, T=0.1, n_sources=8, chunk=8).visits
+
+    jaxpr = str(jax.make_jaxpr(jax.vmap(field))(walks, costs))
+    assert "callback" not in jaxpr and "while" in jaxpr
+    batch = np.asarray(jax.jit(jax.vmap(field))(walks, costs))
+    one = jax.jit(field)
+    loop = np.stack([np.asarray(one(walks[i], costs[i])) for i in range(3)])
+    assert np.all(loop.sum((1, 2)) > 1.0)
+    np.testing.assert_allclose(batch, loop, rtol=1e-5, atol=1e-7)
+
+
+def test_sources_ignore_padding():
+    # the same room padded with blocked cells on its high sides draws the same sources and weights
+    walk = _room()
+    padded = np.zeros((20, 25), bool)
+    padded[:walk.shape[0], :walk.shape[1]] = walk
+    a = P.stratified_sources(jnp.asarray(walk), jax.random.PRNGKey(5), 16)
+    b = P.stratified_sources(jnp.asarray(padded), jax.random.PRNGKey(5), 16)
+    for u, v in zip(a, b, strict=True):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+    src, w = (np.asarray(x) for x in a)
+    assert w.sum() == walk.sum() and np.all(walk[src[w > 0, 0], src[w > 0, 1]])
