@@ -7,10 +7,10 @@ come from a min-plus fixed point (``grid.hard_distances``: raster sweeps until n
 distances are a linear system in the exp domain relative to a reference r, E = exp(-(V - r) / T),
 E = b + A E, solved by alternating raster Gauss-Seidel sweeps (``sweep.linear_solve``: +x, -x, +y, -y per
 round; each sweep carries the solution along every path whose steps all advance along its axis, so a few
-rounds converge, and no exp runs inside the sweeps). The first round runs relative to the hard distances (an
-upper bound, E grows monotonically from 1), then the estimate becomes the reference (on a 128 x 128 grid the
-tied shortest paths alone make E reach e^86 relative to the hard distances, near the float32 limit) and the
-rounds go on until no V changes by more than ``tol``. The sweep order only sets the speed, not the fixed
+rounds converge, and no exp runs inside the sweeps). The reference is one log-domain soft-min round from the
+hard distances (relative to the hard distances themselves the tied shortest paths of a 128 x 128 grid make E
+reach e^86, at the float32 limit); E starts at 1 and grows monotonically until no V changes by more than
+``tol``. The sweep order only sets the speed, not the fixed
 point of the full all-paths recursion. The flow solves (expected visits) are linear systems of the same form
 solved by the same sweeps.
 Gradients never go through the iterations: the soft distances carry a custom VJP at the fixed point (one
@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from fallrisk_jax.human.grid import BIG, OFFSETS, OPPOSITE, _shift, _shifted_all
-from fallrisk_jax.human.sweep import _to_lines, linear_rounds, linear_solve
+from fallrisk_jax.human.sweep import _to_lines, linear_solve, softmin_rounds
 
 
 def _softmin_exps(terms, T):
@@ -71,9 +71,10 @@ def _jacobi(V, c, T, srcc):
 # E(v) = exp(-(V(v) - r(v)) / T) obeys the linear system E = b + A E with
 # A_k(v) = exp(-(r(v - d_k) + c_k(v) - r(v)) / T), b(v) = exp(-(srcc(v) - r(v)) / T): the sweeps need no exp.
 # The reference only scales the unknowns (Gauss-Seidel iterates are the same for any r); it keeps E in range.
-# The first reference is the hard distance D (an upper bound: E starts at 1 and grows monotonically); after
-# the first round, which already carries most of the path entropy, the estimate becomes the reference, so E
-# stays O(1) while the remaining rounds converge.
+# The reference is the result of one log-domain round (``sweep.softmin_rounds``, 9 exp per cell and sweep)
+# from the hard distances D: relative to D itself the tied shortest paths of a 128 x 128 grid weigh e^86, at
+# the float32 limit. That round already carries most of the path entropy and is an upper bound, so E starts
+# at 1, grows monotonically and stays O(1) while the remaining rounds converge.
 
 
 def _exp_coeffs(r, c, T, srcc, reach):
@@ -85,8 +86,8 @@ def _exp_coeffs(r, c, T, srcc, reach):
 
 
 def _soft_fixed_point(c, T, srcc, D, tol, max_rounds):
-    """Soft distances [S, X, Y] from the hard distances D: one round relative to D, then rounds relative to
-    that estimate until no V changes by more than tol (at most max_rounds)."""
+    """Soft distances [S, X, Y] from the hard distances D: one log-domain round from D, then exp-domain rounds
+    relative to that estimate until no V changes by more than tol (at most max_rounds)."""
     reach = D < BIG / 2
     one = reach.astype(c.dtype)
     tiny = jnp.asarray(1e-30, c.dtype)
@@ -95,9 +96,9 @@ def _soft_fixed_point(c, T, srcc, D, tol, max_rounds):
     def to_v(r, E):
         return jnp.where(reach, r - T * jnp.log(jnp.clip(E, tiny, huge)), BIG)
 
-    r = jnp.where(reach, D, BIG).astype(c.dtype)
-    A, b = _exp_coeffs(r, c, T, srcc, reach)
-    r = to_v(r, linear_rounds(A, b, one, 1))
+    big = jnp.asarray(BIG, c.dtype)
+    r = softmin_rounds(jnp.minimum(c, big)[:, None], srcc, jnp.where(reach, D, BIG).astype(c.dtype), T, big)
+    r = jnp.where(reach, r, BIG)
     A, b = _exp_coeffs(r, c, T, srcc, reach)
 
     reach_l = _to_lines(reach)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["minplus_solve", "linear_solve", "linear_rounds"]
+__all__ = ["minplus_solve", "linear_solve", "softmin_rounds"]
 
 # in a line update along +x: the predecessor v - d_k lies in line x - 1 (dx = +1), x + 1 (dx = -1) or in the
 # line itself (dx = 0), shifted by dy along the line; (k, dy) per group, k as in grid.OFFSETS
@@ -66,6 +66,20 @@ def _minplus_line(a, b, lo, cur, hi):
         for k, dy in ks:
             x = jnp.minimum(x, _shift(nb, dy, inf) + a[k])
     return x
+
+
+def _softmin_line(T):
+    """Log-domain soft-min update x(v) = -T log(exp(-b / T) + sum_k exp(-(x(v - d_k) + a_k) / T))."""
+    def line(a, b, lo, cur, hi):
+        inf = jnp.asarray(jnp.inf, b.dtype)
+        terms = [b] + [_shift(nb, dy, inf) + a[k] for nb, ks in ((lo, _FROM_LOW), (hi, _FROM_HIGH),
+                                                                  (cur, _FROM_SAME)) for k, dy in ks]
+        m = terms[0]
+        for t in terms[1:]:
+            m = jnp.minimum(m, t)
+        s = sum(jnp.exp((m - t) / T) for t in terms)
+        return jnp.minimum(m - T * jnp.log(s), cur)
+    return line
 
 
 def _sweep(xp, a, b, reverse, line):
@@ -145,10 +159,14 @@ def minplus_solve(a, b, cap, max_rounds=1000):
     return _from_lines(x)
 
 
-def linear_rounds(a, b, x0, n):
-    """``n`` rounds of x <- b + A x from x0 (no convergence test); shapes as in ``linear_solve``."""
-    sy = _System(a, b, _linear_line, 0.0)
-    return _from_lines(lax.fori_loop(0, n, lambda _, x: sy.round(x), _to_lines(x0)))
+def softmin_rounds(a, b, x0, T, cap, n=1):
+    """``n`` rounds of the log-domain soft-min update x(v) = softmin_T(b(v), x(v - d_k) + a_k(v)) from an
+    upper bound x0 (values only decrease; clipped to ``cap``): the exp domain's first reference, free of its
+    range limit (the tied shortest paths of a 128 x 128 grid alone weigh e^86 relative to the hard
+    distances). Shapes as in ``minplus_solve``."""
+    sy = _System(a, jnp.minimum(b, cap), _softmin_line(T), jnp.inf)
+    x = lax.fori_loop(0, n, lambda _, x: jnp.minimum(sy.round(x), cap), jnp.minimum(_to_lines(x0), cap))
+    return _from_lines(x)
 
 
 def linear_solve(a, b, x0, err_fn, tol, max_rounds=200):
