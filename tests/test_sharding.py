@@ -116,11 +116,11 @@ def test_earthquake_and_wind_sharded_over_two_devices_equal_one_device():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1500)  # three compiles of the human field (one per device, one per room alone)
+@pytest.mark.timeout(1500)  # compiles of the human field (sharded, one device, one room alone)
 def test_human_field_sharded_over_two_devices_equals_one_device():
-    """The human field calls the host (Dijkstra, schedule sorts): dispatched per device, not one program."""
+    """The human field runs on device (no host callback), so it is one shard_map program like the others."""
     doc = _two_devices("human", {"grid.voxel_size_m": 0.1, "human.n_sources": 8})
-    _check(doc, ("human",), "per_device")
+    _check(doc, ("human",), "spmd")
 
 
 def test_pad_batch_repeats_the_last_scene_and_unpad_restores():
