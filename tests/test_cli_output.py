@@ -40,9 +40,10 @@ def test_nothing_at_risk_names_a_setting_that_moves_something(tmp_path, room, ca
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("nothing at risk")]
     assert len(lines) == 1
     assert "every p_fall < 0.2" in lines[0]
-    assert "--field earthquake:pga_g=0.5 would flag bottle" in lines[0]
-    # independent check: scored at that setting the bottle is flagged, at the rung below (0.4 g) nothing is
-    for pga, flagged in (("0.5", True), ("0.4", False)):
+    # the smallest rung that flags something (0.5 g before the quake's rocking response, now 0.4 g)
+    assert "--field earthquake:pga_g=0.4 would flag bottle" in lines[0]
+    # independent check: scored at that setting the bottle is flagged, at the rung below (0.3 g) nothing is
+    for pga, flagged in (("0.4", True), ("0.3", False)):
         assert (
             main(["score", str(room), "--out", str(tmp_path / pga), "--field", f"earthquake:pga_g={pga}"])
             == 0
@@ -51,8 +52,8 @@ def test_nothing_at_risk_names_a_setting_that_moves_something(tmp_path, room, ca
         assert ("nothing at risk" not in out) == flagged
         r = json.loads((tmp_path / pga / "risk.json").read_text())
         assert any(o["flagged"]["earthquake"] for o in r["objects"]) == flagged
-    p04 = {o["id"]: o["p_fall"]["earthquake"] for o in r["objects"]}
-    assert max(p04.values()) < 0.2
+    p03 = {o["id"]: o["p_fall"]["earthquake"] for o in r["objects"]}
+    assert max(p03.values()) < 0.2
     # something at risk: no such line
     assert main(["score", str(room), "--out", str(tmp_path / "w"), "--field", "earthquake,wind"]) == 0
     assert "nothing at risk" not in capsys.readouterr().out
@@ -64,7 +65,7 @@ def test_sensitivity_says_nothing_is_at_risk(tmp_path, room, capsys):
     out = capsys.readouterr().out.splitlines()
     assert (
         out[0].startswith("nothing at risk under earthquake")
-        and "earthquake:pga_g=0.5 would flag bottle" in out[0]
+        and "earthquake:pga_g=0.4 would flag bottle" in out[0]
     )
 
 
