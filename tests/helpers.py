@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import json
 
 from fallrisk_jax.config import load_config
 from fallrisk_jax.engine.params import from_physical, init_params
@@ -10,6 +11,12 @@ from fallrisk_jax.scene.device import Shapes, build_scene
 from fallrisk_jax.scene.spec import parse_scene
 
 TABLE = {"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [1.2, 0.8], "height": 0.75}
+
+
+def write_scenes(folder, scenes: dict) -> None:
+    """``{name: scene dict}`` -> ``folder/<name>.json`` (the input folder of a CLI run)."""
+    for k, d in scenes.items():
+        (folder / f"{k}.json").write_text(json.dumps(d))
 
 
 def scene_dict(objects, furniture=None, **extra):

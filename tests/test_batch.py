@@ -20,7 +20,7 @@ from fallrisk_jax.cli import main
 from fallrisk_jax.scene.device import Shapes
 
 from .conftest import ROOT
-from .helpers import ball, box, cup, scene_dict
+from .helpers import ball, box, cup, scene_dict, write_scenes
 
 # three sizes of grid and object table (two buckets), five inputs
 SCENES = {
@@ -37,8 +37,7 @@ FIELDS = "earthquake,wind"
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     inp = tmp_path_factory.mktemp("in")
-    for k, d in SCENES.items():
-        (inp / f"{k}.json").write_text(json.dumps(d))
+    write_scenes(inp, SCENES)
     return inp
 
 

@@ -10,7 +10,7 @@ import pytest
 from fallrisk_jax.cli import main
 
 from .conftest import ROOT
-from .helpers import ball, box, cup, scene_dict
+from .helpers import ball, box, cup, scene_dict, write_scenes
 
 # three sizes of grid and object table: "a" and "b" are padded to "c" (a 4 x 3 m room) in a batch
 SCENES = {
@@ -24,8 +24,7 @@ SCENES = {
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     inp = tmp_path_factory.mktemp("in")
-    for k, d in SCENES.items():
-        (inp / f"{k}.json").write_text(json.dumps(d))
+    write_scenes(inp, SCENES)
     return inp
 
 
