@@ -34,6 +34,17 @@ from fallrisk_jax.scene.spec import parse_scene
 from tests.helpers import box, cup, scene_dict
 
 fields = tuple(sys.argv[1].split(","))
+if "quake_host" in fields:  # a plug-in field with a host callback (a user's field may have one)
+    from fallrisk_jax.engine import fields as F
+
+    def quake_host(scene, geom, params, cfg):
+        load = F.earthquake(scene, geom, params, cfg)
+        tip = jax.pure_callback(lambda x: np.asarray(x) * np.float32(1.0),
+                                jax.ShapeDtypeStruct(load.w_tip.shape, load.w_tip.dtype), load.w_tip,
+                                vmap_method="sequential")
+        return load._replace(w_tip=tip)
+
+    F.register_field("quake_host", quake_host)
 sets = json.loads(sys.argv[2])
 cfg = load_config(None, sets)
 room = {"room": {"size": [3.0, 3.0]}}
@@ -121,6 +132,23 @@ def test_human_field_sharded_over_two_devices_equals_one_device():
     """The human field runs on device (no host callback), so it is one shard_map program like the others."""
     doc = _two_devices("human", {"grid.voxel_size_m": 0.1, "human.n_sources": 8})
     _check(doc, ("human",), "spmd")
+
+
+def test_a_field_with_a_host_callback_runs_on_each_device_bit_for_bit():
+    """A registered field that calls the host (``jax.pure_callback``) is not one SPMD program (such a callback
+    hung on two CPU devices) but the same jitted program dispatched to each device on its shard
+    (``strategy`` "per_device"): the numbers equal one device's bit for bit, and the earthquake's (the
+    callback is an identity on its tipping work) to float32 rounding."""
+    doc = _two_devices("quake_host,earthquake", {"grid.voxel_size_m": 0.05})
+    assert doc["strategy"] == "per_device"
+    for f in ("quake_host", "earthquake"):
+        d = doc["fields"][f]
+        assert d["shape"][0] == 3 and d["four_shards"] == [[0, 2], [1, 2]], d
+        for k, a in d["sharded"].items():
+            np.testing.assert_array_equal(a, d["single"][k], err_msg=f"{f}.{k}: per device vs one device")
+    np.testing.assert_allclose(doc["fields"]["quake_host"]["sharded"]["p_fall"],  # fused apart: 1 ulp allowed
+                               doc["fields"]["earthquake"]["sharded"]["p_fall"], rtol=1e-6, atol=1e-7)
+    assert max(map(max, doc["fields"]["quake_host"]["sharded"]["p_fall"])) > 1e-3
 
 
 def test_pad_batch_repeats_the_last_scene_and_unpad_restores():
