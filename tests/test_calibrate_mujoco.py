@@ -90,7 +90,6 @@ def test_a_more_slippery_world_reads_as_more_slippery(panel):
     "time gets 0.6-0.75 beside its neighbours (1.0 alone): in the directions where another box is upwind it "
     "counts as sheltered, while in MuJoCo that box blows away first and the shelter goes with it. The "
     "slippery world's loss is flat from 0.6 to 0.8; its fit lands at 0.5-0.55 x the base world's, not 0.7 x"))
-
 def test_a_30_percent_more_slippery_world_is_found_30_percent_more_slippery(panel):
     base, _ = fit_friction(panel, "base", 1.0)
     slip, _ = fit_friction(panel, "slippery", 1.0)
