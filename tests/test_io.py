@@ -118,3 +118,55 @@ def test_real_scans_load_with_colour():
     assert c.kind == "rgbd" and c.colors is not None and len(c.points) > 200000
     p = load_input(SCANS / "pcl_table_scene_mug_stereo.pcd")
     assert p.colors is not None and np.isfinite(p.points).all() and len(p.points) < 307200  # NaNs dropped
+
+
+def test_ascii_ply_and_pcd_with_nan_inf_and_packed_colour_are_parsed_exactly(tmp_path):
+    """ASCII bodies are parsed by the package, not Open3D: its PLY reader (RPly) stops at ``inf`` and returns
+    the rows before it padded with stale memory (seen: one point of 6.9e-310 from a 3-row file), and its PCD
+    reader reads a word as 0. NaN/inf rows are dropped; the rest are the file's numbers, with their colours
+    (PLY uchar; PCD's packed rgb float: the float's bits are 0x00RRGGBB)."""
+    pts = _box_points(60, seed=3)
+    cols = np.random.default_rng(4).integers(0, 256, (60, 3))
+    bad = [5, 17, 40]
+    rows = []
+    for i, (p, c) in enumerate(zip(pts, cols, strict=True)):
+        real = " ".join(f"{v:.6f}" for v in p)
+        xyz = ("nan", "1.0", "inf")[bad.index(i)] + " 0.5 0.5" if i in bad else real
+        rows.append(f"{xyz} {c[0]} {c[1]} {c[2]}")
+    head = ["ply", "format ascii 1.0", "element vertex 60", "property float x", "property float y",
+            "property float z", "property uchar red", "property uchar green", "property uchar blue",
+            "end_header"]
+    (tmp_path / "a.ply").write_text("\n".join(head + rows) + "\n")
+    keep = np.setdiff1d(np.arange(60), [5, 40])  # row 17 ("1.0 0.5 0.5") is finite
+    want_pts = pts.copy()
+    want_pts[17] = [1.0, 0.5, 0.5]
+    c = load_input(tmp_path / "a.ply")
+    np.testing.assert_allclose(c.points, want_pts[keep], atol=1e-6)
+    np.testing.assert_allclose(c.colors, cols[keep] / 255.0)
+
+    packed = (cols[:, 0] << 16 | cols[:, 1] << 8 | cols[:, 2]).astype(np.uint32).view(np.float32)
+    body = [("nan nan nan nan" if i in bad else " ".join(f"{v:.6f}" for v in p) + f" {packed[i]:.9g}")
+            for i, p in enumerate(pts)]
+    hdr = ("VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 60\nHEIGHT 1\n"
+           "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 60\nDATA ascii\n")
+    (tmp_path / "b.pcd").write_text(hdr + "\n".join(body) + "\n")
+    keep = np.setdiff1d(np.arange(60), bad)
+    c = load_input(tmp_path / "b.pcd")
+    np.testing.assert_allclose(c.points, pts[keep], atol=1e-6)
+    np.testing.assert_allclose(c.colors, cols[keep] / 255.0)
+
+
+PLY2 = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+
+
+@pytest.mark.parametrize("name,text,word", [
+    ("w.ply", PLY2 + "end_header\n1 2 3\n1 x 3\n", "'x'"),
+    ("w.pcd", "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 2\nDATA ascii\n"
+              "1 2 3\n1 2 3e\n", "'3e'"),
+    ("s.ply", PLY2 + "end_header\n1 2 3\n1 2\n7\n", "2 points of 3 values"),
+])
+def test_ascii_bodies_with_words_or_short_rows_are_corrupt(tmp_path, name, text, word):
+    (tmp_path / name).write_text(text)
+    with pytest.raises(InputError, match="corrupt") as e:
+        load_input(tmp_path / name)
+    assert word in str(e.value) and "re-export" in str(e.value)

@@ -19,6 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.perception.layout import (
+    PLY_BYTES,
+    ascii_values,
+    check_budget,
+    check_count,
+    header_text,
+    pcd_layout,
+)
 
 log = logging.getLogger(__name__)
 
@@ -27,7 +35,6 @@ MESH_EXT = {".obj", ".stl", ".glb", ".gltf", ".off"}
 MESH_SAMPLES_PER_M2 = 40000  # ~5 mm spacing when a mesh is sampled to points
 MESH_MAX_SAMPLES = 2_000_000
 DEFAULT_MAX_POINTS = 40_000_000  # config input.max_points: ~8 GB to perceive at the ~200 B/point measured
-BYTES_PER_POINT = 200  # peak memory per input point, measured: 10M points -> 1.97 GB peak RSS (score, quake)
 
 
 @dataclass
@@ -77,11 +84,6 @@ def _finite(points: np.ndarray, colors: np.ndarray | None, src: str) -> tuple[np
     return points, colors
 
 
-def _header_text(p: Path, n: int = 4096) -> str:
-    with open(p, "rb") as fh:
-        return fh.read(n).decode("latin-1")
-
-
 def _o3d_cloud(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
     import open3d as o3d
 
@@ -91,70 +93,8 @@ def _o3d_cloud(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return pts, cols
 
 
-PLY_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
-             "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8,
-             "float64": 8}
-
-
-def _check_count(p: Path, start: int, n: int, values: int, nbytes: int | None, what: str) -> None:
-    """Refuse a header's point count that the data cannot hold, before Open3D reads the file: Open3D allocates
-    the count (10^12 points: MemoryError) and fills what the data lacks with zeros or stale memory.
-
-    ``values``: numbers per point in a text body; ``nbytes``: bytes per point in a binary one (None: text).
-    """
-    size = p.stat().st_size - start
-    if nbytes is not None:
-        short = n * nbytes > size
-    else:  # a number and its separator take 2 bytes at least; else count the numbers
-        short = 2 * n * values - 1 > size
-        if not short:
-            with open(p, "rb") as fh:
-                fh.seek(start)
-                short = len(fh.read().split()) < n * values
-    if short:
-        raise InputError(f"{p}: corrupt {what} (the header says {n} points, the data holds fewer); "
-                         f"re-export the file")
-
-
-def _check_budget(p: Path, n: int, max_points: int | None) -> None:
-    """Refuse a cloud of more than ``max_points`` points before its data is read (the count comes from the
-    header, the array shape or a line count), naming the setting and the fixes."""
-    if max_points is not None and n > max_points:
-        raise InputError(f"{p}: {n:,} points exceed input.max_points = {max_points:,} (perceiving them takes "
-                         f"~{n * BYTES_PER_POINT / 1e9:.2g} GB); downsample the scan (e.g. a 5 mm voxel "
-                         f"grid) or crop it to the room, or raise input.max_points if the memory is there")
-
-
-def _pcd_layout(p: Path, head: str, n: int) -> None:
-    data = re.search(r"^DATA\s+(\S+)[^\n]*\n?", head, re.M)
-    ints = {}
-    for key in ("SIZE", "COUNT"):
-        m = re.search(rf"^{key}\s+(.*)$", head, re.M)
-        ints[key] = ([int(v) for v in m.group(1).split()]
-                     if m and re.fullmatch(r"[\d\s]+", m.group(1)) else None)
-    size, count = ints["SIZE"] or [], ints["COUNT"] or [1] * len(ints["SIZE"] or [])
-    layout_ok = bool(size) and len(size) == len(count)
-    values = sum(count) if layout_ok else 1
-    nbytes = sum(a * b for a, b in zip(size, count, strict=True)) if layout_ok else 1
-    if data is None:
-        raise InputError(f"{p}: PCD header has no DATA line; re-export it as PCD v0.7")
-    kind = data.group(1).lower()
-    if kind == "binary_compressed":  # uint32 compressed and uncompressed sizes, then the LZF bytes
-        with open(p, "rb") as fh:
-            fh.seek(data.end())
-            sizes = np.frombuffer(fh.read(8), "<u4").astype(np.int64)
-        body = p.stat().st_size - data.end() - 8
-        # LZF expands a byte at most ~100-fold; Open3D allocates both sizes before it looks at the data
-        if (len(sizes) < 2 or sizes[0] > body or sizes[1] > 100 * sizes[0]
-                or (layout_ok and sizes[1] != n * nbytes) or n * nbytes > sizes[1]):
-            raise InputError(f"{p}: corrupt PCD (the header says {n} points, the compressed data does not "
-                             f"hold them); re-export the file")
-        return
-    _check_count(p, data.end(), n, values, None if kind == "ascii" else nbytes, "PCD")
-
-
 def _read_pcd(p: Path, max_points: int | None = None) -> PointCloud:
-    head = _header_text(p)
+    head = header_text(p)
     if not head.lstrip().startswith(("#", "VERSION", "FIELDS")) or "DATA" not in head:
         raise InputError(f"{p}: not a valid PCD file (header has no FIELDS/DATA lines); "
                          f"re-export it as PCD v0.7")
@@ -164,11 +104,31 @@ def _read_pcd(p: Path, max_points: int | None = None) -> PointCloud:
     npts = re.search(r"^POINTS\s+(\d+)\s*$", head, re.M)
     if not npts:  # without it Open3D falls back on WIDTH x HEIGHT, or on no number at all
         raise InputError(f"{p}: PCD header has no POINTS count; re-export it as PCD v0.7")
-    _pcd_layout(p, head, int(npts.group(1)))
-    _check_budget(p, int(npts.group(1)), max_points)  # after the layout check: a cut file is corrupt, not big
+    pcd_layout(p, head, int(npts.group(1)))
+    check_budget(p, int(npts.group(1)), max_points)  # after the layout check: a cut file is corrupt, not big
+    n = int(npts.group(1))
     pts, cols = _o3d_cloud(p)
-    if npts and int(npts.group(1)) > 0 and len(pts) == 0:
-        raise InputError(f"{p}: corrupt PCD (header says {npts.group(1)} points, none could be read); "
+    data = re.search(r"^DATA\s+(\S+)[^\n]*\n?", head, re.M)
+    if data and data.group(1).lower() == "ascii":  # Open3D reads a word as 0 and drops NaN/inf rows
+        names = fields.group(1).split()
+        cm = re.search(r"^COUNT\s+(.*)$", head, re.M)
+        counts = [int(c) for c in cm.group(1).split()] if cm else [1] * len(names)
+        offset = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+        a = ascii_values(p, data.end(), n, int(offset[-1]), "PCD")
+        pts = a[:, [offset[names.index(c)] for c in "xyz"]]
+        packed = next((c for c in ("rgb", "rgba") if c in names), None)
+        cols = None
+        if packed:  # PCL packs 0x00RRGGBB into one value: a float's bits (TYPE F) or an unsigned int (U)
+            tm = re.search(r"^TYPE\s+(.*)$", head, re.M)
+            kind = (tm.group(1).split() + ["F"] * len(names))[names.index(packed)] if tm else "F"
+            v = a[:, offset[names.index(packed)]]
+            ok = np.isfinite(v)
+            bits = np.zeros(n, np.uint32)
+            bits[ok] = (v[ok].astype(np.float32).view(np.uint32) if kind.upper() == "F"
+                        else v[ok].astype(np.uint64).astype(np.uint32))
+            cols = np.stack([(bits >> 16) & 255, (bits >> 8) & 255, bits & 255], axis=1).astype(np.float64)
+    elif n > 0 and len(pts) == 0:
+        raise InputError(f"{p}: corrupt PCD (header says {n} points, none could be read); "
                          f"re-export the file")
     pts, cols = _finite(pts, cols, str(p))
     vp = re.search(r"^VIEWPOINT\s+(.*)$", head, re.M)
@@ -185,7 +145,7 @@ def _read_pcd(p: Path, max_points: int | None = None) -> PointCloud:
 
 
 def _read_ply(p: Path, max_points: int | None = None) -> PointCloud:
-    head = _header_text(p)
+    head = header_text(p)
     if not head.startswith("ply") or "end_header" not in head:
         raise InputError(f"{p}: not a valid PLY file (no 'ply ... end_header' header); re-export it")
     faces = re.search(r"^element\s+face\s+(\d+)", head, re.M)
@@ -204,11 +164,20 @@ def _read_ply(p: Path, max_points: int | None = None) -> PointCloud:
         end = re.search(r"end_header[^\n]*\n?", head)
         start = end.end() if end else len(head)
         nbytes = None if fmt.group(1) == "ascii" else sum(PLY_BYTES[t] for t in types)
-        _check_count(p, start, int(verts.group(1)), len(types), nbytes, "PLY")
-    _check_budget(p, int(verts.group(1)), max_points)  # after the count check: a cut file is corrupt, not big
-    pts, cols = _o3d_cloud(p)
-    if len(pts) == 0:
-        raise InputError(f"{p}: corrupt PLY (header says {verts.group(1)} vertices, none could be read); "
+        check_count(p, start, int(verts.group(1)), len(types), nbytes, "PLY")
+    check_budget(p, int(verts.group(1)), max_points)  # after the count check: a cut file is corrupt, not big
+    n = int(verts.group(1))
+    if fmt and fmt.group(1) == "ascii" and types and all(t in PLY_BYTES for t in types):
+        names = [ln.split()[2] for ln in vprops.group(1).split("\n") if ln]
+        end = re.search(r"end_header[^\n]*\n?", head)
+        a = ascii_values(p, end.end() if end else len(head), n, len(names), "PLY")
+        col = {nm: i for i, nm in enumerate(names)}
+        rgb = [col.get(c) for c in ("red", "green", "blue")]
+        pts, cols = a[:, [col["x"], col["y"], col["z"]]], (a[:, rgb] if None not in rgb else None)
+    else:
+        pts, cols = _o3d_cloud(p)
+    if len(pts) != n:  # Open3D stops at a value it cannot parse and returns what it has (or stale memory)
+        raise InputError(f"{p}: corrupt PLY (header says {n} vertices, {len(pts)} could be read); "
                          f"re-export the file")
     pts, cols = _finite(pts, cols, str(p))
     comments = " ".join(re.findall(r"^comment\s+(.*)$", head, re.M)).lower()
@@ -230,7 +199,7 @@ def _read_text(p: Path, max_points: int | None = None) -> PointCloud:
     if max_points is not None:  # parsed rows cost ~100 B a number: count the lines first, in blocks
         with open(p, "rb") as fh:
             n = sum(b.count(b"\n") for b in iter(lambda: fh.read(1 << 24), b""))
-        _check_budget(p, n, max_points)
+        check_budget(p, n, max_points)
     rows = []
     try:
         with open(p, errors="replace") as fh:
@@ -289,7 +258,7 @@ def _npy_points(p: Path, a) -> int:
 def _read_npy(p: Path, max_points: int | None = None) -> PointCloud:
     try:
         if max_points is not None:
-            _check_budget(p, _npy_points(p, np.load(p, allow_pickle=False, mmap_mode="r")), max_points)
+            check_budget(p, _npy_points(p, np.load(p, allow_pickle=False, mmap_mode="r")), max_points)
         a = np.load(p, allow_pickle=False)
     except InputError:
         raise
@@ -382,7 +351,7 @@ def _read_rgbd(d: Path, max_points: int | None = None) -> PointCloud:
             w, h = im.size
     except Exception:
         raise InputError(f"{depth_p}: cannot read the depth image; give a 16-bit PNG") from None
-    _check_budget(depth_p, w * h, max_points)
+    check_budget(depth_p, w * h, max_points)
     try:
         depth = np.asarray(Image.open(depth_p)).astype(np.float64)
     except Exception:
@@ -442,7 +411,7 @@ def load_input(path: str | Path, max_points: int | None = DEFAULT_MAX_POINTS, **
     if ext in (".xyz", ".xyzn", ".xyzrgb", ".pts", ".txt", ".csv", ".asc"):
         return _read_text(p, max_points)
     # unknown extension: sniff the content
-    head = _header_text(p, 512)
+    head = header_text(p, 512)
     if head.startswith("ply"):
         return _read_ply(p, max_points)
     if "FIELDS" in head and "DATA" in head:

@@ -119,6 +119,11 @@ def make(folder: str | Path) -> Path:
         "truncated.pcd": _pcd(room[:0], 500),
         "no_xyz.pcd": ("VERSION 0.7\nFIELDS a b c\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\n"
                        "DATA ascii\n1 2 3\n"),
+        # a word among the numbers: Open3D stops there and pads the cloud with stale memory (PLY) or reads
+        # the word as 0 (PCD)
+        "word.ply": _ply_ascii(room[:50], 50).replace("end_header\n", "end_header\n0.1 x 0.2\n", 1),
+        "word.pcd": ("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 2\n"
+                     "DATA ascii\n1 2 3\n1 two 3\n"),
         "words.xyz": "1 2 3\nhello world again\n",
         "two_cols.xyz": "1 2\n3 4\n",
         "shape.npy": None,
