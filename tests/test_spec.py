@@ -105,3 +105,18 @@ def test_material_defaults_come_from_the_config():
     assert (spec.objects[0].density, spec.objects[0].friction, spec.floor_friction) == (250.0, 0.9, 0.9)
     spec = parse_scene(scene_dict([cup("c", mass=0.4)], defaults={"density": 100.0}), material_density=250.0)
     assert spec.objects[0].density == 100.0 and spec.objects[0].base_mass == 0.4
+
+
+def test_an_object_that_does_not_touch_its_support_is_refused():
+    """Its "at" is an offset in the support's frame; one beyond the top by more than the object's own reach
+    (room coordinates given by mistake) floats in the air and is refused; one that overhangs is accepted."""
+    table = [{"name": "table", "type": "table", "pos": [1.0, 2.0], "yaw_deg": 0, "size": [1.2, 0.8],
+              "height": 0.7}]
+    over = parse_scene(scene_dict([cup(at=(0.62, 0.0))], furniture=table))  # centre 2 cm beyond, r 4 cm
+    assert over.objects[0].center[0] == pytest.approx(1.62)
+    with pytest.raises(InputError, match=r"'cup' at \(0.65, 0.0\) does not touch its support 'table'.*"
+                                         r"x 0.4..1.6, y 1.6..2.4"):
+        parse_scene(scene_dict([cup(at=(0.65, 0.0))], furniture=table))  # 5 cm beyond: nothing touches
+    with pytest.raises(InputError, match="'top' .*does not touch its support 'base'"):  # on an object
+        parse_scene(scene_dict([box("base", [0.2, 0.2, 0.1]), box("top", [0.1, 0.1, 0.1], at=(0.3, 0),
+                                                                  support="base")]))

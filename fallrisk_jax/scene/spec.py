@@ -30,7 +30,7 @@ import numpy as np
 
 from fallrisk_jax.config import DEFAULT_DENSITY_KG_M3, DEFAULT_FRICTION
 from fallrisk_jax.errors import InputError, read_parsed
-from fallrisk_jax.geom2d import circle_polygon, polygon_area, rect_polygon
+from fallrisk_jax.geom2d import circle_polygon, inside_convex, polygon_area, rect_polygon
 
 __all__ = ["FLOOR", "SIDES", "Furniture", "ObjectSpec", "SceneSpec", "Solid", "Surface", "circle_polygon",
            "load_scene_json", "parse_scene", "polygon_area", "rect_polygon"]
@@ -412,6 +412,13 @@ def parse_scene(data: Any, source: str = "", material_density: float = DEFAULT_D
                              f"(e.g. 'table' or 'shelf/2'), 'floor' or another object")
         at = _vec(d.get("at", [0.0, 0.0]), 2, f"object {n!r} at")
         x, y = _local_to_world(s.frame, *at) if not s.unbounded else at
+        # no part of its footprint is farther from its centre than this
+        reach = math.hypot(size[0], size[1]) / 2 if shape == "box" else size[0] / 2
+        if not s.unbounded and not inside_convex(s.polygon, np.array([[x, y]]), margin=-reach)[0]:
+            lo, hi = s.polygon.min(axis=0), s.polygon.max(axis=0)
+            raise InputError(f"object {n!r} at {tuple(at)} does not touch its support {sup!r} (whose top "
+                             f"spans x {lo[0]:.3g}..{hi[0]:.3g}, y {lo[1]:.3g}..{hi[1]:.3g} m in the room); "
+                             f"give \"at\" as an offset from the support's centre, in its frame")
         # yaw, like "at", is in the support's frame (checked against the oracle's settled poses)
         yaw = math.radians(_num(d.get("yaw_deg", 0.0), f"object {n!r} yaw_deg")) + s.frame[2]
         z = s.z + size[2] / 2

@@ -22,6 +22,8 @@ CASES = [
     ("json-bad-shape", "score {c}/bad_shape.json --out {out}", ["pyramid", "box", "cylinder"]),
     ("json-neg-radius", "score {c}/neg_radius.json --out {out}", ["radius", "> 0"]),
     ("json-no-support", "score {c}/no_support.json --out {out}", ["shelf", "table"]),
+    ("json-off-support", "score {c}/off_support.json --out {out}", ["does not touch its support 'table'",
+                                                                    "offset from the support's centre"]),
     ("json-nan-height", "score {c}/nan_height.json --out {out}", ["height", "number"]),
     ('json-dup-names', 'score {c}/dup_names.json --out {out}', ["'mug'", 'unique']),
     ("json-zero-objects", "score {c}/zero_objects.json --out {out}", ["no objects", "add the objects"]),

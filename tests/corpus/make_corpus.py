@@ -108,6 +108,7 @@ def make(folder: str | Path) -> Path:
         "bad_shape.json": _obj(shape="pyramid"),
         "neg_radius.json": _obj(radius=-0.04),
         "no_support.json": _obj(support="shelf"),
+        "off_support.json": _obj(at=[5.0, 5.0]),  # room coordinates where the support's offset belongs
         "nan_height.json": _obj(height="NaN"),
         "dup_names.json": _scene(objects=[GOOD["objects"][0], GOOD["objects"][0]]),
         "zero_objects.json": _scene(objects=[]),
