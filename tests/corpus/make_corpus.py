@@ -108,6 +108,7 @@ def make(folder: str | Path) -> Path:
         "bad_shape.json": _obj(shape="pyramid"),
         "neg_radius.json": _obj(radius=-0.04),
         "no_support.json": _obj(support="shelf"),
+        "off_support.json": _obj(at=[5.0, 5.0]),  # room coordinates where the support's offset belongs
         "nan_height.json": _obj(height="NaN"),
         "dup_names.json": _scene(objects=[GOOD["objects"][0], GOOD["objects"][0]]),
         "zero_objects.json": _scene(objects=[]),
@@ -119,6 +120,11 @@ def make(folder: str | Path) -> Path:
         "truncated.pcd": _pcd(room[:0], 500),
         "no_xyz.pcd": ("VERSION 0.7\nFIELDS a b c\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\n"
                        "DATA ascii\n1 2 3\n"),
+        # a word among the numbers: Open3D stops there and pads the cloud with stale memory (PLY) or reads
+        # the word as 0 (PCD)
+        "word.ply": _ply_ascii(room[:50], 50).replace("end_header\n", "end_header\n0.1 x 0.2\n", 1),
+        "word.pcd": ("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 2\n"
+                     "DATA ascii\n1 2 3\n1 two 3\n"),
         "words.xyz": "1 2 3\nhello world again\n",
         "two_cols.xyz": "1 2\n3 4\n",
         "shape.npy": None,
