@@ -27,6 +27,28 @@ from fallrisk_jax.scene.spec import FLOOR, Furniture, ObjectSpec, Solid, Surface
 log = logging.getLogger(__name__)
 
 
+def hidden_extrusion(xy: np.ndarray, view_dir: np.ndarray | None, noise: float,
+                     pts: np.ndarray) -> np.ndarray:
+    """``pts`` [M, 2] with copies shifted along ``view_dir`` as far as the object seen as ``xy`` [N, 2] hides
+    behind its seen points (``_complete``: until it is as deep as it is wide), or ``pts`` itself."""
+    if view_dir is None:
+        return pts
+    d = np.asarray(view_dir[:2], float)
+    top_seen = bool(view_dir[2])
+    perp = np.array([-d[1], d[0]])
+    lo_d, hi_d = np.percentile(xy @ d, [2, 98])
+    lo_w, hi_w = np.percentile(xy @ perp, [2, 98])
+    # the 2nd-98th percentile spread of a surface smeared along the rays by noise sigma is ~4 sigma wider
+    depth, width = max(hi_d - lo_d - 4.0 * noise, 0.0), hi_w - lo_w
+    # seen from above, the top face shows the depth; seen only from the side, the points lie on the near
+    # half (at least half a width is hidden behind them; depth noise along the rays inflates the seen depth)
+    ext = width - depth if top_seen else max(width - depth, 0.5 * width)
+    if ext > 0.1 * width:
+        steps = np.linspace(0.0, ext, 6)
+        return np.concatenate([pts + s * d for s in steps])
+    return pts
+
+
 def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col: float,
               top_radius: float = 0.02, noise: float = 0.0):
     """Fill an object's footprint in columns from ``z_base`` to its observed top.
@@ -41,22 +63,7 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
     from scipy import ndimage
 
     xy = p_obj[:, :2]
-    foot = xy
-    if view_dir is not None:
-        d = np.asarray(view_dir[:2], float)
-        top_seen = bool(view_dir[2])
-        perp = np.array([-d[1], d[0]])
-        lo_d, hi_d = np.percentile(xy @ d, [2, 98])
-        lo_w, hi_w = np.percentile(xy @ perp, [2, 98])
-        # the 2nd-98th percentile spread of a surface smeared along the rays by noise sigma is ~4 sigma wider
-        depth, width = max(hi_d - lo_d - 4.0 * noise, 0.0), hi_w - lo_w
-        # seen from above, the top face shows the depth; seen only from the side, the points lie on the near
-        # half (at least half a width is hidden behind them; depth noise along the rays inflates the seen
-        # depth)
-        ext = width - depth if top_seen else max(width - depth, 0.5 * width)
-        if ext > 0.1 * width:
-            steps = np.linspace(0.0, ext, 6)
-            foot = np.concatenate([xy + s * d for s in steps])
+    foot = hidden_extrusion(xy, view_dir, noise, xy)
     try:
         hull = _hull(foot)
     except InputError:

@@ -13,7 +13,8 @@ from fallrisk_jax.errors import InputError
 
 # fields that must be > 0 (sizes of grids and cells, radii, counts); the others must be finite and >= 0
 _POSITIVE = ("voxel", "normal_voxel", "normal_radius", "normal_nn", "grid", "obj_cell", "cluster_radius",
-             "min_object_points", "column", "max_support_vertices", "seen_step", "rest_bin")
+             "min_object_points", "column", "max_support_vertices", "seen_step", "rest_bin",
+             "stab_directions")
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,21 @@ class PerceptionConfig:
     #                           not touch the support and rests on a board the scan does not show
     rest_board_tol: float = 0.025  # m, upper parts over one board with bases this close share a hidden board
     rest_board_band: float = 0.015  # m, the hidden board's edge: points this close to the upper part's base
+    # grouping by stability (stability.py): a segment's contact with its support is its points within ...
+    stab_contact_height: float = 0.02  # m, ... this height above the support; with fewer than ...
+    stab_contact_points: int = 5  # ... this many of them it does not touch its support
+    # m, it stands alone when its centre of mass is this far inside its contact footprint in every one of
+    # stab_directions directions (0: touching its support is enough, so only floating segments merge and a
+    # split's parts need only touch it). Measured (scripts/bench_segmentation.py): 0.01 gives dev 0.823 /
+    # 0.846 and mOSD learn 0.872 / 0.895 (recall / precision), 0 gives 0.823 / 0.840 and 0.872 / 0.810 (it
+    # splits real cylinders at the neck of their seen outline); the stage off: 0.816 / 0.839, 0.872 / 0.872
+    stab_min_margin: float = 0.01
+    stab_directions: int = 16  # horizontal directions of that test (engine.physics.directions)
+    stab_touch: float = 0.02  # m, segments with points this close lean on each other (merge candidates)
+    stab_neck_share: float = 0.5  # a slab across a segment this share as wide as its narrower side: a neck
+    #                              where it may be split (0: no splitting) ...
+    stab_union_fill: float = 0.75  # ... when its footprint fills under this share of its smallest rectangle
+    #                               and both parts stand alone
     # object search on a support (heightmap.py)
     noise_block: float = 0.15  # m, xy blocks of the support's noise map (robust spread of its heights) ...
     noise_block_points: int = 8  # ... measured where a block holds this many of its points

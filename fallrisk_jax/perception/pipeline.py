@@ -14,6 +14,9 @@ Host only (numpy/scipy/Open3D). Stages of :func:`perceive`:
    reaching below the support are furniture, from which the parts standing on a support are cut out again;
 4b. resting (``resting``): a segment whose points leave an empty height gap over its support is split there;
    its upper part rests on a board the scan does not show (inferred with the outline of the board below);
+4c. stability (``stability``): a segment that cannot stand on its own (centre of mass outside its contact
+   footprint, by the engine's own geometry) is merged into the neighbour it leans on; a segment that is not a
+   plausible single volume and whose parts each stand is split at its neck;
 5. completion: each object's xy footprint (convex hull of its points, extruded away from a single sensor) is
    filled in columns from the surface it rests on up to the observed top; volume and centre of mass are sums
    over those columns. A cluster whose points fit a sphere resting on its support (``_ball``) is that sphere;
@@ -51,6 +54,7 @@ from fallrisk_jax.perception.segment import (
     Segmentation,
     _segment,
 )
+from fallrisk_jax.perception.stability import regroup
 from fallrisk_jax.perception.stacks import _stacks
 from fallrisk_jax.perception.supports import select_supports
 from fallrisk_jax.scene.spec import SceneSpec
@@ -62,7 +66,14 @@ def perceive(cloud: PointCloud, cfg=None) -> tuple[SceneSpec, Segmentation]:
     ``cfg``: the run ``Config`` (its ``perception`` section, and its ``material`` for the objects' density and
     friction and the floor's friction), a ``PerceptionConfig`` (with the default material), or None.
     """
-    cfg, density, friction = _settings(cfg)
+    pc, _, _ = _settings(cfg)
+    return perceive_from_frame(*frame_stages(cloud, pc), cfg)
+
+
+def frame_stages(cloud: PointCloud, cfg: PerceptionConfig) -> tuple[Cleaned, Frame, dict]:
+    """Stages 1-2 (clean + units, normals, gravity and floor): (cleaned cloud, frame, timings). What they
+    give depends only on the cloud and the settings they read, so a caller may keep it and run the later
+    stages (``perceive_from_frame``) under other settings of those stages (``scripts/tune_perception.py``)."""
     timings: dict = {}
     t0 = time.perf_counter()
     cl = clean(cloud, cfg)
@@ -75,7 +86,16 @@ def perceive(cloud: PointCloud, cfg=None) -> tuple[SceneSpec, Segmentation]:
     t1 = time.perf_counter()
     fr = gravity_and_floor(cl, nr, cfg)
     timings["gravity_floor_s"] = time.perf_counter() - t1
+    return cl, fr, timings
 
+
+def perceive_from_frame(cl: Cleaned, fr: Frame, timings: dict, cfg=None) -> tuple[SceneSpec, Segmentation]:
+    """Stages 3-7 of ``perceive`` from the output of ``frame_stages`` (``cl`` and its warnings are not
+    changed: a copy of the warnings list is used)."""
+    cfg, density, friction = _settings(cfg)
+    cl = cl._replace(warnings=list(cl.warnings))
+    timings = dict(timings)
+    t0 = time.perf_counter() - sum(timings.values())
     t1 = time.perf_counter()
     p = fr.p
     supports = select_supports(fr.regions, fr.floor_region, cfg)
@@ -83,6 +103,7 @@ def perceive(cloud: PointCloud, cfg=None) -> tuple[SceneSpec, Segmentation]:
     objects_pts, support_pt, is_floor, panels = _segment(p, supports, fr.floor_region, cfg, fr.eyes, cl.col_v)
     lab_v[is_floor] = FLOOR_LABEL
     objects_pts, supports, hidden = split_unsupported(p, objects_pts, supports, cfg)
+    objects_pts = regroup(p, objects_pts, supports, fr.eyes, cfg)
     panels = list(panels) + [[] for _ in hidden]
     timings["segment_s"] = time.perf_counter() - t1
 
