@@ -144,9 +144,11 @@ class _Judge:
     """Stances of point sets on one support, cached by their points; and whether a sensor saw where a point
     set should touch the support (``base_in_view``)."""
 
-    def __init__(self, p: np.ndarray, z0: float, eyes, tree, cfg: PerceptionConfig):
+    def __init__(self, p: np.ndarray, z0: float, eyes, tree, cfg: PerceptionConfig,
+                 shared: dict | None = None):
         self.p, self.z0, self.eyes, self.tree, self.cfg = p, z0, eyes, tree, cfg
         self.cache: dict = {}
+        self.shared = {} if shared is None else shared  # a tree of all points, built once for all supports
 
     def base_in_view(self, c: np.ndarray, com: tuple) -> bool:
         """Whether some sensor's sight line to the support under the centre of mass ``com`` of the points
@@ -156,8 +158,11 @@ class _Judge:
         cfg = self.cfg
         if self.eyes is None or len(self.eyes) == 0:
             return False
-        tree = self.tree if self.tree is not None else cKDTree(self.p)
-        self.tree = tree
+        if self.tree is None:
+            if "tree" not in self.shared:
+                self.shared["tree"] = cKDTree(self.p)
+            self.tree = self.shared["tree"]
+        tree = self.tree
         own = np.zeros(len(self.p), bool)
         own[c] = True
         target = np.array([com[0], com[1], self.z0 + 0.5 * cfg.stab_contact_height])
@@ -193,7 +198,8 @@ def merge_unstable(p: np.ndarray, segs: list, judge: _Judge, cfg: PerceptionConf
     while changed and len(segs) > 1:
         changed = False
         touch = _touching(p, segs, cfg.stab_touch)
-        for a in sorted(range(len(segs)), key=lambda i: len(segs[i])):
+        leaning = {i for pair in touch for i in pair}  # only a segment with a neighbour can merge
+        for a in sorted(leaning, key=lambda i: len(segs[i])):
             sa = judge(segs[a])
             # standing, or its contact hidden from the sensors (an object behind another shows its top only)
             if sa.stands(cfg) or not judge.base_in_view(segs[a], sa.com):
@@ -287,9 +293,10 @@ def regroup(p: np.ndarray, objects_pts: list, supports: list, eyes: np.ndarray |
     for k, (c, _) in enumerate(objects_pts):
         first[c] = np.minimum(first[c], k)
     out = [(c, si) for c, si in objects_pts if si < -1]
+    shared: dict = {}
     for si in sorted({si for _, si in objects_pts if si >= -1}):
         z0 = 0.0 if si < 0 else float(supports[si].z)
-        judge = _Judge(p, z0, eyes, tree, cfg)
+        judge = _Judge(p, z0, eyes, tree, cfg, shared)
         segs = [c for c, s in objects_pts if s == si]
         segs = split_implausible(p, merge_unstable(p, segs, judge, cfg), judge, cfg)
         out += [(c, si) for c in segs]
