@@ -1,10 +1,11 @@
 """Benchmark: the human (passer-by) field on the dev rooms, in batches, through ``pipeline.score_batch``.
 
 The 6 dev-oracle rooms (``../shared/data/oracle_dev/scenes``) are padded to one shape and cycled to fill
-batches of ``--batch`` rooms (default 8) at ``--voxel`` metres (default 0.1: the path grid is the voxel
-grid). Reports the compile time (first call minus a warm call) and the warm time per batch (best of
-``--repeat``, ``block_until_ready``), rooms/s, and the Spearman rank correlation of the per-object p_fall
-with the stored passer-by truth (all 64 objects, each room scored once, at the default 5 cm voxels like
+batches of ``--batch`` rooms (default 8) at ``--voxel`` metres (default 0.1: the path grid is the voxel grid).
+Reports the compile time (first call minus a warm call) and the warm time per batch (best of ``--repeat``,
+``block_until_ready``), rooms/s, the same two as process CPU seconds (all threads: on a shared machine less
+sensitive to the other jobs than wall time), and the Spearman rank correlation of the per-object p_fall with
+the stored passer-by truth (all 64 objects, each room scored once, at the default 5 cm voxels like
 ``tests/test_human.py``). The script uses only the public API, so the same file measures another checkout
 (``PYTHONPATH=<other tree>``) for a side-by-side baseline. Last line: one JSON object.
 """
@@ -54,6 +55,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--voxel", type=float, default=0.1)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sources", type=int, default=None, help="human.n_sources (default: the config's)")
     ap.add_argument("--no-spearman", action="store_true")
     ap.add_argument("--data", type=Path, default=DEV, help="the dev oracle folder (scenes/, truth/)")
     a = ap.parse_args()
@@ -63,7 +65,8 @@ def main() -> None:
     paths = sorted((a.data / "scenes").glob("scene_*.json"))
     specs = [load_scene_json(p) for p in paths]
     truth = [json.loads((a.data / "truth" / p.name).read_text())["fields"]["human"] for p in paths]
-    cfg = load_config(None, {"grid.voxel_size_m": str(a.voxel)})
+    over = {} if a.sources is None else {"human.n_sources": str(a.sources)}
+    cfg = load_config(None, {"grid.voxel_size_m": str(a.voxel), **over})
     params = init_params(cfg)
     scenes, shapes = _batch(specs, cfg, a.batch)
     jax.block_until_ready(scenes)
@@ -71,21 +74,24 @@ def main() -> None:
     def call():
         return jax.block_until_ready(score_batch(scenes, params, cfg, ("human",)))
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     call()
-    t_first = time.perf_counter() - t0
-    times = []
+    t_first, c_first = time.perf_counter() - t0, time.process_time() - c0
+    times, cpu = [], []
     for _ in range(a.repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         call()
         times.append(time.perf_counter() - t0)
-    t_warm = min(times)
+        cpu.append(time.process_time() - c0)
+    t_warm, c_warm = min(times), min(cpu)
     res = dict(rooms=len(specs), batch=a.batch, voxel_m=a.voxel, grid=list(shapes.grid),
+               n_sources=cfg.human.n_sources,
                warm_batch_s=round(t_warm, 4), rooms_per_s=round(a.batch / t_warm, 2),
                compile_s=round(t_first - t_warm, 3), first_call_s=round(t_first, 3),
+               cpu_warm_batch_s=round(c_warm, 4), cpu_compile_s=round(c_first - c_warm, 3),
                target_rooms_per_s=10.0, target_compile_s=10.0)
     if not a.no_spearman:
-        cfg5 = load_config(None)
+        cfg5 = load_config(None, over)
         rho, n = _spearman(specs, truth, cfg5, init_params(cfg5))
         res.update(spearman_vs_truth=round(rho, 4), spearman_objects=n,
                    spearman_voxel_m=cfg5.grid.voxel_size_m)

@@ -1,13 +1,13 @@
 """Benchmark: soft primary field (forward + gradient) vs scipy exact Dijkstra for 500 pairs with backtracking.
 
-128x128 grid, 5 rectangular obstacles, 8-connected without corner cutting, T = 0.1 (step-cost units).
-Ours: ``primary_field`` (soft distances from 32 stratified sources and the visit/direction field, which is the
-gradient of the summed soft distances, by the flow solve), timed in the same run as scipy.
-Fidelity = correlation of our estimate with the all-pairs soft field: every walkable cell a source, solved
-with the tight ``edge_flows`` defaults (computed here in chunks, not timed; cached under a temporary
-directory). Its convergence was checked against a float64 Jacobi solve without any ordering (max |dV| 1.2e-4,
-flows 2.5e-6 relative, 8 sources) and against a 100x tighter tolerance (256 sources, no change). Last line:
-one JSON object.
+128x128 grid, 5 rectangular obstacles, 8-connected without corner cutting, T = 0.1 (step-cost units). Ours:
+``primary_field`` (soft distances from 32 stratified sources and the visit/direction field, which is the
+gradient of the summed soft distances, by the flow solve), timed in the same run as scipy. Fidelity =
+correlation of our estimate with the all-pairs soft field: every walkable cell a source, solved with the tight
+``edge_flows`` defaults by the device flow sums (``flows.flow_sums``, plain targets; computed here in chunks,
+not timed; cached under a temporary directory; ``--n 64`` for a smaller grid). Its convergence was checked
+against a float64 Jacobi solve without any ordering (max |dV| 1.2e-4, flows 2.5e-6 relative, 8 sources) and
+against a 100x tighter tolerance (256 sources, no change). Last line: one JSON object.
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
 from fallrisk_jax.human import paths as P
+from fallrisk_jax.human.flows import flow_sums
 
 
 def make_grid(n=128):
@@ -70,15 +71,18 @@ def all_pairs_field(grid, T, chunk=256, n_ref=0):
         wts = np.ones(len(cells))
     tot = np.zeros(walk.shape)
     n = 0.0
+    # the plain flow sums of edge_flows (same tight tolerances), summed on device per chunk: flows.flow_sums
+    sums = jax.jit(lambda c, srcc, w: flow_sums(c, jnp.float32(T), srcc, w, jnp.ones((1, 1, 1), jnp.float32),
+                                                False, 1e-4, 2e-6)[::2])
     for i in range(0, len(cells), chunk):
         s = cells[i:i + chunk]
-        wgt = np.zeros(chunk)
+        wgt = np.zeros(chunk, np.float32)
         wgt[:len(s)] = wts[i:i + chunk]
         if len(s) < chunk:
             s = np.concatenate([s, np.repeat(s[:1], chunk - len(s), 0)])
-        lam, _, _, g = P.edge_flows(c, s, T)
-        tot += np.einsum("s,sxy->xy", wgt, np.asarray(lam, np.float64))
-        n += float(np.einsum("s,s->", wgt, np.asarray(g.sum((1, 2)), np.float64)))
+        vis, trips = sums(c, P._source_costs(walk.shape, jnp.asarray(s), jnp.float32), jnp.asarray(wgt))
+        tot += np.asarray(vis, np.float64)
+        n += float(trips)
         print(f"reference: {min(i + chunk, len(cells))}/{len(cells)} sources", file=sys.stderr, flush=True)
     out = tot / n
     np.save(path, out)

@@ -310,3 +310,40 @@ def test_sources_ignore_padding():
         np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
     src, w = (np.asarray(x) for x in a)
     assert w.sum() == walk.sum() and np.all(walk[src[w > 0, 0], src[w > 0, 1]])
+
+
+def test_fast_flow_sums_equal_the_policy_form_and_its_gradient():
+    # flows.flow_sums sweeps the transposed exp-domain system (no policy array); its backward differentiates
+    # the policy form (softmin._pred_weights + the flow solve). Forward: the same sums as the policy form
+    # evaluated from an independent solve (edge_flows); both estimators; gradient: finite differences
+    from fallrisk_jax.human.flows import flow_sums
+
+    walk = _room()
+    src = np.argwhere(walk)[::7]
+    w = np.linspace(1.0, 2.0, len(src))
+    cost = np.linspace(1.0, 1.4, walk.size).reshape(walk.shape)
+    with jax.enable_x64(True):
+        c = P.direction_costs(jnp.asarray(walk), jnp.asarray(cost))
+        srcc = P._source_costs(walk.shape, jnp.asarray(src), jnp.float64)
+        lam, inflow, _, g = P.edge_flows(c, src, 0.15, tol=1e-10, lin_rtol=1e-12)
+        vis, infl, trips = flow_sums(c, jnp.float64(0.15), srcc, jnp.asarray(w), jnp.ones((1, 1, 1)), False,
+                                     1e-10, 1e-12)
+        np.testing.assert_allclose(np.asarray(vis), np.einsum("s,sxy->xy", w, lam), rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(infl), np.einsum("s,skxy->kxy", w, inflow), rtol=1e-8,
+                                   atol=1e-12)
+        assert abs(float(trips) - float(np.einsum("s,s->", w, np.asarray(g).sum((1, 2))))) < 1e-9
+        wv = jnp.asarray(np.cos(np.arange(walk.size)).reshape(walk.shape))
+
+        def f(T, a, half):
+            cc = P.direction_costs(jnp.asarray(walk), jnp.asarray(cost) * a)
+            v, fl, _ = flow_sums(cc, T, srcc, jnp.asarray(w), jnp.ones((1, 1, 1)), half, 1e-12, 1e-13)
+            return jnp.sum(v * wv) + jnp.sum(fl[3] * wv)
+
+        for half in (False, True):
+            gT, ga = jax.grad(f, argnums=(0, 1))(jnp.float64(0.15), jnp.float64(1.0), half)
+            h = 1e-5
+            fdT = (f(0.15 + h, 1.0, half) - f(0.15 - h, 1.0, half)) / (2 * h)
+            fda = (f(0.15, 1.0 + h, half) - f(0.15, 1.0 - h, half)) / (2 * h)
+            assert abs(float(gT)) > 1e-3 and abs(float(ga)) > 1e-3
+            np.testing.assert_allclose(float(gT), float(fdT), rtol=1e-4)
+            np.testing.assert_allclose(float(ga), float(fda), rtol=1e-4)

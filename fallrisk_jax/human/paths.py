@@ -18,12 +18,12 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from fallrisk_jax.human.flows import flow_sums
 from fallrisk_jax.human.grid import (
     BIG,
     OFFSETS,
     OPPOSITE,
     _shift,
-    _shifted_all,
     direction_costs,
     grid_graph,
     hard_distances,
@@ -84,7 +84,7 @@ def _soft_from_sources(c, sources, T, tol, max_rounds):
     T = jnp.asarray(T, c.dtype)
     sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
     srcc = _source_costs(c.shape[1:], sources, c.dtype)
-    V = _soft_solve(c, T, srcc, hard_distances(c, sources), float(tol), int(max_rounds))
+    V = _soft_solve(c, T, srcc, float(tol), int(max_rounds))
     return c, T, srcc, V
 
 
@@ -217,15 +217,11 @@ def _half_trip_sums(c, sources, w, T, tol, lin_rtol):
     benchmark: corr 0.99 with the all-pairs field at 50 sources instead of 0.94). The s -> s trips add one
     visit at s. Steps are weighted by the mean of V_s at their two ends.
     """
-    X, Y = c.shape[1:]
-    lam, inflow, V, _ = _flows(c, sources, T, None, tol, lin_rtol, half=True)
-    reach = V < BIG / 2
-    Vr = jnp.where(reach, V, 0.0)
-    at_src = (_source_costs((X, Y), sources, c.dtype) == 0).astype(c.dtype)
-    visits = 2.0 * Vr * lam + at_src
-    inflow = inflow * (Vr[:, None] + jnp.stack(_shifted_all(Vr, 0.0), axis=1))
-    return (jnp.einsum("s,sxy->xy", w, visits), jnp.einsum("s,skxy->kxy", w, inflow),
-            jnp.sum(w * jnp.sum(reach, axis=(1, 2))))
+    sources = jnp.asarray(sources, jnp.int32).reshape(-1, 2)
+    c = jnp.asarray(c)
+    srcc = _source_costs(c.shape[1:], sources, c.dtype)
+    return flow_sums(c, jnp.asarray(T, c.dtype), srcc, jnp.asarray(w, c.dtype), jnp.zeros((1, 1, 1), c.dtype),
+                     True, float(tol), float(lin_rtol))
 
 
 @partial(jax.jit, static_argnames=("n_sources", "estimator", "n_pairs", "chunk", "tol", "lin_rtol"))
@@ -270,9 +266,8 @@ def primary_field(grid: FloorGrid, key, T=0.1, n_sources=64, estimator="sources"
         s, w, tt = args
         if tgt is None:
             return _half_trip_sums(c, s, w, T, tol, lin_rtol)
-        lam, inflow, _, g = _flows(c, s, T, tt, tol, lin_rtol)
-        return (jnp.einsum("s,sxy->xy", w, lam), jnp.einsum("s,skxy->kxy", w, inflow),
-                jnp.sum(w * jnp.sum(g, axis=(1, 2))))
+        return flow_sums(c, jnp.asarray(T, c.dtype), _source_costs((X, Y), s, c.dtype), w, tt, False,
+                         float(tol), float(lin_rtol))
 
     vs, fs, ns = lax.map(one, (src_p, w_p, t_p))
     return _field_from_flows(vs.sum(0), fs.sum(0), ns.sum())

@@ -26,7 +26,18 @@ import jax.numpy as jnp
 from jax import lax
 
 from fallrisk_jax.human.grid import BIG, OFFSETS, OPPOSITE, _shift, _shifted_all
-from fallrisk_jax.human.sweep import _to_lines, linear_solve, softmin_rounds
+from fallrisk_jax.human.sweep import (
+    interior,
+    linear_lines,
+    linear_solve,
+    minplus_lines,
+    neighbours,
+    pad_interior,
+    softmin_lines,
+    swap_coef,
+    swap_xy,
+    to_lines,
+)
 
 
 def _softmin_exps(terms, T):
@@ -77,37 +88,48 @@ def _jacobi(V, c, T, srcc):
 # at 1, grows monotonically and stays O(1) while the remaining rounds converge.
 
 
-def _exp_coeffs(r, c, T, srcc, reach):
-    """(A [8, S, X, Y], b [S, X, Y]) of the exp-domain system relative to r; zero off the reachable set."""
-    sh = _shifted_all(r, BIG)
-    A = jnp.stack([jnp.where(reach, jnp.exp(-jnp.minimum(sh[k] + c[k] - r, BIG) / T), 0.0) for k in range(8)])
-    b = jnp.where(reach, jnp.exp(-jnp.minimum(srcc - r, BIG) / T), 0.0)
-    return A, b
+def soft_system(c, T, srcc, tol, max_rounds):
+    """The soft distances from per-direction costs ``c`` [8, X, Y] and the source term ``srcc`` [S, X, Y],
+    in the padded line layout (``sweep.to_lines``) of the solvers: returns ``(V, A, b, E, reach)``.
 
+    V [X, Y, S] the soft distances (BIG off the reachable set); A [8, X + 2, Y + 2, S] (with the same on the
+    transposed grid, [8, Y + 2, X + 2, S]: a pair) and b the exp-domain
+    system E = b + A E relative to the reference r (zero off the reachable set and on the padding), E its
+    solution (padded, 0 on the padding), reach [X, Y, S]. Hard distances by min-plus sweeps, one log-domain
+    round from them for r, then exp-domain rounds until no V changes by more than tol (at most max_rounds).
+    No gradient (``_soft_solve`` adds the implicit one)."""
+    dtype = c.dtype
+    big = jnp.asarray(BIG, dtype)
+    cl = to_lines(jnp.minimum(c, big)[:, None], jnp.inf)                  # [8, Xp, Yp, 1], shared
+    bl = to_lines(jnp.minimum(srcc, big), jnp.inf)
+    D = minplus_lines(cl, bl)
+    reach = interior(D) < BIG / 2
+    r = softmin_lines(cl, bl, D, T)                # D: BIG off the reachable set, inf on the padding
+    r = jnp.where(reach, interior(r), big)
 
-def _soft_fixed_point(c, T, srcc, D, tol, max_rounds):
-    """Soft distances [S, X, Y] from the hard distances D: one log-domain round from D, then exp-domain rounds
-    relative to that estimate until no V changes by more than tol (at most max_rounds)."""
-    reach = D < BIG / 2
-    one = reach.astype(c.dtype)
-    tiny = jnp.asarray(1e-30, c.dtype)
-    huge = jnp.asarray(jnp.finfo(c.dtype).max / 16, c.dtype)
+    def coefs(r, cl):                     # the exp-domain system relative to r, in r's layout (padded)
+        ru, ci = neighbours(pad_interior(r, big)), interior(cl)
+        A = jnp.stack([jnp.where(r < big, jnp.exp(-jnp.minimum(ru[k] + ci[k] - r, big) / T), 0.0)
+                       for k in range(8)])
+        return pad_interior(A, 0.0)
 
-    def to_v(r, E):
-        return jnp.where(reach, r - T * jnp.log(jnp.clip(E, tiny, huge)), BIG)
-
-    big = jnp.asarray(BIG, c.dtype)
-    r = softmin_rounds(jnp.minimum(c, big)[:, None], srcc, jnp.where(reach, D, BIG).astype(c.dtype), T, big)
-    r = jnp.where(reach, r, BIG)
-    A, b = _exp_coeffs(r, c, T, srcc, reach)
-
-    reach_l = _to_lines(reach)
+    A = coefs(r, cl)
+    A_t = coefs(swap_xy(r), swap_coef(cl))        # the transposed grid's, computed (cheaper than a transpose)
+    bp = pad_interior(jnp.where(reach, jnp.exp(-jnp.minimum(interior(bl) - r, big) / T), 0.0), 0.0)
+    tiny = jnp.asarray(1e-30, dtype)
+    huge = jnp.asarray(jnp.finfo(dtype).max / 16, dtype)
 
     def err(new, old):            # max |dV| = T max |d log E| (E grows monotonically from a lower bound)
-        return T * jnp.max(jnp.where(reach_l, jnp.abs(new - old) / jnp.maximum(new, tiny), 0.0))
+        return T * jnp.max(jnp.abs(new - old) / jnp.maximum(new, tiny))
 
-    E, _ = linear_solve(A, b, one, err, tol, max_rounds)
-    return to_v(r, E)
+    E, _ = linear_lines(A, bp, pad_interior(reach.astype(dtype), 0.0), err, tol, max_rounds, a_t=A_t)
+    V = jnp.where(reach, r - T * jnp.log(jnp.clip(interior(E), tiny, huge)), big)
+    return V, (A, A_t), bp, E, reach
+
+
+def _soft_fixed_point(c, T, srcc, tol, max_rounds):
+    """Soft distances [S, X, Y] (``soft_system``)."""
+    return jnp.moveaxis(soft_system(c, T, srcc, tol, max_rounds)[0], -1, -3)
 
 
 def _lin_iterate(Pw, h, rtol, max_rounds=200):
@@ -155,10 +177,9 @@ def _at_fixed_point_bwd(res, Vbar):
 _at_fixed_point.defvjp(_at_fixed_point_fwd, _at_fixed_point_bwd)
 
 
-def _soft_solve(c, T, srcc, D, tol, max_rounds):
-    """Soft distances V [S, X, Y] from the hard distances D, differentiable in c and T at the fixed point."""
-    V = _soft_fixed_point(lax.stop_gradient(c), lax.stop_gradient(T), srcc, lax.stop_gradient(D), tol,
-                          max_rounds)
+def _soft_solve(c, T, srcc, tol, max_rounds):
+    """Soft distances V [S, X, Y], differentiable in c and T at the fixed point."""
+    V = _soft_fixed_point(lax.stop_gradient(c), lax.stop_gradient(T), srcc, tol, max_rounds)
     return _at_fixed_point(c, T, srcc, V)
 
 
@@ -189,6 +210,24 @@ def _lin_solve_bwd(rtol, res, mubar):
 
 
 _lin_solve.defvjp(_lin_solve_fwd, _lin_solve_bwd)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _lin_solved(P, h, mu, rtol=2e-6):
+    """The solution ``mu`` of mu = h + P mu, already computed elsewhere, with ``_lin_solve``'s VJP."""
+    return mu
+
+
+def _lin_solved_fwd(P, h, mu, rtol=2e-6):
+    return mu, (P, mu)
+
+
+def _lin_solved_bwd(rtol, res, mubar):
+    Pbar, hbar = _lin_solve_bwd(rtol, res, mubar)
+    return Pbar, hbar, jnp.zeros_like(res[1])
+
+
+_lin_solved.defvjp(_lin_solved_fwd, _lin_solved_bwd)
 
 
 def _lin_solve_T(P, g, rtol=2e-6):

@@ -1,22 +1,29 @@
 """Alternating raster Gauss-Seidel sweeps on the floor grid: the device solvers of the path model (no host, no
 sort).
 
-Both recursions of the path model are solved by the same sweeps (fast-sweeping style):
+The recursions of the path model are solved by the same sweeps (fast-sweeping style):
 
 * min-plus (hard distances): ``x(v) = min(b(v), min_k x(v - d_k) + a_k(v))``;
-* linear (soft distances in the exp domain, expected-visit flows and every adjoint):
-  ``x(v) = b(v) + sum_k a_k(v) x(v - d_k)`` with ``a >= 0``.
+* log-domain soft-min (the reference of the soft distances):
+  ``x(v) = softmin_T(b(v), x(v - d_k) + a_k(v))``;
+* linear (soft distances in the exp domain): ``x(v) = b(v) + sum_k a_k(v) x(v - d_k)`` with ``a >= 0``;
+* its transpose (expected-visit flows): ``x(v) = b(v) + rho(v) sum_k a_k(v + d_k) x(v + d_k)``, read from
+  the same coefficients (no transposed copy).
 
-Inputs are ``[..., S, X, Y]`` (S: the sources, any leading axes), coefficients ``[8, ..., S, X, Y]`` (or with
-S = 1, broadcast) in the direction convention of ``grid.OFFSETS``. Internally the sources are the last axis
-(``[X, Y, S]``: a row is one contiguous block, vectorised over the sources). One *round* is four sweeps:
-rows x = 0 .. X-1, then x = X-1 .. 0, then the columns y = 0 .. Y-1 and y = Y-1 .. 0 (on a transposed copy
-of the coefficients). A sweep updates one line at a time from the current values of its two neighbouring
-lines (in place, ``lax.fori_loop``), the cells within the line together (Jacobi). A sweep along +x therefore
-carries the solution along every path whose steps all have dx = +1 (three of the eight directions); the
-four sweeps cover every straight stretch of a path, and a round carries it around the turns met in the
-sweep order. Shortest paths in a room turn a few times, so a few rounds converge (``lax.while_loop``: until
-nothing changes, or the change is below the tolerance).
+Layout
+------
+The solvers work in the *padded line layout* ``[..., X + 2, Y + 2, S]`` (``to_lines``): the sources last
+(a line is a block of contiguous source vectors), one padding cell on every side of the grid (``fill``: inf
+for min-plus, 0 for linear; the padding is never updated), so every neighbour is a plain slice. Coefficients
+are ``[8, ..., X + 2, Y + 2, S or 1]`` (S = 1: shared by the sources) in the direction convention of
+``grid.OFFSETS``. One *round* is four sweeps: lines x = 1 .. X, then back X .. 1 (one loop of 2 X steps,
+the direction a runtime function of the step: one compiled body), then the columns y = 1 .. Y and back (the
+same body on the other axis, reading columns in place: no transposed copies). A sweep updates one line at a
+time from the current values of its two neighbouring lines (in place, ``lax.fori_loop``), the cells within
+the line together (Jacobi). A sweep along +x therefore carries the solution along every path whose steps all
+have dx = +1 (three of the eight directions); the four sweeps cover every straight stretch of a path, and a
+round carries it around the turns met in the sweep order. Shortest paths in a room turn a few times, so a few
+rounds converge (``lax.while_loop``: until nothing changes, or the change is below the tolerance).
 
 Every operation is elementwise within a line and per line along the sweep, and blocked cells have zero
 (linear) or infinite (min-plus) couplings: a room padded with blocked cells on its high-x / high-y sides gets
@@ -29,122 +36,141 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["minplus_solve", "linear_solve", "softmin_rounds"]
+from fallrisk_jax.human.grid import OFFSETS
 
-# in a line update along +x: the predecessor v - d_k lies in line x - 1 (dx = +1), x + 1 (dx = -1) or in the
-# line itself (dx = 0), shifted by dy along the line; (k, dy) per group, k as in grid.OFFSETS
-_FROM_LOW = ((0, 0), (1, 1), (7, -1))
-_FROM_HIGH = ((4, 0), (3, 1), (5, -1))
-_FROM_SAME = ((2, 1), (6, -1))
+__all__ = ["to_lines", "from_lines", "interior", "pad_interior", "neighbours", "swap_xy", "swap_coef",
+           "minplus_lines", "softmin_lines", "linear_lines", "minplus_solve", "linear_solve",
+           "softmin_rounds"]
+
+
+# ------------------------------------------------------------------------------------------------- layout
+def to_lines(x, fill):
+    """``[..., S, X, Y]`` -> padded line layout ``[..., X + 2, Y + 2, S]`` (``fill`` on the border)."""
+    x = jnp.moveaxis(x, -3, -1)
+    return jnp.pad(x, [(0, 0)] * (x.ndim - 3) + [(1, 1), (1, 1), (0, 0)], constant_values=fill)
+
+
+def interior(xp):
+    """The grid's own cells ``[..., X, Y, S]`` of a padded line-layout array."""
+    return xp[..., 1:-1, 1:-1, :]
+
+
+def from_lines(xp):
+    """Padded line layout -> ``[..., S, X, Y]``."""
+    return jnp.moveaxis(interior(xp), -1, -3)
+
+
+def pad_interior(x, fill):
+    """``[..., X, Y, S]`` -> ``[..., X + 2, Y + 2, S]``."""
+    return jnp.pad(x, [(0, 0)] * (x.ndim - 3) + [(1, 1), (1, 1), (0, 0)], constant_values=fill)
+
+
+def neighbours(xp, sign=-1):
+    """``[x(v + sign d_k) for k]`` over the interior cells v of a padded line-layout array (``sign = -1``:
+    the predecessors along direction k, ``+1``: the successors)."""
+    X, Y = xp.shape[-3] - 2, xp.shape[-2] - 2
+    out = []
+    for dx, dy in OFFSETS:
+        ox, oy = 1 + sign * dx, 1 + sign * dy
+        out.append(xp[..., ox:ox + X, oy:oy + Y, :])
+    return out
+
+
+# -------------------------------------------------------------------------------------------- one sweep
 # swapping x and y maps direction k = (dx, dy) to (dy, dx): an involution
 _SWAP = (2, 1, 0, 7, 6, 5, 4, 3)
 
 
-def _shift(a, dy, fill):
-    """b[..., y, s] = a[..., y - dy, s] (dy in -1, 0, 1), out of range -> fill."""
-    if dy == 0:
-        return a
-    Y = a.shape[-2]
-    pad = jnp.full(a.shape[:-2] + (1, a.shape[-1]), fill, a.dtype)
-    if dy > 0:
-        return jnp.concatenate([pad, lax.slice_in_dim(a, 0, Y - 1, axis=a.ndim - 2)], a.ndim - 2)
-    return jnp.concatenate([lax.slice_in_dim(a, 1, Y, axis=a.ndim - 2), pad], a.ndim - 2)
+def swap_xy(x):
+    """Padded line layout of the transposed grid (x and y swapped)."""
+    return jnp.swapaxes(x, -3, -2)
 
 
-def _linear_line(a, b, lo, cur, hi):
-    x = b
-    for nb, ks in ((lo, _FROM_LOW), (hi, _FROM_HIGH), (cur, _FROM_SAME)):
-        for k, dy in ks:
-            x = x + a[k] * _shift(nb, dy, 0.0)
+def swap_coef(a):
+    """Coefficients [8, ..., X, Y, S] -> the transposed grid's [8, ..., Y, X, S] (directions swapped)."""
+    return swap_xy(jnp.stack([a[k] for k in _SWAP]))
+
+
+def _row(arr, i, dl, n, da=0):
+    """Row ``i + dl`` of a padded line-layout array (axis -3; kept, size 1), cells ``1 + da .. n + da``
+    along the line (axis -2)."""
+    row = lax.dynamic_slice_in_dim(arr, i + dl, 1, axis=arr.ndim - 3)
+    return lax.slice_in_dim(row, 1 + da, 1 + da + n, axis=arr.ndim - 2)
+
+
+def _sweep_pair(xp, coefs, update):
+    """Sweep the lines x = 1 .. X of a padded line-layout array, then back X .. 1, in one loop of 2 X steps
+    (the line index a function of the step: one compiled body). ``update(i, xp, coefs, n) -> new interior
+    of line i`` (line axis kept, size 1), reading the current values in place."""
+    nd = xp.ndim
+    X, n = xp.shape[-3] - 2, xp.shape[-2] - 2
+
+    def body(j, xp):
+        i = jnp.where(j < X, j + 1, 2 * X - j)
+        new = update(i, xp, coefs, n)
+        zero = jnp.zeros_like(i)                      # int64 under x64
+        start = [zero] * nd
+        start[nd - 3] = i
+        start[nd - 2] = zero + 1
+        return lax.dynamic_update_slice(xp, new.astype(xp.dtype), start)
+
+    return lax.fori_loop(0, 2 * X, body, xp)
+
+
+def _round(xp, coefs, coefs_t, update):
+    """+x, -x sweeps, then +y, -y (the same body on the transposed grid)."""
+    xp = _sweep_pair(xp, coefs, update)
+    return swap_xy(_sweep_pair(swap_xy(xp), coefs_t, update))
+
+
+def _pred_terms(i, xp, a, n, combine):
+    """``[combine(x(v - d_k), a_k(v)) for k]`` over the interior of line i."""
+    return [combine(_row(xp, i, -int(dx), n, -int(dy)), _row(a[k], i, 0, n))
+            for k, (dx, dy) in enumerate(OFFSETS)]
+
+
+def _update_minplus(i, xp, coefs, n):
+    a, b = coefs
+    x = jnp.minimum(_row(b, i, 0, n), _row(xp, i, 0, n))
+    for t in _pred_terms(i, xp, a, n, lambda x_, a_: x_ + a_):
+        x = jnp.minimum(x, t)
     return x
 
 
-def _minplus_line(a, b, lo, cur, hi):
-    inf = jnp.asarray(jnp.inf, b.dtype)
-    x = jnp.minimum(b, cur)
-    for nb, ks in ((lo, _FROM_LOW), (hi, _FROM_HIGH), (cur, _FROM_SAME)):
-        for k, dy in ks:
-            x = jnp.minimum(x, _shift(nb, dy, inf) + a[k])
-    return x
-
-
-def _softmin_line(T):
-    """Log-domain soft-min update x(v) = -T log(exp(-b / T) + sum_k exp(-(x(v - d_k) + a_k) / T))."""
-    def line(a, b, lo, cur, hi):
-        inf = jnp.asarray(jnp.inf, b.dtype)
-        terms = [b] + [_shift(nb, dy, inf) + a[k] for nb, ks in ((lo, _FROM_LOW), (hi, _FROM_HIGH),
-                                                                  (cur, _FROM_SAME)) for k, dy in ks]
+def _update_softmin(T):
+    def update(i, xp, coefs, n):
+        a, b = coefs
+        terms = [_row(b, i, 0, n)] + _pred_terms(i, xp, a, n, lambda x_, a_: x_ + a_)
         m = terms[0]
         for t in terms[1:]:
             m = jnp.minimum(m, t)
         s = sum(jnp.exp((m - t) / T) for t in terms)
-        return jnp.minimum(m - T * jnp.log(s), cur)
-    return line
+        return jnp.minimum(m - T * jnp.log(s), _row(xp, i, 0, n))
+    return update
 
 
-def _sweep(xp, a, b, reverse, line):
-    """One sweep over the lines (axis -3); xp [..., X + 2, Y, S] with a padding line at each end."""
-    ax = xp.ndim - 3
-    X = b.shape[-3]
-
-    def body(j, xp):
-        i = X - 1 - j if reverse else j
-        rows = lax.dynamic_slice_in_dim(xp, i, 3, axis=ax)
-        lo, cur, hi = (lax.index_in_dim(rows, t, axis=ax, keepdims=False) for t in range(3))
-        new = line(lax.dynamic_index_in_dim(a, i, axis=a.ndim - 3, keepdims=False),
-                   lax.dynamic_index_in_dim(b, i, axis=b.ndim - 3, keepdims=False), lo, cur, hi)
-        return lax.dynamic_update_index_in_dim(xp, new, i + 1, axis=ax)
-
-    return lax.fori_loop(0, X, body, xp)
+def _update_linear(i, xp, coefs, n):
+    a, b = coefs
+    x = _row(b, i, 0, n)
+    for t in _pred_terms(i, xp, a, n, lambda x_, a_: x_ * a_):
+        x = x + t
+    return x
 
 
-def _pad(x, fill):
-    return jnp.pad(x, [(0, 0)] * (x.ndim - 3) + [(1, 1), (0, 0), (0, 0)], constant_values=fill)
+def _update_linear_t(i, xp, coefs, n):
+    a, b, rho = coefs
+    acc = None
+    for k, (dx, dy) in enumerate(OFFSETS):
+        t = _row(a[k], i, int(dx), n, int(dy)) * _row(xp, i, int(dx), n, int(dy))
+        acc = t if acc is None else acc + t
+    return _row(b, i, 0, n) + _row(rho, i, 0, n) * acc
 
 
-def _unpad(xp):
-    return lax.slice_in_dim(xp, 1, xp.shape[-3] - 1, axis=xp.ndim - 3)
-
-
-def _swap_xy(x):
-    return jnp.swapaxes(x, -3, -2)
-
-
-def _to_lines(x):
-    """[..., S, X, Y] -> [..., X, Y, S]."""
-    return jnp.moveaxis(x, -3, -1)
-
-
-def _from_lines(x):
-    return jnp.moveaxis(x, -1, -3)
-
-
-class _System:
-    """Coefficients in both line layouts: along x ([8, ..., X, Y, S]) and along y ([8, ..., Y, X, S])."""
-
-    def __init__(self, a, b, line, fill):
-        self.a = _to_lines(a)
-        self.aT = _swap_xy(jnp.stack([self.a[k] for k in _SWAP]))
-        self.b = _to_lines(b)
-        self.bT = _swap_xy(self.b)
-        self.line, self.fill = line, fill
-
-    def round(self, x):
-        """One round (+x, -x, +y, -y sweeps) on x [..., X, Y, S] (unpadded)."""
-        xp = _pad(x, self.fill)
-        xp = _sweep(_sweep(xp, self.a, self.b, False, self.line), self.a, self.b, True, self.line)
-        xp = _pad(_swap_xy(_unpad(xp)), self.fill)
-        xp = _sweep(_sweep(xp, self.aT, self.bT, False, self.line), self.aT, self.bT, True, self.line)
-        return _swap_xy(_unpad(xp))
-
-
-def minplus_solve(a, b, cap, max_rounds=1000):
-    """Least fixed point below ``cap`` of x = min(b, min_k x(v - d_k) + a_k): exact shortest-path distances
-    from the sources in ``b`` [..., S, X, Y] (0 at a source, ``cap`` elsewhere) with step costs ``a``
-    [8, ..., S or 1, X, Y]; values are clipped to ``cap``. Rounds until nothing changes (at most
-    ``max_rounds``)."""
-    b = jnp.minimum(b, cap)
-    sy = _System(a, b, _minplus_line, jnp.inf)
+# --------------------------------------------------------------------------------------------- solvers
+def minplus_lines(a, b, max_rounds=1000):
+    """Least fixed point of x = min(b, min_k x(v - d_k) + a_k) (padded line layout; b's padding inf): exact
+    shortest-path distances. Rounds until nothing changes (at most ``max_rounds``)."""
+    co, co_t = (a, b), (swap_coef(a), swap_xy(b))
 
     def cond(s):
         it, _, changed = s
@@ -152,28 +178,31 @@ def minplus_solve(a, b, cap, max_rounds=1000):
 
     def body(s):
         it, x, _ = s
-        xn = jnp.minimum(sy.round(x), cap)
+        xn = _round(x, co, co_t, _update_minplus)
         return it + 1, xn, jnp.any(xn != x)
 
-    _, x, _ = lax.while_loop(cond, body, (jnp.int32(0), sy.b, jnp.bool_(True)))
-    return _from_lines(x)
+    return lax.while_loop(cond, body, (jnp.int32(0), b, jnp.bool_(True)))[1]
 
 
-def softmin_rounds(a, b, x0, T, cap, n=1):
+def softmin_lines(a, b, x0, T, n=1):
     """``n`` rounds of the log-domain soft-min update x(v) = softmin_T(b(v), x(v - d_k) + a_k(v)) from an
-    upper bound x0 (values only decrease; clipped to ``cap``): the exp domain's first reference, free of its
-    range limit (the tied shortest paths of a 128 x 128 grid alone weigh e^86 relative to the hard
-    distances). Shapes as in ``minplus_solve``."""
-    sy = _System(a, jnp.minimum(b, cap), _softmin_line(T), jnp.inf)
-    x = lax.fori_loop(0, n, lambda _, x: jnp.minimum(sy.round(x), cap), jnp.minimum(_to_lines(x0), cap))
-    return _from_lines(x)
+    upper bound x0 (values only decrease). Padded line layout (padding inf)."""
+    co, co_t, up = (a, b), (swap_coef(a), swap_xy(b)), _update_softmin(T)
+    return lax.fori_loop(0, n, lambda _, x: _round(x, co, co_t, up), x0)
 
 
-def linear_solve(a, b, x0, err_fn, tol, max_rounds=200):
-    """x = b + A x, (A x)(v) = sum_k a_k(v) x(v - d_k), by rounds from x0 [..., S, X, Y] until
-    ``err_fn(new, old) <= tol`` (at most ``max_rounds``; err_fn gets [..., X, Y, S] arrays, reduces to a
-    scalar). Returns (x, rounds)."""
-    sy = _System(a, b, _linear_line, 0.0)
+def linear_lines(a, b, x0, err_fn, tol, max_rounds=200, transpose=False, rho=None, a_t=None):
+    """x = b + A x by rounds from x0 until ``err_fn(new, old) <= tol`` (at most ``max_rounds``), padded line
+    layout (padding 0). ``transpose=False``: (A x)(v) = sum_k a_k(v) x(v - d_k); ``True``: (A^T x)(v) =
+    rho(v) sum_k a_k(v + d_k) x(v + d_k) (the transposed system from the same coefficients, scaled per cell
+    by ``rho``, default 1; ``a`` must be 0 on the padding). ``a_t``: the coefficients of the transposed
+    grid (``swap_coef(a)``, computed when not given). Returns (x, rounds)."""
+    a_t = swap_coef(a) if a_t is None else a_t
+    if transpose:
+        rho = jnp.ones_like(b) if rho is None else rho
+        co, co_t, up = (a, b, rho), (a_t, swap_xy(b), swap_xy(rho)), _update_linear_t
+    else:
+        co, co_t, up = (a, b), (a_t, swap_xy(b)), _update_linear
 
     def cond(s):
         it, _, err = s
@@ -181,8 +210,42 @@ def linear_solve(a, b, x0, err_fn, tol, max_rounds=200):
 
     def body(s):
         it, x, _ = s
-        xn = sy.round(x)
+        xn = _round(x, co, co_t, up)
         return it + 1, xn, err_fn(xn, x)
 
-    n, x, _ = lax.while_loop(cond, body, (jnp.int32(0), _to_lines(x0), jnp.asarray(jnp.inf, b.dtype)))
-    return _from_lines(x), n
+    n, x, _ = lax.while_loop(cond, body, (jnp.int32(0), x0, jnp.asarray(jnp.inf, b.dtype)))
+    return x, n
+
+
+# ------------------------------------------------------------------------ [..., S, X, Y] front ends
+def _coef_lines(a, fill):
+    """[8, ..., S or 1, X, Y] -> [8, ..., X + 2, Y + 2, S or 1]."""
+    return to_lines(a, fill)
+
+
+def minplus_solve(a, b, cap, max_rounds=1000):
+    """Least fixed point below ``cap`` of x = min(b, min_k x(v - d_k) + a_k): exact shortest-path distances
+    from the sources in ``b`` [..., S, X, Y] (0 at a source, ``cap`` elsewhere) with step costs ``a``
+    [8, ..., S or 1, X, Y] (at most ``cap``); values are clipped to ``cap``. Rounds until nothing changes
+    (at most ``max_rounds``)."""
+    x = minplus_lines(_coef_lines(jnp.minimum(a, cap), jnp.inf), to_lines(jnp.minimum(b, cap), jnp.inf),
+                      max_rounds)
+    return jnp.minimum(from_lines(x), cap)
+
+
+def softmin_rounds(a, b, x0, T, cap, n=1):
+    """``n`` rounds of the log-domain soft-min update x(v) = softmin_T(b(v), x(v - d_k) + a_k(v)) from an
+    upper bound x0 (values only decrease; clipped to ``cap``): the exp domain's first reference, free of its
+    range limit (the tied shortest paths of a 128 x 128 grid alone weigh e^86 relative to the hard
+    distances). Shapes as in ``minplus_solve``."""
+    x = softmin_lines(_coef_lines(jnp.minimum(a, cap), jnp.inf), to_lines(jnp.minimum(b, cap), jnp.inf),
+                      to_lines(jnp.minimum(x0, cap), jnp.inf), T, n)
+    return jnp.minimum(from_lines(x), cap)
+
+
+def linear_solve(a, b, x0, err_fn, tol, max_rounds=200):
+    """x = b + A x, (A x)(v) = sum_k a_k(v) x(v - d_k), by rounds from x0 [..., S, X, Y] until
+    ``err_fn(new, old) <= tol`` (at most ``max_rounds``; err_fn gets padded line-layout arrays
+    [..., X + 2, Y + 2, S], padding 0, reduces to a scalar). Returns (x, rounds)."""
+    x, n = linear_lines(_coef_lines(a, 0.0), to_lines(b, 0.0), to_lines(x0, 0.0), err_fn, tol, max_rounds)
+    return from_lines(x), n
