@@ -25,7 +25,6 @@ import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
 from fallrisk_jax.human import paths as P
-from fallrisk_jax.human.flows import flow_sums
 
 
 def make_grid(n=128):
@@ -72,6 +71,8 @@ def all_pairs_field(grid, T, chunk=256, n_ref=0):
     tot = np.zeros(walk.shape)
     n = 0.0
     # the plain flow sums of edge_flows (same tight tolerances), summed on device per chunk: flows.flow_sums
+    from fallrisk_jax.human.flows import flow_sums
+
     sums = jax.jit(lambda c, srcc, w: flow_sums(c, jnp.float32(T), srcc, w, jnp.ones((1, 1, 1), jnp.float32),
                                                 False, 1e-4, 2e-6)[::2])
     for i in range(0, len(cells), chunk):
@@ -140,7 +141,9 @@ def main():
 
     # fidelity against the all-pairs soft field
     print(json.dumps(dict(ours_s=round(t_ours, 4), scipy_500pairs_s=round(t_scipy, 4),
-                          compile_s=round(t_first - t_ours, 3), peak_rss_gb_ours=round(peak_gb, 3))),
+                          compile_s=round(t_first - t_ours, 3), ours_with_dT_backward_s=round(t_grad, 4),
+                          compile_with_dT_backward_s=round(t_first_grad - t_grad, 3),
+                          peak_rss_gb_ours=round(peak_gb, 3))),
           file=sys.stderr, flush=True)
     ref = all_pairs_field(grid, args.T, n_ref=args.ref_sources)
     fid = float(np.corrcoef(np.asarray(out.visits)[walk], ref[walk])[0, 1])

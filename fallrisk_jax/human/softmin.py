@@ -12,7 +12,8 @@ hard distances (relative to the hard distances themselves the tied shortest path
 reach e^86, at the float32 limit); E starts at 1 and grows monotonically until no V changes by more than
 ``tol``. The sweep order only sets the speed, not the fixed
 point of the full all-paths recursion. The flow solves (expected visits) are linear systems of the same form
-solved by the same sweeps.
+solved by the same sweeps (``primary_field``'s forward sweeps them as the transpose of the soft system:
+``human/flows.py``).
 Gradients never go through the iterations: the soft distances carry a custom VJP at the fixed point (one
 linear adjoint solve with the soft-min policy), and the expected-visit flow is a linear solve with its own
 custom VJP, so ``primary_field`` is itself differentiable in ``T`` and ``grid.cost``.
