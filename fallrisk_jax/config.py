@@ -83,8 +83,10 @@ class EarthquakeConfig:
     #                               records: median)
     component_peak_share: float = 0.87  # peak of the shaking along one direction / pga (pga: the peak of the
     #                                     horizontal magnitude |(a_x, a_y)|; scripts/derive_quake_defaults.py)
-    roll_after_share: float = 0.5  # share of that displacement still to come when an object topples (on
-    #                                the strongest pulse, mid-record): how far a toppled cylinder rolls
+    roll_after_share: float = 0.866  # initial Params.roll_after_share: share of the 3 s record still to come
+    #                                  when a cylinder topples (from then on it rolls freely on its side).
+    #                                  Fitted (calib/README.md) at its upper bound, a topple at 0.4 s, where
+    #                                  the flat envelope starts (the strongest pulse comes at 1.25 s: 0.58)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,14 @@ Printed:
 * ``energy_duration_s``: int e(t)^2 dt of the envelope, the duration of a flat record with the same energy
   (the engine's ``earthquake.strong_s``: 2 f T half-cycles);
 * ``component_peak_share``: median over trials of max_t |a . u| / max_t |a| for a fixed horizontal u: the peak
-  of the shaking along one direction as a share of the pga (the magnitude's peak).
+  of the shaking along one direction as a share of the pga (the magnitude's peak);
+* ``roll_survival`` (``fields.ROLL_SURVIVAL``, rows ``ROLL_T0``, columns ``ROLL_Y``): over the validator's
+  records (``validate.quake.quake_accel``, 600 at unit pga, the 1.5 s watched after them appended as zeros),
+  the share in which a free body (a lying cylinder, before its 2/3 mobility) at rest on the support at
+  ``t0`` moves, in one sense along a random horizontal axis, farther than ``y x pga x pgd_per_pga_s2``:
+  its excursion is ``-(u_g(t) - u_g(t0) - v_g(t0) (t - t0))``, both senses pooled;
+* ``peak_time_s``: the median time of the largest ``|a . u|`` along a random direction (a topple on the
+  strongest pulse: ``Params.roll_after_share = 1 - t / 3 s``).
 Last line: one JSON object.
 """
 from __future__ import annotations
@@ -20,7 +27,11 @@ import json
 
 import numpy as np
 
+from fallrisk_jax.engine.fields import ROLL_T0, ROLL_Y
+from fallrisk_jax.validate.quake import POST_S, quake_accel
+
 DT = 0.002
+PGD_PER_PGA_S2 = 0.0427  # config earthquake.pgd_per_pga_s2 (tests/test_sim.py measures it)
 DURATION = 3.0
 
 
@@ -45,6 +56,27 @@ def trace(rng: np.random.Generator, f_g: float) -> np.ndarray:
     return np.stack(out, -1)
 
 
+def roll_survival(n_records: int = 600, seed: int = 11) -> tuple[list[list[float]], float]:
+    """``(table [len(ROLL_T0)][len(ROLL_Y)], median peak time s)`` as described in the module doc."""
+    g = 9.81
+    recs = np.stack([np.vstack([quake_accel(np.random.default_rng(s), 1.0 / g),
+                                np.zeros((int(round(POST_S / DT)), 2))])
+                     for s in np.random.SeedSequence(seed).spawn(n_records)])
+    ang = np.random.default_rng(0).uniform(0, 2 * np.pi, n_records)
+    e = np.stack([np.cos(ang), np.sin(ang)], -1)  # the rolling axis
+    u = np.stack([-e[:, 1], e[:, 0]], -1)  # the topple direction
+    n_rec = int(round(DURATION / DT))
+    peak_t = np.argmax(np.abs(np.einsum("rtc,rc->rt", recs[:, :n_rec], u)), axis=1) * DT
+    a_e = np.einsum("rtc,rc->rt", recs, e)
+    table = []
+    for t0 in ROLL_T0:
+        a = a_e[:, int(round(t0 / DT)):]
+        x = np.cumsum(np.cumsum(a, axis=1) * DT, axis=1) * DT  # the ground's move since t0 less v_g(t0) t
+        z = np.concatenate([(-x).max(axis=1), x.max(axis=1)]) / PGD_PER_PGA_S2
+        table.append([round(float(np.mean(z > y)), 4) for y in ROLL_Y])
+    return table, float(np.median(peak_t))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=400)
@@ -60,7 +92,10 @@ def main() -> None:
         ang = rng.uniform(0, 2 * np.pi)
         shares.append(np.max(np.abs(x @ np.array([np.cos(ang), np.sin(ang)]))) / mag)
     shares = np.array(shares)
-    out = {"energy_duration_s": round(energy, 4), "component_peak_share": round(float(np.median(shares)), 4),
+    table, peak_t = roll_survival()
+    out = {"roll_survival": table, "peak_time_s": round(peak_t, 4),
+           "roll_after_share_at_peak": round(1.0 - peak_t / DURATION, 4),
+           "energy_duration_s": round(energy, 4), "component_peak_share": round(float(np.median(shares)), 4),
            "component_peak_share_q10_q90": [round(float(q), 4) for q in np.quantile(shares, [0.1, 0.9])],
            "trials": a.trials, "seed": a.seed}
     print(f"envelope energy-equivalent duration {energy:.3f} s; component peak / magnitude peak: "

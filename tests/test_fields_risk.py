@@ -176,3 +176,41 @@ def test_wind_work_on_a_ball_closed_form():
     for d in (0, 5, 11):
         np.testing.assert_allclose(np.asarray(load.w_slide[0, d]), c * 0.05 * g * x, rtol=1e-4)
     assert float(jnp.max(jnp.abs(load.w_tip[0]))) == 0.0
+
+
+def test_lying_roll_off_is_the_roll_tables_share_of_each_open_side():
+    """``lying_roll_off`` x ``Release.roll_off`` = P(the rest of the quake rolls the toppled cylinder off):
+    the two open rolling sides' (+-90 deg) shares of ROLL_SURVIVAL (interpolated here with numpy, linear in
+    log y and in t0) at y = s / (2/3 pga g pgd), added; a wall on one side leaves the other's share alone,
+    walls on both give 0. Farther edges and a later topple give less."""
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.physics import Geometry, release
+
+    cfg = load_config(None, {"earthquake.pga_g": 0.5})
+    params = init_params(cfg)
+    D = cfg.physics.n_directions
+    s = np.full((3, D), 0.4, np.float32)
+    s[:, D // 4], s[:, 3 * D // 4] = 0.12, 0.25  # the sides of a cylinder toppled toward u_0
+    wall = np.zeros((3, D), bool)
+    wall[1, D // 4] = True
+    wall[2, D // 4] = wall[2, 3 * D // 4] = True
+    z = jnp.zeros(3)
+    geom = Geometry(jnp.ones(3), jnp.full(3, 0.6), jnp.full(3, 0.15), jnp.full(3, 0.01), z + 0.9, z + 0.04,
+                    jnp.full((3, D), 0.04), jnp.asarray(s), jnp.asarray(wall), jnp.zeros((3, D)),
+                    jnp.full((3, D), 0.08), z + 0.3, jnp.full((3, D), 0.024), jnp.ones(3, bool),
+                    jnp.zeros(3, bool), jnp.ones(3))
+    p_roll = np.asarray(F.lying_roll_off(geom, params, cfg) * release(geom, 9.81, 0.01).roll_off)[:, 0]
+    q = cfg.earthquake
+    scale = 2.0 / 3.0 * 0.5 * 9.81 * q.pgd_per_pga_s2
+    t0 = (1.0 - q.roll_after_share) * F.QUAKE_RECORD_S
+
+    def surv(dist):
+        rows = [np.interp(np.log(np.clip(dist / scale, F.ROLL_Y[0], F.ROLL_Y[-1])), np.log(F.ROLL_Y), r)
+                for r in F.ROLL_SURVIVAL]
+        return np.interp(t0, F.ROLL_T0, rows)
+
+    np.testing.assert_allclose(p_roll, [surv(0.12) + surv(0.25), surv(0.25), 0.0], rtol=1e-4, atol=1e-6)
+    assert 0.2 < p_roll[0] < 1.0
+    assert surv(0.25) < surv(0.12)
+    late = params._replace(log_roll_after_share=jnp.log(jnp.float32(0.4)))
+    assert float(F.lying_roll_off(geom, late, cfg)[0, 0]) < float(F.lying_roll_off(geom, params, cfg)[0, 0])

@@ -195,6 +195,75 @@ def test_the_newmark_shares_are_the_validators():
         assert np.median(_newmark(recs, DT, r)) / tau2 == pytest.approx(share, rel=0.01), r
 
 
+def test_the_lying_cylinders_roll_table_is_the_validators():
+    """fields.ROLL_SURVIVAL, which sets how often a toppled cylinder rolls off, re-measured here: over the
+    validator's records (600 at unit pga, seeds as scripts/derive_quake_defaults.py, the 1.5 s watched after
+    them), a free body at rest on its support from t0 on moves relative to it by -(u_g(t) - u_g(t0) -
+    v_g(t0) (t - t0)), integrated here step by step as y'' = -a_g; the share whose largest excursion in one
+    sense along a random axis beats y x pga x pgd_per_pga_s2 is the table's, at every (t0, y), within 0.002.
+    Its spread is far from lognormal (half the records roll it the other way): a table, not a median."""
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.fields import ROLL_SURVIVAL, ROLL_T0, ROLL_Y
+
+    pgd = load_config().earthquake.pgd_per_pga_s2
+    recs = np.stack([np.vstack([quake_accel(np.random.default_rng(s), 1.0 / 9.81), np.zeros((750, 2))])
+                     for s in np.random.SeedSequence(11).spawn(600)])
+    ang = np.random.default_rng(0).uniform(0, 2 * np.pi, 600)
+    a_e = recs[:, :, 0] * np.cos(ang)[:, None] + recs[:, :, 1] * np.sin(ang)[:, None]
+    for t0, row in zip(ROLL_T0, ROLL_SURVIVAL, strict=True):
+        y, v = np.zeros(600), np.zeros(600)
+        hi, lo = np.zeros(600), np.zeros(600)
+        for a in a_e[:, int(round(t0 / DT)):].T:
+            v = v - a * DT
+            y = y + v * DT
+            hi, lo = np.maximum(hi, y), np.minimum(lo, y)
+        z = np.concatenate([hi, -lo]) / pgd
+        np.testing.assert_allclose([np.mean(z > q) for q in ROLL_Y], row, atol=2e-3, err_msg=str(t0))
+    assert float(np.mean(z > ROLL_Y[0])) < 0.65 and float(np.mean(z > 1.0)) > 0.1
+
+
+def test_the_simulators_lying_cylinder_rolls_as_a_free_cylinder():
+    """A MuJoCo cylinder lying on its side on a large table (condim 3 as every non-ball object in the
+    validator: no rolling friction), shaken by the validator's records from rest at t0 = 0 and 1.2 s: its
+    largest excursions across its axis (both senses) are 2/3 of the free body's (fields.CYLINDER_MOBILITY,
+    lying_roll_off) within 3 % + 3 mm on each of 6 records at 0.5 g, and it does not slide along its axis."""
+    from fallrisk_jax.engine.fields import CYLINDER_MOBILITY
+    from fallrisk_jax.validate.model import _mujoco
+
+    mj = _mujoco()
+    xml = (f'<mujoco><option timestep="{DT}" integrator="implicitfast" cone="elliptic" impratio="3">'
+           '<flag multiccd="enable"/></option><default><geom solref="0.004 1" solimp="0.95 0.99 0.001" '
+           'condim="3"/></default><worldbody><geom type="box" size="4 4 0.375" pos="0 0 0.375" '
+           'friction="0.6 0.005 0.0001"/><body pos="0 0 0.79" quat="0.70710678 0.70710678 0 0"><freejoint/>'
+           '<geom type="cylinder" size="0.04 0.1" mass="0.8" friction="0.6 0.005 0.0001" priority="1"/>'
+           '</body></worldbody></mujoco>')
+    m = mj.MjModel.from_xml_string(xml)
+    d = mj.MjData(m)
+    g0 = m.opt.gravity.copy()
+    far = 0.0
+    for k, seed in enumerate(np.random.SeedSequence(4).spawn(6)):
+        t0 = 0.0 if k % 2 else 1.2
+        acc = np.vstack([quake_accel(np.random.default_rng(seed), 0.5), np.zeros((750, 2))])
+        acc = acc[int(round(t0 / DT)):]
+        mj.mj_resetData(m, d)
+        for _ in range(250):
+            mj.mj_step(m, d)
+        x0 = d.xipos[1, :2].copy()
+        hi, lo = np.zeros(2), np.zeros(2)
+        for a in acc:
+            m.opt.gravity[0], m.opt.gravity[1] = -a[0], -a[1]
+            mj.mj_step(m, d)
+            hi, lo = np.maximum(hi, d.xipos[1, :2] - x0), np.minimum(lo, d.xipos[1, :2] - x0)
+        m.opt.gravity[:] = g0
+        x = np.cumsum(np.cumsum(acc[:, 0]) * DT) * DT  # the axis lies along y: it rolls along x
+        ref_hi, ref_lo = CYLINDER_MOBILITY * (-x).max(), CYLINDER_MOBILITY * x.max()
+        assert abs(hi[0] - ref_hi) <= 0.03 * ref_hi + 0.003, (k, hi[0], ref_hi)
+        assert abs(-lo[0] - ref_lo) <= 0.03 * ref_lo + 0.003, (k, lo[0], ref_lo)
+        assert max(hi[1], -lo[1]) < 0.003
+        far = max(far, ref_hi, ref_lo)
+    assert far > 0.15  # records that roll it far, where the relative bound bites
+
+
 def test_the_simulators_ball_is_five_sevenths_of_a_newmark_block():
     """A MuJoCo ball (condim 6, rolling friction c_rr r) on a large table, shaken by the validator's quake
     records: its largest excursion equals 5/7 x that of a Newmark sliding block with friction c_rr integrated

@@ -26,6 +26,7 @@ PARAM_KEYS = {
     "earthquake.pga_g": "pga_g",
     "earthquake.strong_s": "strong_motion_s",
     "earthquake.pulse_freq_ratio": "pulse_freq_ratio",
+    "earthquake.roll_after_share": "roll_after_share",
     "wind.speed_ms": "wind_speed_ms",
     "human.motion_scale": "motion_scale",
     "human.hand_mass_kg": "hand_mass_kg",

@@ -13,7 +13,8 @@ plug in by registering a function in ``FIELDS``.
   magnitude).  Each pulse pumps ``1/2 m dv^2`` into sliding (``dv = integral (a - mu g)^+``) and, into
   rocking about the pivot edge, the energy of Housner's rocking block at the end of the pulse
   (``physics.rocking_pulse_ratio``); pulses of random phase add their energies. A toppled cylinder rolls
-  off only toward an edge the rest of the quake carries it to (``lying_roll_off``, the Load's agitation).
+  freely and leaves toward a side with the probability that the rest of the quake carries it that far
+  (``lying_roll_off``, the Load's agitation: the distribution of that distance over the reference's records).
   A ball rolls (``physics``): in its support's frame it moves as ``mobility``
   (5/7) x a sliding block whose friction is the rolling resistance (Newmark's block; the validator's MuJoCo
   ball follows it within 4 %, tests/test_sim.py). Its energy is the same pulse sum at ``mobility`` with
@@ -151,29 +152,61 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     return Load(weight, w_slide, w_tip, lying_roll_off(geom, params, cfg), common=True)
 
 
-def lying_roll_off(geom: Geometry, params: Params, cfg: Config) -> Array:
-    """``[K, D]``: the earthquake's ``agitation`` of a cylinder toppled toward ``u_d``, the share of its open
-    rolling sides (``+-90 deg``, no wall, not the floor) toward which the rest of the quake rolls it off.
+# A toppled cylinder lying on its side rolls freely: the validator's (and the truth's) cylinders have no
+# rolling friction (MuJoCo condim 3), and a free solid cylinder on a shaken support moves, relative to it,
+# as ``CYLINDER_MOBILITY`` x the ground's displacement since the topple less the ground's velocity then times
+# the time since: ``x(t) = -2/3 (u_g(t) - u_g(t0) - v_g(t0) (t - t0))`` (tests/test_sim.py checks MuJoCo's
+# lying cylinder against it). It keeps the velocity it toppled with while the ground swings back, so after
+# a topple mid-record it drifts far, mostly one way. ``ROLL_SURVIVAL[i][j]``: over the validator's records
+# (600, with the 1.5 s watched after them, unit pga, a random rolling axis, both senses pooled), the share in
+# which that free excursion in one sense, after a topple at ``ROLL_T0[i]`` s, beats ``ROLL_Y[j]`` x pga x
+# pgd_per_pga_s2 (scripts/derive_quake_defaults.py; tests/test_sim.py re-measures it). The two senses almost
+# never both go far (a record that rolls it 0.5 pgd both ways: under 0.5 %), so a side's share adds up.
+QUAKE_RECORD_S = 3.0  # the reference quake's record (validate.quake.QUAKE["duration"])
+ROLL_T0 = (0.4, 0.8, 1.2, 1.6, 2.0)
+ROLL_Y = (0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
+ROLL_SURVIVAL = (
+    (0.6025, 0.5542, 0.5, 0.445, 0.4033, 0.355, 0.3008, 0.2208, 0.155, 0.0733, 0.0425, 0.0108, 0.0042, 0.0),
+    (0.6075, 0.5467, 0.4892, 0.4292, 0.3917, 0.3142, 0.2692, 0.19, 0.1342, 0.0692, 0.0367, 0.0067, 0.0, 0.0),
+    (0.5933, 0.545, 0.4833, 0.4158, 0.3708, 0.3142, 0.2642, 0.175, 0.1158, 0.05, 0.0258, 0.005, 0.0008, 0.0),
+    (0.5808, 0.515, 0.4542, 0.3942, 0.3517, 0.29, 0.2358, 0.1417, 0.0842, 0.0325, 0.0133, 0.0025, 0.0, 0.0),
+    (0.5042, 0.4708, 0.4325, 0.3692, 0.3133, 0.2342, 0.1717, 0.0817, 0.0392, 0.0058, 0.0033, 0.0, 0.0, 0.0),
+)
 
-    Lying on its side it is a rolling body (mobility ``m / (m + I / r^2) = 2/3`` for a solid cylinder,
-    resistance ``c_rr``) that, like the ball, stays put while its support moves under it: it rolls ``2/3`` of
-    a Newmark block's displacement (``newmark_share(c_rr / pga) x pgd``), of which only the share left after
-    it toppled (``earthquake.roll_after_share``; it topples on the strongest pulse, mid-record) carries it
-    further.  It leaves toward a side when that distance beats the side's edge distance ``s_exit`` (compared
-    as rolling work against the rolling barrier ``c_rr m g s``, with the risk indicator's ratio softness
-    ``tau``).  Without this (agitation 1) every bottle that toppled on a large table rolled off it.
+
+def roll_survival(y: Array, t0: Array) -> Array:
+    """``P(free excursion in one sense > y x pga x pgd)`` after a topple at ``t0`` s: ``ROLL_SURVIVAL``
+    interpolated linearly in ``log y`` (held below the first, 0 past the last) and in ``t0`` (held at the
+    ends)."""
+    log_y = jnp.log(jnp.clip(y, ROLL_Y[0], ROLL_Y[-1]))
+    grid = jnp.log(jnp.asarray(ROLL_Y, log_y.dtype))
+    rows = jnp.stack([jnp.interp(log_y, grid, jnp.asarray(r, log_y.dtype)) for r in ROLL_SURVIVAL], -1)
+    t = jnp.clip(t0, ROLL_T0[0], ROLL_T0[-1])
+    w = jnp.maximum(1.0 - jnp.abs(t - jnp.asarray(ROLL_T0, log_y.dtype)) / (ROLL_T0[1] - ROLL_T0[0]), 0.0)
+    return jnp.sum(rows * w, axis=-1)
+
+
+def lying_roll_off(geom: Geometry, params: Params, cfg: Config) -> Array:
+    """``[K, D]``: the earthquake's ``agitation`` of a cylinder toppled toward ``u_d``: the probability that
+    the rest of the quake rolls it off one of its open rolling sides (``+-90 deg``, no wall, not the floor),
+    over the share of open sides ``Release.roll_off`` already counts (their product is that probability).
+
+    Lying on its side it rolls freely (no rolling resistance in the reference) and, from the topple at
+    ``t0 = (1 - roll_after_share) x 3 s`` (``Params.roll_after_share``: the share of the record still to
+    come), moves ``2/3`` of the free excursion ``ROLL_SURVIVAL`` tabulates over the reference's records: it
+    leaves toward a side with probability ``roll_survival(s_exit / (2/3 pga g pgd), t0)``, and the two
+    sides' shares add (a record rolls it far one way only). The distribution, not its median: a median
+    against the edge distance gave 0 to bottles the simulation rolls off a shelf 25-50 % of the time.
     """
     q, g = cfg.earthquake, cfg.physics.gravity
     D = geom.s_exit.shape[1]
-    c_rr = cfg.physics.rolling_resistance
-    pgd = params.pga_g * g * q.pgd_per_pga_s2
-    x_roll = CYLINDER_MOBILITY * newmark_share(c_rr / params.pga_g) * pgd * q.roll_after_share
-    open_ = (1.0 - geom.wall.astype(x_roll.dtype)) * (geom.s_exit < 0.5 * FAR)
-    ind = jax.nn.sigmoid((jnp.log(jnp.maximum(x_roll, 1e-9)) - jnp.log(jnp.maximum(geom.s_exit, 1e-9)))
-                         / params.tau)
-    sides = [jnp.roll(x, shift, axis=1) for x in (open_, open_ * ind) for shift in (-(D // 4), D // 4)]
-    n_open = sides[0] + sides[1]
-    return jnp.where(n_open > 0, (sides[2] + sides[3]) / jnp.maximum(n_open, 1e-9), 0.0)
+    scale = CYLINDER_MOBILITY * params.pga_g * g * q.pgd_per_pga_s2  # metres per unit of ROLL_Y
+    t0 = (1.0 - params.roll_after_share) * QUAKE_RECORD_S
+    open_ = (1.0 - geom.wall.astype(scale.dtype)) * (geom.s_exit < 0.5 * FAR)
+    p_side = open_ * roll_survival(geom.s_exit / scale, t0)
+    n_open = jnp.roll(open_, -(D // 4), axis=1) + jnp.roll(open_, D // 4, axis=1)
+    p = jnp.minimum(jnp.roll(p_side, -(D // 4), axis=1) + jnp.roll(p_side, D // 4, axis=1), 1.0)
+    return jnp.where(n_open > 0, jnp.minimum(p / jnp.maximum(0.5 * n_open, 1e-9), 1.0), 0.0)
 
 
 # ------------------------------------------------------------------------------------------------ wind

@@ -42,6 +42,9 @@ class Params(NamedTuple):
     log_pulse_freq_ratio: log frequency of the quake's damaging half-cycle pulses over its ground-filter
                          frequency f_g (the Clough-Penzien acceleration spectrum peaks at 0.83 f_g, its
                          velocity spectrum's median is 0.51 f_g).
+    log_roll_after_share: log share of the quake's 3 s record still to come when a cylinder topples (from
+                         then on it rolls freely on its side: ``fields.lying_roll_off``); the reference's
+                         strongest pulse along a direction comes at 1.25 s (median), a share 0.58.
     """
 
     log_mass_scale: Array
@@ -56,6 +59,7 @@ class Params(NamedTuple):
     log_wind_speed: Array
     log_strong_motion_s: Array
     log_pulse_freq_ratio: Array
+    log_roll_after_share: Array  # earthquake (lying cylinders' roll-off)
 
     @property
     def mass_scale(self):
@@ -105,6 +109,10 @@ class Params(NamedTuple):
     def pulse_freq_ratio(self):
         return jnp.exp(self.log_pulse_freq_ratio)
 
+    @property
+    def roll_after_share(self):
+        return jnp.exp(self.log_roll_after_share)
+
 
 # physical name -> (leaf, to unconstrained, from unconstrained)
 PHYSICAL = {
@@ -120,6 +128,7 @@ PHYSICAL = {
     "wind_speed_ms": ("log_wind_speed", math.log, math.exp),
     "strong_motion_s": ("log_strong_motion_s", math.log, math.exp),
     "pulse_freq_ratio": ("log_pulse_freq_ratio", math.log, math.exp),
+    "roll_after_share": ("log_roll_after_share", math.log, math.exp),
 }
 # bounds on the physical values (fitting clips to these; params.json outside them is refused)
 BOUNDS = {
@@ -138,6 +147,8 @@ BOUNDS = {
     # the reference's Clough-Penzien spectrum (scripts/derive_quake_defaults.py): from its velocity spectrum's
     # median (0.51 f_g) to the ground filter's own frequency
     "pulse_freq_ratio": (0.5, 1.0),
+    # a topple comes in the reference envelope's flat part, 0.4-2 s of its 3 s record: 1/3 to 13/15 to come
+    "roll_after_share": (1.0 / 3.0, 13.0 / 15.0),
 }
 
 
@@ -156,6 +167,7 @@ def init_params(cfg: Config, dtype=jnp.float32) -> Params:
         "wind_speed_ms": cfg.wind.speed_ms,
         "strong_motion_s": cfg.earthquake.strong_s,
         "pulse_freq_ratio": cfg.earthquake.pulse_freq_ratio,
+        "roll_after_share": cfg.earthquake.roll_after_share,
     }
     return from_physical(phys, dtype=dtype)
 
