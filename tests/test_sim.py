@@ -354,3 +354,24 @@ def test_the_validator_reproduces_the_stored_truth(field):
     for name, (p, lo, hi, _) in r.items():
         t = truth[name]
         assert lo <= t["ci95"][1] and t["ci95"][0] <= hi and abs(p - t["p_fall"]) <= 0.25, (name, p, t)
+
+
+def test_a_standing_book_topples_beside_itself_and_stays():
+    """A standing book (thin along x) with its front overhanging a table's edge by 3 cm, at 0.5 g: the
+    simulator topples it nearly always and never drops it (it falls flat beside itself, along its thin
+    axis); the engine agrees (a toppled box turns about its pivot side's edge: physics.box_pivot_face).
+    Measured (40 trials): sim p_fall 0, p_topple 0.975; engine 0.000 / 0.82 (before, landing along the push
+    direction: p_fall 0.29 for such books in the stored truth's rooms, where the simulation has 0)."""
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.scene.device import build_scene
+
+    spec = parse_scene({"furniture": [table("t", 0.0)],
+                        "objects": [{"name": "book", "shape": "box", "size": [0.0275, 0.198, 0.2794],
+                                     "support": "t", "at": [0.0, 0.231]}]})
+    sim = simulate(spec, "earthquake_0.5g", trials=20, seed=0, workers=1, progress=False)["book"]
+    cfg = load_config(None, {"earthquake.pga_g": 0.5})
+    r = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("earthquake",))["earthquake"]
+    assert sim[0] <= 0.1 and sim[3] >= 0.7, sim
+    assert float(r.p_fall[0]) <= 0.05 and float(r.p_topple[0]) >= 0.5

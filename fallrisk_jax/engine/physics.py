@@ -151,6 +151,10 @@ class Geometry(NamedTuple):
     rolls: Array  # [K] bool: an upright cylinder, which rolls freely once it lies on its side
     ball: Array  # [K] bool: a sphere (no tipping; it rolls on its support)
     mobility: Array  # [K] share of a push's kinetic energy that moves the COM along the support (ball 5/7)
+    # [K, D] how far past the support's edge the COM lands when it topples toward u_d (< 0: it stays on), and
+    # whether that side is a wall; None: measured along u_d (d + h - s, wall)
+    tip_reach: Array | None = None
+    tip_wall: Array | None = None
 
 
 def to_local(yaw: Array, x: Array, y: Array) -> tuple[Array, Array]:
@@ -181,6 +185,22 @@ def footprint_exit(shape: Array, half: Array, yaw: Array, offset: Array, u: Arra
     pu = px * ux + py * uy
     disc = -pu + safe_sqrt(pu * pu - (px * px + py * py) + half[0] ** 2)
     return jnp.maximum(jnp.where(shape == BOX, box, disc), 0.0)
+
+
+def box_pivot_face(half: Array, yaw: Array, offset: Array, u: Array) -> tuple[Array, Array]:
+    """``(n [D, 2], d_n [D])`` for a box base: the outward normal (world frame) of the side the ray from
+    ``offset`` (the COM relative to the base's centre) along each ``u`` leaves through, and the distance from
+    ``offset`` to that side along it. Tipped toward ``u``, a box turns about that side's edge: its COM moves
+    along ``n``, not along ``u``."""
+    ux, uy = to_local(yaw, u[:, 0], u[:, 1])
+    px, py = to_local(yaw, offset[0], offset[1])
+    dx, dy = half[0] - jnp.sign(ux) * px, half[1] - jnp.sign(uy) * py
+    tx = jnp.where(jnp.abs(ux) < 1e-6, FAR, dx / jnp.maximum(jnp.abs(ux), 1e-6))
+    ty = jnp.where(jnp.abs(uy) < 1e-6, FAR, dy / jnp.maximum(jnp.abs(uy), 1e-6))
+    face_x = tx <= ty
+    nx, ny = jnp.where(face_x, jnp.sign(ux), 0.0), jnp.where(face_x, 0.0, jnp.sign(uy))
+    c, sn = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([c * nx - sn * ny, sn * nx + c * ny], -1), jnp.where(face_x, dx, dy)
 
 
 def exit_distance(normal: Array, offset: Array, blocked: Array, p: Array, u: Array) -> tuple[Array, Array]:
@@ -245,8 +265,17 @@ def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, frictio
     resist = jnp.where(ball, rolling_resistance * jnp.ones_like(friction), friction)
     mobility = jnp.where(ball, SOLID_BALL_MOBILITY, 1.0).astype(mass.dtype)
     area = jnp.where(ball, jnp.pi * r * r, width * H)
+    # where it lands when it topples: about the pivot, the COM ends ~ (d + h) beyond it, at height ~ d.
+    # A cylinder (or a block over the support's edge) turns toward u; a box on its own edge turns about the
+    # side the ray leaves through, so its COM travels along that side's normal (a standing book pushed
+    # toward a corner falls flat beside itself, not off the nearby edge)
+    n_face, d_face = box_pivot_face(obj.half, obj.yaw, com_xy - obj.center[:2], u)
+    s_face, wall_face = exit_distance(normal, offset, blocked, com_xy, n_face)
+    on_own_edge = (obj.shape == BOX) & (own <= s)
+    reach = jnp.where(on_own_edge, d_face + h - s_face, d + h - s)
     return Geometry(mass, resist, h, inertia, obj.com[2], rest_h, d, s, wall,
-                    jax.lax.stop_gradient(drop_z), width, H, area, obj.shape == CYLINDER, ball, mobility)
+                    jax.lax.stop_gradient(drop_z), width, H, area, obj.shape == CYLINDER, ball, mobility,
+                    reach, jnp.where(on_own_edge, wall_face, wall))
 
 
 def object_geometry(scene: Scene, params: Params, n_directions: int,
@@ -288,10 +317,11 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     mg = (geom.mass * gravity)[:, None]
     h = geom.h[:, None]
     fall_height = jnp.maximum(geom.z_com[:, None] - geom.drop_z - geom.rest_h[:, None], 0.0)
-    # toppled about the pivot, the COM ends ~ (d + h) beyond where it started, at height ~ d
-    reach = geom.d_tip + h - geom.s_exit
+    # toppled about the pivot, the COM ends ~ (d + h) beyond it (``Geometry.tip_reach``), at height ~ d
+    reach = geom.d_tip + h - geom.s_exit if geom.tip_reach is None else geom.tip_reach
+    tip_wall = geom.wall if geom.tip_wall is None else geom.tip_wall
+    off = jax.nn.sigmoid(reach / length_softness) * (1.0 - tip_wall.astype(reach.dtype))
     open_ = 1.0 - geom.wall.astype(reach.dtype)
-    off = jax.nn.sigmoid(reach / length_softness) * open_
     open_ = open_ * (geom.s_exit < 0.5 * FAR)  # the floor has no edge to roll off
     # a cylinder toppled onto its side (h > d) lies with its axis along u_d and rolls freely (no rolling
     # resistance) toward +-90 deg if the disturbance keeps shaking it: it leaves unless walls stand there
