@@ -72,9 +72,9 @@ class EarthquakeConfig:
     freq_lo_hz: float = 1.5  # dominant ground frequency, uniform over [lo, hi] across quakes
     freq_hi_hz: float = 5.0
     n_freq: int = 4  # frequency samples (quantile midpoints)
-    strong_s: float = 1.6  # initial Params.strong_motion_s: effective duration of strong shaking (s); sets
-    #                        the number of half-cycles. Fitted to the simulated truth (calib/README.md) at
-    #                        its lower bound, the envelope's flat 0.4-2 s (energy-equivalent: 1.85 s)
+    strong_s: float = 1.85  # initial Params.strong_motion_s: effective duration of strong shaking (s); sets
+    #                         the number of half-cycles: the envelope's energy-equivalent duration. The
+    #                         simulated truth does not pin it (calib/README.md: the fit's loss is flat in it)
     pulse_freq_ratio: float = 0.5  # initial Params.pulse_freq_ratio: the damaging pulses' frequency / f_g.
     #                                Fitted (calib/README.md) at its lower bound, the median frequency of
     #                                the reference's velocity spectrum (acceleration spectrum: 0.83 f_g)
