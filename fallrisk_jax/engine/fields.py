@@ -60,9 +60,10 @@ class Load(NamedTuple):
     w_slide: work available against the sliding barrier (J).
     w_tip:   work available against the tipping barrier toward ``u_d`` (J).
     agitation: [], [K] or [K, D]: does the disturbance go on shaking an object after it toppled toward u_d
-             far enough to roll it off (the earthquake: ``lying_roll_off``; 0: a gust along the axis of a
-             fallen bottle, a single blow)? A toppled cylinder that is still shaken rolls off its support
-             unless walls stop it.
+             far enough to roll it off? Times ``Release.roll_off`` (the share of its rolling sides that are
+             open) it is the probability that a toppled cylinder rolls off (the earthquake:
+             ``lying_roll_off``, from the distribution of the rest of the quake's displacement; 0: a gust
+             along the axis of a fallen bottle, a single blow; 1: it rolls off whichever side is open).
     common:  are the samples scene-wide events (sample ``(d, s)`` is the same quake or gust at every object,
              with the same weight)? Then an object resting on another falls with it in the very sample that
              drops its support (``risk.carry``); otherwise (the human field's per-object hits) the two falls
