@@ -18,8 +18,12 @@ from fallrisk_jax.scene.device import build_scene
 from fallrisk_jax.scene.spec import parse_scene
 
 FIELDS = ("earthquake",)
-# the cup (friction 0.2, 3 cm radius, 16 cm tall) is flagged 3.5 cm from the edge and safe further in
-PGA = 0.7
+# the cup (friction 0.2, 3 cm radius, 16 cm tall) is flagged 3.5 cm from the edge and safe further in. At
+# 0.55 g, not 0.7 g as before: a toppled cylinder now rolls freely off its table with the probability that the
+# rest of the quake carries it there (fields.lying_roll_off, checked against MuJoCo), and at 0.7 g that is
+# ~0.22 even from this 1.2 x 0.8 table's centre, so no place on it was safe (at 0.55 g: 0.04 at the centre,
+# 0.34 at the edge; at 0.6 g the projected descent stalls and only the lattice finds a safe place)
+PGA = 0.55
 SCENE = {"name": "edge", "furniture": [{"name": "table", "type": "box", "pos": [0, 0], "yaw_deg": 0,
                                         "size": [1.2, 0.8, 0.75], "open_sides": ["-y", "+x", "+y", "-x"]}],
          "objects": [{"name": "cup", "shape": "cylinder", "radius": 0.03, "height": 0.16, "support": "table",
