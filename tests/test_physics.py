@@ -151,7 +151,9 @@ def test_a_toppled_box_lands_along_its_pivot_sides_normal():
     the +x+y diagonal the ray from its COM leaves the base through its thin +x side, so it turns about that
     side's edge and its COM travels along +x, 0.014 + h past the pivot, far from any edge: it lands on the
     table (tip_reach < 0; measured along the diagonal it would land 3 cm past the edge). Pushed toward +y it
-    overhangs: the pivot is the table's edge and it lands off. A cylinder lands along u, as before."""
+    overhangs: the pivot is the table's edge and it lands off. A cylinder lands along u, as before. (The
+    earthquake reads this landing, ``Release.off_after_tip_pivot``; a push that lasts along u keeps
+    ``off_after_tip``, measured along u.)"""
     book = box("book", [0.0275, 0.198, 0.2794], at=(0.0, 0.4 - 0.069))
     _, g, _, r = _geom([book, cup("c", (0.0, -0.2))])
     h = 0.2794 / 2
@@ -159,7 +161,7 @@ def test_a_toppled_box_lands_along_its_pivot_sides_normal():
     diag, ahead = 2, 4  # +x+y diagonal, +y (16 directions)
     along_u = float(g.d_tip[0, diag]) + h - float(g.s_exit[0, diag])
     assert along_u > 0.02 and reach[0, diag] == pytest.approx(0.01375 + h - (0.6 - 0.0), abs=1e-4)
-    assert float(r.off_after_tip[0, diag]) < 1e-6
-    assert reach[0, ahead] == pytest.approx(h, abs=1e-4) and float(r.off_after_tip[0, ahead]) > 0.99
+    assert float(r.off_after_tip_pivot[0, diag]) < 1e-6 and float(r.off_after_tip[0, diag]) > 0.99
+    assert reach[0, ahead] == pytest.approx(h, abs=1e-4) and float(r.off_after_tip_pivot[0, ahead]) > 0.99
     cyl = np.asarray(g.d_tip[1] + float(g.h[1]) - g.s_exit[1])
     np.testing.assert_allclose(reach[1], cyl, atol=1e-6)

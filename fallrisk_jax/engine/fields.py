@@ -68,6 +68,8 @@ class Load(NamedTuple):
              with the same weight)? Then an object resting on another falls with it in the very sample that
              drops its support (``risk.carry``); otherwise (the human field's per-object hits) the two falls
              combine as independent events.
+    pivot_landing: does a toppled box land along its pivot side's normal (``Release.off_after_tip_pivot``:
+             the earthquake, which has no lasting direction) rather than along u_d (the default)?
     """
 
     weight: Array
@@ -75,6 +77,7 @@ class Load(NamedTuple):
     w_tip: Array
     agitation: Array | float = 0.0
     common: bool = False
+    pivot_landing: bool = False
 
 
 # ------------------------------------------------------------------------------------------------ earthquake
@@ -150,7 +153,7 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
                                 half_period[None, None, :, None], rho2, g)  # [K, D, F, N]
     w_tip = barriers(geom, g).tip[..., None] * jnp.sum(count * ratio, axis=-1)
     weight = jnp.full(w_tip.shape, 1.0 / (D * q.n_freq), dtype)
-    return Load(weight, w_slide, w_tip, lying_roll_off(geom, params, cfg), common=True)
+    return Load(weight, w_slide, w_tip, lying_roll_off(geom, params, cfg), common=True, pivot_landing=True)
 
 
 # A toppled cylinder lying on its side rolls freely: the validator's (and the truth's) cylinders have no

@@ -303,6 +303,9 @@ class Release(NamedTuple):
     topple: Array  # [K, D] J released when it tips over but stays on its support
     off_after_tip: Array  # [K, D] in [0, 1]: a toppled object lands with its COM off the support
     roll_off: Array  # [K, D] in [0, 1]: a toppled cylinder can roll off sideways (no wall there)
+    # [K, D] as off_after_tip, but a box on its own edge lands along its pivot side's normal
+    # (``Geometry.tip_reach``); the earthquake's Load asks for it (``Load.pivot_landing``)
+    off_after_tip_pivot: Array | None = None
 
 
 def barriers(geom: Geometry, gravity: float) -> Barriers:
@@ -317,11 +320,15 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     mg = (geom.mass * gravity)[:, None]
     h = geom.h[:, None]
     fall_height = jnp.maximum(geom.z_com[:, None] - geom.drop_z - geom.rest_h[:, None], 0.0)
-    # toppled about the pivot, the COM ends ~ (d + h) beyond it (``Geometry.tip_reach``), at height ~ d
-    reach = geom.d_tip + h - geom.s_exit if geom.tip_reach is None else geom.tip_reach
-    tip_wall = geom.wall if geom.tip_wall is None else geom.tip_wall
-    off = jax.nn.sigmoid(reach / length_softness) * (1.0 - tip_wall.astype(reach.dtype))
+    # toppled about the pivot, the COM ends ~ (d + h) beyond where it started, at height ~ d: measured along
+    # u_d (a push that goes on along u_d carries it that way), or along the pivot side's normal (tip_reach)
+    reach = geom.d_tip + h - geom.s_exit
     open_ = 1.0 - geom.wall.astype(reach.dtype)
+    off = jax.nn.sigmoid(reach / length_softness) * open_
+    off_pivot = None
+    if geom.tip_reach is not None:
+        off_pivot = (jax.nn.sigmoid(geom.tip_reach / length_softness)
+                     * (1.0 - geom.tip_wall.astype(reach.dtype)))
     open_ = open_ * (geom.s_exit < 0.5 * FAR)  # the floor has no edge to roll off
     # a cylinder toppled onto its side (h > d) lies with its axis along u_d and rolls freely (no rolling
     # resistance) toward +-90 deg if the disturbance keeps shaking it: it leaves unless walls stand there
@@ -329,7 +336,7 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     roll_open = 0.5 * (jnp.roll(open_, -(n // 4), axis=1) + jnp.roll(open_, n // 4, axis=1))
     lies = (geom.rolls[:, None] & (h > geom.d_tip)).astype(reach.dtype)
     topple = jnp.where(geom.ball[:, None], 0.0, mg * jnp.maximum(h - geom.d_tip, 0.0))
-    return Release(mg * fall_height, topple, off, lies * roll_open)
+    return Release(mg * fall_height, topple, off, lies * roll_open, off_pivot)
 
 
 # -------------------------------------------------------------------------------------------- shared formulas
