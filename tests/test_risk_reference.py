@@ -168,7 +168,8 @@ def test_the_pipeline_at_tiny_tau_equals_the_event_tree_over_the_fields_loads(d,
         ld = loads[f]
         x = dict(weight=ld.weight, w_slide=ld.w_slide, w_tip=ld.w_tip, agitation=ld.agitation,
                  b_slide=bar.slide, b_tip=bar.tip, wall=wall, fall=rel.fall, topple=rel.topple,
-                 off_after_tip=rel.off_after_tip,
+                 # the landing the field asks for: the earthquake's is along the toppled box's pivot side
+                 off_after_tip=rel.off_after_tip_pivot if bool(ld.pivot_landing) else rel.off_after_tip,
                  roll_off=rel.roll_off)
         ref = reference(**x)
         clear = (_clear(ld.w_slide, bar.slide[..., None], "ratio", TAU) | wall[..., None]) \
