@@ -114,8 +114,10 @@ def evaluate(load: Load, bar: Barriers, rel: Release, geom: Geometry, tau: Array
     i_t = soft_indicator(load.w_tip, bar.tip[..., None], tau, mode)
     agitation = jnp.asarray(load.agitation)
     agitation = agitation[:, None] if agitation.ndim == 1 else agitation
-    off_tip = rel.off_after_tip_pivot if load.pivot_landing and rel.off_after_tip_pivot is not None \
-        else rel.off_after_tip
+    off_tip, pivot = rel.off_after_tip, load.pivot_landing
+    if rel.off_after_tip_pivot is not None:  # the field's landing (a traced flag, as ``common``: selected)
+        off_tip = (rel.off_after_tip_pivot if pivot else off_tip) if isinstance(pivot, bool) \
+            else jnp.where(pivot, rel.off_after_tip_pivot, off_tip)
     off = (1.0 - (1.0 - off_tip) * (1.0 - agitation * rel.roll_off))[..., None]
     leaves = 1.0 - (1.0 - i_s) * (1.0 - i_t * off)
     topples = i_t * (1.0 - off) * (1.0 - i_s)
