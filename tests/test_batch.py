@@ -1,13 +1,11 @@
-"""Streaming many inputs (``fallrisk score --stream``, ``fallrisk_jax.batch``): each risk.json holds the
-numbers of scoring that input alone (every key and string equal, every number equal to its 6 significant
-digits or one unit in the last: a batched program is fused differently by XLA, and a float32 value near a
-rounding boundary can flip the 6th digit, seen as wind 0.745672 vs 0.745673); --keep-going logs bad inputs
-(errors.jsonl, exit 3); --resume scores only what is missing; summary.csv holds each object's numbers; list
-files; bad flags are one error line with nothing written; the persistent compilation cache (bytes equal with
-and without it); a Dask LocalCluster gives the numbers of a plain run."""
+"""Streaming many inputs (``fallrisk score --stream``, ``fallrisk_jax.batch``): each risk.json is
+byte-identical to scoring that input alone, whatever the chunk size (a bucket's padding, batch-mates, the
+pool and the batch size leave the bytes alone: the engine's sums have a fixed order, ``engine.ordered``);
+--keep-going logs bad inputs (errors.jsonl, exit 3); --resume scores only what is missing; summary.csv holds
+each object's numbers; list files; bad flags are one error line with nothing written; the persistent
+compilation cache (bytes equal with and without it); a Dask LocalCluster gives the same bytes."""
 import csv
 import json
-import math
 import os
 import subprocess
 import sys
@@ -56,32 +54,6 @@ def _stream(src, out, *extra):
                  "--field", FIELDS, "--quiet", "--stream", *extra])
 
 
-def _close(x: float, y: float) -> bool:
-    """Equal to the report's 6 significant digits, or one unit apart in the last of them."""
-    m = max(abs(x), abs(y))
-    return x == y or (m > 0 and abs(x - y) <= 1.01 * 10 ** (math.floor(math.log10(m)) - 5))
-
-
-def _diff(a, b, at="$"):
-    """The first place where two reports differ beyond ``_close`` (None if nowhere)."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        if sorted(a) != sorted(b):
-            return f"{at}: keys {sorted(a)} != {sorted(b)}"
-        return next((d for k in sorted(a) if (d := _diff(a[k], b[k], f"{at}.{k}"))), None)
-    if isinstance(a, list) and isinstance(b, list):
-        if len(a) != len(b):
-            return f"{at}: {len(a)} items != {len(b)}"
-        pairs = enumerate(zip(a, b, strict=True))
-        return next((d for i, (x, y) in pairs if (d := _diff(x, y, f"{at}[{i}]"))), None)
-    if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
-        return None if _close(float(a), float(b)) else f"{at}: {a} != {b}"
-    return None if a == b else f"{at}: {a!r} != {b!r}"
-
-
-def same_report(a: bytes, b: bytes) -> str | None:
-    return _diff(json.loads(a), json.loads(b))
-
-
 def _summary(out):
     with (out / "summary.csv").open(newline="") as f:
         return list(csv.reader(f))
@@ -100,11 +72,12 @@ def test_bucket_is_at_least_the_scene_and_few_sizes():
     assert sorted(seen) == [8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512]  # 50 sizes -> 12
 
 
-def test_stream_gives_the_numbers_of_scoring_each_alone(inputs, alone, tmp_path):
-    # chunks of 2 with padding copies, in-process host work
-    assert _stream(inputs, tmp_path / "s", "--batch-size", "2", "--jobs", "0") == 0
+def test_stream_gives_the_bytes_of_scoring_each_alone(inputs, alone, tmp_path):
+    # chunks of 5 (8 asked, 5 inputs) with padding copies, in-process host work: a batch of 4 or more was
+    # where XLA's own reduction order used to move a float32 value by one ulp
+    assert _stream(inputs, tmp_path / "s", "--batch-size", "8", "--jobs", "0") == 0
     for k in SCENES:
-        assert same_report((tmp_path / "s" / k / "risk.json").read_bytes(), alone[k]) is None, k
+        assert (tmp_path / "s" / k / "risk.json").read_bytes() == alone[k], k
     rows = _summary(tmp_path / "s")
     assert rows[0] == ["input", "id", "support", "p_fall[earthquake]", "p_fall[wind]", "risk_J[earthquake]",
                        "risk_J[wind]"]
@@ -113,16 +86,14 @@ def test_stream_gives_the_numbers_of_scoring_each_alone(inputs, alone, tmp_path)
         for o in json.loads(alone[k])["objects"]:
             want.append([str(inputs / f"{k}.json"), o["id"], o["support"]]
                         + [str(o[q][f]) for q in ("p_fall", "risk_J") for f in ("earthquake", "wind")])
-    assert [r[:3] for r in rows[1:]] == [w[:3] for w in want]
-    assert all(_close(float(x), float(y)) for r, w in zip(rows[1:], want, strict=True)
-               for x, y in zip(r[3:], w[3:], strict=True)), (rows, want)
+    assert rows[1:] == want
     assert not (tmp_path / "s" / "errors.jsonl").exists()
 
 
 def test_process_pool_gives_the_same_numbers(inputs, alone, tmp_path):
     assert _stream(inputs, tmp_path / "p", "--batch-size", "2", "--jobs", "1", "--pool", "process") == 0
     for k in SCENES:
-        assert same_report((tmp_path / "p" / k / "risk.json").read_bytes(), alone[k]) is None, k
+        assert (tmp_path / "p" / k / "risk.json").read_bytes() == alone[k], k
 
 
 def test_keep_going_logs_broken_inputs_and_resume_scores_only_the_missing(inputs, alone, tmp_path):
@@ -142,8 +113,8 @@ def test_keep_going_logs_broken_inputs_and_resume_scores_only_the_missing(inputs
     assert all(e["error"] and "\n" not in e["error"] for e in errors)
     assert sorted(p.parent.name for p in out.glob("*/risk.json")) == sorted(SCENES)
     for k in SCENES:  # (the inputs' copies: the same objects, "source" names the copy)
-        assert _diff(json.loads((out / k / "risk.json").read_text())["objects"],
-                     json.loads(alone[k])["objects"]) is None, k
+        got = json.loads((out / k / "risk.json").read_text())["objects"]
+        assert got == json.loads(alone[k])["objects"], k
     first = _summary(out)
     reports = {k: (out / k / "risk.json").read_bytes() for k in SCENES}
     # an interrupted run: two reports missing
@@ -167,7 +138,7 @@ def test_list_file_relative_paths_and_missing_entries(inputs, alone, tmp_path, c
     lst.write_text("# two of them\na.json\n\ne.json\n")
     assert _stream(f"@{lst}", tmp_path / "l", "--jobs", "1") == 0  # a thread pool
     assert sorted(p.parent.name for p in (tmp_path / "l").glob("*/risk.json")) == ["a", "e"]
-    assert same_report((tmp_path / "l" / "e" / "risk.json").read_bytes(), alone["e"]) is None
+    assert (tmp_path / "l" / "e" / "risk.json").read_bytes() == alone["e"]
     capsys.readouterr()
     bad = tmp_path / "bad.lst"
     bad.write_text(f"{inputs / 'a.json'}\nnot_there.json\n")
@@ -240,6 +211,6 @@ def test_dask_local_cluster_gives_the_numbers_of_a_plain_run(inputs, alone, tmp_
         assert _stream(inputs, tmp_path / "d", "--batch-size", "2",
                        "--scheduler", cluster.scheduler_address) == 0
     for k in SCENES:
-        assert same_report((tmp_path / "d" / k / "risk.json").read_bytes(), alone[k]) is None, k
+        assert (tmp_path / "d" / k / "risk.json").read_bytes() == alone[k], k
     assert [r[0] for r in _summary(tmp_path / "d")[1:]] == [str(inputs / f"{k}.json") for k in sorted(SCENES)
                                                             for _ in SCENES[k]["objects"]]

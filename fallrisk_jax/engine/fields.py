@@ -37,6 +37,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from fallrisk_jax.config import Config
+from fallrisk_jax.engine.ordered import ordered_mean, ordered_sum
 from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import (
     Geometry,
@@ -131,7 +132,7 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     mu_g = (geom.friction * g)[:, None, None, None]  # [K,1,1,1]
     dv_slide = pulse_excess_velocity(a[None, None], mu_g, half_period[None, None, :, None])  # [K,1,F,N]
     # a ball rolls (threshold c_rr g) and keeps only ``mobility`` of that energy in its COM's motion
-    w_slide = 0.5 * (geom.mass * geom.mobility)[:, None, None] * jnp.sum(count * dv_slide ** 2, axis=-1)
+    w_slide = 0.5 * (geom.mass * geom.mobility)[:, None, None] * ordered_sum(count * dv_slide ** 2)
     # ... and, barely resisted, it stays put while the ground moves under it: it rolls ``mobility`` x the
     # displacement of a Newmark block with yield c_rr g, a share of the peak ground displacement that falls
     # with r = c_rr g / pga (work c_rr m g x against the barrier c_rr m g s)
@@ -146,7 +147,7 @@ def earthquake(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Loa
     rho2 = (i_pivot / geom.mass[:, None])[:, :, None, None]  # I_O / m
     ratio = rocking_pulse_ratio(a[None, None], geom.d_tip[:, :, None, None], h[:, :, None, None],
                                 half_period[None, None, :, None], rho2, g)  # [K, D, F, N]
-    w_tip = barriers(geom, g).tip[..., None] * jnp.sum(count * ratio, axis=-1)
+    w_tip = barriers(geom, g).tip[..., None] * ordered_sum(count * ratio)
     weight = jnp.full(w_tip.shape, 1.0 / (D * q.n_freq), dtype)
     return Load(weight, w_slide, w_tip, lying_roll_off(geom, params, cfg), common=True)
 
@@ -235,7 +236,7 @@ def exposure(scene: Scene, geom: Geometry, cfg: Config) -> Array:
             lab = grid.labels[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
             near_support = (lab == sup_label) & (p[..., 2] < sup_z + vs)
             blocked = inside & (lab != EMPTY) & (lab != label) & ~near_support
-            return jnp.mean(1.0 - jnp.any(blocked, axis=-1).astype(com.dtype))
+            return ordered_mean(1.0 - jnp.any(blocked, axis=-1).astype(com.dtype), (0, 1))
 
         return jax.vmap(per_dir)(u, half_w_d, d_self)
 

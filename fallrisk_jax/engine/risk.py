@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from fallrisk_jax.engine.fields import Load
+from fallrisk_jax.engine.ordered import ordered_mean, ordered_sum
 from fallrisk_jax.engine.physics import Barriers, Geometry, Release
 
 Array = jax.Array
@@ -119,7 +120,8 @@ def evaluate(load: Load, bar: Barriers, rel: Release, geom: Geometry, tau: Array
     topples = i_t * (1.0 - off) * (1.0 - i_s)
     energy = leaves * rel.fall[..., None] + topples * rel.topple[..., None]
     w = load.weight
-    E = lambda x: jnp.sum(w * x, axis=(1, 2))  # noqa: E731
+    # expectations over (D, S) in a fixed order: the same bits alone and in a batch (``engine.ordered``)
+    E = lambda x: ordered_sum(w * x, (1, 2))  # noqa: E731
     own = E(leaves)
     if parent is None:
         out = FieldRisk(own, E(energy), E(topples), geom.mass, own)
@@ -132,7 +134,7 @@ def evaluate(load: Load, bar: Barriers, rel: Release, geom: Geometry, tau: Array
 
         def on_expectations():
             ok = own > 1e-12
-            land_own = jnp.where(ok, E(leaves * land) / jnp.where(ok, own, 1.0), jnp.mean(geom.drop_z, 1))
+            land_own = jnp.where(ok, E(leaves * land) / jnp.where(ok, own, 1.0), ordered_mean(geom.drop_z, 1))
             return carry(parent, own, E(energy), E(topples), land_own, *args)
 
         common = load.common
