@@ -125,6 +125,77 @@ def compare_pools(a) -> None:
                       "cpu_count": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2)}))
 
 
+def stage_times(a) -> None:
+    """``--stages N``: N rooms through each stage of the streamed path, one stage at a time over all rooms
+    (warm: a first pass compiles), seconds per room for each."""
+    import jax
+
+    from fallrisk_jax.batch.buckets import bucket, score_key
+    from fallrisk_jax.batch.host import Settings, config_of, read
+    from fallrisk_jax.batch.outputs import _csv, summary_rows
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import score_batch
+    from fallrisk_jax.engine.risk import FieldRisk
+    from fallrisk_jax.report.atomic import dumps_json, write_json_atomic
+    from fallrisk_jax.report.risk_json import build_report
+    from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_to_device
+
+    fields = tuple(a.fields.split(","))
+    cfg = config_of(Settings(None, (("grid.voxel_size_m", str(a.voxel)),)))
+    params = init_params(cfg)
+    phys = jax.device_get(params)
+    with tempfile.TemporaryDirectory() as td:
+        td = Path(td)
+        make_rooms(td / "rooms", a.stages)
+        paths = sorted((td / "rooms").glob("*.json"))
+        t: dict[str, float] = {}
+
+        def clock(name, fn, *args):
+            t0 = time.perf_counter()
+            r = fn(*args)
+            t[name] = t.get(name, 0.0) + time.perf_counter() - t0
+            return r
+
+        def prep(spec):
+            sh = bucket(needed_shapes(spec, cfg), cfg.grid.round_cells)
+            return host_scene(spec, cfg, sh), score_key(sh)
+
+        def split(host, j):
+            return {f: FieldRisk(*(x[j] for x in host[f])) for f in fields}
+
+        def score(sc):
+            return jax.block_until_ready(score_batch(sc, params, cfg, fields))
+
+        for rep in range(2):  # the first pass compiles; the second is timed (fresh files, as a new --out)
+            t.clear()
+            specs = [clock("parse", lambda p: read(p, cfg)[0], p) for p in paths]
+            hosts = [clock("host_scene", prep, s) for s in specs]
+            groups: dict = {}
+            for i, (_, k) in enumerate(hosts):
+                groups.setdefault(k, []).append(i)
+            B = a.batch_size
+            chunks = [idx[j:j + B] for idx in groups.values() for j in range(0, len(idx), B)]
+            results: dict[int, dict] = {}
+            for idx in chunks:
+                hs = [hosts[i][0] for i in idx]
+                hs += [hs[0]] * (a.batch_size - len(hs))
+                sc = clock("stack_to_device", lambda hs: jax.block_until_ready(stack_to_device(hs)), hs)
+                host = clock("device_get", jax.device_get, clock("score_batch", score, sc))
+                for j, i in enumerate(idx):
+                    results[i] = clock("split", split, host, j)
+            for i, spec in enumerate(specs):
+                doc = clock("build_report", build_report, spec, results[i], phys, cfg)
+                clock("dumps_json", dumps_json, doc)
+                clock("write_atomic", write_json_atomic, td / f"out{rep}" / f"r{i}" / "risk.json", doc)
+                clock("summary_rows", lambda p, d: _csv(summary_rows(str(p), d, list(fields))), paths[i], doc)
+        n = len(paths)
+        per = {k: round(1e3 * v / n, 2) for k, v in t.items()}
+        print(json.dumps({"stages_ms_per_room": per, "total_ms_per_room": round(sum(per.values()), 2),
+                          "rooms": n, "chunks": len(chunks), "buckets": len(groups),
+                          "batch_size": a.batch_size, "voxel_m": a.voxel, "cpu_count": os.cpu_count(),
+                          "load_avg_1min": round(os.getloadavg()[0], 2)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=1000)
@@ -136,7 +207,11 @@ def main() -> None:
     ap.add_argument("--pools", type=int, default=0, metavar="N",
                     help="only compare host pools: N rooms in this process, warm, with host work inline "
                          "(--jobs 0), in one spawned process and in one thread")
+    ap.add_argument("--stages", type=int, default=0, metavar="N",
+                    help="only time each stage of the streamed path over N rooms in this process (warm)")
     a = ap.parse_args()
+    if a.stages:
+        return stage_times(a)
     if a.pools:
         return compare_pools(a)
     with tempfile.TemporaryDirectory() as td:

@@ -172,7 +172,7 @@ def _write(it: Prepared, res: dict, params, cfg, out: str, figures: bool) -> lis
 
     folder = target(out, it.path).parent
     report = build_report(it.spec, res, params, cfg, it.seg)
-    write_json_atomic(folder / "risk.json", report)
+    write_json_atomic(folder / "risk.json", report, digits=None)  # build_report rounded it already
     labels = list(res)
     if figures:
         from fallrisk_jax.cli import _figures

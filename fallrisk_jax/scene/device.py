@@ -194,6 +194,7 @@ class HostScene(NamedTuple):
     origin: np.ndarray  # [3]
     voxel_size: np.ndarray  # []
     dims: tuple[int, int, int]
+    window: tuple[int, int, int]  # cells each solid is painted in (``raster_window``), a static size
 
 
 def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> Scene:
@@ -205,7 +206,7 @@ def to_device(host: HostScene) -> Scene:
     """``HostScene`` -> device ``Scene``: its arrays moved, its occupancy grid rasterised (jitted)."""
     objects, surfaces, sol, origin, vs = jax.device_put(
         (host.objects, host.surfaces, host.solids, host.origin, host.voxel_size))
-    occ, labels = occupancy_from_solids(sol, origin, vs, host.dims)
+    occ, labels = occupancy_from_solids(sol, origin, vs, host.dims, host.window)
     return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
 
 
@@ -216,7 +217,9 @@ def stack_to_device(hosts: list[HostScene]) -> Scene:
     tables = jax.tree_util.tree_map(lambda *x: np.stack(x), *[(h.objects, h.surfaces) for h in hosts])
     origin = np.stack([h.origin for h in hosts])
     vs = np.stack([h.voxel_size for h in hosts])
-    grids = [occupancy_from_solids(h.solids, h.origin, h.voxel_size, h.dims) for h in hosts]
+    done: dict[int, tuple] = {}  # a chunk's padding copies (the same HostScene) are rasterised once
+    grids = [done.setdefault(id(h), occupancy_from_solids(h.solids, h.origin, h.voxel_size, h.dims, h.window))
+             for h in hosts]
     (objects, surfaces), origin, vs = jax.device_put((tables, origin, vs))
     occ = jnp.stack([g[0] for g in grids])
     labels = jnp.stack([g[1] for g in grids])
@@ -317,7 +320,20 @@ def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype
     )
     lo, _ = grid_bounds(spec, cfg)
     return HostScene(objects, surfaces, sol, np.asarray(lo, dtype), np.asarray(cfg.grid.voxel_size_m, dtype),
-                     tuple(shapes.grid))
+                     tuple(shapes.grid), raster_window(sol.half[:q], cfg.grid.voxel_size_m, shapes.grid))
+
+
+def raster_window(half: np.ndarray, voxel_size: float, dims: tuple[int, int, int]) -> tuple[int, int, int]:
+    """Cells per axis of the window each solid is painted in: enough for the largest of the solids (half
+    extents ``half [q, 3]``) at any yaw, with the margins ``_occupancy`` leaves around a solid (a voxel
+    beyond its reach, one more cell for the rounding of its window's start), rounded up to a power of two
+    (a few static sizes: a few compiles) and at most the grid."""
+    if len(half) == 0:
+        return (1, 1, 1)
+    r = float(np.max(np.hypot(half[:, 0] + voxel_size, half[:, 1] + voxel_size))) + voxel_size
+    hz = float(np.max(half[:, 2])) + voxel_size
+    cells = [int(math.ceil(2 * x / voxel_size)) + 3 for x in (r, r, hz)]
+    return tuple(min(d, 1 << (c - 1).bit_length()) for c, d in zip(cells, dims, strict=True))
 
 
 def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
@@ -332,13 +348,14 @@ def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
     return jnp.where(kind == BOX, box, cyl)  # a sphere's column test is its disc; _occupancy cuts the ball
 
 
-def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int, int, int]):
-    axes = [origin[i] + (jnp.arange(dims[i], dtype=origin.dtype) + 0.5) * voxel_size for i in range(3)]
-    xs, ys, zs = axes
+def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int, int, int],
+               window: tuple[int, int, int] | None = None):
+    window = tuple(dims) if window is None else tuple(min(w, d) for w, d in zip(window, dims, strict=True))
     pad = 0.5 * voxel_size * 0.999
     code_base = jnp.int32(1 << 20)
+    reach = jnp.asarray([1.0, 1.0, 0.0], origin.dtype)  # the footprint's radius reaches along x and y
 
-    def ball(hit, c, h):
+    def ball(hit, c, h, xs, ys, zs):
         # a sphere: the voxel cube can overlap the ball only when its centre is within r + the cube's
         # half-diagonal (conservative, as the box and column tests)
         r2 = ((xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2
@@ -347,12 +364,21 @@ def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int
 
     def paint(code, q):
         c, h, y, k, v, label, p = q
-        in_xy = _inside_xy(c, h, y, k, xs, ys, pad) & v  # [X, Y]
-        in_z = jnp.abs(zs - c[2]) <= h[2] + pad  # [Z]
+        # the solid is painted in a window of static size around it (``raster_window`` covers any solid of
+        # the scene at any yaw); its cell centres are computed as the whole grid's would be, bit for bit
+        r = jnp.hypot(h[0] + voxel_size, h[1] + voxel_size) + voxel_size
+        lo = c - jnp.where(reach > 0, r, h[2] + voxel_size)
+        start = [jnp.clip(jnp.floor((lo[i] - origin[i]) / voxel_size).astype(jnp.int32) - 1, 0,
+                          dims[i] - window[i]) for i in range(3)]
+        xs, ys, zs = (origin[i] + ((start[i] + jnp.arange(window[i])).astype(origin.dtype) + 0.5) * voxel_size
+                      for i in range(3))
+        in_xy = _inside_xy(c, h, y, k, xs, ys, pad) & v  # [Wx, Wy]
+        in_z = jnp.abs(zs - c[2]) <= h[2] + pad  # [Wz]
         value = p * code_base + label + 2  # > 0; objects (p = 1) win over furniture
         hit = in_xy[:, :, None] & in_z[None, None, :]
-        hit = jax.lax.cond(k == SPHERE, ball, lambda hit, c, h: hit, hit, c, h)
-        return jnp.maximum(code, jnp.where(hit, value, 0))
+        hit = jax.lax.cond(k == SPHERE, ball, lambda hit, c, h, *_: hit, hit, c, h, xs, ys, zs)
+        old = jax.lax.dynamic_slice(code, start, window)
+        return jax.lax.dynamic_update_slice(code, jnp.maximum(old, jnp.where(hit, value, 0)), start)
 
     def body(code, q):  # padding solids (valid False) paint nothing: skipped, as the ball test is for others
         return jax.lax.cond(q[4], paint, lambda code, q: code, code, q), None
@@ -365,8 +391,10 @@ def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int
     return occ.astype(origin.dtype), labels
 
 
-occupancy_from_solids = jax.jit(_occupancy, static_argnames=("dims",))
+occupancy_from_solids = jax.jit(_occupancy, static_argnames=("dims", "window"))
 occupancy_from_solids.__doc__ = """Rasterise solids into ``(occupancy [X,Y,Z] float, labels [X,Y,Z] int32)``.
 
 A voxel is occupied when its cube overlaps a solid (conservative, so 2 cm shelf boards survive 5 cm voxels);
-objects win over furniture in the label grid. Jitted; ``dims`` is static."""
+objects win over furniture in the label grid. Each solid is painted in a ``window`` of cells around it
+(default: the whole grid; ``raster_window`` sizes one for a scene's solids), the same cells at a fraction of
+the work. Jitted; ``dims`` and ``window`` are static."""

@@ -1,0 +1,34 @@
+"""The occupancy rasteriser paints each solid in a window of cells around it (``scene.device.raster_window``):
+the same occupancy and label grids as painting every solid over the whole grid, for boxes, cylinders and
+balls at any yaw, near the grid's faces, and at either voxel size."""
+import numpy as np
+import pytest
+
+from fallrisk_jax.scene.device import BOX, CYLINDER, SPHERE, Solids, occupancy_from_solids, raster_window
+
+
+@pytest.mark.parametrize("vs,seed", [(0.1, 0), (0.05, 1), (0.07, 2)])
+def test_window_paints_the_cells_of_the_whole_grid(vs, seed):
+    rng = np.random.default_rng(seed)
+    dims = (40, 32, 24)
+    origin = np.array([-1.3, -0.9, 0.0], np.float32)
+    span = np.asarray(dims) * vs
+    q = 30
+    kind = rng.choice([BOX, CYLINDER, SPHERE], q).astype(np.int32)
+    half = rng.uniform(0.01, 0.25, (q, 3)) * np.where(rng.random((q, 1)) < 0.2, 3.0, 1.0)  # a few large
+    half[kind != BOX, 1] = half[kind != BOX, 0]
+    half[kind == SPHERE, 2] = half[kind == SPHERE, 0]
+    center = origin + rng.uniform(-0.1, 1.1, (q, 3)) * span  # some past the faces
+    valid = np.ones(q, bool)
+    valid[-4:] = False  # padding solids paint nothing
+    sol = Solids(valid=valid, kind=kind, center=center.astype(np.float32), half=half.astype(np.float32),
+                 yaw=rng.uniform(-np.pi, np.pi, q).astype(np.float32), label=np.arange(q, dtype=np.int32),
+                 priority=(np.arange(q) % 2).astype(np.int32))
+    window = raster_window(half[valid], vs, dims)
+    assert all(w <= d and (w == d or w & (w - 1) == 0) for w, d in zip(window, dims, strict=True))
+    vsz = np.asarray(vs, np.float32)
+    occ, lab = (np.asarray(x) for x in occupancy_from_solids(sol, origin, vsz, dims))
+    occ_w, lab_w = (np.asarray(x) for x in occupancy_from_solids(sol, origin, vsz, dims, window))
+    assert occ.any() and np.array_equal(occ, occ_w) and np.array_equal(lab, lab_w)
+    small = raster_window(half[valid][:3] * 0.1, vs, dims)
+    assert all(s <= w for s, w in zip(small, window, strict=True)) and small != tuple(dims)
