@@ -27,6 +27,7 @@ from fallrisk_jax.commands.output import (
     format_rows,
     format_table,
     out_folder,
+    print_warnings,
     ranked_rows,
 )
 from fallrisk_jax.commands.stream import add_cache_arg, add_stream_args
@@ -40,16 +41,6 @@ def _expand_inputs(items: list[str], failed: list | None = None) -> list[Path]:
     from fallrisk_jax.batch.discover import expand_inputs
 
     return expand_inputs(items, failed)
-
-
-def load_any(path: Path, cfg):
-    """Any input -> (SceneSpec, cloud or None, segmentation or None); prints its warnings."""
-    from fallrisk_jax.batch.host import read
-
-    spec, cloud, seg, warns = read(path, cfg)
-    for w in warns:
-        print(f"warning: {path.name}: {w}", file=sys.stderr)
-    return spec, cloud, seg
 
 
 def _config(args):
@@ -89,16 +80,19 @@ def _prepare(paths: list[Path], vs, failed, quiet: bool) -> list[tuple]:
     """Load, size and voxelise every input: ``[(path, (spec, cloud, seg), scene)]`` of those that worked."""
     from tqdm import tqdm
 
+    from fallrisk_jax.inputs import read_input
     from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 
     cfg = vs[0].cfg
     bar = {"disable": len(paths) < 2 or quiet, "file": sys.stderr}
     items = []
     for p in tqdm(paths, desc="loading", **bar):
-        x = _attempt(failed, str(p), lambda p=p: (load_any(p, cfg), ))
-        sh = x and _attempt(failed, str(p), lambda x=x: needed_shapes(x[0][0], cfg))
+        x = _attempt(failed, str(p), lambda p=p: (read_input(p, cfg), ))
+        if x:
+            print_warnings(p, x[0].warnings)
+        sh = x and _attempt(failed, str(p), lambda x=x: needed_shapes(x[0].spec, cfg))
         if sh:
-            items.append((p, x[0], sh))
+            items.append((p, tuple(x[0][:3]), sh))  # (spec, cloud, segmentation)
     shapes = None if len(items) == 1 and len(paths) == 1 else (
         common_shapes([sh for _, _, sh in items]) if items else None)
     out = []

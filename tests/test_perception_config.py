@@ -6,9 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fallrisk_jax.cli import load_any, main
+from fallrisk_jax.cli import main
 from fallrisk_jax.config import load_config
 from fallrisk_jax.errors import InputError
+from fallrisk_jax.inputs import read_input
 from fallrisk_jax.perception import PerceptionConfig
 from tests.test_perception import _box_surface, _synthetic
 
@@ -38,13 +39,13 @@ def test_min_object_points_from_the_config_drops_the_small_cube(scan):
     (twice its ~170 voxels of 1 cm) and below the boxes' (the smallest, 16 x 12 x 8 cm: ~620) drops the cube
     and only the cube."""
     path, boxes, cube_voxels = scan
-    spec, _, _ = load_any(path, load_config(None, UP))
+    spec, *_ = read_input(path, load_config(None, UP))
     assert len(_near(spec, CUBE_C)) == 1, [o.com for o in spec.objects]
     for c, _ in boxes.values():
         assert len(_near(spec, c)) == 1, c
     n_min = 2 * cube_voxels  # well above the cube's voxels, still well under the smallest box's
     assert n_min < 400
-    spec2, _, _ = load_any(path, load_config(None, {**UP, "perception.min_object_points": str(n_min)}))
+    spec2, *_ = read_input(path, load_config(None, {**UP, "perception.min_object_points": str(n_min)}))
     assert _near(spec2, CUBE_C) == [], [o.com for o in spec2.objects]
     for c, _ in boxes.values():
         assert len(_near(spec2, c)) == 1, c
@@ -52,7 +53,7 @@ def test_min_object_points_from_the_config_drops_the_small_cube(scan):
 
 def test_up_hint_forces_the_up_direction(scan):
     path, _, _ = scan
-    spec, _, _ = load_any(path, load_config(None, {"perception.up_hint": "0,0,2"}))
+    spec, *_ = read_input(path, load_config(None, {"perception.up_hint": "0,0,2"}))
     assert spec.info["up"] == [0.0, 0.0, 1.0]
 
 
@@ -60,9 +61,9 @@ def test_material_reaches_scanned_objects_and_the_floor(scan):
     """``material.friction`` and ``material.density_kg_m3`` are the scanned objects' (box and ball completion)
     and the floor's; the defaults are the paper's 0.6 and 700 kg/m^3."""
     path, _, _ = scan
-    spec, _, _ = load_any(path, load_config(None, UP))
+    spec, *_ = read_input(path, load_config(None, UP))
     assert spec.objects and all(o.friction == 0.6 and o.density == 700.0 for o in spec.objects)
-    spec2, _, _ = load_any(path, load_config(None, {**UP, "material.friction": "0.35",
+    spec2, *_ = read_input(path, load_config(None, {**UP, "material.friction": "0.35",
                                                     "material.density_kg_m3": "450"}))
     assert [o.name for o in spec2.objects] == [o.name for o in spec.objects]
     assert all(o.friction == 0.35 and o.density == 450.0 for o in spec2.objects)

@@ -54,20 +54,6 @@ def config_of(settings: Settings):
     return _CFG[settings]
 
 
-def read(path: Path, cfg):
-    """Any input -> (SceneSpec, cloud or None, segmentation or None, warnings); an input with no objects is
-    an ``InputError``."""
-    from fallrisk_jax.inputs import read_input
-
-    spec, cloud, seg, warns = read_input(path, cfg)
-    if cloud is None and not spec.objects:
-        raise InputError(f"{path}: the scene has no objects; add the objects to assess to \"objects\"")
-    if cloud is not None and not spec.objects:
-        raise InputError(f"{path}: no objects found in the scan (no support surface with something on it); "
-                         f"scan the furniture and the objects on it")
-    return spec, cloud, seg, warns
-
-
 def one_line(e: BaseException) -> str:
     msg = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
     return " ".join(msg.split())
@@ -76,11 +62,12 @@ def one_line(e: BaseException) -> str:
 def prepare(path: str, settings: Settings) -> Prepared | Failed:
     """Read, size, bucket and pad one input; any failure is that input's ``Failed``."""
     from fallrisk_jax.batch.buckets import bucket, score_key
+    from fallrisk_jax.inputs import read_input
     from fallrisk_jax.scene.device import host_scene, needed_shapes
 
     try:
         cfg = config_of(settings)
-        spec, cloud, seg, warns = read(Path(path), cfg)
+        spec, cloud, seg, warns = read_input(Path(path), cfg)
         shapes = bucket(needed_shapes(spec, cfg), cfg.grid.round_cells)
         host = host_scene(spec, cfg, shapes)
         if seg is not None and not settings.keep_cloud:

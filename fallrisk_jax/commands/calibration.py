@@ -57,9 +57,10 @@ def truth_file(truth: str, scene: Path, n_scenes: int) -> Path:
 
 
 def calibration_main(a, v, field: str, extra: dict) -> int:
-    from fallrisk_jax.cli import load_any
+    from fallrisk_jax.commands.output import print_warnings
     from fallrisk_jax.commands.validate import _model_p, _truth
     from fallrisk_jax.fitting import metrics
+    from fallrisk_jax.inputs import read_input
 
     if a.bins < 1:
         raise InputError(f"--bins must be >= 1, got {a.bins}")
@@ -67,7 +68,8 @@ def calibration_main(a, v, field: str, extra: dict) -> int:
     # everything that can be refused is refused before any scoring or simulation
     loaded = []
     for s in scenes:
-        spec, _, _ = load_any(s, v.cfg)
+        spec, _, _, warns = read_input(s, v.cfg)
+        print_warnings(s, warns)
         truth = None
         if a.truth:
             tf = truth_file(a.truth, s, len(scenes))

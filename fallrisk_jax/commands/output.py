@@ -7,6 +7,7 @@ import argparse
 import csv
 import io
 import json
+import sys
 
 from fallrisk_jax.errors import InputError
 
@@ -76,6 +77,14 @@ def format_rows(rows: list[dict], labels: list[str], fmt: str) -> str:
             + [r[k][f] for f in labels for k in ("p_fall", "risk_J", "flagged")]
         )
     return buf.getvalue().rstrip("\n")
+
+
+def print_warnings(path, warnings) -> None:
+    """What an input's reader and perception noticed (``inputs.Input.warnings``), one stderr line each."""
+    from pathlib import Path
+
+    for w in warnings:
+        print(f"warning: {Path(path).name}: {w}", file=sys.stderr)
 
 
 def out_folder(path: str | None, option: str = "--out") -> None:

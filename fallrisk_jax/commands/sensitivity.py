@@ -9,7 +9,6 @@ import numpy as np
 
 from fallrisk_jax.commands.fieldspec import nothing_at_risk, one_each, parse_fields, stronger, variants
 from fallrisk_jax.commands.output import FIELD_HELP, INPUT_HELP, Parser, add_config_args, out_folder
-from fallrisk_jax.errors import InputError
 from fallrisk_jax.report.atomic import write_json_atomic, write_text_atomic
 
 
@@ -61,9 +60,11 @@ def _write(out: Path, names, fields, p, grads, gp, gr, adv, thr) -> None:
 
 
 def sensitivity_main(argv=None) -> int:
-    from fallrisk_jax.cli import _walkable, load_any
+    from fallrisk_jax.cli import _walkable
+    from fallrisk_jax.commands.output import print_warnings
     from fallrisk_jax.config import parse_set
     from fallrisk_jax.fitting.sensitivity import advise, p_obj_jit, param_gradients, position_gradients
+    from fallrisk_jax.inputs import read_input
     from fallrisk_jax.scene.device import build_scene
 
     a = build_parser().parse_args(argv)
@@ -72,9 +73,8 @@ def sensitivity_main(argv=None) -> int:
     one_each(specs_f)
     (v,) = variants(specs_f, a.config, parse_set(a.set), a.params)
     cfg, fields, params = v.cfg, v.fields, v.params
-    spec, _, _ = load_any(Path(a.input), cfg)
-    if not spec.objects:
-        raise InputError(f"{a.input}: the scene has no objects; nothing to analyse")
+    spec, _, _, warns = read_input(Path(a.input), cfg)  # an input with no objects is refused there
+    print_warnings(a.input, warns)
     scene = build_scene(spec, cfg)
     if "human" in fields:
         _walkable(spec, scene, cfg)

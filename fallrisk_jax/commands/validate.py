@@ -139,8 +139,9 @@ def _print_table(spec, field, a, res, model_p, truth) -> dict:
 
 
 def validate_main(argv=None) -> int:
-    from fallrisk_jax.cli import load_any
+    from fallrisk_jax.commands.output import print_warnings
     from fallrisk_jax.config import parse_set
+    from fallrisk_jax.inputs import read_input
     from fallrisk_jax.validate.sim import simulate, write_calib
 
     a = build_parser().parse_args(argv)
@@ -167,9 +168,8 @@ def validate_main(argv=None) -> int:
 
         a.truth = str(truth_file("auto", Path(scene_arg), 1))
     truth = _truth(a.truth, field) if a.truth else None
-    spec, _, _ = load_any(Path(scene_arg), v.cfg)
-    if not spec.objects:
-        raise InputError(f"{scene_arg}: the scene has no objects; nothing to simulate")
+    spec, _, _, warns = read_input(Path(scene_arg), v.cfg)  # an input with no objects is refused there
+    print_warnings(scene_arg, warns)
     model_p = _model_p(spec, v)
     res = simulate(spec, field, a.trials, a.seed, workers=a.workers, progress=not a.no_progress, **extra)
     summary = _print_table(spec, field, a, res, model_p, truth)
