@@ -2,10 +2,9 @@
 many inputs compiles a few programs, and what bucket an input lands in depends on that input alone (never on
 its batch-mates).
 
-Padding does not change what the earthquake and wind numbers mean (padded objects and surfaces are masked,
-padded cells are empty; ``tests/test_determinism.py``), but float32 reductions over other shapes and batch
-sizes may round differently in the 7th digit: rarely, a value of risk.json (6 significant digits) then differs
-from scoring alone by one unit in its last digit (measured: ``scripts/bench_stream.py``). The human field
+Padding does not change the earthquake and wind numbers (padded objects and surfaces are masked, padded
+cells are empty, and the engine's sums run in a fixed order whatever the batch: ``engine.ordered``), bit for
+bit (``tests/test_determinism.py``, ``tests/test_batch.py``). The human field
 draws its Monte Carlo sources over the padded grid, so its numbers move with the bucket's size (the known
 limitation that test names).
 """

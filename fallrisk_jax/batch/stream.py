@@ -6,10 +6,9 @@ perception); each prepared input joins the bucket of its padded shape (``batch.b
 holds ``batch_size`` inputs is stacked and scored in one ``score_batch`` call (a bucket's last, partial
 chunk is filled with copies of its first scene, so every bucket compiles one program). While the device
 scores one chunk the host writes the previous one, and at most a few chunks of inputs are in memory at any
-time, however many inputs there are. Each input's ``risk.json`` holds the numbers of scoring it alone
-(padding is masked): byte-identical in ``tests/test_batch.py``; at ``--batch-size 32`` float32 rounding
-moved the 6th significant digit of a value by one in 2 of 6 rooms checked by ``scripts/bench_stream.py``
-(relative differences about 1e-6).
+time, however many inputs there are. Each input's ``risk.json`` is byte-identical to scoring it alone,
+whatever the batch size (padding is masked, and the engine's sums run in a fixed order,
+``engine.ordered``; ``tests/test_batch.py``, ``tests/test_ordered.py``, ``scripts/bench_stream.py``).
 
 The runner calls back ``on_done(input, rows)`` and ``on_fail(input, error)``; the CLI appends these to
 ``OUT/summary.csv`` and ``OUT/errors.jsonl`` (``batch.outputs``), a Dask worker returns them to its client
