@@ -131,11 +131,12 @@ def stage_times(a) -> None:
     import jax
 
     from fallrisk_jax.batch.buckets import bucket, score_key
-    from fallrisk_jax.batch.host import Settings, config_of, read
+    from fallrisk_jax.batch.host import Settings, config_of
     from fallrisk_jax.batch.outputs import _csv, summary_rows
     from fallrisk_jax.engine.params import init_params
     from fallrisk_jax.engine.pipeline import score_batch
     from fallrisk_jax.engine.risk import FieldRisk
+    from fallrisk_jax.inputs import read_input
     from fallrisk_jax.report.atomic import dumps_json, write_json_atomic
     from fallrisk_jax.report.risk_json import build_report
     from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_to_device
@@ -168,7 +169,7 @@ def stage_times(a) -> None:
 
         for rep in range(2):  # the first pass compiles; the second is timed (fresh files, as a new --out)
             t.clear()
-            specs = [clock("parse", lambda p: read(p, cfg)[0], p) for p in paths]
+            specs = [clock("parse", lambda p: read_input(p, cfg).spec, p) for p in paths]
             hosts = [clock("host_scene", prep, s) for s in specs]
             groups: dict = {}
             for i, (_, k) in enumerate(hosts):
