@@ -8,7 +8,9 @@ shapes around it, so the same scene vmapped in a batch of 4 or more gets other f
 it pads the summed axes (flattened, row-major) with zeros to a power of two and adds the two halves, then
 the halves of that, down to one element. Each step is an elementwise IEEE addition, which rounds the same
 whatever the vectorisation, so the result depends only on the values and their order along the summed axes.
-It costs about what the reduction does (n - 1 additions) and differentiates like any sum.
+It does the n - 1 additions a reduction does and differentiates like any sum, but XLA fuses it less well:
+scoring a chunk of 32 dev rooms took about 1.1-2.5 ms a room more than with ``jnp.sum`` (README,
+Benchmarks).
 """
 from __future__ import annotations
 
