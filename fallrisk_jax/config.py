@@ -95,10 +95,10 @@ class WindConfig:
     gust_frac: float = 0.25  # gust standard deviation as a share of the mean speed
     gust_time_s: float = 0.4  # gust correlation time
     duration_s: float = 3.0
-    n_speed: int = 5  # samples of the peak gust (quantiles of the maximum over the duration)
+    n_speed: int = 16  # gust samples (quantile midpoints of each object's gust response, engine.wind)
     air_density: float = 1.2
-    ray_length_m: float = 1.5  # how far upwind the exposure rays march
-    n_rays: int = 5  # rays per side (n_rays x n_rays over the object's upwind face)
+    ray_length_m: float = 1.0  # shelter: a ray that meets something this close upwind removes 1/5 of the drag
+    ray_offset: float = 0.6  # the side rays at +-this share of the half-width, the others of the half-height
 
 
 @dataclass(frozen=True)

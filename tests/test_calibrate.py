@@ -18,10 +18,11 @@ from fallrisk_jax.fitting.rankings import Judgment, Pair, scenes_index
 from fallrisk_jax.scene.spec import parse_scene
 
 FIELDS = ("wind",)
-# the recovery needs the wind field (its drag does not scale with mass, so mass is identifiable); 2 x 2
-# exposure rays on 10 cm voxels keep its ray march cheap (the data are generated with the same config)
-FAST = {"wind.n_rays": 2, "grid.voxel_size_m": 0.1}
-FAST_TOML = "[wind]\nn_rays = 2\n[grid]\nvoxel_size_m = 0.1\n"
+# the recovery needs the wind field (its drag does not scale with mass, so mass is identifiable); 10 cm
+# voxels keep its five shelter rays' march cheap (the data are generated with the same config; the wind's
+# old n x n ray lattice, here 2 x 2, is now the reference's fixed five rays)
+FAST = {"grid.voxel_size_m": 0.1}
+FAST_TOML = "[grid]\nvoxel_size_m = 0.1\n"
 
 
 def synthetic_scene(i: int):

@@ -82,7 +82,8 @@ def test_direction_weights_and_gust_factors():
     w = F.direction_weights(16, 90.0, 15.0)
     assert w.sum() == pytest.approx(1.0) and w.argmax() == 4 and w[4] > 0.5
     g = F.gust_peak_factors(load_config())
-    assert np.all(np.diff(g) > 0) and 1.0 < g.mean() < 1.6  # the peak of ~7 gusts of +-25 %
+    # the peak of the reference gusts over 3 s (the validator's own process): median ~1.49
+    assert np.all(np.diff(g) > 0) and 1.35 < g.mean() < 1.65
 
 
 def test_shelf_walls_keep_objects_in():
@@ -157,11 +158,19 @@ def test_a_ball_leaves_where_a_block_of_its_size_stays():
     assert r["floor_ball"]["earthquake"][0] < 1e-3 and r["floor_ball"]["wind"][0] < 1e-3
 
 
-def test_wind_work_on_a_ball_closed_form():
-    """A lone ball in a 12 m/s wind: drag 1/2 rho C_d (pi r^2) v^2 at each gust peak (its disc, not the
-    (2r)^2 square of its box), rolling against c_rr m g at 5/7 of the excess acceleration for the gust's
-    duration, x = 1/2 k (F/m - c_rr g)^+ T^2, worth c_rr m g x; no tipping work."""
+def test_wind_work_on_a_ball_against_its_motion_under_the_reference_gusts():
+    """A lone ball in a 12 m/s wind: drag 1/2 rho C_d (pi r^2) v^2 (its disc, not the (2r)^2 square of its
+    box), rolling against c_rr m g at 5/7 of the excess acceleration. The engine's travel (the gust tables'
+    Coulomb block, ``engine.wind``) against a direct integration of the ball under the validator's own gust
+    process (``validate.quake.gust_factor``, 2 ms steps, 3 s, then coasting to rest at most 1.5 s):
+    x'' = 5/7 (F(t) / m - c_rr g) while it rolls, quantiles of x over 300 paths at the engine's levels, worth
+    c_rr m g x. No tipping work (all its weight is in the rolling mode).
+
+    Before the gust tables the travel was 1/2 k (F_peak/m - c_rr g) T^2 over the whole 3 s at the peak gust,
+    which slid any object barely past its friction limit metres."""
     import math
+
+    from fallrisk_jax.validate.quake import DT, POST_S, gust_factor
 
     r, spec, scene, cfg, params = run(scene_dict([ball("g", (0.0, 0.0), r=0.05, mass=0.05)]), ("wind",))
     from fallrisk_jax.engine.physics import object_geometry
@@ -169,10 +178,22 @@ def test_wind_work_on_a_ball_closed_form():
     geom = object_geometry(scene, params, cfg.physics.n_directions, cfg.physics.rolling_resistance)
     load = F.wind(scene, geom, params, cfg)
     w, g, c = cfg.wind, cfg.physics.gravity, cfg.physics.rolling_resistance
-    v = w.speed_ms * F.gust_peak_factors(cfg)
-    force = 0.5 * w.air_density * 0.47 * math.pi * 0.05 ** 2 * v ** 2
-    x = 0.5 * (5 / 7) * np.maximum(force / 0.05 - c * g, 0.0) * w.duration_s ** 2
-    assert x.max() > 0
+    S = w.n_speed
+    f_mean = 0.5 * w.air_density * 0.47 * math.pi * 0.05 ** 2 * w.speed_ms ** 2
+    rng = np.random.default_rng(7)
+    G = np.stack([gust_factor(rng, int(round(w.duration_s / DT))) for _ in range(300)])
+    k, dec = 5 / 7, c * g
+    v = np.zeros(len(G))
+    x = np.zeros(len(G))
+    for i in range(G.shape[1]):
+        a = k * (f_mean * G[:, i] ** 2 / 0.05 - dec)
+        v = np.where((v > 0) | (a > 0), np.maximum(v + a * DT, 0.0), 0.0)
+        x += v * DT
+    t = np.minimum(v / (k * dec), POST_S)
+    x = x + v * t - 0.5 * k * dec * t * t
+    ref = c * 0.05 * g * np.quantile(x, (np.arange(S) + 0.5) / S)
+    assert ref.min() > 0
     for d in (0, 5, 11):
-        np.testing.assert_allclose(np.asarray(load.w_slide[0, d]), c * 0.05 * g * x, rtol=1e-4)
+        np.testing.assert_allclose(np.asarray(load.w_slide[0, d, :S]), ref, rtol=0.06)
+        assert float(jnp.sum(load.weight[0, d, S:])) == 0.0  # a ball never tips
     assert float(jnp.max(jnp.abs(load.w_tip[0]))) == 0.0

@@ -20,11 +20,10 @@ plug in by registering a function in ``FIELDS``.
   ``c_rr g`` as the threshold, but no more than what rolling ``mobility x`` the block's displacement takes: a
   share (``NEWMARK_SHARE``, measured on the validator's records) of the peak ground displacement
   (``pga x earthquake.pgd_per_pga_s2``) that falls as the rolling resistance grows against the quake.
-* ``wind``: a uniform directional field; drag ``1/2 rho C_d A v^2`` on the object's area normal to the wind,
-  times its exposure (share of upwind rays marched through the occupancy grid that meet nothing), at the peak
-  gust. A quasi-static force that beats the restoring moment overturns the block, so its tipping work is
-  ``(F h / m g d) x B_tip``; beyond the friction limit it slides ``1/2 (F/m - mu g) T^2`` in the gust's
-  duration ``T``, worth ``mu m g`` per metre against the sliding barrier.
+* ``wind``: the reference wind (``engine.wind``): drag on the area the five upwind shelter rays leave
+  exposed; a block tips (at the gust's effective peak for its rocking rate) or slides (as a Coulomb block
+  under the reference gusts), whichever its force thresholds put first; tables derived from the validator's
+  gust process (``data/gust_tables.json``).
 """
 from __future__ import annotations
 
@@ -34,19 +33,24 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.special import ndtri
 
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import (
     Geometry,
     barriers,
-    directions,
     pulse_excess_velocity,
     rocking_pulse_ratio,
     safe_sqrt,
 )
-from fallrisk_jax.scene.device import EMPTY, FAR, Scene
+from fallrisk_jax.engine.wind import (  # noqa: F401 (direction_weights, exposure: re-exported)
+    direction_weights,
+    exposure,
+    gust_peak_factors,
+    wind_load,
+    wind_tau,
+)
+from fallrisk_jax.scene.device import FAR, Scene
 
 Array = jax.Array
 
@@ -177,102 +181,22 @@ def lying_roll_off(geom: Geometry, params: Params, cfg: Config) -> Array:
 
 
 # ------------------------------------------------------------------------------------------------ wind
-def direction_weights(n: int, direction_deg: float | None, jitter_deg: float) -> np.ndarray:
-    """``[n]`` probability of each direction bin: uniform, or a +-jitter window around a direction."""
-    if direction_deg is None:
-        return np.full(n, 1.0 / n)
-    width = 360.0 / n
-    fine = direction_deg + np.linspace(-jitter_deg, jitter_deg, 721)  # the jitter window, finely sampled
-    idx = np.round(np.mod(fine, 360.0) / width).astype(int) % n
-    w = np.bincount(idx, minlength=n).astype(float)
-    return w / w.sum()
-
-
-def gust_peak_factors(cfg: Config) -> np.ndarray:
-    """``[S]`` peak speed / mean speed: quantile midpoints of the largest of ``duration / gust_time``
-    independent Gaussian gusts."""
-    w = cfg.wind
-    n = max(int(round(w.duration_s / w.gust_time_s)), 1)
-    q = _quantile_midpoints(w.n_speed)
-    z = ndtri(q ** (1.0 / n))
-    return np.maximum(1.0 + w.gust_frac * z, 0.0)
-
-
-def exposure(scene: Scene, geom: Geometry, cfg: Config) -> Array:
-    """``[K, D]`` share of upwind rays from the object's face that leave the grid region unblocked.
-
-    For wind blowing toward ``u_d``, rays start on the object's upwind face (an ``n x n`` lattice across its
-    width and height) and march upwind (``-u_d``) through the label grid; a ray is blocked by any voxel that
-    belongs to something else (furniture or another object), except the support's own top layer.
-    """
-    obj = scene.objects
-    grid = scene.grid
-    D = cfg.physics.n_directions
-    u = directions(D, obj.com.dtype)
-    vs = grid.voxel_size
-    n = cfg.wind.n_rays
-    steps = int(np.ceil(cfg.wind.ray_length_m / (0.5 * cfg.grid.voxel_size_m)))
-    frac = jnp.asarray((np.arange(n) + 0.5) / n, obj.com.dtype)  # across the face
-    dims = jnp.asarray(grid.labels.shape)
-    K = obj.com.shape[0]
-    own_labels = jnp.arange(K)
-
-    def one(com, half_w_d, h_obj, base_z, label, sup_label, sup_z, d_self):
-        # d_self [D]: distance from COM to the upwind face along -u (support function toward -u)
-        def per_dir(ud, hw, ds):
-            perp = jnp.stack([-ud[1], ud[0]])
-            lateral = (2 * frac - 1) * hw * 0.9
-            heights = base_z + jnp.maximum(frac * h_obj, 0.0)
-            start = (com[:2] - (ds + 0.5 * vs) * ud)[None, None] + lateral[:, None, None] * perp
-            t = (jnp.arange(steps, dtype=com.dtype) * 0.5 * vs)
-            xy = start[:, :, None, :] - t[None, None, :, None] * ud  # [n,1,steps,2]
-            xy = jnp.broadcast_to(xy, (n, n, steps, 2))
-            z = jnp.broadcast_to(heights[None, :, None], (n, n, steps))
-            p = jnp.concatenate([xy, z[..., None]], axis=-1)
-            ijk = jnp.floor((p - grid.origin) / vs).astype(jnp.int32)
-            inside = jnp.all((ijk >= 0) & (ijk < dims), axis=-1)
-            ijk = jnp.clip(ijk, 0, dims - 1)
-            lab = grid.labels[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
-            near_support = (lab == sup_label) & (p[..., 2] < sup_z + vs)
-            blocked = inside & (lab != EMPTY) & (lab != label) & ~near_support
-            return jnp.mean(1.0 - jnp.any(blocked, axis=-1).astype(com.dtype))
-
-        return jax.vmap(per_dir)(u, half_w_d, d_self)
-
-    sup_z = scene.surfaces.z[obj.support]
-    # distance from the COM to the object's upwind face: support function toward -u = d_tip of -u
-    d_up = jnp.roll(geom.d_tip, D // 2, axis=1)
-    return jax.vmap(one)(obj.com, 0.5 * geom.width, geom.height, obj.base_z, own_labels, obj.support_label,
-                         sup_z, d_up)
-
-
 def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
-    w = cfg.wind
-    g = cfg.physics.gravity
-    dtype = geom.mass.dtype
-    peak = jnp.asarray(gust_peak_factors(cfg), dtype)  # [S]
-    dirw = jnp.asarray(direction_weights(cfg.physics.n_directions, w.direction_deg, w.jitter_deg), dtype)
-    v = params.wind_speed * peak  # [S]
-    expo = jax.lax.stop_gradient(exposure(scene, geom, cfg))  # [K, D]
-    force = 0.5 * w.air_density * scene.objects.cd[:, None, None] * (geom.area * expo)[..., None] * v ** 2
-    b = barriers(geom, g)
-    mg = (geom.mass * g)[:, None, None]
-    # sliding: beyond the friction limit the object accelerates for the gust's duration and travels
-    # x = 1/2 (F/m - mu g)^+ T^2; expressed as work against friction, mu m g x, it meets B_slide = mu m g s
-    # exactly when x = s. A ball rolls against c_rr (in ``friction``) at ``mobility`` of that acceleration.
-    mu_mg = geom.friction[:, None, None] * mg
-    travel = 0.5 * geom.mobility[:, None, None] * jax.nn.relu(force - mu_mg) / mg * g * w.duration_s ** 2
-    w_slide = mu_mg * travel
-    # tipping: a step load that beats the restoring moment (F h >= m g d) always overturns the block; a ball
-    # has no edge to tip about
-    tip_ratio = jnp.where(geom.ball[:, None, None], 0.0,
-                          force * geom.h[:, None, None] / (mg * geom.d_tip[..., None]))
-    weight = dirw[None, :, None] * jnp.full(force.shape, 1.0 / w.n_speed, dtype)
-    return Load(weight, w_slide, tip_ratio * b.tip[..., None], common=True)
+    """The reference wind (``engine.wind``): each gust sample in the sliding and in the tipping mode."""
+    weight, w_slide, w_tip = wind_load(scene, geom, params, cfg)
+    return Load(weight, w_slide, w_tip, common=True)
 
 
 FieldFn = Callable[[Scene, Geometry, Params, Config], Load]
 FIELDS: dict[str, FieldFn] = {"earthquake": earthquake, "wind": wind}
+# a field's risk-indicator softness when it is not ``params.tau`` (``pipeline.score``)
+FIELD_TAU: dict[str, Callable[[Params, Config], Array]] = {"wind": wind_tau}
+
+
+def field_tau(name: str, params: Params, cfg: Config) -> Array:
+    """The indicator softness ``pipeline.score`` uses for field ``name``."""
+    fn = FIELD_TAU.get(name)
+    return params.tau if fn is None else fn(params, cfg)
 
 
 def register_field(name: str, fn: FieldFn) -> None:

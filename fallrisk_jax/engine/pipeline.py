@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from fallrisk_jax.config import Config
-from fallrisk_jax.engine.fields import get_field
+from fallrisk_jax.engine.fields import field_tau, get_field
 from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import barriers, object_geometry, release
 from fallrisk_jax.engine.risk import FieldRisk, evaluate
@@ -32,8 +32,9 @@ def score(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = (
     out = {}
     for name in fields:
         load = get_field(name)(scene, geom, params, cfg)
-        out[name] = evaluate(load, bar, rel, geom, params.tau, cfg.risk.indicator, scene.objects.valid,
-                             scene.objects.parent, cfg.physics.gravity, cfg.risk.max_stack_depth)
+        out[name] = evaluate(load, bar, rel, geom, field_tau(name, params, cfg), cfg.risk.indicator,
+                             scene.objects.valid, scene.objects.parent, cfg.physics.gravity,
+                             cfg.risk.max_stack_depth)
     return out
 
 

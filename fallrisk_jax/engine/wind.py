@@ -1,0 +1,221 @@
+"""The wind field's physics (``fields.wind`` wraps it into a ``Load``): the reference wind of physics-sim.md.
+
+The reference (what "wind of 12 m/s" means in the stored truth and the validator): a horizontal drag
+``1/2 rho C_d A |v|^2`` at every object's centre, ``C_d`` 1.05 for boxes, 0.9 for cylinders (the scene's
+``cd``), ``A`` its area normal to the wind; the direction uniform over the circle per trial (or a given one
++- ``jitter_deg``); the speed ``U G(t)``, ``G = max(0, 1 + 0.25 g(t))`` with g an Ornstein-Uhlenbeck process
+(unit variance, 0.4 s correlation time), ramped over 0.3 s, for 3 s; five upwind shelter rays, each that meets
+something within 1 m removing a fifth of the drag. The closed forms here follow that definition:
+
+* ``exposure``: the same five rays (the centre, +-``ray_offset`` of the half-width across the wind and of the
+  half-height), marched upwind ``ray_length_m`` through the occupancy grid.
+* Tip or slide: a force at the centre of mass of a rigid block on a flat support tips it (at
+  ``F h = m g d``) only if that comes before sliding (at ``F = mu m g``), ``d / h < mu``; a block that slides
+  never tips (in its sliding frame the load on it is the friction, ``mu m g``, whose moment ``mu m g h``
+  stays below ``m g d``).
+  The Load is the mixture of the two modes, weighted by a soft indicator of ``m g d / h >= mu m g`` (ratio
+  form, softness ``wind_tau``). A ball only rolls.
+* Tipping: at the gust's effective peak for a rocking block of rate ``p = sqrt(g h / rho_O^2)`` (``rho_O^2 =
+  I_O / m`` about the pivot edge): the largest threshold the linearised rocking block under the reference
+  gusts still goes over (``data/gust_tables.json``, ``scripts/derive_wind_tables.py``): a slow block cannot
+  follow the gust's brief spikes. Work ``(F h / m g d) x B_tip`` at that gust.
+* Sliding: a Coulomb block under the reference gusts travels ``A Psi(c)`` (``A = F_mean / m``, ``c^2 = mu g /
+  A``; the same tables), a ball ``5/7`` of it against its rolling resistance; worth ``mu m g`` per metre
+  against the sliding barrier ``mu m g s``.
+
+Each object's gust sample ``s`` is the quantile ``(s + 1/2) / n_speed`` of its distribution (the same level at
+every object: a strong gust is strong everywhere); the risk indicator compares them with the barriers at the
+softness ``wind_tau`` (no softer than the samples' spacing needs).
+"""
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fallrisk_jax.config import Config
+from fallrisk_jax.engine.params import Params
+from fallrisk_jax.engine.physics import Geometry, barriers, directions
+from fallrisk_jax.errors import InputError
+from fallrisk_jax.scene.device import EMPTY, Scene
+
+Array = jax.Array
+TABLES = Path(__file__).resolve().parents[1] / "data" / "gust_tables.json"
+# the reference gust process the tables were derived for, as config keys (``tables_for`` checks them)
+PROCESS_KEYS = {"duration": "duration_s", "gust": "gust_frac", "tau": "gust_time_s"}
+
+
+def direction_weights(n: int, direction_deg: float | None, jitter_deg: float) -> np.ndarray:
+    """``[n]`` probability of each direction bin: uniform, or a +-jitter window around a direction."""
+    if direction_deg is None:
+        return np.full(n, 1.0 / n)
+    width = 360.0 / n
+    fine = direction_deg + np.linspace(-jitter_deg, jitter_deg, 721)  # the jitter window, finely sampled
+    idx = np.round(np.mod(fine, 360.0) / width).astype(int) % n
+    w = np.bincount(idx, minlength=n).astype(float)
+    return w / w.sum()
+
+
+@lru_cache(maxsize=4)
+def _load(path: str) -> dict:
+    return json.loads(Path(path).read_text())
+
+
+def _at_levels(rows: np.ndarray, levels: np.ndarray, n: int) -> np.ndarray:
+    """``[R, L] -> [R, n]``: quantile functions tabulated at ``levels``, read at the midpoints ``(i + 1/2) /
+    n``."""
+    q = (np.arange(n) + 0.5) / n
+    return np.stack([np.interp(q, levels, r) for r in np.atleast_2d(rows)])
+
+
+def tables_for(cfg: Config) -> dict[str, np.ndarray]:
+    """The gust tables at the config's ``n_speed`` levels: ``peak [S]`` (max of G), ``tip_rate [R]``, ``tip
+    [R, S]``, ``slide_c [C]``, ``slide [C, S]``. The tables describe one gust process; a config whose
+    ``wind.duration_s``, ``gust_frac`` or ``gust_time_s`` differs is refused (re-derive them)."""
+    d = _load(str(TABLES))
+    w = cfg.wind
+    for key, name in PROCESS_KEYS.items():
+        if abs(getattr(w, name) - d["process"][key]) > 1e-9:
+            raise InputError(f"wind.{name} = {getattr(w, name)} but the gust tables ({TABLES.name}) are for "
+                             f"{d['process'][key]}; use {d['process'][key]}, or re-derive the tables with "
+                             f"scripts/derive_wind_tables.py for that process")
+    lv = np.asarray(d["levels"])
+    S = w.n_speed
+    return {"peak": _at_levels(np.asarray(d["peak"]), lv, S)[0],
+            "tip_rate": np.asarray(d["tip_rate"]), "tip": _at_levels(np.asarray(d["tip"]), lv, S),
+            "slide_c": np.asarray(d["slide_c"]), "slide": _at_levels(np.asarray(d["slide"]), lv, S)}
+
+
+def gust_peak_factors(cfg: Config) -> np.ndarray:
+    """``[S]`` the peak gust factor ``max_t G(t)`` of the reference gusts at the quantile midpoints (what a
+    quasi-static body meets; a rocking block meets its ``tip`` row, lower)."""
+    return tables_for(cfg)["peak"]
+
+
+@lru_cache(maxsize=16)
+def _sample_softness(n_speed: int, *process: float) -> float:
+    d = _load(str(TABLES))
+    lv = np.asarray(d["levels"])
+    tip = _at_levels(np.asarray(d["tip"]), lv, n_speed)
+    gaps = np.diff(2.0 * np.log(tip[:, n_speed // 4: n_speed - n_speed // 4]), axis=1)
+    return float(np.median(gaps))
+
+
+def wind_tau(params: Params, cfg: Config) -> Array:
+    """The wind's indicator softness: ``params.tau``, but no softer than its gust samples need.
+
+    The samples are quantiles of each object's own response to the reference gusts, so the indicator need
+    only smooth between neighbouring samples: its softness is the median gap in log work between adjacent
+    samples (``2 dlog G*`` over the central half of the tip table; 0.049 at 16 samples), so that each
+    sample's step spans a few neighbours (p_fall smooth in the parameters, gradients that do not vanish
+    between samples: a quarter of it stalls ``fallrisk fit``) while blurring the distribution by about one
+    sample. ``params.tau`` (0.25) blurs what the samples already hold: a bottle that MuJoCo topples in every
+    one of 60 trials got 0.73. In the ``difference`` mode (``tau`` in joules) ``params.tau`` is used as
+    it is."""
+    if cfg.risk.indicator != "ratio":
+        return params.tau
+    tables_for(cfg)  # the process check
+    soft = _sample_softness(cfg.wind.n_speed, cfg.wind.duration_s, cfg.wind.gust_frac, cfg.wind.gust_time_s)
+    return jnp.minimum(params.tau, soft)
+
+
+def _interp_rows(x: Array, xp: np.ndarray, fp: np.ndarray, right: float | None = None) -> Array:
+    """``x [...]``, table ``fp [len(xp), S]`` -> ``[..., S]`` (linear in ``x``, held at the ends, or
+    ``right`` beyond the last)."""
+    xp_j = jnp.asarray(xp, x.dtype)
+    cols = [jnp.interp(x, xp_j, jnp.asarray(fp[:, s], x.dtype), right=right) for s in range(fp.shape[1])]
+    return jnp.stack(cols, axis=-1)
+
+
+def exposure(scene: Scene, geom: Geometry, cfg: Config) -> Array:
+    """``[K, D]`` share of the five upwind shelter rays that meet nothing within ``wind.ray_length_m``.
+
+    For wind blowing toward ``u_d`` the rays start at the object's centre, at +-``wind.ray_offset`` of its
+    half-width across the wind and at +-``ray_offset`` of its half-height, and march upwind (``-u_d``) through
+    the label grid; a ray is blocked by any voxel that belongs to something else (furniture or another
+    object), except the support's own top layer.
+    """
+    obj = scene.objects
+    grid = scene.grid
+    D = cfg.physics.n_directions
+    u = directions(D, obj.com.dtype)
+    vs = grid.voxel_size
+    reach = cfg.wind.ray_length_m
+    steps = int(np.ceil(reach / (0.5 * cfg.grid.voxel_size_m)))
+    t = jnp.minimum(jnp.arange(1, steps + 1, dtype=obj.com.dtype) * 0.5 * vs, reach)  # along each ray
+    a = cfg.wind.ray_offset
+    dims = jnp.asarray(grid.labels.shape)
+    K = obj.com.shape[0]
+    own_labels = jnp.arange(K)
+
+    def one(com, half_w, half_h, label, sup_z):
+        def per_dir(ud, hw):
+            side = jnp.stack([-ud[1], ud[0], 0.0])
+            up = jnp.stack([0.0, 0.0, half_h * a])
+            offs = jnp.stack([jnp.zeros(3), a * hw * side, -a * hw * side, up, -up])  # [5, 3]
+            back = jnp.stack([ud[0], ud[1], 0.0])
+            o = com + offs
+            # the grid paints a solid into every voxel its cube overlaps, so the support's top reaches up to
+            # one voxel above its surface: a ray lower than that is cast from just above it instead
+            o = o.at[:, 2].set(jnp.maximum(o[:, 2], sup_z + 1.01 * vs))
+            p = o[:, None, :] - t[None, :, None] * back  # [5, steps, 3]
+            ijk = jnp.floor((p - grid.origin) / vs).astype(jnp.int32)
+            inside = jnp.all((ijk >= 0) & (ijk < dims), axis=-1)
+            ijk = jnp.clip(ijk, 0, dims - 1)
+            lab = grid.labels[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
+            blocked = inside & (lab != EMPTY) & (lab != label)
+            return jnp.mean(1.0 - jnp.any(blocked, axis=-1).astype(com.dtype))
+
+        return jax.vmap(per_dir)(u, half_w)
+
+    sup_z = scene.surfaces.z[obj.support]
+    return jax.vmap(one)(obj.com, 0.5 * geom.width, 0.5 * geom.height, own_labels, sup_z)
+
+
+def wind_load(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> tuple[Array, Array, Array]:
+    """``(weight, w_slide, w_tip)`` ``[K, D, 2 S]``: the first ``S`` gust samples in the sliding mode, the
+    last ``S`` in the tipping mode (module docstring)."""
+    w = cfg.wind
+    g = cfg.physics.gravity
+    dtype = geom.mass.dtype
+    tab = tables_for(cfg)
+    S = w.n_speed
+    dirw = jnp.asarray(direction_weights(cfg.physics.n_directions, w.direction_deg, w.jitter_deg), dtype)
+    expo = jax.lax.stop_gradient(exposure(scene, geom, cfg))  # [K, D]
+    drag = 0.5 * w.air_density * scene.objects.cd[:, None] * geom.area * expo  # N per (m/s)^2
+    f_mean = drag * params.wind_speed ** 2  # [K, D] at the mean speed
+    m = geom.mass[:, None]
+    mg = m * g
+    h = geom.h[:, None]
+    d = geom.d_tip
+    b = barriers(geom, g)
+    ball = geom.ball[:, None]
+
+    # tipping: the gust's effective peak for a rocking block of rate p (I_O = I + m (d^2 + h^2))
+    rho2 = (geom.inertia[:, None] + m * (d * d + h * h)) / m
+    log_rate = 0.5 * jnp.log(g * h / rho2)
+    peak = _interp_rows(log_rate, np.log(tab["tip_rate"]), tab["tip"])  # [K, D, S]
+    tip_ratio = (f_mean * h / (mg * d))[..., None] * peak ** 2
+    w_tip = jnp.where(ball[..., None], 0.0, tip_ratio * b.tip[..., None])
+
+    # sliding: travel A Psi(c) of a Coulomb block (a ball: 5/7 of it against c_rr), worth mu m g per metre
+    mu = geom.friction[:, None]
+    acc = f_mean / m  # A
+    c = jnp.sqrt(mu * g / jnp.maximum(acc, 1e-12))
+    psi = _interp_rows(c, tab["slide_c"], tab["slide"], right=0.0)  # [K, D, S]
+    travel = (geom.mobility[:, None] * acc)[..., None] * psi
+    w_slide = (mu * mg)[..., None] * travel
+
+    # which comes first: sliding (mu m g) or tipping (m g d / h); a ball only rolls
+    # (the risk indicator's ratio form: sigma(log(F_tip / F_slide) / tau))
+    gate = jax.nn.sigmoid((jnp.log(d) - jnp.log(jnp.maximum(mu * h, 1e-30))) / wind_tau(params, cfg))
+    slides = jnp.where(ball, 1.0, gate)  # [K, D]
+    zeros = jnp.zeros_like(w_tip)
+    base = dirw[None, :] / S
+    weight = jnp.concatenate([jnp.broadcast_to((base * slides)[..., None], w_tip.shape),
+                              jnp.broadcast_to((base * (1.0 - slides))[..., None], w_tip.shape)], axis=-1)
+    return weight, jnp.concatenate([w_slide, zeros], -1), jnp.concatenate([zeros, w_tip], -1)

@@ -1,0 +1,134 @@
+"""The wind field's closed forms (``engine.wind``) against the reference wind: the gust tables against a fresh
+Monte Carlo of the validator's gust process, tip-or-slide, the shelter rays, and MuJoCo toppling."""
+import json
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fallrisk_jax.engine import wind as W
+from fallrisk_jax.engine.physics import object_geometry
+
+from .helpers import box, cup, run, scene_dict
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _derive():
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import derive_wind_tables as d  # noqa: PLC0415
+    finally:
+        sys.path.remove(str(SCRIPTS))
+    return d
+
+
+def test_gust_tables_are_the_reference_process():
+    """The stored tables (4000 paths) against 300 fresh paths of ``validate.quake.gust_factor`` (another
+    seed): the peak's and a rocking block's (rate 7 /s) quartiles within 0.03 of the gust factor, and a
+    Coulomb block's travel at c = 1.0 (its 0.2-0.6 quantiles) within 15 %; the rocking block's effective
+    peak rises with its rate toward the raw peak, and the travel falls with the friction threshold c."""
+    d = _derive()
+    tab = json.loads(W.TABLES.read_text())
+    lv = np.asarray(tab["levels"])
+    G = d.gust_paths(300, seed=11)
+    q = [0.25, 0.5, 0.75]
+    np.testing.assert_allclose(np.interp(q, lv, tab["peak"]), np.quantile(G.max(1), q), atol=0.03)
+    i7 = tab["tip_rate"].index(7.0)
+    fresh = d.critical_gust(G, [7.0], iters=12)[0]
+    np.testing.assert_allclose(np.interp(q, lv, tab["tip"][i7]), np.quantile(fresh, q), atol=0.03)
+    tip = np.asarray(tab["tip"])
+    assert np.all(np.diff(tip[:, len(lv) // 2]) > 0) and tip[-1, len(lv) // 2] < np.median(tab["peak"])
+    ic = tab["slide_c"].index(1.0)
+    travel = d.slide_travel(G, [1.0])[0]
+    q = [0.2, 0.4, 0.6]  # its upper tail is long: 300 paths pin these within ~10 %
+    np.testing.assert_allclose(np.interp(q, lv, tab["slide"][ic]), np.quantile(travel, q), rtol=0.15)
+    slide = np.asarray(tab["slide"])
+    assert np.all(np.diff(slide[:, len(lv) // 2]) <= 0)
+
+
+def test_the_rocking_block_goes_over_at_the_static_threshold():
+    """The tables' linearised rocking block under a steady force: it goes over exactly when the force beats
+    the tipping threshold (c < G = 1 after the ramp), whatever its rate; and a gust that beats the threshold
+    for an instant too short to lift it over does not tip a slow block."""
+    d = _derive()
+    steady = np.minimum(np.arange(1500) * 0.002 / 0.3, 1.0)[None]
+    over = d.tips(steady ** 2, np.array([[0.99, 1.01]] * 3), np.array([[3.0], [7.0], [30.0]]))
+    assert over[:, 0].all() and not over[:, 1].any()
+    spike = np.full((1, 1500), 0.9)
+    spike[0, 700:705] = 1.3  # 10 ms at 1.3 x the threshold's gust
+    over = d.tips(spike ** 2, np.array([[1.0, 1.0]]).T, np.array([[3.0], [60.0]]))
+    assert not over[0, 0]
+
+
+def test_slender_objects_tip_and_squat_ones_slide():
+    """A force at the centre of mass tips a block (d / h < mu) or slides it (d / h > mu), never both: the Load
+    holds each gust sample once in the sliding mode (no tipping work) and once in the tipping mode (no sliding
+    work), weighted by a soft indicator of d / h >= mu."""
+    objs = [box("book", [0.03, 0.18, 0.24], at=(0.0, 0.2)), box("cube", [0.075, 0.075, 0.07], at=(0.0, -0.2))]
+    r, spec, scene, cfg, params = run(scene_dict(objs), ("wind",))
+    geom = object_geometry(scene, params, cfg.physics.n_directions)
+    weight, w_slide, w_tip = W.wind_load(scene, geom, params, cfg)
+    S = cfg.wind.n_speed
+    slide_share = np.asarray(jnp.sum(weight[..., :S], -1) / jnp.sum(weight, -1))
+    # broadside (along x, d / h = 0.125) the book tips; edge-on (along y, d / h = 0.75 > 0.6) it slides
+    assert slide_share[0, 0] < 0.01 and slide_share[0, 8] < 0.01 and slide_share[0, 4] > 0.6
+    assert slide_share[1].min() > 0.7
+    assert np.allclose(np.asarray(w_slide[..., S:]), 0.0) and np.allclose(np.asarray(w_tip[..., :S]), 0.0)
+
+
+def test_shelter_rays_follow_the_reference_pattern():
+    """Wind toward +x: a screen 0.3 m upwind, as tall as the object, blocks all five rays; from the other side
+    nothing is upwind; a screen 1.0 m upwind (beyond the 1 m reach of the rays from the centre) blocks none.
+    A flat book on a shelf board beside the side panel, the wind blowing from the panel: the panel shelters
+    it, though its rays run lower than the board's painted top voxel (they are cast from just above it)."""
+    base = [cup("can", (0.3, 0.0), r=0.04, h=0.25)]
+    screen = box("screen", [0.02, 0.4, 0.3], at=(0.0, 0.0))
+
+    def expo(objs, furn=None):
+        r, spec, scene, cfg, params = run(scene_dict(objs, furn), ("wind",))
+        geom = object_geometry(scene, params, cfg.physics.n_directions)
+        return np.asarray(W.exposure(scene, geom, cfg))
+
+    assert expo(base)[0, 0] == pytest.approx(1.0)
+    assert expo(base + [screen])[0, 0] == pytest.approx(0.0)
+    assert expo(base + [screen])[0, 8] == pytest.approx(1.0)
+    big = [{"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [3.0, 0.8], "height": 0.75}]
+    far = box("far", [0.02, 0.4, 0.3], at=(-0.8, 0.0))  # its face 1.09 m from the can's centre
+    assert expo(base + [far], big)[0, 0] == pytest.approx(1.0)
+    shelf = [{"name": "shelf", "type": "shelf", "pos": [0, 0], "size": [0.8, 0.3, 1.6],
+              "boards": [0.05, 0.8, 1.6], "back": True}]
+    flat = box("flat", [0.15, 0.2, 0.03], at=(0.25, 0.0), support="shelf/1")
+    assert expo([flat], shelf)[0, 8] == pytest.approx(0.0)  # toward -x: the +x panel is upwind
+
+
+@pytest.mark.slow
+def test_a_bottle_topples_in_mujoco_as_often_as_the_engine_says():
+    """A bottle alone in the middle of a large table (no edge within reach, nothing upwind) under the
+    reference wind at 10 and 12 m/s: the validator's topple rate over 60 trials against the engine's
+    P(topple) (the rocking block at the gust tables' effective peak): within the Wilson 95 % interval widened
+    by 0.05. At 10 m/s the bottle (static threshold 13 m/s) topples in about half the trials: only the gusts'
+    peaks, followed by its rocking, tip it."""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import simulate, wilson
+
+    big = {"name": "big", "type": "box", "pos": [0.0, 0.0], "size": [3.0, 3.0, 0.75]}
+    d = scene_dict([cup("bottle", (0.0, 0.0), "big", r=0.0385, h=0.29, mass=0.78)], [big])
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import from_physical, init_params
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.scene.device import build_scene
+
+    cfg = load_config(None)
+    spec = parse_scene(d)
+    for speed in (10.0, 12.0):
+        params = from_physical({"wind_speed_ms": speed}, init_params(cfg))
+        out = score_jit(build_scene(spec, cfg), params, cfg, ("wind",))["wind"]
+        engine = float(out.p_topple[0] + out.p_fall[0])
+        sim = simulate(spec, f"wind_{speed:g}", trials=60, seed=3, workers=1, progress=False)["bottle"]
+        p_sim = sim[0] + sim[3]
+        lo, hi = wilson(round(p_sim * 60), 60)
+        assert lo - 0.05 <= engine <= hi + 0.05, (speed, engine, p_sim)
