@@ -224,8 +224,11 @@ def test_engine_loss_gradient_matches_finite_differences(setup):
         scenes = stack_scenes([build_scene(s, cfg, sh, dtype=jnp.float64) for s in specs])
         data = calibrate.encode(pairs[::50], juds, [s.name for s in specs], scenes_index(specs))
         data = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64) if x.dtype == jnp.float32 else x, data)
+        # (dtype: from_physical casts to float32 unless told; the leaves were float32 here, so the
+        # finite-difference steps of 1e-4 on log_wind_speed ~2.5 were rounded by up to 0.2 %, which the
+        # wind's sharper indicator (engine.wind.wind_tau) made visible)
         start = from_physical({"friction_scale": 0.9, "mass_scale": 1.2, "tau": 0.3},
-                              base=init_params(cfg, dtype=jnp.float64))
+                              base=init_params(cfg, dtype=jnp.float64), dtype=jnp.float64)
         f = jax.jit(lambda q: calibrate.loss_fn(q, scenes, data, cfg, FIELDS))
         assert f(start).dtype == jnp.float64
         check_grads(f, (start,), order=1, modes=("rev",), eps=1e-4, atol=1e-6, rtol=1e-3)

@@ -39,7 +39,7 @@ import numpy as np
 
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.params import Params
-from fallrisk_jax.engine.physics import Geometry, barriers, directions
+from fallrisk_jax.engine.physics import Geometry, barriers, directions, safe_sqrt
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.scene.device import EMPTY, Scene
 
@@ -123,12 +123,48 @@ def wind_tau(params: Params, cfg: Config) -> Array:
     return jnp.minimum(params.tau, soft)
 
 
-def _interp_rows(x: Array, xp: np.ndarray, fp: np.ndarray, right: float | None = None) -> Array:
-    """``x [...]``, table ``fp [len(xp), S]`` -> ``[..., S]`` (linear in ``x``, held at the ends, or
-    ``right`` beyond the last)."""
-    xp_j = jnp.asarray(xp, x.dtype)
-    cols = [jnp.interp(x, xp_j, jnp.asarray(fp[:, s], x.dtype), right=right) for s in range(fp.shape[1])]
-    return jnp.stack(cols, axis=-1)
+def _monotone_slopes(f: np.ndarray, dx: float) -> np.ndarray:
+    """``[N, S]`` Fritsch-Carlson slopes of the columns of ``f`` on a uniform grid: the cubic Hermite through
+    them is C^1 and keeps each column's monotonicity (no overshoot)."""
+    d = np.diff(f, axis=0) / dx  # [N - 1, S]
+    m = np.zeros_like(f)
+    m[0], m[-1] = d[0], d[-1]
+    m[1:-1] = np.where(d[:-1] * d[1:] > 0, 0.5 * (d[:-1] + d[1:]), 0.0)
+    flat = d == 0
+    m[:-1][flat] = 0.0
+    m[1:][flat] = 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = m[:-1] / d, m[1:] / d
+        r = np.hypot(a, b)
+        k = np.where(np.isfinite(r) & (r > 3.0), 3.0 / r, 1.0)
+    m[:-1] *= np.where(flat, 1.0, k)
+    m[1:] *= np.where(flat, 1.0, k)
+    return m
+
+
+def _c1_table(xp: np.ndarray, fp: np.ndarray, n: int = 0) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """``(x0, dx, f, slopes)``: ``fp [len(xp), S]`` on a uniform grid (``xp`` itself, or ``n`` points by
+    linear resampling) for ``_interp_c1``."""
+    if n:
+        x = np.linspace(xp[0], xp[-1], n)
+        fp = np.stack([np.interp(x, xp, fp[:, s]) for s in range(fp.shape[1])], axis=1)
+        xp = x
+    dx = float(xp[1] - xp[0])
+    return float(xp[0]), dx, fp, _monotone_slopes(fp, dx)
+
+
+def _interp_c1(x: Array, table: tuple[float, float, np.ndarray, np.ndarray]) -> Array:
+    """``x [...]`` -> ``[..., S]``: the monotone cubic Hermite through the table (held at its ends). C^1, so
+    gradients do not jump at the table's nodes (finite differences agree with them)."""
+    x0, dx, f, m = table
+    n = f.shape[0]
+    t = jnp.clip((x - x0) / dx, 0.0, n - 1.0)
+    i = jnp.clip(jnp.floor(t), 0, n - 2).astype(jnp.int32)
+    u = (t - i)[..., None]
+    fj, mj = jnp.asarray(f, x.dtype), jnp.asarray(m * dx, x.dtype)
+    u2, u3 = u * u, u * u * u
+    return ((2 * u3 - 3 * u2 + 1) * fj[i] + (u3 - 2 * u2 + u) * mj[i] + (3 * u2 - 2 * u3) * fj[i + 1]
+            + (u3 - u2) * mj[i + 1])
 
 
 def exposure(scene: Scene, geom: Geometry, cfg: Config) -> Array:
@@ -198,15 +234,15 @@ def wind_load(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> tupl
     # tipping: the gust's effective peak for a rocking block of rate p (I_O = I + m (d^2 + h^2))
     rho2 = (geom.inertia[:, None] + m * (d * d + h * h)) / m
     log_rate = 0.5 * jnp.log(g * h / rho2)
-    peak = _interp_rows(log_rate, np.log(tab["tip_rate"]), tab["tip"])  # [K, D, S]
+    peak = _interp_c1(log_rate, _c1_table(np.log(tab["tip_rate"]), tab["tip"], 57))  # [K, D, S]
     tip_ratio = (f_mean * h / (mg * d))[..., None] * peak ** 2
     w_tip = jnp.where(ball[..., None], 0.0, tip_ratio * b.tip[..., None])
 
     # sliding: travel A Psi(c) of a Coulomb block (a ball: 5/7 of it against c_rr), worth mu m g per metre
     mu = geom.friction[:, None]
     acc = f_mean / m  # A
-    c = jnp.sqrt(mu * g / jnp.maximum(acc, 1e-12))
-    psi = _interp_rows(c, tab["slide_c"], tab["slide"], right=0.0)  # [K, D, S]
+    c = safe_sqrt(mu * g / jnp.maximum(acc, 1e-12))  # (frictionless: c = 0 with a finite gradient)
+    psi = _interp_c1(c, _c1_table(tab["slide_c"], tab["slide"]))  # [K, D, S]; 0 past the last c
     travel = (geom.mobility[:, None] * acc)[..., None] * psi
     w_slide = (mu * mg)[..., None] * travel
 
