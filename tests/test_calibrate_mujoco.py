@@ -8,8 +8,9 @@ told the base frictions and fits ``friction_scale``. What it must find:
 * on the base world, about 1 (within 25 %: the closed-form wind is not the simulator, so a bias of its
   own is allowed, and reported by the assert's message);
 * on the slippery world, less than 0.9 x what it found on the base world, and 0.7 x within 10 %: whatever
-  the model's bias, a world that is 30 % more slippery must read as one (the second is a strict xfail today,
-  the engine's wind slide reach; see its reason);
+  the model's bias, a world that is 30 % more slippery must read as one (measured: base 1.224 from every
+  start, slippery 0.908-0.930, ratio 0.74; with the wind field before the reference shelter rays the
+  slippery fit was 0.5-0.55 x: neighbours sheltered each other for good);
 * the same value from a start below and above (the loss has one minimum there), and through the CLI.
 """
 from __future__ import annotations
@@ -28,8 +29,8 @@ from fallrisk_jax.scene.spec import parse_scene
 from tests.validator_panel import make_panel
 
 pytestmark = pytest.mark.slow
-FAST = {"wind.n_rays": 2, "grid.voxel_size_m": 0.1}
-FAST_TOML = "[wind]\nn_rays = 2\n[grid]\nvoxel_size_m = 0.1\n"
+FAST = {"grid.voxel_size_m": 0.1}
+FAST_TOML = "[grid]\nvoxel_size_m = 0.1\n"
 
 
 @pytest.fixture(scope="module")
@@ -85,11 +86,6 @@ def test_a_more_slippery_world_reads_as_more_slippery(panel):
         assert slip < 0.9 * base, (start, slip, base)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 11 (wind): the engine's shelter is static. A slippery box the validator blows off 85-98 % of the "
-    "time gets 0.6-0.75 beside its neighbours (1.0 alone): in the directions where another box is upwind it "
-    "counts as sheltered, while in MuJoCo that box blows away first and the shelter goes with it. The "
-    "slippery world's loss is flat from 0.6 to 0.8; its fit lands at 0.5-0.55 x the base world's, not 0.7 x"))
 def test_a_30_percent_more_slippery_world_is_found_30_percent_more_slippery(panel):
     base, _ = fit_friction(panel, "base", 1.0)
     slip, _ = fit_friction(panel, "slippery", 1.0)
