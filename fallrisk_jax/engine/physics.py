@@ -326,7 +326,7 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     open_ = 1.0 - geom.wall.astype(reach.dtype)
     off = jax.nn.sigmoid(reach / length_softness) * open_
     off_pivot = None
-    if geom.tip_reach is not None:
+    if geom.tip_reach is not None and geom.tip_wall is not None:
         off_pivot = (jax.nn.sigmoid(geom.tip_reach / length_softness)
                      * (1.0 - geom.tip_wall.astype(reach.dtype)))
     open_ = open_ * (geom.s_exit < 0.5 * FAR)  # the floor has no edge to roll off
