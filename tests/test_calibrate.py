@@ -290,10 +290,32 @@ def test_tol_stops_at_convergence_with_the_full_runs_answer(setup):
     names = ["friction_scale", "mass_scale"]
     full, lf = calibrate.fit(start, scenes, data, cfg, FIELDS, names, steps=30)
     early, le = calibrate.fit(start, scenes, data, cfg, FIELDS, names, steps=30, tol=1e-6)
-    assert len(lf) == 30 and 4 <= len(le) < 30, (len(le), le)
+    assert len(lf) == 31 and 5 <= len(le) < 31, (len(le), le)  # the start, 30 steps' iterates
     assert le == lf[: len(le)]  # the same steps, only fewer
     tail = le[-4:]
     assert max(abs(a - b) for a, b in zip(tail, tail[1:], strict=False)) <= 1e-6 * max(1.0, abs(le[-1]))
     pf, pe = to_physical(full), to_physical(early)
     for n in names:
         assert pe[n] == pytest.approx(pf[n], rel=1e-3), (pe, pf)
+
+
+def test_fit_returns_its_best_iterate_not_its_last(setup):
+    """Adam at a step size that overshoots ends above where it has been; the fit returns the iterate of the
+    lowest loss (``losses[k]``: the loss at iterate ``k``, the last included), which an independent evaluation
+    of the loss confirms."""
+    cfg = setup[0]
+    space = Joint(PARAMS, GAIN)
+    x = jnp.asarray(np.linspace(-2, 2, 12).reshape(3, 4), jnp.float32)
+    names = [f"s{i}" for i in range(3)]
+    objects = {n: [f"o{j}" for j in range(4)] for n in names}
+    start = (init_params(cfg), GAIN.from_physical({"gain": 0.2}))
+    truth = space.from_physical({"gain": 0.8}, base=start)
+    p = np.asarray(ToyModel()(truth, x))
+    data = calibrate.encode([], [Judgment(n, f"o{j}", float(p[i, j]), 1000) for i, n in enumerate(names)
+                                 for j in range(4)], names, objects)
+    fitted, losses = calibrate.fit_model(start, ToyModel(), x, data, ["gain"], space, steps=12, lr=1.5,
+                                         method="adam")
+    assert len(losses) == 13
+    assert losses[-1] > min(losses) + 1e-4, losses  # the overshoot this test needs
+    got = float(calibrate.loss_of(ToyModel()(fitted, x), data, 1.0))
+    assert got == pytest.approx(min(losses), abs=1e-6)  # float32, jitted step vs eager: 3e-8 seen

@@ -172,12 +172,12 @@ def fit_main(argv=None) -> int:
             )
     pf, losses = run(data, "fit (all data)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_params_json(out, pf, names, {"fields": list(fields), "final_loss": losses[-1]})
+    write_params_json(out, pf, names, {"fields": list(fields), "final_loss": min(losses)})
     if cv:
         write_json_atomic(out.parent / "cv.json", cv, indent=2)
     print(
         f"wrote {out}: "
         + ", ".join(f"{n}={to_physical(pf)[n]:.4g}" for n in names)
-        + f" (loss {losses[0]:.4f} -> {losses[-1]:.4f})"
+        + f" (loss {losses[0]:.4f} -> {min(losses):.4f})"
     )
     return 0

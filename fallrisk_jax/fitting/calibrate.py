@@ -226,7 +226,12 @@ def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], s
 
     ``tol > 0`` stops early once the loss has changed by at most ``tol x max(1, |loss|)`` on ``patience``
     steps in a row (converged: L-BFGS typically gets there in a few steps, and each further step costs a
-    full forward and backward pass); ``tol = 0`` runs all ``steps``."""
+    full forward and backward pass); ``tol = 0`` runs all ``steps``.
+
+    ``losses[k]`` is the loss at the ``k``-th iterate, the start and the last one included, and the returned
+    ``theta`` is the iterate of the lowest (``min(losses)``): a step projected onto a bound, or an L-BFGS step
+    at a bound, can end above where the fit has been (seen: a quake refit whose last step was worse than its
+    start)."""
     step, init = make_step(model, float(lr), float(temperature), method, space.frozen(list(fit_names)))
     lo, hi = space.box()
     theta = _strong(optax.projections.projection_box(theta, lo, hi))
@@ -239,9 +244,13 @@ def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], s
         bar = tqdm(it, desc=desc, leave=False)
         it = bar
     flat = 0
+    best = (np.inf, theta)
     for _ in it:
+        before = theta
         theta, state, loss = step(theta, state, lo, hi, scenes, data)
-        lv = float(loss)
+        lv = float(loss)  # the loss at ``before``
+        if lv < best[0]:
+            best = (lv, before)
         if losses:
             flat = flat + 1 if abs(losses[-1] - lv) <= tol * max(1.0, abs(lv)) else 0
         losses.append(lv)
@@ -251,7 +260,12 @@ def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], s
             break
     if bar is not None:
         bar.close()
-    return theta, losses
+    if losses:  # the last iterate's own loss (one more evaluation; its update is dropped)
+        lv = float(step(theta, state, lo, hi, scenes, data)[2])
+        losses.append(lv)
+        if lv <= best[0]:
+            best = (lv, theta)
+    return best[1], losses
 
 
 def fit(params: Params, scenes, data: CalibData, cfg: Config, fields: tuple[str, ...],

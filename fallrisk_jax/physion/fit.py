@@ -80,7 +80,7 @@ def run_cv(stims, cfg: Config, folds: int = 5, fit_names=DEFAULT_FIT,
                                          method=method)
         pr = calibrate.predictions_of(interface_p_batch(pk, scenes, cfg), data)["p_judgment"]
         pred[~train] = pr[~train]
-        per_fold.append({n: SPACE.to_physical(pk)[n] for n in fit_names} | {"final_loss": losses[-1]})
+        per_fold.append({n: SPACE.to_physical(pk)[n] for n in fit_names} | {"final_loss": min(losses)})
     return {"p_model": pred, "fold": fold, "per_fold": per_fold}
 
 
