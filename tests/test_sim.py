@@ -72,8 +72,8 @@ def test_wind_speed_direction_and_drag_are_the_notes():
     assert 75 <= th.min() < 76 and 104 < th.max() <= 105
     assert th.std() == pytest.approx(30 / 12 ** 0.5, rel=0.05)  # uniform over 30 deg
 
-    def coef(objects):
-        spec = parse_scene({"furniture": [table("t", 0.0)], "objects": objects})
+    def coef(objects, width=0.8):
+        spec = parse_scene({"furniture": [dict(table("t", 0.0), size=[width, 0.6])], "objects": objects})
         sim = SceneSim(spec, parse_field("wind_12"))
         sim._reset()
         return dict(zip([o["name"] for o in objects], sim.drag_coefficients(np.array([1.0, 0.0, 0.0])),
@@ -92,8 +92,8 @@ def test_wind_speed_direction_and_drag_are_the_notes():
     assert coef([box, wall])["box"] == 0.0
     assert coef([box, low])["box"] == pytest.approx(0.8 * c["box"], rel=1e-3)
     far = {"name": "far", "shape": "box", "size": [0.02, 0.5, 0.4], "support": "t", "at": [-0.5, 0.0]}
-    near_box = dict(box, at=[0.58, 0.0])  # 1.08 m downwind of the far wall's face
-    assert coef([near_box, far])["box"] == pytest.approx(c["box"], rel=1e-3)
+    near_box = dict(box, at=[0.58, 0.0])  # 1.08 m downwind of the far wall's face, on a 1.6 m table
+    assert coef([near_box, far], width=1.6)["box"] == pytest.approx(c["box"], rel=1e-3)
 
 
 def test_cup_in_middle_never_falls_in_mild_quake():
