@@ -29,7 +29,7 @@ demo: venv
 	$(VENV)/bin/fallrisk demo --out demo_out
 
 test: venv
-	$(VPY) -m pytest -q -n auto --dist loadscope tests
+	$(VPY) -m pytest -q -n auto --dist loadscope --durations=20 tests
 
 # ruff over the repo (rules in pyproject.toml) and pyright (basic) over fallrisk_jax/engine.
 lint: venv
