@@ -250,17 +250,23 @@ class ToyModel:
         return jax.nn.sigmoid(jnp.exp(g.log_gain) * x + params.log_motion_scale)
 
 
+TOY_X = jnp.asarray(np.linspace(-2, 2, 12).reshape(3, 4), jnp.float32)  # 3 "scenes" of 4 "objects"
+TOY_NAMES = [f"s{i}" for i in range(3)]
+
+
+def toy_data(p):
+    """Judgments of 1000 raters each, ``p [3, 4]`` the share saying yes, for the toy model's 3 x 4 objects."""
+    objects = {n: [f"o{j}" for j in range(4)] for n in TOY_NAMES}
+    return calibrate.encode([], [Judgment(n, f"o{j}", float(p[i, j]), 1000) for i, n in enumerate(TOY_NAMES)
+                                 for j in range(4)], TOY_NAMES, objects)
+
+
 def test_fit_model_on_a_joint_space_recovers_and_respects_bounds(setup):
     cfg = setup[0]
     space = Joint(PARAMS, GAIN)
-    x = jnp.asarray(np.linspace(-2, 2, 12).reshape(3, 4), jnp.float32)
-    names = [f"s{i}" for i in range(3)]
-    objects = {n: [f"o{j}" for j in range(4)] for n in names}
+    x = TOY_X
     start = (init_params(cfg), GAIN.from_physical({"gain": 0.5}))
-
-    def data_for(p):
-        return calibrate.encode([], [Judgment(n, f"o{j}", float(p[i, j]), 1000) for i, n in enumerate(names)
-                                     for j in range(4)], names, objects)
+    data_for = toy_data
 
     truth = space.from_physical({"gain": 1.2, "motion_scale": 1.6}, base=start)
     fitted, losses = calibrate.fit_model(start, ToyModel(), x, data_for(np.asarray(ToyModel()(truth, x))),
@@ -303,16 +309,9 @@ def test_fit_returns_its_best_iterate_not_its_last(setup):
     """Adam at a step size that overshoots ends above where it has been; the fit returns the iterate of the
     lowest loss (``losses[k]``: the loss at iterate ``k``, the last included), which an independent evaluation
     of the loss confirms."""
-    cfg = setup[0]
-    space = Joint(PARAMS, GAIN)
-    x = jnp.asarray(np.linspace(-2, 2, 12).reshape(3, 4), jnp.float32)
-    names = [f"s{i}" for i in range(3)]
-    objects = {n: [f"o{j}" for j in range(4)] for n in names}
-    start = (init_params(cfg), GAIN.from_physical({"gain": 0.2}))
-    truth = space.from_physical({"gain": 0.8}, base=start)
-    p = np.asarray(ToyModel()(truth, x))
-    data = calibrate.encode([], [Judgment(n, f"o{j}", float(p[i, j]), 1000) for i, n in enumerate(names)
-                                 for j in range(4)], names, objects)
+    space, x = Joint(PARAMS, GAIN), TOY_X
+    start = (init_params(setup[0]), GAIN.from_physical({"gain": 0.2}))
+    data = toy_data(np.asarray(ToyModel()(space.from_physical({"gain": 0.8}, base=start), x)))
     fitted, losses = calibrate.fit_model(start, ToyModel(), x, data, ["gain"], space, steps=12, lr=1.5,
                                          method="adam")
     assert len(losses) == 13
