@@ -297,7 +297,10 @@ def test_tol_stops_at_convergence_with_the_full_runs_answer(setup):
     full, lf = calibrate.fit(start, scenes, data, cfg, FIELDS, names, steps=30)
     early, le = calibrate.fit(start, scenes, data, cfg, FIELDS, names, steps=30, tol=1e-6)
     assert len(lf) == 31 and 5 <= len(le) < 31, (len(le), le)  # the start, 30 steps' iterates
-    assert le == lf[: len(le)]  # the same steps, only fewer
+    # the same steps, only fewer (the last entry is the last iterate's loss from a forward pass alone, which
+    # XLA may fuse apart from the step's value_and_grad: float32 rounding)
+    assert le[:-1] == lf[: len(le) - 1]
+    assert le[-1] == pytest.approx(lf[len(le) - 1], rel=1e-6)
     tail = le[-4:]
     assert max(abs(a - b) for a, b in zip(tail, tail[1:], strict=False)) <= 1e-6 * max(1.0, abs(le[-1]))
     pf, pe = to_physical(full), to_physical(early)

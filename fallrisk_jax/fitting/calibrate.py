@@ -176,8 +176,8 @@ def fit_mask(names: Sequence[str], dtype=jnp.float32) -> Params:
 
 @cache
 def make_step(model, lr: float, temperature: float, method: str, frozen):
-    """``(step, init)``: one jitted optimiser step for ``model`` (cached per setting; ``frozen`` is the pytree
-    of bools of the leaves held fixed).
+    """``(step, init, value)``: one jitted optimiser step for ``model`` (cached per setting; ``frozen`` is the
+    pytree of bools of the leaves held fixed), and the jitted loss alone (``value(params, scenes, data)``).
 
     The optimiser is optax throughout: ``zero_nans`` and ``transforms.freeze(frozen)`` on the gradient, then
     ``"lbfgs"`` (default; zoom line search on the same loss: the few fitted leaves sit in narrow valleys, e.g.
@@ -210,7 +210,11 @@ def make_step(model, lr: float, temperature: float, method: str, frozen):
         params = optax.projections.projection_box(optax.apply_updates(params, upd), lo, hi)
         return params, new_state, loss
 
-    return step, init
+    @jax.jit
+    def value(params, scenes, data):
+        return loss_of(model(params, scenes), data, temperature)
+
+    return step, init, value
 
 
 def _strong(tree):
@@ -232,7 +236,7 @@ def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], s
     ``theta`` is the iterate of the lowest (``min(losses)``): a step projected onto a bound, or an L-BFGS step
     at a bound, can end above where the fit has been (seen: a quake refit whose last step was worse than its
     start)."""
-    step, init = make_step(model, float(lr), float(temperature), method, space.frozen(list(fit_names)))
+    step, init, value = make_step(model, float(lr), float(temperature), method, space.frozen(list(fit_names)))
     lo, hi = space.box()
     theta = _strong(optax.projections.projection_box(theta, lo, hi))
     state = _strong(init(theta))
@@ -260,8 +264,8 @@ def fit_model(theta, model, scenes, data: CalibData, fit_names: Sequence[str], s
             break
     if bar is not None:
         bar.close()
-    if losses:  # the last iterate's own loss (one more evaluation; its update is dropped)
-        lv = float(step(theta, state, lo, hi, scenes, data)[2])
+    if losses:  # the last iterate's own loss: one forward pass, no gradient or line search
+        lv = float(value(theta, scenes, data))
         losses.append(lv)
         if lv <= best[0]:
             best = (lv, theta)

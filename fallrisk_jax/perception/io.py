@@ -107,7 +107,6 @@ def _read_pcd(p: Path, max_points: int | None = None) -> PointCloud:
     pcd_layout(p, head, int(npts.group(1)))
     check_budget(p, int(npts.group(1)), max_points)  # after the layout check: a cut file is corrupt, not big
     n = int(npts.group(1))
-    pts, cols = _o3d_cloud(p)
     data = re.search(r"^DATA\s+(\S+)[^\n]*\n?", head, re.M)
     if data and data.group(1).lower() == "ascii":  # Open3D reads a word as 0 and drops NaN/inf rows
         names = fields.group(1).split()
@@ -127,7 +126,9 @@ def _read_pcd(p: Path, max_points: int | None = None) -> PointCloud:
             bits[ok] = (v[ok].astype(np.float32).view(np.uint32) if kind.upper() == "F"
                         else v[ok].astype(np.uint64).astype(np.uint32))
             cols = np.stack([(bits >> 16) & 255, (bits >> 8) & 255, bits & 255], axis=1).astype(np.float64)
-    elif n > 0 and len(pts) == 0:
+    else:
+        pts, cols = _o3d_cloud(p)
+    if n > 0 and len(pts) == 0:
         raise InputError(f"{p}: corrupt PCD (header says {n} points, none could be read); "
                          f"re-export the file")
     pts, cols = _finite(pts, cols, str(p))
