@@ -99,6 +99,9 @@ class PerceptionConfig:
     peak_band_min: float = 0.008  # m, ... clipped to [peak_band_min, peak_band_max]
     peak_band_max: float = 0.035  # m
     min_surface_sigma: float = 0.002  # m, floor of a surface's measured height spread
+    surface_noise_factor: float = 1.5  # where the sensors are known, a surface's height spread is at most
+    #   this many depth-noise sigmas at its range (noise_k range^2, with the voxel's quantisation): what is
+    #   spread wider is something thin lying on it (a book flat on a board), not the board's noise; 0: off
     merge_dz: float = 0.035  # m, a region over a larger one within max(this, merge_sigmas sigma) ...
     merge_sigmas: float = 4.0
     merge_margin: float = 0.03  # m, ... with over merge_inside_share of it in the larger one's hull grown by

@@ -74,7 +74,7 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
         R = _rotation_to_z(up)
         p = vox @ R.T
         up_mask = np.abs(nrm @ up) > cos_h
-        regions = _horizontal_regions(p, up_mask, cfg)
+        regions = _horizontal_regions(p, up_mask, cfg, sigma if sigma.any() else None)
         big = [r for r in regions if r.area >= cfg.min_floor_area]
         if not big and regions:  # nothing floor-sized: fall back on the largest horizontal surface
             big = [max(regions, key=lambda r: r.area)]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,14 +24,39 @@ class _Region:
     extent: float
     sigma: float = 0.003  # measured spread (1.4826 MAD) of its inlier heights
     ref: np.ndarray | None = None  # the inliers of its own height band (before merging), for the noise map
+    noise_cap: float = math.inf  # m, the most depth noise can spread its heights (inf: no sensor known)
 
 
-def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfig) -> list[_Region]:
+def _noise_cap(noise: np.ndarray | None, idx: np.ndarray, cfg: PerceptionConfig) -> float:
+    """The largest height spread (m) that depth noise gives the surface of points ``idx``: ``cfg.
+    surface_noise_factor`` times the median noise sigma of its points (``noise``: per point, 0 where no
+    sensor is known), combined with the voxel's quantisation (``cfg.voxel`` / sqrt(12)); inf without a
+    noise model."""
+    if noise is None or cfg.surface_noise_factor <= 0 or len(idx) == 0:
+        return math.inf
+    s = float(np.median(noise[idx]))
+    if not s > 0:
+        return math.inf
+    return math.hypot(cfg.surface_noise_factor * s, cfg.voxel / math.sqrt(12.0))
+
+
+def _spread(z: np.ndarray, z0: float, cap: float, cfg: PerceptionConfig) -> float:
+    """A surface's height sigma: the robust spread (1.4826 MAD) of its heights ``z`` about ``z0``, at most
+    ``cap`` (what depth noise can spread it: what is spread wider is thin things lying on it) and at least
+    ``cfg.min_surface_sigma``."""
+    return max(min(1.4826 * float(np.median(np.abs(z - z0))), cap), cfg.min_surface_sigma)
+
+
+def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfig,
+                        noise: np.ndarray | None = None) -> list[_Region]:
     """Large flat upward-facing regions (engine frame ``p``).
 
     Peaks of the height histogram of upward-facing points; each peak's band half-width follows the measured
-    spread of its inlier heights (robust MAD), not a range noise model; a band is split into xy-connected
-    regions (``cfg.grid`` raster, closed by one cell) and regions of at least ``cfg.min_support_area`` kept.
+    spread of its inlier heights (robust MAD); a band is split into xy-connected regions (``cfg.grid``
+    raster, closed by one cell) and regions of at least ``cfg.min_support_area`` kept. ``noise``: per point,
+    the depth-noise sigma (m) from the nearest known sensor (0 where none is known): a region's height sigma
+    is at most what that noise gives it (``_noise_cap``): a book lying flat on a board is 2-4 cm thick, inside
+    the board's height band, and widens the measured spread of the band to 3-5 times the sensor's noise.
     """
     from scipy import ndimage
 
@@ -89,9 +115,9 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfi
                 continue
             _, _, sx, sy, _ = _min_area_rect(p[ri, :2])
             zr = float(np.median(z[ri]))
-            sr = 1.4826 * float(np.median(np.abs(z[ri] - zr)))
             reg = _Region(zr, ri, area, hull, max(sx, sy))
-            reg.sigma = max(sr, cfg.min_surface_sigma)
+            reg.noise_cap = _noise_cap(noise, ri, cfg)
+            reg.sigma = _spread(z[ri], zr, reg.noise_cap, cfg)
             reg.ref = ri
             out.append(reg)
     return [_lower_layer(p, r, cfg) for r in _merge_regions(p, out, cfg)]
@@ -156,8 +182,8 @@ def _lower_layer(p: np.ndarray, reg: _Region, cfg: PerceptionConfig) -> _Region:
         return reg
     ri = reg.idx[keep]
     zr = float(np.median(p[ri, 2]))
-    out = _Region(zr, ri, reg.area, reg.hull, reg.extent)
-    out.sigma = max(1.4826 * float(np.median(np.abs(p[ri, 2] - zr))), cfg.min_surface_sigma)
+    out = _Region(zr, ri, reg.area, reg.hull, reg.extent, noise_cap=reg.noise_cap)
+    out.sigma = _spread(p[ri, 2], zr, reg.noise_cap, cfg)
     out.ref = ri
     log.debug("support at %.3f: lower layer %.3f (%d cells) under a layer %.1f cm higher (%d cells)",
               reg.z, zr, len(lo), 100 * sep, len(hi))
