@@ -65,11 +65,11 @@ def _neighbours_int(x):
 def _fast(c, T, srcc, w, tgt, half, tol, lin_rtol):
     """Forward: (sums, (V, lam) in [S, X, Y] for the backward)."""
     dtype = c.dtype
-    V, (A, A_t), bp, E, reach = soft_system(c, T, srcc, tol, 100)          # line layout [X, Y, S]
+    V, A, bp, E, reach = soft_system(c, T, srcc, tol, 100)          # line layout [X, Y, S]
     srcl = jnp.moveaxis(srcc, -3, -1)
     tgtl = jnp.moveaxis(jnp.broadcast_to(tgt, srcc.shape), -3, -1)
     Eu = neighbours(E)
-    Ai = interior(A)
+    Ai = [interior(a) for a in A]
     s = interior(bp)
     for k in range(8):
         s = s + Ai[k] * Eu[k]
@@ -85,7 +85,7 @@ def _fast(c, T, srcc, w, tgt, half, tol, lin_rtol):
         return jnp.max(slp * jnp.abs(new - old)) / jnp.maximum(jnp.max(slp * jnp.abs(new)), 1e-30)
 
     hp = pad_interior(h, 0.0)
-    y, _ = linear_lines(A, hp, hp, err, lin_rtol, 200, transpose=True, rho=pad_interior(rho, 0.0), a_t=A_t)
+    y, _ = linear_lines(A, hp, hp, err, lin_rtol, 200, transpose=True, rho=pad_interior(rho, 0.0))
     y = interior(y)
     lam = sl * y
     inflow = jnp.stack([Ai[k] * Eu[k] * y for k in range(8)])

@@ -32,11 +32,8 @@ from fallrisk_jax.human.sweep import (
     linear_lines,
     linear_solve,
     minplus_lines,
-    neighbours,
     pad_interior,
     softmin_lines,
-    swap_coef,
-    swap_xy,
     to_lines,
 )
 
@@ -93,11 +90,11 @@ def soft_system(c, T, srcc, tol, max_rounds):
     """The soft distances from per-direction costs ``c`` [8, X, Y] and the source term ``srcc`` [S, X, Y],
     in the padded line layout (``sweep.to_lines``) of the solvers: returns ``(V, A, b, E, reach)``.
 
-    V [X, Y, S] the soft distances (BIG off the reachable set); A [8, X + 2, Y + 2, S] (with the same on the
-    transposed grid, [8, Y + 2, X + 2, S]: a pair) and b the exp-domain
-    system E = b + A E relative to the reference r (zero off the reachable set and on the padding), E its
-    solution (padded, 0 on the padding), reach [X, Y, S]. Hard distances by min-plus sweeps, one log-domain
-    round from them for r, then exp-domain rounds until no V changes by more than tol (at most max_rounds).
+    V [X, Y, S] the soft distances (BIG off the reachable set); A (a tuple of the 8 directions' [X + 2,
+    Y + 2, S]) and b the exp-domain system E = b + A E relative to the reference r (zero off the reachable
+    set and on the padding), E its solution (padded, 0 on the padding), reach [X, Y, S]. Hard distances by
+    min-plus sweeps, one log-domain round from them for r, then exp-domain rounds until no V changes by more
+    than tol (at most max_rounds).
     No gradient (``_soft_solve`` adds the implicit one)."""
     dtype = c.dtype
     big = jnp.asarray(BIG, dtype)
@@ -108,24 +105,24 @@ def soft_system(c, T, srcc, tol, max_rounds):
     r = softmin_lines(cl, bl, D, T)                # D: BIG off the reachable set, inf on the padding
     r = jnp.where(reach, interior(r), big)
 
-    def coefs(r, cl):                     # the exp-domain system relative to r, in r's layout (padded)
-        ru, ci = neighbours(pad_interior(r, big)), interior(cl)
-        A = jnp.stack([jnp.where(r < big, jnp.exp(-jnp.minimum(ru[k] + ci[k] - r, big) / T), 0.0)
-                       for k in range(8)])
-        return pad_interior(A, 0.0)
-
-    A = coefs(r, cl)
-    A_t = coefs(swap_xy(r), swap_coef(cl))        # the transposed grid's, computed (cheaper than a transpose)
-    bp = pad_interior(jnp.where(reach, jnp.exp(-jnp.minimum(interior(bl) - r, big) / T), 0.0), 0.0)
+    # A_k computed directly in the padded layout (0 on the padding, where r is big), one array a direction:
+    # no stacked or padded copy; the column sweeps read the same arrays in place (no transposed grid's)
+    X, Y = r.shape[-3], r.shape[-2]
+    rpp = jnp.pad(r, [(2, 2), (2, 2), (0, 0)], constant_values=big)
+    rp = rpp[1:-1, 1:-1]
+    A = tuple(jnp.where(rp < big, jnp.exp(-jnp.minimum(
+        rpp[1 - dx:3 - dx + X, 1 - dy:3 - dy + Y] + cl[k] - rp, big) / T), 0.0)
+        for k, (dx, dy) in enumerate((int(o[0]), int(o[1])) for o in OFFSETS))
+    bp = jnp.where(rp < big, jnp.exp(-jnp.minimum(bl - rp, big) / T), 0.0)
     tiny = jnp.asarray(1e-30, dtype)
     huge = jnp.asarray(jnp.finfo(dtype).max / 16, dtype)
 
     def err(new, old):            # max |dV| = T max |d log E| (E grows monotonically from a lower bound)
         return T * jnp.max(jnp.abs(new - old) / jnp.maximum(new, tiny))
 
-    E, _ = linear_lines(A, bp, pad_interior(reach.astype(dtype), 0.0), err, tol, max_rounds, a_t=A_t)
+    E, _ = linear_lines(A, bp, pad_interior(reach.astype(dtype), 0.0), err, tol, max_rounds)
     V = jnp.where(reach, r - T * jnp.log(jnp.clip(interior(E), tiny, huge)), big)
-    return V, (A, A_t), bp, E, reach
+    return V, A, bp, E, reach
 
 
 def _soft_fixed_point(c, T, srcc, tol, max_rounds):

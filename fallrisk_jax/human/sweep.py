@@ -12,14 +12,15 @@ The recursions of the path model are solved by the same sweeps (fast-sweeping st
 
 Layout
 ------
-The solvers work in the *padded line layout* ``[..., X + 2, Y + 2, S]`` (``to_lines``): the sources last
-(a line is a block of contiguous source vectors), one padding cell on every side of the grid (``fill``: inf
-for min-plus, 0 for linear; the padding is never updated), so every neighbour is a plain slice. Coefficients
-are ``[8, ..., X + 2, Y + 2, S or 1]`` (S = 1: shared by the sources) in the direction convention of
-``grid.OFFSETS``. One *round* is four sweeps: lines x = 1 .. X, then back X .. 1 (one loop of 2 X steps,
-the direction a runtime function of the step: one compiled body), then the columns y = 1 .. Y and back (the
-same body on the other axis, reading columns in place: no transposed copies). A sweep updates one line at a
-time from the current values of its two neighbouring lines (in place, ``lax.fori_loop``), the cells within
+The solvers work in the *padded line layout* ``[..., X + 2, Y + 2, S]`` (``to_lines``): the sources last (a
+line is a block of contiguous source vectors), one padding cell on every side of the grid (``fill``: inf for
+min-plus, 0 for linear; the padding is never updated), so every neighbour is a plain slice. Coefficients are
+``[8, ..., X + 2, Y + 2, S or 1]`` (S = 1: shared by the sources) in the direction convention of
+``grid.OFFSETS``. One *round* is four sweeps: lines x = 1 .. X, then back X .. 1 (one loop of 2 X steps, the
+direction a runtime function of the step: one compiled body), then the columns y = 1 .. Y and back (a second
+body slicing the other axis, reading and writing the columns in place: no transposed copy of the unknowns or
+of the coefficients, which would cost as much as a round at 8 rooms x 64 sources). A sweep updates one line at
+a time from the current values of its two neighbouring lines (in place, ``lax.fori_loop``), the cells within
 the line together (Jacobi). A sweep along +x therefore carries the solution along every path whose steps all
 have dx = +1 (three of the eight directions); the four sweeps cover every straight stretch of a path, and a
 round carries it around the turns met in the sweep order. Shortest paths in a room turn a few times, so a few
@@ -38,7 +39,7 @@ from jax import lax
 
 from fallrisk_jax.human.grid import OFFSETS
 
-__all__ = ["to_lines", "from_lines", "interior", "pad_interior", "neighbours", "swap_xy", "swap_coef",
+__all__ = ["to_lines", "from_lines", "interior", "pad_interior", "neighbours",
            "minplus_lines", "softmin_lines", "linear_lines", "minplus_solve", "linear_solve",
            "softmin_rounds"]
 
@@ -77,108 +78,103 @@ def neighbours(xp, sign=-1):
 
 
 # -------------------------------------------------------------------------------------------- one sweep
-# swapping x and y maps direction k = (dx, dy) to (dy, dx): an involution
-_SWAP = (2, 1, 0, 7, 6, 5, 4, 3)
+def _line(arr, axis, i, dl, da, n):
+    """Line ``i + dl`` of a padded line-layout array along ``axis`` (0: the rows x = i, axis -3; 1: the
+    columns y = i, axis -2; kept, size 1), cells ``1 + da .. n + da`` along it (the other axis)."""
+    la, ca = (arr.ndim - 3, arr.ndim - 2) if axis == 0 else (arr.ndim - 2, arr.ndim - 3)
+    line = lax.dynamic_slice_in_dim(arr, i + dl, 1, axis=la)
+    return lax.slice_in_dim(line, 1 + da, 1 + da + n, axis=ca)
 
 
-def swap_xy(x):
-    """Padded line layout of the transposed grid (x and y swapped)."""
-    return jnp.swapaxes(x, -3, -2)
+def _offsets(axis, dx, dy):
+    """(offset across the lines, offset along a line) of the grid offset (dx, dy) for a sweep on ``axis``."""
+    return (int(dx), int(dy)) if axis == 0 else (int(dy), int(dx))
 
 
-def swap_coef(a):
-    """Coefficients [8, ..., X, Y, S] -> the transposed grid's [8, ..., Y, X, S] (directions swapped)."""
-    return swap_xy(jnp.stack([a[k] for k in _SWAP]))
-
-
-def _row(arr, i, dl, n, da=0):
-    """Row ``i + dl`` of a padded line-layout array (axis -3; kept, size 1), cells ``1 + da .. n + da``
-    along the line (axis -2)."""
-    row = lax.dynamic_slice_in_dim(arr, i + dl, 1, axis=arr.ndim - 3)
-    return lax.slice_in_dim(row, 1 + da, 1 + da + n, axis=arr.ndim - 2)
-
-
-def _sweep_pair(xp, coefs, update):
-    """Sweep the lines x = 1 .. X of a padded line-layout array, then back X .. 1, in one loop of 2 X steps
-    (the line index a function of the step: one compiled body). ``update(i, xp, coefs, n) -> new interior
-    of line i`` (line axis kept, size 1), reading the current values in place."""
+def _sweep_pair(xp, coefs, update, axis):
+    """Sweep the lines 1 .. L of a padded line-layout array along ``axis`` (0: rows x, 1: columns y, read
+    and written in place: no transposed copies), then back L .. 1, in one loop of 2 L steps (the line index
+    a function of the step: one compiled body per axis). ``update(axis, i, xp, coefs, n) -> new interior of
+    line i`` (line axis kept, size 1), reading the current values in place."""
     nd = xp.ndim
-    X, n = xp.shape[-3] - 2, xp.shape[-2] - 2
+    la, ca = (nd - 3, nd - 2) if axis == 0 else (nd - 2, nd - 3)
+    L, n = xp.shape[la] - 2, xp.shape[ca] - 2
 
     def body(j, xp):
-        i = jnp.where(j < X, j + 1, 2 * X - j)
-        new = update(i, xp, coefs, n)
+        i = jnp.where(j < L, j + 1, 2 * L - j)
+        new = update(axis, i, xp, coefs, n)
         zero = jnp.zeros_like(i)                      # int64 under x64
         start = [zero] * nd
-        start[nd - 3] = i
-        start[nd - 2] = zero + 1
+        start[la] = i
+        start[ca] = zero + 1
         return lax.dynamic_update_slice(xp, new.astype(xp.dtype), start)
 
-    return lax.fori_loop(0, 2 * X, body, xp)
+    return lax.fori_loop(0, 2 * L, body, xp)
 
 
-def _round(xp, coefs, coefs_t, update):
-    """+x, -x sweeps, then +y, -y (the same body on the transposed grid)."""
-    xp = _sweep_pair(xp, coefs, update)
-    return swap_xy(_sweep_pair(swap_xy(xp), coefs_t, update))
+def _round(xp, coefs, update):
+    """+x, -x sweeps, then +y, -y (the columns in place)."""
+    return _sweep_pair(_sweep_pair(xp, coefs, update, 0), coefs, update, 1)
 
 
-def _pred_terms(i, xp, a, n, combine):
+def _pred_terms(axis, i, xp, a, n, combine):
     """``[combine(x(v - d_k), a_k(v)) for k]`` over the interior of line i."""
-    return [combine(_row(xp, i, -int(dx), n, -int(dy)), _row(a[k], i, 0, n))
-            for k, (dx, dy) in enumerate(OFFSETS)]
+    out = []
+    for k, (dx, dy) in enumerate(OFFSETS):
+        dl, da = _offsets(axis, -dx, -dy)
+        out.append(combine(_line(xp, axis, i, dl, da, n), _line(a[k], axis, i, 0, 0, n)))
+    return out
 
 
-def _update_minplus(i, xp, coefs, n):
+def _update_minplus(axis, i, xp, coefs, n):
     a, b = coefs
-    x = jnp.minimum(_row(b, i, 0, n), _row(xp, i, 0, n))
-    for t in _pred_terms(i, xp, a, n, lambda x_, a_: x_ + a_):
+    x = jnp.minimum(_line(b, axis, i, 0, 0, n), _line(xp, axis, i, 0, 0, n))
+    for t in _pred_terms(axis, i, xp, a, n, lambda x_, a_: x_ + a_):
         x = jnp.minimum(x, t)
     return x
 
 
 def _update_softmin(T):
-    def update(i, xp, coefs, n):
+    def update(axis, i, xp, coefs, n):
         a, b = coefs
-        terms = [_row(b, i, 0, n)] + _pred_terms(i, xp, a, n, lambda x_, a_: x_ + a_)
+        terms = [_line(b, axis, i, 0, 0, n)] + _pred_terms(axis, i, xp, a, n, lambda x_, a_: x_ + a_)
         m = terms[0]
         for t in terms[1:]:
             m = jnp.minimum(m, t)
         s = sum(jnp.exp((m - t) / T) for t in terms)
-        return jnp.minimum(m - T * jnp.log(s), _row(xp, i, 0, n))
+        return jnp.minimum(m - T * jnp.log(s), _line(xp, axis, i, 0, 0, n))
     return update
 
 
-def _update_linear(i, xp, coefs, n):
+def _update_linear(axis, i, xp, coefs, n):
     a, b = coefs
-    x = _row(b, i, 0, n)
-    for t in _pred_terms(i, xp, a, n, lambda x_, a_: x_ * a_):
+    x = _line(b, axis, i, 0, 0, n)
+    for t in _pred_terms(axis, i, xp, a, n, lambda x_, a_: x_ * a_):
         x = x + t
     return x
 
 
-def _update_linear_t(i, xp, coefs, n):
+def _update_linear_t(axis, i, xp, coefs, n):
     a, b, rho = coefs
     acc = None
     for k, (dx, dy) in enumerate(OFFSETS):
-        t = _row(a[k], i, int(dx), n, int(dy)) * _row(xp, i, int(dx), n, int(dy))
+        dl, da = _offsets(axis, dx, dy)
+        t = _line(a[k], axis, i, dl, da, n) * _line(xp, axis, i, dl, da, n)
         acc = t if acc is None else acc + t
-    return _row(b, i, 0, n) + _row(rho, i, 0, n) * acc
+    return _line(b, axis, i, 0, 0, n) + _line(rho, axis, i, 0, 0, n) * acc
 
 
 # --------------------------------------------------------------------------------------------- solvers
 def minplus_lines(a, b, max_rounds=1000):
     """Least fixed point of x = min(b, min_k x(v - d_k) + a_k) (padded line layout; b's padding inf): exact
     shortest-path distances. Rounds until nothing changes (at most ``max_rounds``)."""
-    co, co_t = (a, b), (swap_coef(a), swap_xy(b))
-
     def cond(s):
         it, _, changed = s
         return changed & (it < max_rounds)
 
     def body(s):
         it, x, _ = s
-        xn = _round(x, co, co_t, _update_minplus)
+        xn = _round(x, (a, b), _update_minplus)
         return it + 1, xn, jnp.any(xn != x)
 
     return lax.while_loop(cond, body, (jnp.int32(0), b, jnp.bool_(True)))[1]
@@ -187,22 +183,21 @@ def minplus_lines(a, b, max_rounds=1000):
 def softmin_lines(a, b, x0, T, n=1):
     """``n`` rounds of the log-domain soft-min update x(v) = softmin_T(b(v), x(v - d_k) + a_k(v)) from an
     upper bound x0 (values only decrease). Padded line layout (padding inf)."""
-    co, co_t, up = (a, b), (swap_coef(a), swap_xy(b)), _update_softmin(T)
-    return lax.fori_loop(0, n, lambda _, x: _round(x, co, co_t, up), x0)
+    up = _update_softmin(T)
+    return lax.fori_loop(0, n, lambda _, x: _round(x, (a, b), up), x0)
 
 
-def linear_lines(a, b, x0, err_fn, tol, max_rounds=200, transpose=False, rho=None, a_t=None):
+def linear_lines(a, b, x0, err_fn, tol, max_rounds=200, transpose=False, rho=None):
     """x = b + A x by rounds from x0 until ``err_fn(new, old) <= tol`` (at most ``max_rounds``), padded line
     layout (padding 0). ``transpose=False``: (A x)(v) = sum_k a_k(v) x(v - d_k); ``True``: (A^T x)(v) =
     rho(v) sum_k a_k(v + d_k) x(v + d_k) (the transposed system from the same coefficients, scaled per cell
-    by ``rho``, default 1; ``a`` must be 0 on the padding). ``a_t``: the coefficients of the transposed
-    grid (``swap_coef(a)``, computed when not given). Returns (x, rounds)."""
-    a_t = swap_coef(a) if a_t is None else a_t
+    by ``rho``, default 1; ``a`` must be 0 on the padding). ``a``: [8, ...] or a sequence of the 8 direction
+    arrays (no stacked copy needed). Returns (x, rounds)."""
     if transpose:
         rho = jnp.ones_like(b) if rho is None else rho
-        co, co_t, up = (a, b, rho), (a_t, swap_xy(b), swap_xy(rho)), _update_linear_t
+        co, up = (a, b, rho), _update_linear_t
     else:
-        co, co_t, up = (a, b), (a_t, swap_xy(b)), _update_linear
+        co, up = (a, b), _update_linear
 
     def cond(s):
         it, _, err = s
@@ -210,7 +205,7 @@ def linear_lines(a, b, x0, err_fn, tol, max_rounds=200, transpose=False, rho=Non
 
     def body(s):
         it, x, _ = s
-        xn = _round(x, co, co_t, up)
+        xn = _round(x, co, up)
         return it + 1, xn, err_fn(xn, x)
 
     n, x, _ = lax.while_loop(cond, body, (jnp.int32(0), x0, jnp.asarray(jnp.inf, b.dtype)))
