@@ -109,7 +109,7 @@ class HumanConfig:
     foot_mass_kg: float = 4.5  # initial effective foot mass (foot + shank)
     motion_scale: float = 1.0  # initial Params.motion_scale (multiplies limb speeds)
     path_temperature: float = 0.1  # initial Params.path_temperature (soft shortest paths, in step costs)
-    n_sources: int = 64  # sampled path sources (each to all targets)
+    n_sources: int = 32  # sampled path sources (each to all targets; the path solves scale with it)
     seed: int = 0
     # walkable floor and path grid (fallrisk_jax/human.py)
     cell_m: float = 0.1  # path-grid cell (occupancy columns max-pooled to it)

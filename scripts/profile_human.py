@@ -51,13 +51,15 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--voxel", type=float, default=0.1)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sources", type=int, default=None, help="human.n_sources (default: the config's)")
     a = ap.parse_args()
     paths = sorted((DEV / "scenes").glob("scene_*.json"))
     if not paths:
         print(f"error: {DEV} is absent: the shared dev oracle is needed", file=sys.stderr)
         raise SystemExit(2)
     specs = [load_scene_json(p) for p in paths]
-    cfg = load_config(None, {"grid.voxel_size_m": str(a.voxel)})
+    over = {} if a.sources is None else {"human.n_sources": str(a.sources)}
+    cfg = load_config(None, {"grid.voxel_size_m": str(a.voxel), **over})
     params = init_params(cfg)
     h = cfg.human
     scenes, shapes = _batch(specs, cfg, a.batch)

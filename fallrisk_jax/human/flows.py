@@ -42,19 +42,15 @@ def _targets(V, reach, srcc, tgt, half):
     return jnp.where(reach, tgt, 0.0).astype(V.dtype)
 
 
-def _sums(w, visits, inflow, V, reach, g, at_src, half, s_axis):
-    """Weighted sums over the sources: (visits [X, Y], inflow [8, X, Y], trips); ``s_axis`` the sources'
-    axis of ``visits`` (inflow has the 8 directions in front). Trips: the reachable targets (half-trip) or
-    the target weights g."""
+def _sums(w, visits, inflow, V, reach, g, at_src, half):
+    """Weighted sums over the sources (axis 0 of ``visits`` [S, X, Y]; inflow [8, S, X, Y]): (visits [X, Y],
+    inflow [8, X, Y], trips). Trips: the reachable targets (half-trip) or the target weights g."""
     if half:
         Vr = jnp.where(reach, V, 0.0)
         visits = 2.0 * Vr * visits + at_src
-        inflow = inflow * (Vr[None] + jnp.stack(_shifted_all(Vr, 0.0) if s_axis == 0 else
-                                                _neighbours_int(Vr)))
-    trips = jnp.sum(w * jnp.sum(reach if half else g, axis=tuple(a for a in range(3) if a != s_axis)))
-    if s_axis == 0:
-        return jnp.einsum("s,sxy->xy", w, visits), jnp.einsum("s,ksxy->kxy", w, inflow), trips
-    return jnp.einsum("s,xys->xy", w, visits), jnp.einsum("s,kxys->kxy", w, inflow), trips
+        inflow = inflow * (Vr[None] + jnp.stack(_shifted_all(Vr, 0.0)))
+    trips = jnp.sum(w * jnp.sum(reach if half else g, axis=(1, 2)))
+    return jnp.einsum("s,sxy->xy", w, visits), jnp.einsum("s,ksxy->kxy", w, inflow), trips
 
 
 def _neighbours_int(x):
@@ -62,9 +58,24 @@ def _neighbours_int(x):
     return neighbours(pad_interior(x, 0.0))
 
 
+def _sums_lines(w, lam, inflow, V, reach, g, at_src, half):
+    """``_sums`` in the line layout ([X, Y, S], the sources last) with each reduction over the sources fused
+    with its elementwise producers (no stacked [8, X, Y, S] inflow, no einsum operands to materialise)."""
+    if half:
+        Vr = jnp.where(reach, V, 0.0)
+        visits = jnp.sum(w * (2.0 * Vr * lam + at_src.astype(V.dtype)), axis=-1)
+        Vn = _neighbours_int(Vr)
+        inflow = jnp.stack([jnp.sum(w * inflow[k] * (Vr + Vn[k]), axis=-1) for k in range(8)])
+        trips = jnp.sum(w * jnp.sum(reach, axis=(0, 1)))
+    else:
+        visits = jnp.sum(w * lam, axis=-1)
+        inflow = jnp.stack([jnp.sum(w * inflow[k], axis=-1) for k in range(8)])
+        trips = jnp.sum(w * jnp.sum(g, axis=(0, 1)))
+    return visits, inflow, trips
+
+
 def _fast(c, T, srcc, w, tgt, half, tol, lin_rtol):
     """Forward: (sums, (V, lam) in [S, X, Y] for the backward)."""
-    dtype = c.dtype
     V, A, bp, E, reach = soft_system(c, T, srcc, tol, 100)          # line layout [X, Y, S]
     srcl = jnp.moveaxis(srcc, -3, -1)
     tgtl = jnp.moveaxis(jnp.broadcast_to(tgt, srcc.shape), -3, -1)
@@ -88,9 +99,7 @@ def _fast(c, T, srcc, w, tgt, half, tol, lin_rtol):
     y, _ = linear_lines(A, hp, hp, err, lin_rtol, 200, transpose=True, rho=pad_interior(rho, 0.0))
     y = interior(y)
     lam = sl * y
-    inflow = jnp.stack([Ai[k] * Eu[k] * y for k in range(8)])
-    at_src = (srcl == 0).astype(dtype)
-    out = _sums(w, lam, inflow, V, reach, g, at_src, half, 2)
+    out = _sums_lines(w, lam, [Ai[k] * Eu[k] * y for k in range(8)], V, reach, g, srcl == 0, half)
     return out, (jnp.moveaxis(V, -1, -3), jnp.moveaxis(lam, -1, -3))
 
 
@@ -103,7 +112,7 @@ def _policy_form(c, T, srcc, w, tgt, V, lam, half, lin_rtol):
     lam = _lin_solved(_transpose_weights(P), g, lam, lin_rtol)
     inflow = P * lam[None]                                                  # [8, S, X, Y]
     at_src = (srcc == 0).astype(c.dtype)
-    return _sums(w, lam, inflow, V, reach, g, at_src, half, 0)
+    return _sums(w, lam, inflow, V, reach, g, at_src, half)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(5, 6, 7))

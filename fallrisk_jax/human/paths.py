@@ -135,13 +135,31 @@ def edge_flows(c, sources, T, targets=None, tol=1e-4, lin_rtol=2e-6):
     return _flows(c, sources, T, targets, tol, lin_rtol)
 
 
-def _cell_gumbel(key, X, Y):
-    """[X, Y] Gumbel noise keyed by each cell's coordinates (``fold_in(fold_in(key, x), y)``): the noise of a
-    cell does not depend on the grid's size, so a room padded for a batch draws the same numbers."""
-    def at(x, y):
-        return jax.random.gumbel(jax.random.fold_in(jax.random.fold_in(key, x), y))
+def _mix32(h):
+    """A 32-bit integer finaliser (``lowbias32``: xor-shift-multiply, full avalanche) on uint32 arrays."""
+    h = h ^ (h >> 16)
+    h = h * jnp.uint32(0x7FEB352D)
+    h = h ^ (h >> 15)
+    h = h * jnp.uint32(0x846CA68B)
+    return h ^ (h >> 16)
 
-    return jax.vmap(lambda x: jax.vmap(lambda y: at(x, y))(jnp.arange(Y)))(jnp.arange(X))
+
+def _cell_gumbel(key, X, Y):
+    """[X, Y] Gumbel noise keyed by each cell's coordinates: a counter-based hash of (key, x, y) (``_mix32``
+    chained over the key's two words and the coordinates), so a cell's noise does not depend on the grid's
+    size and a room padded for a batch draws the same numbers. A few integer ops a cell: it compiles in a
+    fraction of the per-cell threefry (``fold_in`` twice a cell) it replaces, which took ~2 s of every
+    human-field compile."""
+    kd = key
+    if jnp.issubdtype(jnp.asarray(key).dtype, jax.dtypes.prng_key):
+        kd = jax.random.key_data(key)
+    kd = jnp.asarray(kd).astype(jnp.uint32).reshape(-1)
+    h0 = _mix32(kd[0] ^ _mix32(kd[-1] + jnp.uint32(0x9E3779B9)))
+    x = jnp.arange(X, dtype=jnp.uint32)[:, None]
+    y = jnp.arange(Y, dtype=jnp.uint32)[None, :]
+    h = _mix32(_mix32(h0 ^ x) + jnp.uint32(0x85EBCA6B) ^ y)
+    u = ((h >> 8).astype(jnp.float32) + 0.5) * (1.0 / (1 << 24))        # in (0, 1), 24 random bits
+    return -jnp.log(-jnp.log(u))
 
 
 def _extent(any_line):
@@ -253,6 +271,7 @@ def primary_field(grid: FloorGrid, key, T=0.1, n_sources=64, estimator="sources"
         raise ValueError(f"unknown estimator {estimator!r}: use 'sources' or 'pairs'")
     wts = wts.astype(c.dtype)
     S = src.shape[0]
+    chunk = min(int(chunk), S)          # fewer sources than a chunk: no zero-weight padding sources to solve
     nb = -(-S // chunk)
     pad = nb * chunk - S
     src_p = jnp.concatenate([src, jnp.repeat(src[:1], pad, 0)]).reshape(nb, chunk, 2)
