@@ -1,6 +1,6 @@
 """Profile of the human field at ``bench_human``'s batch: compile and warm time per stage, each stage jitted
 alone under ``vmap`` over the batch's rooms (CPU seconds of the process and wall seconds; warm = best of
-``--repeat``, ``block_until_ready``), and the rounds each iterative solve took. Stages: walkable grid,
+``--repeat``, ``block_until_ready``). Stages: walkable grid,
 stratified sources (the per-cell noise), direction costs, hard distances (min-plus rounds), the log-domain
 reference round, the exp-domain coefficients, the soft solve, the flow solve, ``primary_field`` whole, the
 human field whole (``human_field``: + the limb hits and loads) and ``score_batch`` (+ barriers, risk). The
