@@ -7,7 +7,9 @@ U(-5, 5) deg (seeded). Two runs of the CLI in fresh processes share one temporar
 cache: the first compiles (cold), the second finds every program in the cache (warm, "after compile"). For
 each, the wall time of the whole process (Python start, imports and cache loads included), the runner's own
 rate (its closing line: from the first input read to the last risk.json written), and the peak memory of the
-process tree (main + host workers, RSS summed, sampled every 50 ms). Then ``--check`` rooms are scored alone
+process tree (main + host workers, RSS summed, sampled every 50 ms) and its CPU time (all processes and
+threads: on a machine shared with other jobs, the run's own cost; wall time also holds the wait for a
+core). Then ``--check`` rooms are scored alone
 (``fallrisk score room.json``, their own padded shape: the plain path, side by side as the baseline) and
 their risk.json compared byte for byte with the streamed ones. ``--pools N`` instead times N rooms streamed
 in this process, warm, with the host work inline, in one spawned process and in one thread. Last line: one
@@ -80,8 +82,15 @@ def _tree_rss(pid: int) -> int:
     return total
 
 
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def run_cli(args: list[str], env: dict) -> dict:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _children_cpu()
     proc = subprocess.Popen([sys.executable, "-m", "fallrisk_jax.cli", *args], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     peak = [0]
@@ -95,13 +104,15 @@ def run_cli(args: list[str], env: dict) -> dict:
     th.start()
     err = proc.communicate()[1]
     wall = time.perf_counter() - t0
+    cpu = _children_cpu() - c0  # the CLI's process tree, all threads (its own cost on a shared machine)
     th.join()
     if proc.returncode != 0:
         sys.exit(f"error: fallrisk {' '.join(args)} exited {proc.returncode}:\n{err[-2000:]}")
     m = re.search(r"scored (\d+) inputs in ([\d.]+) s", err)
     n, t = (int(m.group(1)), float(m.group(2))) if m else (0, float("nan"))
     return {"wall_s": round(wall, 2), "runner_s": t, "scored": n, "rooms_per_s_runner": round(n / t, 1),
-            "rooms_per_s_wall": round(n / wall, 1), "peak_rss_mb": round(peak[0] / 2**20, 1)}
+            "rooms_per_s_wall": round(n / wall, 1), "cpu_s": round(cpu, 2),
+            "cpu_ms_per_room": round(1e3 * cpu / max(n, 1), 2), "peak_rss_mb": round(peak[0] / 2**20, 1)}
 
 
 def compare_pools(a) -> None:
@@ -127,7 +138,9 @@ def compare_pools(a) -> None:
 
 def stage_times(a) -> None:
     """``--stages N``: N rooms through each stage of the streamed path, one stage at a time over all rooms
-    (warm: a first pass compiles), seconds per room for each."""
+    (warm: a first pass compiles), milliseconds per room for each: wall time and CPU time of this process
+    (all its threads: on a machine shared with other jobs the CPU time is the stage's own cost, the wall
+    time also the wait for a core)."""
     import jax
 
     from fallrisk_jax.batch.buckets import bucket, score_key
@@ -150,11 +163,13 @@ def stage_times(a) -> None:
         make_rooms(td / "rooms", a.stages)
         paths = sorted((td / "rooms").glob("*.json"))
         t: dict[str, float] = {}
+        cpu: dict[str, float] = {}
 
         def clock(name, fn, *args):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             r = fn(*args)
             t[name] = t.get(name, 0.0) + time.perf_counter() - t0
+            cpu[name] = cpu.get(name, 0.0) + time.process_time() - c0
             return r
 
         def prep(spec):
@@ -169,6 +184,7 @@ def stage_times(a) -> None:
 
         for rep in range(2):  # the first pass compiles; the second is timed (fresh files, as a new --out)
             t.clear()
+            cpu.clear()
             specs = [clock("parse", lambda p: read_input(p, cfg).spec, p) for p in paths]
             hosts = [clock("host_scene", prep, s) for s in specs]
             groups: dict = {}
@@ -191,7 +207,10 @@ def stage_times(a) -> None:
                 clock("summary_rows", lambda p, d: _csv(summary_rows(str(p), d, list(fields))), paths[i], doc)
         n = len(paths)
         per = {k: round(1e3 * v / n, 2) for k, v in t.items()}
+        per_cpu = {k: round(1e3 * v / n, 2) for k, v in cpu.items()}
         print(json.dumps({"stages_ms_per_room": per, "total_ms_per_room": round(sum(per.values()), 2),
+                          "stages_cpu_ms_per_room": per_cpu,
+                          "total_cpu_ms_per_room": round(sum(per_cpu.values()), 2),
                           "rooms": n, "chunks": len(chunks), "buckets": len(groups),
                           "batch_size": a.batch_size, "voxel_m": a.voxel, "cpu_count": os.cpu_count(),
                           "load_avg_1min": round(os.getloadavg()[0], 2)}))

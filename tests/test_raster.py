@@ -4,7 +4,15 @@ balls at any yaw, near the grid's faces, and at either voxel size."""
 import numpy as np
 import pytest
 
-from fallrisk_jax.scene.device import BOX, CYLINDER, SPHERE, Solids, occupancy_from_solids, raster_window
+from fallrisk_jax.scene.device import (
+    BOX,
+    CYLINDER,
+    SPHERE,
+    Solids,
+    occupancy_from_solids,
+    raster_groups,
+    raster_window,
+)
 
 
 @pytest.mark.parametrize("vs,seed", [(0.1, 0), (0.05, 1), (0.07, 2)])
@@ -32,3 +40,37 @@ def test_window_paints_the_cells_of_the_whole_grid(vs, seed):
     assert occ.any() and np.array_equal(occ, occ_w) and np.array_equal(lab, lab_w)
     small = raster_window(half[valid][:3] * 0.1, vs, dims)
     assert all(s <= w for s, w in zip(small, window, strict=True)) and small != tuple(dims)
+
+
+def test_grouped_windows_paint_the_cells_of_the_whole_grid(vs=0.1, seed=3):
+    """Solids painted in groups, each in its own window (``raster_groups``: cups in small windows, tables in
+    large ones): the same grids as the whole grid, and fewer cells painted than in one window for all."""
+    rng = np.random.default_rng(seed)
+    dims = (48, 40, 24)
+    origin = np.array([-1.1, -0.7, 0.0], np.float32)
+    span = np.asarray(dims) * vs
+    q = 28
+    kind = rng.choice([BOX, CYLINDER, SPHERE], q).astype(np.int32)
+    half = rng.uniform(0.01, 0.08, (q, 3))
+    half[:5] = rng.uniform(0.2, 0.6, (5, 3))  # furniture-sized
+    half[kind != BOX, 1] = half[kind != BOX, 0]
+    half[kind == SPHERE, 2] = half[kind == SPHERE, 0]
+    center = origin + rng.uniform(-0.1, 1.1, (q, 3)) * span
+    valid = np.ones(q, bool)
+    valid[-3:] = False
+    sol = Solids(valid=valid, kind=kind, center=center.astype(np.float32), half=half.astype(np.float32),
+                 yaw=rng.uniform(-np.pi, np.pi, q).astype(np.float32), label=np.arange(q, dtype=np.int32),
+                 priority=(np.arange(q) % 2).astype(np.int32))
+    windows, group = raster_groups(half[valid], vs, dims)
+    assert 2 <= len(windows) <= 3 and group.shape == (q - 3,)
+    group = np.concatenate([group, np.zeros(3, np.int32)])
+    one = raster_window(half[valid], vs, dims)
+    painted = sum(int(np.prod(windows[g])) for g in group[valid])
+    assert painted < 0.5 * (q - 3) * int(np.prod(one))
+    for i in np.flatnonzero(valid):  # each solid's window holds it
+        own = raster_window(half[i:i + 1], vs, dims)
+        assert all(a <= b for a, b in zip(own, windows[group[i]], strict=True))
+    vsz = np.asarray(vs, np.float32)
+    occ, lab = (np.asarray(x) for x in occupancy_from_solids(sol, origin, vsz, dims))
+    occ_g, lab_g = (np.asarray(x) for x in occupancy_from_solids(sol, origin, vsz, dims, one, group, windows))
+    assert occ.any() and np.array_equal(occ, occ_g) and np.array_equal(lab, lab_g)

@@ -194,7 +194,11 @@ class HostScene(NamedTuple):
     origin: np.ndarray  # [3]
     voxel_size: np.ndarray  # []
     dims: tuple[int, int, int]
-    window: tuple[int, int, int]  # cells each solid is painted in (``raster_window``), a static size
+    window: tuple[int, int, int]  # cells any solid fits in (``raster_window``), a static size
+    # the solids painted in groups (``raster_groups``): group g's solids in ``windows[g]`` cells; empty: all
+    # in ``window``
+    windows: tuple[tuple[int, int, int], ...] = ()
+    group: np.ndarray | None = None  # [Q] int32 each solid's group
 
 
 def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> Scene:
@@ -206,8 +210,18 @@ def to_device(host: HostScene) -> Scene:
     """``HostScene`` -> device ``Scene``: its arrays moved, its occupancy grid rasterised (jitted)."""
     objects, surfaces, sol, origin, vs = jax.device_put(
         (host.objects, host.surfaces, host.solids, host.origin, host.voxel_size))
-    occ, labels = occupancy_from_solids(sol, origin, vs, host.dims, host.window)
+    occ, labels = _raster(host, sol, origin, vs)
     return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+
+
+def _raster(host: HostScene, solids=None, origin=None, voxel_size=None):
+    """``occupancy_from_solids`` of a ``HostScene``: in its window groups when it has them."""
+    solids, origin = (host.solids, host.origin) if solids is None else (solids, origin)
+    voxel_size = host.voxel_size if voxel_size is None else voxel_size
+    if host.windows:
+        return occupancy_from_solids(solids, origin, voxel_size, host.dims, host.window, host.group,
+                                     host.windows)
+    return occupancy_from_solids(solids, origin, voxel_size, host.dims, host.window)
 
 
 def stack_to_device(hosts: list[HostScene]) -> Scene:
@@ -218,8 +232,7 @@ def stack_to_device(hosts: list[HostScene]) -> Scene:
     origin = np.stack([h.origin for h in hosts])
     vs = np.stack([h.voxel_size for h in hosts])
     done: dict[int, tuple] = {}  # a chunk's padding copies (the same HostScene) are rasterised once
-    grids = [done.setdefault(id(h), occupancy_from_solids(h.solids, h.origin, h.voxel_size, h.dims, h.window))
-             for h in hosts]
+    grids = [done[id(h)] if id(h) in done else done.setdefault(id(h), _raster(h)) for h in hosts]
     (objects, surfaces), origin, vs = jax.device_put((tables, origin, vs))
     occ = jnp.stack([g[0] for g in grids])
     labels = jnp.stack([g[1] for g in grids])
@@ -319,8 +332,56 @@ def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype
                              .astype(np.int32)),
     )
     lo, _ = grid_bounds(spec, cfg)
+    windows, group = raster_groups(sol.half[:q], cfg.grid.voxel_size_m, shapes.grid)
     return HostScene(objects, surfaces, sol, np.asarray(lo, dtype), np.asarray(cfg.grid.voxel_size_m, dtype),
-                     tuple(shapes.grid), raster_window(sol.half[:q], cfg.grid.voxel_size_m, shapes.grid))
+                     tuple(shapes.grid), raster_window(sol.half[:q], cfg.grid.voxel_size_m, shapes.grid),
+                     windows, np.concatenate([group, np.zeros(Q - q, np.int32)]))
+
+
+# what one more group of solids costs the rasteriser, in painted cells (a scan over every solid row: each
+# skipped row is a few microseconds; measured on 10 cm dev rooms)
+GROUP_COST_CELLS = 16384
+MAX_GROUPS = 3
+
+
+def _partitions(items: list, k: int):
+    """Every partition of ``items`` into at most ``k`` non-empty blocks."""
+    if not items:
+        yield []
+        return
+    first, rest = items[0], items[1:]
+    for part in _partitions(rest, k):
+        for i in range(len(part)):
+            yield part[:i] + [[first] + part[i]] + part[i + 1:]
+        if len(part) < k:
+            yield [[first]] + part
+
+
+def raster_groups(half: np.ndarray, voxel_size: float, dims: tuple[int, int, int],
+                  max_groups: int = MAX_GROUPS) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray]:
+    """``(windows, group [q])``: the solids (half extents ``half [q, 3]``) in at most ``max_groups`` groups,
+    group ``g`` painted in ``windows[g]`` cells (``raster_window`` of its solids): a cup's window is a few
+    hundred cells, a table's tens of thousands. The grouping that paints the fewest cells (each group
+    counted ``GROUP_COST_CELLS`` more); it depends on the scene alone, and the grids are the same cells as
+    one window for all (``tests/test_raster.py``)."""
+    q = len(half)
+    if q == 0:
+        return ((1, 1, 1),), np.zeros(0, np.int32)
+    own = [raster_window(half[i:i + 1], voxel_size, dims) for i in range(q)]
+    kinds = sorted(set(own))
+    count = {w: own.count(w) for w in kinds}
+    best = None
+    for part in _partitions(kinds, max_groups):
+        wins = [tuple(max(w[a] for w in blk) for a in range(3)) for blk in part]
+        cost = sum(math.prod(w) * sum(count[x] for x in blk) for w, blk in zip(wins, part, strict=True))
+        cost += GROUP_COST_CELLS * len(part)
+        order = sorted(range(len(part)), key=lambda g: (math.prod(wins[g]), wins[g]))
+        cand = (cost, tuple(wins[g] for g in order), [part[g] for g in order])
+        if best is None or cand[:2] < best[:2]:
+            best = cand
+    _, windows, part = best
+    of = {w: g for g, blk in enumerate(part) for w in blk}
+    return windows, np.asarray([of[w] for w in own], np.int32)
 
 
 def raster_window(half: np.ndarray, voxel_size: float, dims: tuple[int, int, int]) -> tuple[int, int, int]:
@@ -349,10 +410,28 @@ def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
 
 
 def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int, int, int],
-               window: tuple[int, int, int] | None = None):
+               window: tuple[int, int, int] | None = None, group: Array | None = None,
+               windows: tuple[tuple[int, int, int], ...] | None = None):
+    if windows is None:
+        code = _paint(jnp.zeros(dims, jnp.int32), solids, solids.valid, origin, voxel_size, dims, window)
+    else:  # group g's solids in their own window (painting takes the max: the order does not matter)
+        code = jnp.zeros(dims, jnp.int32)
+        for g, w in enumerate(windows):
+            code = _paint(code, solids, solids.valid & (group == g), origin, voxel_size, dims, w)
+    occ = code > 0
+    labels = jnp.where(occ, code % CODE_BASE - 2, EMPTY)
+    return occ.astype(origin.dtype), labels
+
+
+CODE_BASE = 1 << 20  # a painted cell's code: priority x CODE_BASE + label + 2
+
+
+def _paint(code: Array, solids: Solids, paint_it: Array, origin: Array, voxel_size: Array,
+           dims: tuple[int, int, int], window: tuple[int, int, int] | None) -> Array:
+    """``code`` with the solids where ``paint_it`` painted in, each in a ``window`` around it."""
     window = tuple(dims) if window is None else tuple(min(w, d) for w, d in zip(window, dims, strict=True))
     pad = 0.5 * voxel_size * 0.999
-    code_base = jnp.int32(1 << 20)
+    code_base = jnp.int32(CODE_BASE)
     reach = jnp.asarray([1.0, 1.0, 0.0], origin.dtype)  # the footprint's radius reaches along x and y
 
     def ball(hit, c, h, xs, ys, zs):
@@ -383,18 +462,16 @@ def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int
     def body(code, q):  # padding solids (valid False) paint nothing: skipped, as the ball test is for others
         return jax.lax.cond(q[4], paint, lambda code, q: code, code, q), None
 
-    code, _ = jax.lax.scan(body, jnp.zeros(dims, jnp.int32),
-                           (solids.center, solids.half, solids.yaw, solids.kind, solids.valid, solids.label,
-                            solids.priority))
-    occ = code > 0
-    labels = jnp.where(occ, code % code_base - 2, EMPTY)
-    return occ.astype(origin.dtype), labels
+    code, _ = jax.lax.scan(body, code, (solids.center, solids.half, solids.yaw, solids.kind, paint_it,
+                                        solids.label, solids.priority))
+    return code
 
 
-occupancy_from_solids = jax.jit(_occupancy, static_argnames=("dims", "window"))
+occupancy_from_solids = jax.jit(_occupancy, static_argnames=("dims", "window", "windows"))
 occupancy_from_solids.__doc__ = """Rasterise solids into ``(occupancy [X,Y,Z] float, labels [X,Y,Z] int32)``.
 
 A voxel is occupied when its cube overlaps a solid (conservative, so 2 cm shelf boards survive 5 cm voxels);
 objects win over furniture in the label grid. Each solid is painted in a ``window`` of cells around it
 (default: the whole grid; ``raster_window`` sizes one for a scene's solids), the same cells at a fraction of
-the work. Jitted; ``dims`` and ``window`` are static."""
+the work; with ``group [Q]`` and ``windows``, solid ``q`` in ``windows[group[q]]`` (``raster_groups``).
+Jitted; ``dims``, ``window`` and ``windows`` are static."""
