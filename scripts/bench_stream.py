@@ -147,12 +147,12 @@ def stage_times(a) -> None:
     from fallrisk_jax.batch.host import Settings, config_of
     from fallrisk_jax.batch.outputs import _csv, summary_rows
     from fallrisk_jax.engine.params import init_params
-    from fallrisk_jax.engine.pipeline import score_batch
+    from fallrisk_jax.engine.pipeline import score_stacked
     from fallrisk_jax.engine.risk import FieldRisk
     from fallrisk_jax.inputs import read_input
     from fallrisk_jax.report.atomic import dumps_json, write_json_atomic
     from fallrisk_jax.report.risk_json import build_report
-    from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_to_device
+    from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_codes
 
     fields = tuple(a.fields.split(","))
     cfg = config_of(Settings(None, (("grid.voxel_size_m", str(a.voxel)),)))
@@ -179,8 +179,8 @@ def stage_times(a) -> None:
         def split(host, j):
             return {f: FieldRisk(*(x[j] for x in host[f])) for f in fields}
 
-        def score(sc):
-            return jax.block_until_ready(score_batch(sc, params, cfg, fields))
+        def score(sc):  # the runner's path on one device (batch.stream.Scorer)
+            return jax.block_until_ready(score_stacked(sc, params, cfg, fields))
 
         for rep in range(2):  # the first pass compiles; the second is timed (fresh files, as a new --out)
             t.clear()
@@ -196,7 +196,7 @@ def stage_times(a) -> None:
             for idx in chunks:
                 hs = [hosts[i][0] for i in idx]
                 hs += [hs[0]] * (a.batch_size - len(hs))
-                sc = clock("stack_to_device", lambda hs: jax.block_until_ready(stack_to_device(hs)), hs)
+                sc = clock("stack_codes", lambda hs: jax.block_until_ready(stack_codes(hs)), hs)
                 host = clock("device_get", jax.device_get, clock("score_batch", score, sc))
                 for j, i in enumerate(idx):
                     results[i] = clock("split", split, host, j)

@@ -3,8 +3,10 @@
 by default: on 2 cores, 96 warm rooms took 9.7 s with one thread, 10.9 s inline and 21.8 s with one spawned
 process, whose start and pickling cost more than it saved; ``--pool process`` for many cores or heavy
 perception); each prepared input joins the bucket of its padded shape (``batch.buckets``), and a bucket that
-holds ``batch_size`` inputs is stacked and scored in one ``score_batch`` call (a bucket's last, partial
-chunk is filled with copies of its first scene, so every bucket compiles one program). While the device
+holds ``batch_size`` inputs is painted into one grid buffer (``scene.device.stack_codes``) and scored in one
+program (``engine.pipeline.score_stacked``, which computes the grids only where the fields read them; with
+several devices the stacked scenes go to ``score_batch``, sharded), a bucket's last, partial chunk filled
+with copies of its first scene, so every bucket compiles one program. While the device
 scores one chunk the host writes the previous one, and at most a few chunks of inputs are in memory at any
 time, however many inputs there are. Each input's ``risk.json`` is byte-identical to scoring it alone,
 whatever the batch size (padding is masked, and the engine's sums run in a fixed order,
@@ -117,9 +119,12 @@ class Scorer:
         self.human = [v for v in vs if "human" in v.fields]
 
     def dispatch(self, items: list[Prepared], on_fail: Callable[[str, str], None]):
+        import jax
+
         from fallrisk_jax.batch.host import one_line
-        from fallrisk_jax.engine.pipeline import score_batch
-        from fallrisk_jax.scene.device import stack_to_device, to_device
+        from fallrisk_jax.engine.fields import get_field
+        from fallrisk_jax.engine.pipeline import score_batch, score_stacked
+        from fallrisk_jax.scene.device import stack_codes, stack_to_device, to_device
 
         kept = []
         for it in items:
@@ -135,7 +140,14 @@ class Scorer:
         if not kept:
             return None
         hosts = [it.host for it in kept]
-        stacked = stack_to_device(hosts + [hosts[0]] * (self.batch_size - len(hosts)))  # one program a bucket
+        hosts += [hosts[0]] * (self.batch_size - len(hosts))  # one program a bucket
+        if len(jax.devices()) == 1:  # the grids computed inside the scoring program, where they are read
+            stacked = stack_codes(hosts)
+            for v in self.vs:
+                for f in v.fields:
+                    get_field(f)  # plugin fields registered before tracing
+            return kept, [score_stacked(stacked, v.params, v.cfg, tuple(v.fields)) for v in self.vs]
+        stacked = stack_to_device(hosts)  # several devices: sharded over them
         return kept, [score_batch(stacked, v.params, v.cfg, v.fields) for v in self.vs]
 
     def collect(self, pending) -> list[tuple[Prepared, dict]]:

@@ -54,6 +54,18 @@ def _score_batch(scenes: Scene, params: Params, cfg: Config, fields: tuple[str, 
     return jax.vmap(lambda s: score(s, params, cfg, fields))(scenes)
 
 
+@partial(jax.jit, static_argnames=("cfg", "fields"))
+def score_stacked(stacked, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
+                  ) -> dict[str, FieldRisk]:
+    """``score_batch`` on one device of a chunk whose grids are still painted codes
+    (``scene.device.StackedCodes``): the grids are computed inside this program, where XLA computes only
+    the cells the fields read (the streamed runner's path; the same numbers as ``score_batch`` of
+    ``stack_to_device``)."""
+    from fallrisk_jax.scene.device import stacked_scene
+
+    return jax.vmap(lambda s: score(s, params, cfg, fields))(stacked_scene(stacked))
+
+
 @lru_cache(maxsize=64)
 def _vmapped(cfg: Config, fields: tuple[str, ...]):
     """One stable (hashable) per-shard function per config and field tuple, for ``map_sharded``."""

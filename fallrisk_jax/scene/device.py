@@ -2,7 +2,7 @@
 
 The one explicit host -> device step.  Objects are padded to a static ``K`` with a ``valid`` mask, surfaces to
 ``Ns`` with ``P`` half-planes each; the occupancy grid is computed by a jitted JAX rasteriser
-(``occupancy_from_solids``) so batches of scenes share one compile when padded to common shapes.
+(``scene.raster.occupancy_from_solids``) so batches of scenes share one compile when padded to common shapes.
 
 Label grid convention: ``-1`` empty, ``0..K-1`` object index, ``K + f`` furniture ``f``.
 """
@@ -18,13 +18,25 @@ import numpy as np
 from fallrisk_jax.config import Config
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import halfplanes
+from fallrisk_jax.scene.raster import (  # noqa: F401 (re-exported: the rasteriser's public names)
+    BOX,
+    CYLINDER,
+    EMPTY,
+    SPHERE,
+    Solids,
+    _finish,
+    _grids,
+    _paint_slot,
+    _zero_codes,
+    occupancy_from_solids,
+    raster_groups,
+    raster_window,
+)
 from fallrisk_jax.scene.spec import SceneSpec
 from fallrisk_jax.scene.walls import wall_edges, walls_on
 
 Array = jax.Array
-BOX, CYLINDER, SPHERE = 0, 1, 2
 SHAPE_CODES = {"box": BOX, "cylinder": CYLINDER, "sphere": SPHERE}
-EMPTY = -1
 FAR = 1.0e3  # metres: "no edge in this direction" (the floor, walls)
 
 
@@ -69,18 +81,6 @@ class Scene(NamedTuple):
     objects: Objects
     surfaces: Surfaces
     grid: Grid
-
-
-class Solids(NamedTuple):
-    """Occupancy primitives, padded to Q (``valid``)."""
-
-    valid: Array  # [Q] bool
-    kind: Array  # [Q] int32 box / cylinder / sphere
-    center: Array  # [Q, 3]
-    half: Array  # [Q, 3]
-    yaw: Array  # [Q]
-    label: Array  # [Q] int32
-    priority: Array  # [Q] int32 (objects over furniture)
 
 
 class Shapes(NamedTuple):
@@ -224,19 +224,47 @@ def _raster(host: HostScene, solids=None, origin=None, voxel_size=None):
     return occupancy_from_solids(solids, origin, voxel_size, host.dims, host.window)
 
 
+class StackedCodes(NamedTuple):
+    """A chunk of equally padded scenes on the device with their grids still as painted codes
+    (``[B, X, Y, Z]`` int32): ``stacked_scene`` turns it into the stacked ``Scene`` inside a jitted program,
+    where XLA computes only the grid cells the fields read (``batch.stream``; ``stack_to_device`` writes
+    both grids out whole)."""
+
+    objects: Objects
+    surfaces: Surfaces
+    codes: Array
+    origin: Array
+    voxel_size: Array
+
+
+def stack_codes(hosts: list[HostScene]) -> StackedCodes:
+    """Equally padded ``HostScene``s -> ``StackedCodes``: the tables in one transfer, each scene painted
+    into its slot of one buffer (a chunk's padding copies too: cheaper than gathering them from one slot)."""
+    tables = jax.tree_util.tree_map(lambda *x: np.stack(x), *[(h.objects, h.surfaces) for h in hosts])
+    origin = np.stack([h.origin for h in hosts])
+    vs = np.stack([h.voxel_size for h in hosts])
+    (objects, surfaces), origin, vs = jax.device_put((tables, origin, vs))
+    codes = _zero_codes(len(hosts), hosts[0].dims)
+    for i, h in enumerate(hosts):
+        codes = _paint_slot(codes, np.int32(i), h.solids, h.origin, h.voxel_size, h.dims, h.window,
+                            h.group if h.windows else None, h.windows or None)
+    return StackedCodes(objects, surfaces, codes, origin, vs)
+
+
+def stacked_scene(s: StackedCodes) -> Scene:
+    """The stacked ``Scene`` of ``StackedCodes`` (traceable: inside a jitted program the grids are computed
+    where they are read)."""
+    occ, labels = _grids(s.codes, s.origin.dtype)
+    return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size))
+
+
 def stack_to_device(hosts: list[HostScene]) -> Scene:
     """Equally padded ``HostScene``s -> one stacked device ``Scene`` (leading axis: the list), the same
     arrays as ``stack_scenes([to_device(h) for h in hosts])`` in one transfer of the tables: each scene's
     occupancy is rasterised alone (the one rasteriser: the grids are bit for bit those of ``build_scene``)."""
-    tables = jax.tree_util.tree_map(lambda *x: np.stack(x), *[(h.objects, h.surfaces) for h in hosts])
-    origin = np.stack([h.origin for h in hosts])
-    vs = np.stack([h.voxel_size for h in hosts])
-    done: dict[int, tuple] = {}  # a chunk's padding copies (the same HostScene) are rasterised once
-    grids = [done[id(h)] if id(h) in done else done.setdefault(id(h), _raster(h)) for h in hosts]
-    (objects, surfaces), origin, vs = jax.device_put((tables, origin, vs))
-    occ = jnp.stack([g[0] for g in grids])
-    labels = jnp.stack([g[1] for g in grids])
-    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+    s = stack_codes(hosts)
+    occ, labels = _finish(s.codes, s.origin.dtype)
+    return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size))
 
 
 def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> HostScene:
@@ -336,142 +364,3 @@ def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype
     return HostScene(objects, surfaces, sol, np.asarray(lo, dtype), np.asarray(cfg.grid.voxel_size_m, dtype),
                      tuple(shapes.grid), raster_window(sol.half[:q], cfg.grid.voxel_size_m, shapes.grid),
                      windows, np.concatenate([group, np.zeros(Q - q, np.int32)]))
-
-
-# what one more group of solids costs the rasteriser, in painted cells (a scan over every solid row: each
-# skipped row is a few microseconds; measured on 10 cm dev rooms)
-GROUP_COST_CELLS = 16384
-MAX_GROUPS = 3
-
-
-def _partitions(items: list, k: int):
-    """Every partition of ``items`` into at most ``k`` non-empty blocks."""
-    if not items:
-        yield []
-        return
-    first, rest = items[0], items[1:]
-    for part in _partitions(rest, k):
-        for i in range(len(part)):
-            yield part[:i] + [[first] + part[i]] + part[i + 1:]
-        if len(part) < k:
-            yield [[first]] + part
-
-
-def raster_groups(half: np.ndarray, voxel_size: float, dims: tuple[int, int, int],
-                  max_groups: int = MAX_GROUPS) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray]:
-    """``(windows, group [q])``: the solids (half extents ``half [q, 3]``) in at most ``max_groups`` groups,
-    group ``g`` painted in ``windows[g]`` cells (``raster_window`` of its solids): a cup's window is a few
-    hundred cells, a table's tens of thousands. The grouping that paints the fewest cells (each group
-    counted ``GROUP_COST_CELLS`` more); it depends on the scene alone, and the grids are the same cells as
-    one window for all (``tests/test_raster.py``)."""
-    q = len(half)
-    if q == 0:
-        return ((1, 1, 1),), np.zeros(0, np.int32)
-    own = [raster_window(half[i:i + 1], voxel_size, dims) for i in range(q)]
-    kinds = sorted(set(own))
-    count = {w: own.count(w) for w in kinds}
-    best = None
-    for part in _partitions(kinds, max_groups):
-        wins = [tuple(max(w[a] for w in blk) for a in range(3)) for blk in part]
-        cost = sum(math.prod(w) * sum(count[x] for x in blk) for w, blk in zip(wins, part, strict=True))
-        cost += GROUP_COST_CELLS * len(part)
-        order = sorted(range(len(part)), key=lambda g: (math.prod(wins[g]), wins[g]))
-        cand = (cost, tuple(wins[g] for g in order), [part[g] for g in order])
-        if best is None or cand[:2] < best[:2]:
-            best = cand
-    _, windows, part = best
-    of = {w: g for g, blk in enumerate(part) for w in blk}
-    return windows, np.asarray([of[w] for w in own], np.int32)
-
-
-def raster_window(half: np.ndarray, voxel_size: float, dims: tuple[int, int, int]) -> tuple[int, int, int]:
-    """Cells per axis of the window each solid is painted in: enough for the largest of the solids (half
-    extents ``half [q, 3]``) at any yaw, with the margins ``_occupancy`` leaves around a solid (a voxel
-    beyond its reach, one more cell for the rounding of its window's start), rounded up to a power of two
-    (a few static sizes: a few compiles) and at most the grid."""
-    if len(half) == 0:
-        return (1, 1, 1)
-    r = float(np.max(np.hypot(half[:, 0] + voxel_size, half[:, 1] + voxel_size))) + voxel_size
-    hz = float(np.max(half[:, 2])) + voxel_size
-    cells = [int(math.ceil(2 * x / voxel_size)) + 3 for x in (r, r, hz)]
-    return tuple(min(d, 1 << (c - 1).bit_length()) for c, d in zip(cells, dims, strict=True))
-
-
-def _inside_xy(solid_center, solid_half, solid_yaw, kind, xs, ys, pad):
-    """``[X, Y]``: does the voxel column's square (half-size ``pad``) overlap the solid's footprint?"""
-    dx = xs[:, None] - solid_center[0]
-    dy = ys[None, :] - solid_center[1]
-    c, s = jnp.cos(solid_yaw), jnp.sin(solid_yaw)
-    lx = c * dx + s * dy
-    ly = -s * dx + c * dy
-    box = (jnp.abs(lx) <= solid_half[0] + pad) & (jnp.abs(ly) <= solid_half[1] + pad)
-    cyl = lx * lx + ly * ly <= (solid_half[0] + pad * 1.4142135) ** 2  # the square column's half-diagonal
-    return jnp.where(kind == BOX, box, cyl)  # a sphere's column test is its disc; _occupancy cuts the ball
-
-
-def _occupancy(solids: Solids, origin: Array, voxel_size: Array, dims: tuple[int, int, int],
-               window: tuple[int, int, int] | None = None, group: Array | None = None,
-               windows: tuple[tuple[int, int, int], ...] | None = None):
-    if windows is None:
-        code = _paint(jnp.zeros(dims, jnp.int32), solids, solids.valid, origin, voxel_size, dims, window)
-    else:  # group g's solids in their own window (painting takes the max: the order does not matter)
-        code = jnp.zeros(dims, jnp.int32)
-        for g, w in enumerate(windows):
-            code = _paint(code, solids, solids.valid & (group == g), origin, voxel_size, dims, w)
-    occ = code > 0
-    labels = jnp.where(occ, code % CODE_BASE - 2, EMPTY)
-    return occ.astype(origin.dtype), labels
-
-
-CODE_BASE = 1 << 20  # a painted cell's code: priority x CODE_BASE + label + 2
-
-
-def _paint(code: Array, solids: Solids, paint_it: Array, origin: Array, voxel_size: Array,
-           dims: tuple[int, int, int], window: tuple[int, int, int] | None) -> Array:
-    """``code`` with the solids where ``paint_it`` painted in, each in a ``window`` around it."""
-    window = tuple(dims) if window is None else tuple(min(w, d) for w, d in zip(window, dims, strict=True))
-    pad = 0.5 * voxel_size * 0.999
-    code_base = jnp.int32(CODE_BASE)
-    reach = jnp.asarray([1.0, 1.0, 0.0], origin.dtype)  # the footprint's radius reaches along x and y
-
-    def ball(hit, c, h, xs, ys, zs):
-        # a sphere: the voxel cube can overlap the ball only when its centre is within r + the cube's
-        # half-diagonal (conservative, as the box and column tests)
-        r2 = ((xs[:, None, None] - c[0]) ** 2 + (ys[None, :, None] - c[1]) ** 2
-              + (zs[None, None, :] - c[2]) ** 2)
-        return hit & (r2 <= (h[0] + pad * 1.7320508) ** 2)
-
-    def paint(code, q):
-        c, h, y, k, v, label, p = q
-        # the solid is painted in a window of static size around it (``raster_window`` covers any solid of
-        # the scene at any yaw); its cell centres are computed as the whole grid's would be, bit for bit
-        r = jnp.hypot(h[0] + voxel_size, h[1] + voxel_size) + voxel_size
-        lo = c - jnp.where(reach > 0, r, h[2] + voxel_size)
-        start = [jnp.clip(jnp.floor((lo[i] - origin[i]) / voxel_size).astype(jnp.int32) - 1, 0,
-                          dims[i] - window[i]) for i in range(3)]
-        xs, ys, zs = (origin[i] + ((start[i] + jnp.arange(window[i])).astype(origin.dtype) + 0.5) * voxel_size
-                      for i in range(3))
-        in_xy = _inside_xy(c, h, y, k, xs, ys, pad) & v  # [Wx, Wy]
-        in_z = jnp.abs(zs - c[2]) <= h[2] + pad  # [Wz]
-        value = p * code_base + label + 2  # > 0; objects (p = 1) win over furniture
-        hit = in_xy[:, :, None] & in_z[None, None, :]
-        hit = jax.lax.cond(k == SPHERE, ball, lambda hit, c, h, *_: hit, hit, c, h, xs, ys, zs)
-        old = jax.lax.dynamic_slice(code, start, window)
-        return jax.lax.dynamic_update_slice(code, jnp.maximum(old, jnp.where(hit, value, 0)), start)
-
-    def body(code, q):  # padding solids (valid False) paint nothing: skipped, as the ball test is for others
-        return jax.lax.cond(q[4], paint, lambda code, q: code, code, q), None
-
-    code, _ = jax.lax.scan(body, code, (solids.center, solids.half, solids.yaw, solids.kind, paint_it,
-                                        solids.label, solids.priority))
-    return code
-
-
-occupancy_from_solids = jax.jit(_occupancy, static_argnames=("dims", "window", "windows"))
-occupancy_from_solids.__doc__ = """Rasterise solids into ``(occupancy [X,Y,Z] float, labels [X,Y,Z] int32)``.
-
-A voxel is occupied when its cube overlaps a solid (conservative, so 2 cm shelf boards survive 5 cm voxels);
-objects win over furniture in the label grid. Each solid is painted in a ``window`` of cells around it
-(default: the whole grid; ``raster_window`` sizes one for a scene's solids), the same cells at a fraction of
-the work; with ``group [Q]`` and ``windows``, solid ``q`` in ``windows[group[q]]`` (``raster_groups``).
-Jitted; ``dims``, ``window`` and ``windows`` are static."""
