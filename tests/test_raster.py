@@ -77,33 +77,21 @@ def test_grouped_windows_paint_the_cells_of_the_whole_grid(vs=0.1, seed=3):
 
 
 def test_a_chunk_painted_in_place_gives_each_scene_its_own_grids():
-    """``stack_codes`` paints a chunk's scenes into one buffer (a padding copy in its own slot too);
-    ``stacked_scene`` (and ``stack_to_device``) give each scene the grids ``to_device`` gives it alone."""
-    import jax
-
+    """``stack_to_device`` paints a chunk's scenes into one buffer (``stack_codes``; a padding copy in its
+    own slot too) and gives each scene the grids ``to_device`` gives it alone (``stacked_scene``, which the
+    streamed runner's scoring program traces, computes them with the same ``_grids``: tests/test_batch.py)."""
     from fallrisk_jax.config import load_config
-    from fallrisk_jax.scene.device import (
-        common_shapes,
-        host_scene,
-        needed_shapes,
-        stack_codes,
-        stack_to_device,
-        stacked_scene,
-        to_device,
-    )
+    from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_to_device, to_device
     from fallrisk_jax.scene.spec import parse_scene
 
-    from .helpers import ball, box, cup, scene_dict
+    from .helpers import cup, scene_dict
 
     cfg = load_config(None, {"grid.voxel_size_m": "0.1"})
-    specs = [parse_scene(d) for d in (
-        scene_dict([cup("c", (0.3, 0.2)), box("b", (0.1, 0.1, 0.3), (-0.4, 0.1))]),
-        scene_dict([ball("l", (0.1, -0.2), r=0.06)], room={"size": [3.0, 2.5]}))]
-    shapes = common_shapes([needed_shapes(s, cfg) for s in specs])
-    hosts = [host_scene(s, cfg, shapes) for s in specs]
+    specs = [parse_scene(scene_dict([cup("c", at)])) for at in ((0.3, 0.2), (-0.2, -0.1))]  # one program
+    hosts = [host_scene(s, cfg, needed_shapes(s, cfg)) for s in specs]
     hosts.append(hosts[0])  # a chunk's padding copy
     alone = [to_device(h).grid for h in hosts]
-    for grid in (jax.jit(stacked_scene)(stack_codes(hosts)).grid, stack_to_device(hosts).grid):
-        for i, g in enumerate(alone):
-            assert np.array_equal(grid.occupancy[i], g.occupancy) and np.array_equal(grid.labels[i], g.labels)
-    assert (np.asarray(alone[0].labels) >= 0).any() and not np.array_equal(alone[0].labels, alone[1].labels)
+    grid = stack_to_device(hosts).grid
+    for i, g in enumerate(alone):
+        assert np.array_equal(grid.occupancy[i], g.occupancy) and np.array_equal(grid.labels[i], g.labels)
+    assert (np.asarray(alone[0].labels) == 0).any() and not np.array_equal(alone[0].labels, alone[1].labels)
