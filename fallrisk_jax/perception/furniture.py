@@ -20,6 +20,7 @@ from fallrisk_jax.perception.geometry import (
     _replace_owner,
     _simplify_convex,
     _to_input_list,
+    unique_cells,
 )
 from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, Solid, Surface
 
@@ -32,7 +33,7 @@ def _high_rim(p: np.ndarray, cand: np.ndarray, r, z_high: float, cs: float,
     if len(cand) == 0:
         return np.zeros(0, bool)
     kc = np.floor(p[cand, :2] / cs).astype(np.int64)
-    keys, inv = np.unique(kc, axis=0, return_inverse=True)
+    keys, inv = unique_cells(kc, return_inverse=True)
     inv = inv.ravel()
     top = np.full(len(keys), -np.inf)
     np.maximum.at(top, inv, p[cand, 2])
@@ -88,7 +89,7 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
 def _cells_with_points_between(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: float, cs: float) -> float:
     """Share of the ``cs`` xy cells of the points ``q`` that hold a scan point ``p`` with
     ``z_lo < z < z_hi``."""
-    kq = np.unique(np.floor(q[:, :2] / cs).astype(np.int64), axis=0)
+    kq = unique_cells(np.floor(q[:, :2] / cs).astype(np.int64))
     lo_q, hi_q = kq.min(axis=0), kq.max(axis=0)
     z = p[:, 2]
     m = (z < z_hi) & (z > z_lo)

@@ -128,7 +128,7 @@ def _douglas_peucker(p: np.ndarray, tol: float) -> np.ndarray:
 def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
     """Per occupied ``cs`` cell: keys [C, 2], point->cell index [N], count, median z, 90th-percentile z."""
     q = np.floor(xy / cs).astype(np.int64)
-    keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    keys, inv, cnt = unique_cells(q, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     order = np.lexsort((z, inv))
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -136,6 +136,31 @@ def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
     med = 0.5 * (zs[start + (cnt - 1) // 2] + zs[start + cnt // 2])
     p90 = zs[start + np.floor(0.9 * (cnt - 1)).astype(np.int64)]
     return keys, inv, cnt, med, p90
+
+
+def unique_cells(q: np.ndarray, return_inverse: bool = False, return_counts: bool = False):
+    """``np.unique(q, axis=0, ...)`` for integer cell indices ``q [N, k]``: the same rows in the same
+    (lexicographic) order with the same inverse and counts, through one int64 key per row (a 1-D sort,
+    several times faster than the row-wise one); the row-wise ``np.unique`` when the key would overflow."""
+    q = np.asarray(q)
+    if len(q) == 0 or q.ndim != 2 or not np.issubdtype(q.dtype, np.integer):
+        return np.unique(q, axis=0, return_inverse=return_inverse, return_counts=return_counts)
+    lo = q.min(axis=0).astype(np.int64)
+    span = q.max(axis=0).astype(np.int64) - lo + 1
+    if float(np.prod(span.astype(float))) >= 2.0 ** 62:
+        return np.unique(q, axis=0, return_inverse=return_inverse, return_counts=return_counts)
+    key = np.zeros(len(q), np.int64)
+    for j in range(q.shape[1]):  # the first column most significant: the rows' lexicographic order
+        key = key * span[j] + (q[:, j].astype(np.int64) - lo[j])
+    res = np.unique(key, return_inverse=return_inverse, return_counts=return_counts)
+    u = res[0] if isinstance(res, tuple) else res
+    rows = np.empty((len(u), q.shape[1]), q.dtype)
+    for j in range(q.shape[1] - 1, -1, -1):
+        rows[:, j] = u % span[j] + lo[j]
+        u = u // span[j]
+    if not isinstance(res, tuple):
+        return rows
+    return (rows, *(r.ravel() for r in res[1:]))
 
 
 def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:

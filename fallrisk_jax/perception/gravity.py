@@ -159,7 +159,9 @@ def _estimate_up(pts: np.ndarray, nrm: np.ndarray, cloud: PointCloud, cfg: Perce
     sub = n[rng.choice(len(n), min(len(n), cfg.up_samples), replace=False)]
     seeds = sub[rng.choice(len(sub), min(len(sub), cfg.up_seeds), replace=False)]
     cos8 = math.cos(math.radians(cfg.up_vote_deg))
-    score = (np.abs(seeds @ sub.T) > cos8).sum(axis=1)
+    # the seeds' votes in blocks of rows: the same counts without a [seeds, samples] float64 temporary
+    score = np.concatenate([np.count_nonzero(np.abs(seeds[i:i + 256] @ sub.T) > cos8, axis=1)
+                            for i in range(0, len(seeds), 256)])
     best = seeds[int(np.argmax(score))]
     for deg in (cfg.up_vote_deg, cfg.up_refine_deg):
         d = sub @ best

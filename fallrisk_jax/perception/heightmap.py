@@ -11,7 +11,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _cell_stats, _find
+from fallrisk_jax.perception.geometry import _cell_stats, _find, unique_cells
 
 
 def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: float, block: float,
@@ -21,7 +21,7 @@ def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: floa
     if len(ref_z) < min_points:
         return np.full(len(xy), fallback)
     q = np.floor(ref_xy / block).astype(np.int64)
-    keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    keys, inv, cnt = unique_cells(q, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     d = np.abs(ref_z - z0)
     order = np.lexsort((d, inv))

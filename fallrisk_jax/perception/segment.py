@@ -21,7 +21,7 @@ from fallrisk_jax.perception.furniture import (
     _structure_tops,
     _wall_cells,
 )
-from fallrisk_jax.perception.geometry import _clusters, _edge_hugging, _min_area_rect
+from fallrisk_jax.perception.geometry import _clusters, _edge_hugging, _min_area_rect, unique_cells
 from fallrisk_jax.perception.heightmap import _height_objects, _merge_fragments
 from fallrisk_jax.perception.supports import _top_board_outline
 
@@ -106,7 +106,7 @@ def _colour_objects(p: np.ndarray, sup: np.ndarray, col: np.ndarray | None, cfg:
         if len(c) < cfg.piece_factor * cfg.min_object_points:
             continue
         _, _, sx, sy, _ = _min_area_rect(p[c, :2])
-        cells = len(np.unique(np.floor(p[c, :2] / cfg.obj_cell).astype(np.int64), axis=0)) * cfg.obj_cell ** 2
+        cells = len(unique_cells(np.floor(p[c, :2] / cfg.obj_cell).astype(np.int64))) * cfg.obj_cell ** 2
         if max(sx, sy) > cfg.max_object_extent or min(sx, sy) < cfg.min_object_extent or cells < min_area or \
                 cells < min_fill * sx * sy:
             continue
@@ -191,7 +191,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             if len(c) < cfg.min_object_points:
                 continue
             # footprint: cells holding a few points (depth noise scatters single points far along the rays)
-            _, fc = np.unique(np.floor(q[:, :2] / cfg.grid).astype(np.int64), axis=0, return_counts=True)
+            _, fc = unique_cells(np.floor(q[:, :2] / cfg.grid).astype(np.int64), return_counts=True)
             foot = int((fc >= 3).sum()) * cfg.grid ** 2
             big = foot > cfg.big_share * max(r.area, polygon_area(r.hull)) or \
                 (ext > cfg.big_extent and q[:, 2].max() > r.z + head[si] - cfg.big_top_gap)

@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 from fallrisk_jax.geom2d import halfplanes, inside_convex
 from fallrisk_jax.perception.complete import _complete, _view_direction, hidden_extrusion
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _hull, _min_area_rect
+from fallrisk_jax.perception.geometry import _hull, _min_area_rect, unique_cells
 
 log = logging.getLogger(__name__)
 
@@ -270,7 +270,7 @@ def split_implausible(p: np.ndarray, segs: list, judge: _Judge, cfg: PerceptionC
             out.append(c)
             continue
         _, _, sx, sy, _ = _min_area_rect(q[:, :2])
-        cells = len(np.unique(np.floor(q[:, :2] / cfg.obj_cell).astype(np.int64), axis=0)) * cfg.obj_cell ** 2
+        cells = len(unique_cells(np.floor(q[:, :2] / cfg.obj_cell).astype(np.int64))) * cfg.obj_cell ** 2
         fill = cells / max(sx * sy, 1e-9)
         a, b = c[side], c[~side]
         if fill < cfg.stab_union_fill and judge(a).stands(cfg) and judge(b).stands(cfg):

@@ -10,7 +10,7 @@ import numpy as np
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import inside_convex
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _cell_stats, _hull, _min_area_rect
+from fallrisk_jax.perception.geometry import _cell_stats, _hull, _min_area_rect, unique_cells
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +139,7 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
             out.append(r)
     for b in out:
         b.hull = _hull(p[b.idx, :2])
-        cells = np.unique(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64), axis=0)
+        cells = unique_cells(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64))
         b.area = max(b.area, len(cells) * cfg.grid ** 2)
     return out
 
