@@ -101,14 +101,15 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfi
         closed = ndimage.binary_closing(np.pad(img, 2), structure=np.ones((3, 3)))[2:-2, 2:-2] | img
         lab_img, nlab = ndimage.label(closed, structure=np.ones((3, 3)))
         lab = lab_img[q[:, 0], q[:, 1]] - 1
+        n_pts = np.bincount(lab, minlength=nlab)  # per region: points, and cells of the closed raster
+        n_cells = np.bincount(lab_img.ravel(), minlength=nlab + 1)[1:]
         for r in range(nlab):
-            m = lab == r
-            if m.sum() < min_pts:
+            if n_pts[r] < min_pts:
                 continue
-            ri = sel[m]
-            area = float((lab_img == r + 1).sum()) * cell_area
+            area = float(n_cells[r]) * cell_area
             if area < cfg.min_support_area:
                 continue
+            ri = sel[lab == r]
             try:
                 hull = _hull(p[ri, :2])
             except InputError:
