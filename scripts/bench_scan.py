@@ -6,13 +6,16 @@
 The stages are the ones ``fallrisk score`` runs: load, perception (its own sub-stages), build_scene (voxels),
 score (jitted engine, ``block_until_ready``), report (risk.json written atomically). The first run pays the
 JIT compile (``first_run``: its stage times, reported separately); the last of the warm repeats is reported
-as the steady state (``file_to_risk_json_s``). Default path: ../shared/data/scans/tum_desk. The last line is
-one JSON object with the times (seconds) and ``big``: the synthetic cloud's points, time and peak RSS (MB).
+as the steady state (``file_to_risk_json_s``), with the CPU time of each stage (``cpu``: process time,
+all threads; on a shared machine it moves less with the load than wall time) and the 1-minute load
+average. Default path: ../shared/data/scans/tum_desk. The last line is one JSON object
+with the times (seconds) and ``big``: the synthetic cloud's points, time and peak RSS (MB).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -105,28 +108,38 @@ def main(argv=None) -> int:
     out, first = {}, None
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(max(2, a.repeat)):
-            t0 = time.perf_counter()
+            t, c = [time.perf_counter()], [time.process_time()]  # wall, and CPU of all this process' threads
+
+            def mark(t=t, c=c):
+                t.append(time.perf_counter())
+                c.append(time.process_time())
+
             cloud = load_input(a.path)
-            t1 = time.perf_counter()
+            mark()
             spec, seg = perceive(cloud, cfg)  # as fallrisk score does: [perception] and [material]
-            t2 = time.perf_counter()
+            mark()
             scene = build_scene(spec, cfg)
             jax.block_until_ready(scene)
-            t3 = time.perf_counter()
+            mark()
             res = score_jit(scene, params, cfg, fields)
             jax.block_until_ready(res)
-            t4 = time.perf_counter()
+            mark()
             write_json_atomic(Path(tmp) / "risk.json", build_report(spec, res, params, cfg))
-            t5 = time.perf_counter()
-            stages = {"load_s": t1 - t0, "perceive_s": t2 - t1, "build_scene_s": t3 - t2, "score_s": t4 - t3,
-                      "report_s": t5 - t4, "file_to_risk_json_s": t5 - t0}
+            mark()
+            names = ("load_s", "perceive_s", "build_scene_s", "score_s", "report_s")
+            stages = {n: t[i + 1] - t[i] for i, n in enumerate(names)}
+            stages["file_to_risk_json_s"] = t[-1] - t[0]
+            cpu = {n: c[i + 1] - c[i] for i, n in enumerate(names)}
+            cpu["file_to_risk_json_s"] = c[-1] - c[0]
             if r == 0:
                 first = {k: round(v, 3) for k, v in stages.items()}
             out = {"input": Path(a.path).name, "points": len(cloud.points), "fields": list(fields),
                    **{k: round(v, 3) for k, v in stages.items()},
+                   "cpu": {k: round(v, 3) for k, v in cpu.items()},
+                   "load_avg_1min": round(os.getloadavg()[0], 1),
                    "perception": {k: round(v, 3) for k, v in seg.timings.items()},
                    "objects": len(spec.objects), "supports": len(spec.info["supports"]),
-                   "first_run": first, "target_warm_s": 5.0}
+                   "first_run": first, "target_warm_s": 3.0}
     if not a.no_big:
         r = subprocess.run([sys.executable, __file__, "--big-child", "--big", str(a.big)],
                            capture_output=True, text=True)
