@@ -60,3 +60,20 @@ def test_up_vote_blocked_equals_full_matrix():
         best /= np.linalg.norm(best)
     assert np.array_equal(up, best)
     assert up @ np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0]) > math.cos(math.radians(2))
+
+
+def test_rows_lookup_matches_a_dictionary():
+    from fallrisk_jax.perception.geometry import rows_lookup
+
+    rng = np.random.default_rng(3)
+    for big in (False, True):
+        for _ in range(20):
+            table = np.unique(rng.integers(-30, 30, (int(rng.integers(1, 400)), 2)), axis=0)
+            table = table[rng.permutation(len(table))]
+            q = rng.integers(-35, 35, (int(rng.integers(0, 600)), 2))
+            if big:  # keys too wide for one int64: the dictionary path
+                table, q = table * 2 ** 40, q * 2 ** 40
+            at = {tuple(r): i for i, r in enumerate(table.tolist())}
+            ref = np.array([at.get(tuple(r), -1) for r in q.tolist()], np.int64)
+            assert np.array_equal(rows_lookup(q, table), ref)
+    assert len(rows_lookup(np.zeros((0, 2), np.int64), table)) == 0

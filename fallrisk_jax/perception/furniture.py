@@ -20,6 +20,7 @@ from fallrisk_jax.perception.geometry import (
     _replace_owner,
     _simplify_convex,
     _to_input_list,
+    rows_lookup,
     unique_cells,
 )
 from fallrisk_jax.scene.spec import FLOOR, FLOOR_HALF_EXTENT, Furniture, Solid, Surface
@@ -61,15 +62,15 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
     hi = cand[(zc > z0 + band + cfg.wall_gap) & (zc < z0 + band + cfg.wall_reach)]
     if len(hi) == 0:
         return np.zeros(len(cand), bool)
-    k_lo = set(map(tuple, np.floor(p[lo, :2] / cs).astype(np.int64).tolist()))
-    k_hi = set(map(tuple, np.floor(p[hi, :2] / cs).astype(np.int64).tolist())) & k_lo
-    if not k_hi:
+    k_lo = unique_cells(np.floor(p[lo, :2] / cs).astype(np.int64))
+    k_hi = unique_cells(np.floor(p[hi, :2] / cs).astype(np.int64))
+    kk = k_hi[rows_lookup(k_hi, k_lo) >= 0]  # the cells with both, in lexicographic order
+    if len(kk) == 0:
         return np.zeros(len(cand), bool)
     # a panel is a line of such cells; a support's edge face under an object at the edge is as short as the
     # object
     from scipy import ndimage
 
-    kk = np.array(sorted(k_hi), np.int64)
     g = kk - kk.min(axis=0)
     img = np.zeros(tuple(g.max(axis=0) + 1), bool)
     img[g[:, 0], g[:, 1]] = True
@@ -77,8 +78,8 @@ def _wall_cells(p: np.ndarray, cand: np.ndarray, z0: float, band: float, cs: flo
     lk = lab[g[:, 0], g[:, 1]]
     kc = np.floor(p[cand, :2] / cs).astype(np.int64)
     # the highest candidate per line cell: a panel reaches the board above
-    cell_of = {tuple(k): lk[i] for i, k in enumerate(kk.tolist())}
-    ln = np.fromiter((cell_of.get(tuple(k), 0) for k in kc.tolist()), np.int64, len(cand))
+    at = rows_lookup(kc, kk)
+    ln = np.where(at >= 0, lk[np.maximum(at, 0)], 0).astype(np.int64)
     ztop = np.full(n + 1, -np.inf)
     np.maximum.at(ztop, ln, zc)
     long_ = [j for j in range(1, n + 1) if np.ptp(g[lk == j], axis=0).max() * cs + cs >= cfg.wall_min_length

@@ -163,6 +163,30 @@ def unique_cells(q: np.ndarray, return_inverse: bool = False, return_counts: boo
     return (rows, *(r.ravel() for r in res[1:]))
 
 
+def rows_lookup(q: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``[len(q)]`` index of each integer row of ``q [N, k]`` in ``table [T, k]`` (rows unique), -1 where
+    it is absent: a dictionary lookup of cell tuples, in one sort and one binary search."""
+    out = np.full(len(q), -1, np.int64)
+    if len(q) == 0 or len(table) == 0:
+        return out
+    q, table = np.asarray(q, np.int64), np.asarray(table, np.int64)
+    both = np.concatenate([q, table])
+    lo = both.min(axis=0)
+    span = both.max(axis=0) - lo + 1
+    if float(np.prod(span.astype(float))) >= 2.0 ** 62:  # no single key: a dictionary
+        at = {tuple(r): i for i, r in enumerate(table.tolist())}
+        return np.fromiter((at.get(tuple(r), -1) for r in q.tolist()), np.int64, len(q))
+    key = np.zeros(len(both), np.int64)
+    for j in range(both.shape[1]):
+        key = key * span[j] + (both[:, j] - lo[j])
+    kq, kt = key[:len(q)], key[len(q):]
+    order = np.argsort(kt, kind="stable")
+    pos = np.minimum(np.searchsorted(kt[order], kq), len(kt) - 1)
+    hit = kt[order][pos] == kq
+    out[hit] = order[pos[hit]]
+    return out
+
+
 def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:
     """Share of the points ``q`` within ``d_max`` of the support outline ``hull`` (either side)."""
     return float(np.mean(boundary_distance(hull, q) < d_max))

@@ -11,7 +11,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _cell_stats, _find, unique_cells
+from fallrisk_jax.perception.geometry import _cell_stats, _find, rows_lookup, unique_cells
 
 
 def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: float, block: float,
@@ -61,7 +61,6 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         return []
     rk = keys[raised]
     top = p90[raised]
-    observed = set(map(tuple, keys.tolist()))
     k0 = rk.min(axis=0)
     g = rk - k0
     img = -np.ones(tuple(g.max(axis=0) + 1), np.int64)
@@ -83,7 +82,7 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         if (dx, dy) in gap:  # across one unseen cell (a sparsely seen object): only at the same top height,
             # and not where the support itself is seen between them (two objects side by side)
             mid = rk[i] + np.array([dx // 2, dy // 2])
-            seen_mid = np.fromiter((tuple(m) in observed for m in mid.tolist()), bool, len(i))
+            seen_mid = rows_lookup(mid, keys) >= 0
             keep = (dz < cfg.gap_dz_share * cfg.split_dz) & ~seen_mid
         rows.append(i[keep])
         cols.append(j[keep])
