@@ -201,14 +201,15 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
     if len(pairs) == 0:
         return comps
     a, b = lab[pairs[:, 0]], lab[pairs[:, 1]]
-    cand = {(min(x, y), max(x, y)) for x, y in zip(a[a != b].tolist(), b[a != b].tolist(), strict=True)}
+    d = a != b
+    cand = unique_cells(np.stack([np.minimum(a[d], b[d]), np.maximum(a[d], b[d])], axis=1))  # sorted pairs
     top = [float(np.percentile(p[c, 2], 95)) - z0 for c in comps]
     peak = [float(p[c, 2].max()) - z0 for c in comps]
     parent = list(range(len(comps)))
     find = partial(_find, parent)
 
     members = {i: [i] for i in range(len(comps))}
-    for x, y in sorted(cand):
+    for x, y in cand.tolist():
         rx, ry = find(x), find(y)
         if rx == ry:
             continue
