@@ -128,7 +128,7 @@ def _douglas_peucker(p: np.ndarray, tol: float) -> np.ndarray:
 def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
     """Per occupied ``cs`` cell: keys [C, 2], point->cell index [N], count, median z, 90th-percentile z."""
     q = np.floor(xy / cs).astype(np.int64)
-    keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    keys, inv, cnt = unique_cells(q, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     order = np.lexsort((z, inv))
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -136,6 +136,55 @@ def _cell_stats(xy: np.ndarray, z: np.ndarray, cs: float):
     med = 0.5 * (zs[start + (cnt - 1) // 2] + zs[start + cnt // 2])
     p90 = zs[start + np.floor(0.9 * (cnt - 1)).astype(np.int64)]
     return keys, inv, cnt, med, p90
+
+
+def unique_cells(q: np.ndarray, return_inverse: bool = False, return_counts: bool = False):
+    """``np.unique(q, axis=0, ...)`` for integer cell indices ``q [N, k]``: the same rows in the same
+    (lexicographic) order with the same inverse and counts, through one int64 key per row (a 1-D sort,
+    several times faster than the row-wise one); the row-wise ``np.unique`` when the key would overflow."""
+    q = np.asarray(q)
+    if len(q) == 0 or q.ndim != 2 or not np.issubdtype(q.dtype, np.integer):
+        return np.unique(q, axis=0, return_inverse=return_inverse, return_counts=return_counts)
+    lo = q.min(axis=0).astype(np.int64)
+    span = q.max(axis=0).astype(np.int64) - lo + 1
+    if float(np.prod(span.astype(float))) >= 2.0 ** 62:
+        return np.unique(q, axis=0, return_inverse=return_inverse, return_counts=return_counts)
+    key = np.zeros(len(q), np.int64)
+    for j in range(q.shape[1]):  # the first column most significant: the rows' lexicographic order
+        key = key * span[j] + (q[:, j].astype(np.int64) - lo[j])
+    res = np.unique(key, return_inverse=return_inverse, return_counts=return_counts)
+    u = res[0] if isinstance(res, tuple) else res
+    rows = np.empty((len(u), q.shape[1]), q.dtype)
+    for j in range(q.shape[1] - 1, -1, -1):
+        rows[:, j] = u % span[j] + lo[j]
+        u = u // span[j]
+    if not isinstance(res, tuple):
+        return rows
+    return (rows, *(r.ravel() for r in res[1:]))
+
+
+def rows_lookup(q: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``[len(q)]`` index of each integer row of ``q [N, k]`` in ``table [T, k]`` (rows unique), -1 where
+    it is absent: a dictionary lookup of cell tuples, in one sort and one binary search."""
+    out = np.full(len(q), -1, np.int64)
+    if len(q) == 0 or len(table) == 0:
+        return out
+    q, table = np.asarray(q, np.int64), np.asarray(table, np.int64)
+    both = np.concatenate([q, table])
+    lo = both.min(axis=0)
+    span = both.max(axis=0) - lo + 1
+    if float(np.prod(span.astype(float))) >= 2.0 ** 62:  # no single key: a dictionary
+        at = {tuple(r): i for i, r in enumerate(table.tolist())}
+        return np.fromiter((at.get(tuple(r), -1) for r in q.tolist()), np.int64, len(q))
+    key = np.zeros(len(both), np.int64)
+    for j in range(both.shape[1]):
+        key = key * span[j] + (both[:, j] - lo[j])
+    kq, kt = key[:len(q)], key[len(q):]
+    order = np.argsort(kt, kind="stable")
+    pos = np.minimum(np.searchsorted(kt[order], kq), len(kt) - 1)
+    hit = kt[order][pos] == kq
+    out[hit] = order[pos[hit]]
+    return out
 
 
 def _edge_hugging(q: np.ndarray, hull: np.ndarray, d_max: float = 0.03) -> float:

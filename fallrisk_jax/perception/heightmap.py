@@ -11,7 +11,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _cell_stats, _find
+from fallrisk_jax.perception.geometry import _cell_stats, _find, rows_lookup, unique_cells
 
 
 def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: float, block: float,
@@ -21,7 +21,7 @@ def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: floa
     if len(ref_z) < min_points:
         return np.full(len(xy), fallback)
     q = np.floor(ref_xy / block).astype(np.int64)
-    keys, inv, cnt = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    keys, inv, cnt = unique_cells(q, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     d = np.abs(ref_z - z0)
     order = np.lexsort((d, inv))
@@ -61,7 +61,6 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         return []
     rk = keys[raised]
     top = p90[raised]
-    observed = set(map(tuple, keys.tolist()))
     k0 = rk.min(axis=0)
     g = rk - k0
     img = -np.ones(tuple(g.max(axis=0) + 1), np.int64)
@@ -83,7 +82,7 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         if (dx, dy) in gap:  # across one unseen cell (a sparsely seen object): only at the same top height,
             # and not where the support itself is seen between them (two objects side by side)
             mid = rk[i] + np.array([dx // 2, dy // 2])
-            seen_mid = np.fromiter((tuple(m) in observed for m in mid.tolist()), bool, len(i))
+            seen_mid = rows_lookup(mid, keys) >= 0
             keep = (dz < cfg.gap_dz_share * cfg.split_dz) & ~seen_mid
         rows.append(i[keep])
         cols.append(j[keep])
@@ -202,14 +201,15 @@ def _merge_fragments(p: np.ndarray, comps: list, z0: float, cfg: PerceptionConfi
     if len(pairs) == 0:
         return comps
     a, b = lab[pairs[:, 0]], lab[pairs[:, 1]]
-    cand = {(min(x, y), max(x, y)) for x, y in zip(a[a != b].tolist(), b[a != b].tolist(), strict=True)}
+    d = a != b
+    cand = unique_cells(np.stack([np.minimum(a[d], b[d]), np.maximum(a[d], b[d])], axis=1))  # sorted pairs
     top = [float(np.percentile(p[c, 2], 95)) - z0 for c in comps]
     peak = [float(p[c, 2].max()) - z0 for c in comps]
     parent = list(range(len(comps)))
     find = partial(_find, parent)
 
     members = {i: [i] for i in range(len(comps))}
-    for x, y in sorted(cand):
+    for x, y in cand.tolist():
         rx, ry = find(x), find(y)
         if rx == ry:
             continue

@@ -10,7 +10,7 @@ import numpy as np
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import inside_convex
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _cell_stats, _hull, _min_area_rect
+from fallrisk_jax.perception.geometry import _cell_stats, _hull, _min_area_rect, unique_cells
 
 log = logging.getLogger(__name__)
 
@@ -101,14 +101,15 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfi
         closed = ndimage.binary_closing(np.pad(img, 2), structure=np.ones((3, 3)))[2:-2, 2:-2] | img
         lab_img, nlab = ndimage.label(closed, structure=np.ones((3, 3)))
         lab = lab_img[q[:, 0], q[:, 1]] - 1
+        n_pts = np.bincount(lab, minlength=nlab)  # per region: points, and cells of the closed raster
+        n_cells = np.bincount(lab_img.ravel(), minlength=nlab + 1)[1:]
         for r in range(nlab):
-            m = lab == r
-            if m.sum() < min_pts:
+            if n_pts[r] < min_pts:
                 continue
-            ri = sel[m]
-            area = float((lab_img == r + 1).sum()) * cell_area
+            area = float(n_cells[r]) * cell_area
             if area < cfg.min_support_area:
                 continue
+            ri = sel[lab == r]
             try:
                 hull = _hull(p[ri, :2])
             except InputError:
@@ -139,7 +140,7 @@ def _merge_regions(p: np.ndarray, regs: list, cfg: PerceptionConfig) -> list:
             out.append(r)
     for b in out:
         b.hull = _hull(p[b.idx, :2])
-        cells = np.unique(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64), axis=0)
+        cells = unique_cells(np.floor(p[b.idx, :2] / cfg.grid).astype(np.int64))
         b.area = max(b.area, len(cells) * cfg.grid ** 2)
     return out
 
