@@ -132,3 +132,43 @@ def test_a_bottle_topples_in_mujoco_as_often_as_the_engine_says():
         p_sim = sim[0] + sim[3]
         lo, hi = wilson(round(p_sim * 60), 60)
         assert lo - 0.05 <= engine <= hi + 0.05, (speed, engine, p_sim)
+
+
+
+def test_a_toppled_bottle_carries_over_an_edge_within_its_centre_of_percussion():
+    """A bottle toppled by the reference wind (toward +x, no jitter) toward a board's edge: lying down with
+    the edge under it, it goes on over the edge when that lies within its centre of percussion about the
+    pivot, ``d + rho_O^2 / h`` (0.243 m here), not only when its centre lands beyond it (``d + h`` = 0.184
+    m). MuJoCo (8 trials, two boards 1.5 m apart): the edge 0.215 m ahead, it falls off in nearly every trial
+    that topples it; 0.275 m ahead, it stays on the board. The engine's ``off_after_tip`` toward +x: > 0.9
+    and < 0.1."""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    import jax
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.physics import release
+    from fallrisk_jax.scene.device import Scene, host_scene
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import SceneSim, parse_field
+
+    r, H = 0.0305, 0.307
+    h = H / 2
+    rho2 = (3 * r * r + H * H) / 12 + r * r + h * h
+    edges = (0.215, 0.275)
+    boards = [{"name": f"b{i}", "type": "box", "pos": [s - 0.5, 1.5 * i], "size": [1.0, 1.0, 1.0]}
+              for i, s in enumerate(edges)]
+    spec = parse_scene(scene_dict([cup(f"bottle{i}", (0.5 - s, 0.0), f"b{i}", r=r, h=H)
+                                   for i, s in enumerate(edges)], boards))
+    cfg = load_config(None)
+    host = host_scene(spec, cfg)  # the geometry needs no occupancy grid
+    geom = jax.jit(object_geometry, static_argnums=2)(Scene(host.objects, host.surfaces, None),
+                                                      init_params(cfg), cfg.physics.n_directions)
+    np.testing.assert_allclose(np.asarray(geom.tip_over)[:2, 0], r + rho2 / h, atol=1e-4)
+    off = np.asarray(release(geom, 9.81, cfg.risk.length_softness_m).off_after_tip)[:2, 0]
+    assert off[0] > 0.9 and off[1] < 0.1, off
+    sim = SceneSim(spec, parse_field("wind_12", direction_deg=0.0, jitter_deg=0.0))
+    out = np.array([sim.trial([11, k]) for k in range(8)])  # [trial, fell / toppled, object]
+    fell, toppled = out[:, 0].sum(0), out[:, 1].sum(0)
+    assert np.all(fell + toppled >= 6), (fell, toppled)  # the wind topples it nearly always
+    assert fell[0] >= toppled[0] + 4 and fell[1] <= 1, (fell, toppled)

@@ -13,7 +13,8 @@ vmapped over objects by their callers.  Units: kg, m, s, J.
   ``c_rr m g s``, and a push that would give a block kinetic energy ``E`` gives the rolling ball
   ``mobility x E`` of it, ``mobility = m / (m + I / r^2) = 5/7`` for a solid ball (rotation takes the rest).
 * ``release``: ``m g x`` the drop when it leaves its support; ``m g (h - d)^+`` when it only topples; whether
-  a toppled object lands off its support, or (a cylinder on its side) can roll off it.
+  a toppled object lands off its support (along ``u_d``: the edge within its centre of percussion about the
+  pivot, ``d + rho_O^2 / h``), or (a cylinder on its side) can roll off it.
 """
 from __future__ import annotations
 
@@ -155,6 +156,9 @@ class Geometry(NamedTuple):
     # whether that side is a wall; None: measured along u_d (d + h - s, wall)
     tip_reach: Array | None = None
     tip_wall: Array | None = None
+    # [K, D] how far along u_d from where the COM starts a body toppling toward u_d still carries over the
+    # support's edge: d + rho_O^2 / h, its centre of percussion about the pivot (``release``); None: d + h
+    tip_over: Array | None = None
 
 
 def to_local(yaw: Array, x: Array, y: Array) -> tuple[Array, Array]:
@@ -273,9 +277,17 @@ def _one_object(obj: Objects, surfaces: Surfaces, u: Array, mass: Array, frictio
     s_face, wall_face = exit_distance(normal, offset, blocked, com_xy, n_face)
     on_own_edge = (obj.shape == BOX) & (own <= s)
     reach = jnp.where(on_own_edge, d_face + h - s_face, d + h - s)
+    # toppling toward u it rotates about the pivot; lying down with the support's edge under it, it goes on
+    # over that edge when its angular momentum about the edge still turns it that way: when the edge lies
+    # within rho_O^2 / h of the pivot (its centre of percussion; rho_O^2 = k_u^2 + d^2 + h^2, k_u the radius
+    # of gyration about the COM's horizontal axis across u), not only within h (its COM beyond the edge)
+    ux, uy = to_local(obj.yaw, u[:, 0], u[:, 1])
+    k2_box = (H * H + (2.0 * obj.half[0] * ux) ** 2 + (2.0 * obj.half[1] * uy) ** 2) / 12.0
+    k2 = jnp.where(obj.shape == BOX, k2_box, jnp.where(ball, 0.4 * r * r, (3.0 * r * r + H * H) / 12.0))
+    over = d + (k2 + d * d + h * h) / h
     return Geometry(mass, resist, h, inertia, obj.com[2], rest_h, d, s, wall,
                     jax.lax.stop_gradient(drop_z), width, H, area, obj.shape == CYLINDER, ball, mobility,
-                    reach, jnp.where(on_own_edge, wall_face, wall))
+                    reach, jnp.where(on_own_edge, wall_face, wall), over)
 
 
 def object_geometry(scene: Scene, params: Params, n_directions: int,
@@ -321,8 +333,13 @@ def release(geom: Geometry, gravity: float, length_softness: float) -> Release:
     h = geom.h[:, None]
     fall_height = jnp.maximum(geom.z_com[:, None] - geom.drop_z - geom.rest_h[:, None], 0.0)
     # toppled about the pivot, the COM ends ~ (d + h) beyond where it started, at height ~ d: measured along
-    # u_d (a push that goes on along u_d carries it that way), or along the pivot side's normal (tip_reach)
-    reach = geom.d_tip + h - geom.s_exit
+    # u_d (a push that goes on along u_d carries it that way), or along the pivot side's normal (tip_reach).
+    # Along u_d it carries over an edge up to its centre of percussion (``Geometry.tip_over``): MuJoCo's
+    # bottles, boxes and books toppled by the reference wind toward an edge fall off it in half the trials
+    # within 0.015 m of d + rho_O^2 / h, 0.04-0.06 m beyond d + h (calib/README.md, "Wind 12 m/s";
+    # tests/test_wind_physics.py)
+    over = geom.d_tip + h if geom.tip_over is None else geom.tip_over
+    reach = over - geom.s_exit
     open_ = 1.0 - geom.wall.astype(reach.dtype)
     off = jax.nn.sigmoid(reach / length_softness) * open_
     off_pivot = None
