@@ -11,7 +11,7 @@ import pytest
 from fallrisk_jax.engine import wind as W
 from fallrisk_jax.engine.physics import object_geometry
 
-from .helpers import box, cup, run, scene_dict
+from .helpers import ball, box, cup, run, scene_dict
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -83,7 +83,8 @@ def test_shelter_rays_follow_the_reference_pattern():
     """Wind toward +x: a screen 0.3 m upwind, as tall as the object, blocks all five rays; from the other side
     nothing is upwind; a screen 1.0 m upwind (beyond the 1 m reach of the rays from the centre) blocks none.
     A flat book on a shelf board beside the side panel, the wind blowing from the panel: the panel shelters
-    it, though its rays run lower than the board's painted top voxel (they are cast from just above it)."""
+    it, though its rays run only 0.6 of its half-height above the board (cast against the solids, they pass
+    over the board and meet the panel)."""
     base = [cup("can", (0.3, 0.0), r=0.04, h=0.25)]
     screen = box("screen", [0.02, 0.4, 0.3], at=(0.0, 0.0))
 
@@ -172,3 +173,46 @@ def test_a_toppled_bottle_carries_over_an_edge_within_its_centre_of_percussion()
     fell, toppled = out[:, 0].sum(0), out[:, 1].sum(0)
     assert np.all(fell + toppled >= 6), (fell, toppled)  # the wind topples it nearly always
     assert fell[0] >= toppled[0] + 4 and fell[1] <= 1, (fell, toppled)
+
+
+def test_shelter_rays_are_mujocos_rays():
+    """The engine's five shelter rays per object and direction, cast against the scene's solids, against the
+    validator's own (``mj_ray`` at the settled pose, ``SceneSim.drag_coefficients``): the same exposure in
+    every one of the 16 directions for bottles, a turned box, a mug and a ball on a table beside a shelf,
+    some a few centimetres beside another's rays (which the grid's painting, dilated by up to a voxel,
+    had blocked)."""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    import jax
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.physics import directions
+    from fallrisk_jax.scene.device import Scene, host_scene
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import SceneSim, parse_field
+
+    furn = [{"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [1.2, 0.8], "height": 0.75},
+            {"name": "shelf", "type": "shelf", "pos": [0.0, 0.75], "size": [0.8, 0.3, 1.2],
+             "boards": [0.05, 0.6, 1.2], "back": True}]
+    objs = [cup("b1", (0.1, 0.05), r=0.035, h=0.28), cup("b2", (-0.25, 0.11), r=0.03, h=0.25),
+            box("crate", [0.2, 0.12, 0.15], at=(0.3, -0.2), yaw_deg=30.0), cup("mug", (-0.1, -0.25)),
+            ball("ball", (0.45, 0.2), r=0.05),
+            box("book", [0.03, 0.2, 0.25], at=(0.13, 0.0), support="shelf/1")]
+    spec = parse_scene(scene_dict(objs, furn))
+    cfg = load_config(None)
+    D = cfg.physics.n_directions
+    host = host_scene(spec, cfg)
+    scene = Scene(host.objects, host.surfaces, None, host.solids)  # the rays need no occupancy grid
+    ours = np.asarray(jax.jit(lambda sc, pr: W.exposure(sc, object_geometry(sc, pr, D), cfg))(
+        scene, init_params(cfg)))
+    sim = SceneSim(spec, parse_field("wind_12"))
+    p = sim.field.params
+    u = np.asarray(directions(D))
+    for d in range(D):
+        dv = np.array([u[d, 0], u[d, 1], 0.0])
+        coef = sim.drag_coefficients(dv)
+        reach, p["ray_reach"] = p["ray_reach"], -1.0  # every ray clear: the bare drag
+        bare = sim.drag_coefficients(dv)
+        p["ray_reach"] = reach
+        np.testing.assert_allclose(ours[:, d], coef / bare, atol=1e-6, err_msg=f"direction {d}")
+    assert 0.0 < ours.mean() < 1.0 and np.any((ours > 0) & (ours < 1))  # some rays blocked, some not

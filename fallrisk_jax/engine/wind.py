@@ -8,7 +8,7 @@ The reference (what "wind of 12 m/s" means in the stored truth and the validator
 something within 1 m removing a fifth of the drag. The closed forms here follow that definition:
 
 * ``exposure``: the same five rays (the centre, +-``ray_offset`` of the half-width across the wind and of the
-  half-height), marched upwind ``ray_length_m`` through the occupancy grid.
+  half-height), cast upwind ``ray_length_m`` against the scene's solids exactly (``ray_distance``).
 * Tip or slide: a force at the centre of mass of a rigid block on a flat support tips it (at
   ``F h = m g d``) only if that comes before sliding (at ``F = mu m g``), ``d / h < mu``; a block that slides
   never tips (in its sliding frame the load on it is the friction, ``mu m g``, whose moment ``mu m g h``
@@ -42,7 +42,7 @@ from fallrisk_jax.engine.ordered import ordered_mean
 from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import Geometry, barriers, directions, safe_sqrt
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.scene.device import EMPTY, Scene
+from fallrisk_jax.scene.device import BOX, SPHERE, Scene, Solids
 
 Array = jax.Array
 TABLES = Path(__file__).resolve().parents[1] / "data" / "gust_tables.json"
@@ -168,49 +168,78 @@ def _interp_c1(x: Array, table: tuple[float, float, np.ndarray, np.ndarray]) -> 
             + (u3 - u2) * mj[i + 1])
 
 
+def ray_distance(o: Array, v: Array, solids: Solids) -> Array:
+    """``[R, Q]``: how far along each horizontal ray ``o [R, 3] + t (v [R, 2], 0)`` (``|v| = 1``, ``t >= 0``)
+    it meets each solid (a box turned by its yaw, an upright cylinder, a ball), as MuJoCo's ``mj_ray`` gives
+    it: where it enters, or, from inside, where it leaves; ``inf`` where it misses (or the solid is
+    padding)."""
+    c, half = solids.center[None], solids.half[None]  # [1, Q, 3]
+    p = o[:, None, :] - c  # [R, Q, 3]
+    vx, vy = v[:, None, 0], v[:, None, 1]  # [R, 1]
+    # box: slabs in its own frame (a horizontal ray meets it only within its height)
+    cy, sy = jnp.cos(solids.yaw)[None], jnp.sin(solids.yaw)[None]
+    px, py = cy * p[..., 0] + sy * p[..., 1], -sy * p[..., 0] + cy * p[..., 1]
+    wx, wy = cy * vx + sy * vy, -sy * vx + cy * vy
+
+    def slab(pi, wi, hi):
+        flat = jnp.abs(wi) < 1e-9
+        w = jnp.where(flat, 1.0, wi)
+        t1, t2 = (-hi - pi) / w, (hi - pi) / w
+        inside = jnp.abs(pi) <= hi
+        return (jnp.where(flat, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t1, t2)),
+                jnp.where(flat, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t1, t2)))
+
+    ax, bx = slab(px, wx, half[..., 0])
+    ay, by = slab(py, wy, half[..., 1])
+    box_in, box_out = jnp.maximum(ax, ay), jnp.minimum(bx, by)
+    # upright cylinder (its circle in the plane) and ball (its sphere): t^2 + 2 b t + q = 0
+    b = p[..., 0] * vx + p[..., 1] * vy
+    r2 = half[..., 0] ** 2
+    q_cyl = p[..., 0] ** 2 + p[..., 1] ** 2 - r2
+    q = jnp.where(solids.kind[None] == SPHERE, q_cyl + p[..., 2] ** 2, q_cyl)
+    disc = b * b - q
+    root = jnp.sqrt(jnp.maximum(disc, 0.0))
+    round_in = jnp.where(disc >= 0, -b - root, jnp.inf)
+    round_out = jnp.where(disc >= 0, -b + root, -jnp.inf)
+    is_box = solids.kind[None] == BOX
+    t_in = jnp.where(is_box, box_in, round_in)
+    t_out = jnp.where(is_box, box_out, round_out)
+    level = (solids.kind[None] == SPHERE) | (jnp.abs(p[..., 2]) <= half[..., 2])
+    hit = level & solids.valid[None] & (t_out >= t_in) & (t_out >= 0.0)
+    return jnp.where(hit, jnp.where(t_in >= 0.0, t_in, t_out), jnp.inf)
+
+
 def exposure(scene: Scene, geom: Geometry, cfg: Config) -> Array:
     """``[K, D]`` share of the five upwind shelter rays that meet nothing within ``wind.ray_length_m``.
 
     For wind blowing toward ``u_d`` the rays start at the object's centre, at +-``wind.ray_offset`` of its
-    half-width across the wind and at +-``ray_offset`` of its half-height, and march upwind (``-u_d``) through
-    the label grid; a ray is blocked by any voxel that belongs to something else (furniture or another
-    object), except the support's own top layer.
+    half-width across the wind and at +-``ray_offset`` of its half-height, and run upwind (``-u_d``); a ray
+    is blocked by any solid (furniture or another object; ``scene.solids``, the primitives the grid is
+    painted from) it meets within the reach, cast exactly as the reference's ``mj_ray`` (``ray_distance``):
+    the grid's painting dilates every solid by up to a voxel, which sheltered objects beside others.
     """
     obj = scene.objects
-    grid = scene.grid
+    sol = scene.solids
+    if sol is None:
+        raise ValueError("exposure needs scene.solids (scene.device.build_scene / to_device keep them)")
     D = cfg.physics.n_directions
     u = directions(D, obj.com.dtype)
-    vs = grid.voxel_size
     reach = cfg.wind.ray_length_m
-    steps = int(np.ceil(reach / (0.5 * cfg.grid.voxel_size_m)))
-    t = jnp.minimum(jnp.arange(1, steps + 1, dtype=obj.com.dtype) * 0.5 * vs, reach)  # along each ray
     a = cfg.wind.ray_offset
-    dims = jnp.asarray(grid.labels.shape)
     K = obj.com.shape[0]
-    own_labels = jnp.arange(K)
 
-    def one(com, half_w, half_h, label, sup_z):
+    def one(com, half_w, half_h, label):
         def per_dir(ud, hw):
             side = jnp.stack([-ud[1], ud[0], 0.0])
             up = jnp.stack([0.0, 0.0, half_h * a])
-            offs = jnp.stack([jnp.zeros(3), a * hw * side, -a * hw * side, up, -up])  # [5, 3]
-            back = jnp.stack([ud[0], ud[1], 0.0])
-            o = com + offs
-            # the grid paints a solid into every voxel its cube overlaps, so the support's top reaches up to
-            # one voxel above its surface: a ray lower than that is cast from just above it instead
-            o = o.at[:, 2].set(jnp.maximum(o[:, 2], sup_z + 1.01 * vs))
-            p = o[:, None, :] - t[None, :, None] * back  # [5, steps, 3]
-            ijk = jnp.floor((p - grid.origin) / vs).astype(jnp.int32)
-            inside = jnp.all((ijk >= 0) & (ijk < dims), axis=-1)
-            ijk = jnp.clip(ijk, 0, dims - 1)
-            lab = grid.labels[ijk[..., 0], ijk[..., 1], ijk[..., 2]]
-            blocked = inside & (lab != EMPTY) & (lab != label)
-            return ordered_mean(1.0 - jnp.any(blocked, axis=-1).astype(com.dtype), 0)  # bits: engine.ordered
+            o = com + jnp.stack([jnp.zeros(3), a * hw * side, -a * hw * side, up, -up])  # [5, 3]
+            t = ray_distance(o, jnp.broadcast_to(-ud, (5, 2)), sol)  # [5, Q]
+            blocked = jnp.any((t <= reach) & (sol.label[None] != label), axis=-1)
+            return ordered_mean(1.0 - blocked.astype(com.dtype), 0)  # bits: engine.ordered
 
         return jax.vmap(per_dir)(u, half_w)
 
-    sup_z = scene.surfaces.z[obj.support]
-    return jax.vmap(one)(obj.com, 0.5 * geom.width, 0.5 * geom.height, own_labels, sup_z)
+    return jax.vmap(one)(obj.com, 0.5 * geom.width, 0.5 * geom.height, jnp.arange(K))
 
 
 def wind_load(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> tuple[Array, Array, Array]:

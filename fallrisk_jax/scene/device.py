@@ -65,12 +65,6 @@ class Grid(NamedTuple):
     voxel_size: Array  # [] metres
 
 
-class Scene(NamedTuple):
-    objects: Objects
-    surfaces: Surfaces
-    grid: Grid
-
-
 class Solids(NamedTuple):
     """Occupancy primitives, padded to Q (``valid``)."""
 
@@ -81,6 +75,15 @@ class Solids(NamedTuple):
     yaw: Array  # [Q]
     label: Array  # [Q] int32
     priority: Array  # [Q] int32 (objects over furniture)
+
+
+class Scene(NamedTuple):
+    objects: Objects
+    surfaces: Surfaces
+    grid: Grid
+    # the primitives the grid is painted from (the wind's shelter rays are cast against them exactly);
+    # None in a Scene built by hand without them
+    solids: Solids | None = None
 
 
 class Shapes(NamedTuple):
@@ -207,23 +210,24 @@ def to_device(host: HostScene) -> Scene:
     objects, surfaces, sol, origin, vs = jax.device_put(
         (host.objects, host.surfaces, host.solids, host.origin, host.voxel_size))
     occ, labels = occupancy_from_solids(sol, origin, vs, host.dims, host.window)
-    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+    return Scene(objects, surfaces, Grid(occ, labels, origin, vs), sol)
 
 
 def stack_to_device(hosts: list[HostScene]) -> Scene:
     """Equally padded ``HostScene``s -> one stacked device ``Scene`` (leading axis: the list), the same
     arrays as ``stack_scenes([to_device(h) for h in hosts])`` in one transfer of the tables: each scene's
     occupancy is rasterised alone (the one rasteriser: the grids are bit for bit those of ``build_scene``)."""
-    tables = jax.tree_util.tree_map(lambda *x: np.stack(x), *[(h.objects, h.surfaces) for h in hosts])
+    tables = jax.tree_util.tree_map(lambda *x: np.stack(x),
+                                    *[(h.objects, h.surfaces, h.solids) for h in hosts])
     origin = np.stack([h.origin for h in hosts])
     vs = np.stack([h.voxel_size for h in hosts])
     done: dict[int, tuple] = {}  # a chunk's padding copies (the same HostScene) are rasterised once
     grids = [done.setdefault(id(h), occupancy_from_solids(h.solids, h.origin, h.voxel_size, h.dims, h.window))
              for h in hosts]
-    (objects, surfaces), origin, vs = jax.device_put((tables, origin, vs))
+    (objects, surfaces, solids), origin, vs = jax.device_put((tables, origin, vs))
     occ = jnp.stack([g[0] for g in grids])
     labels = jnp.stack([g[1] for g in grids])
-    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+    return Scene(objects, surfaces, Grid(occ, labels, origin, vs), solids)
 
 
 def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> HostScene:
