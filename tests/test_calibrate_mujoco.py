@@ -6,12 +6,16 @@ boxes a room, three rooms, 60 trials an object, two worlds whose frictions diffe
 told the base frictions and fits ``friction_scale``. What it must find:
 
 * on the base world, about 1 (within 25 %: the closed-form wind is not the simulator, so a bias of its
-  own is allowed, and reported by the assert's message);
+  own is allowed, and reported by the assert's message); from a start below and above, within 5 % of it;
 * on the slippery world, less than 0.9 x what it found on the base world, and 0.7 x within 10 %: whatever
   the model's bias, a world that is 30 % more slippery must read as one (measured: base 1.224 from every
   start, slippery 0.908-0.930, ratio 0.74; with the wind field before the reference shelter rays the
-  slippery fit was 0.5-0.55 x: neighbours sheltered each other for good);
-* the same value from a start below and above (the loss has one minimum there), and through the CLI.
+  slippery fit was 0.5-0.55 x: neighbours sheltered each other for good). Since the shelter rays are cast
+  exactly (as the validator's mj_ray) the base world reads 1.003 from 0.6 and 1.035 from 1.6: the loss's
+  minimum is at the truth, and the gust samples' soft steps leave a shallow second one at 1.035 (loss 0.01599
+  against 0.01588 at 1.0, 0.01608 between them) where the fit from above stops; before, both starts ended
+  at 1.224 (within 2 % of each other), 22 % from the truth;
+* the value through the CLI that the Python fit finds.
 """
 from __future__ import annotations
 
@@ -74,8 +78,9 @@ def test_the_panel_is_what_the_validator_gives():
 def test_friction_recovered_from_the_validators_judgments(panel):
     (lo, l_lo), (hi, l_hi) = (fit_friction(panel, "base", s) for s in (0.6, 1.6))
     assert l_lo[-1] < l_lo[0] and l_hi[-1] < l_hi[0]
-    assert lo == pytest.approx(hi, rel=0.02), (lo, hi)
-    assert abs(lo - 1.0) <= 0.25, f"base world: friction_scale {lo:.3f}, truth 1"
+    # from either side, at the truth within 5 % (module docstring: a shallow second minimum at 1.035)
+    assert abs(lo - 1.0) <= 0.05 and abs(hi - 1.0) <= 0.05, \
+        f"base world: friction_scale {lo:.3f} / {hi:.3f}, truth 1"
 
 
 def test_a_more_slippery_world_reads_as_more_slippery(panel):
