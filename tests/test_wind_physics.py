@@ -216,3 +216,26 @@ def test_shelter_rays_are_mujocos_rays():
         p["ray_reach"] = reach
         np.testing.assert_allclose(ours[:, d], coef / bare, atol=1e-6, err_msg=f"direction {d}")
     assert 0.0 < ours.mean() < 1.0 and np.any((ours > 0) & (ours < 1))  # some rays blocked, some not
+
+
+def test_an_object_scored_alone_keeps_its_shelter():
+    """``sensitivity.alone`` (the advice scores a moved object by itself): its shelter rays meet the others'
+    solids as in the whole room, never its own (which would block every ray from inside it)."""
+    import jax
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.fitting.sensitivity import alone
+    from fallrisk_jax.scene.device import build_scene
+    from fallrisk_jax.scene.spec import parse_scene
+
+    objs = [cup("a", (0.0, 0.0), r=0.04, h=0.25), cup("b", (-0.3, 0.02), r=0.05, h=0.3),
+            box("c", [0.1, 0.1, 0.2], at=(0.3, 0.0))]
+    cfg = load_config(None)
+    scene = build_scene(parse_scene(scene_dict(objs)), cfg)
+    D = cfg.physics.n_directions
+    expo = jax.jit(lambda sc: W.exposure(sc, object_geometry(sc, init_params(cfg), D), cfg))
+    whole = np.asarray(expo(scene))
+    assert whole[0, 0] < 1.0 and whole[0, D // 2] < 1.0  # b shelters a from -x, c from +x
+    for k in range(3):
+        np.testing.assert_allclose(np.asarray(expo(alone(scene, k)))[0], whole[k], atol=1e-6)

@@ -104,13 +104,18 @@ def _moved_all(scene, dxy: jax.Array):
 # ------------------------------------------------------------------------------------------------ advice
 def alone(scene: Scene, k) -> Scene:
     """Object ``k`` as a one-object scene: its row of the table, its voxels cleared from the label grid and
-    every other label shifted by one (label 0 is now object ``k``; nothing else answers to it)."""
+    every other label shifted by one (label 0 is now object ``k``; nothing else answers to it); the same for
+    the solids the wind's shelter rays meet (its own dropped, the others' labels shifted)."""
     obj = jax.tree_util.tree_map(lambda x: x[k][None], scene.objects)
     obj = obj._replace(support_label=jnp.where(obj.support_label >= 0, obj.support_label + 1,
                                                obj.support_label))
     lab = scene.grid.labels
     lab = jnp.where(lab == k, EMPTY, jnp.where(lab >= 0, lab + 1, lab))
-    return scene._replace(objects=obj, grid=scene.grid._replace(labels=lab))
+    sol = scene.solids
+    if sol is not None:
+        sol = sol._replace(valid=sol.valid & (sol.label != k),
+                           label=jnp.where(sol.label >= 0, sol.label + 1, sol.label))
+    return scene._replace(objects=obj, grid=scene.grid._replace(labels=lab), solids=sol)
 
 
 def project(p, normal, offset):
