@@ -11,7 +11,7 @@ import pytest
 from fallrisk_jax.engine import wind as W
 from fallrisk_jax.engine.physics import object_geometry
 
-from .helpers import box, cup, run, scene_dict
+from .helpers import ball, box, cup, run, scene_dict
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -83,7 +83,8 @@ def test_shelter_rays_follow_the_reference_pattern():
     """Wind toward +x: a screen 0.3 m upwind, as tall as the object, blocks all five rays; from the other side
     nothing is upwind; a screen 1.0 m upwind (beyond the 1 m reach of the rays from the centre) blocks none.
     A flat book on a shelf board beside the side panel, the wind blowing from the panel: the panel shelters
-    it, though its rays run lower than the board's painted top voxel (they are cast from just above it)."""
+    it, though its rays run only 0.6 of its half-height above the board (cast against the solids, they pass
+    over the board and meet the panel)."""
     base = [cup("can", (0.3, 0.0), r=0.04, h=0.25)]
     screen = box("screen", [0.02, 0.4, 0.3], at=(0.0, 0.0))
 
@@ -132,3 +133,109 @@ def test_a_bottle_topples_in_mujoco_as_often_as_the_engine_says():
         p_sim = sim[0] + sim[3]
         lo, hi = wilson(round(p_sim * 60), 60)
         assert lo - 0.05 <= engine <= hi + 0.05, (speed, engine, p_sim)
+
+
+
+def test_a_toppled_bottle_carries_over_an_edge_within_its_centre_of_percussion():
+    """A bottle toppled by the reference wind (toward +x, no jitter) toward a board's edge: lying down with
+    the edge under it, it goes on over the edge when that lies within its centre of percussion about the
+    pivot, ``d + rho_O^2 / h`` (0.243 m here), not only when its centre lands beyond it (``d + h`` = 0.184
+    m). MuJoCo (8 trials, two boards 1.5 m apart): the edge 0.215 m ahead, it falls off in nearly every trial
+    that topples it; 0.275 m ahead, it stays on the board. The engine's ``off_after_tip`` toward +x: > 0.9
+    and < 0.1."""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    import jax
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.physics import release
+    from fallrisk_jax.scene.device import Scene, host_scene
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import SceneSim, parse_field
+
+    r, H = 0.0305, 0.307
+    h = H / 2
+    rho2 = (3 * r * r + H * H) / 12 + r * r + h * h
+    edges = (0.215, 0.275)
+    boards = [{"name": f"b{i}", "type": "box", "pos": [s - 0.5, 1.5 * i], "size": [1.0, 1.0, 1.0]}
+              for i, s in enumerate(edges)]
+    spec = parse_scene(scene_dict([cup(f"bottle{i}", (0.5 - s, 0.0), f"b{i}", r=r, h=H)
+                                   for i, s in enumerate(edges)], boards))
+    cfg = load_config(None)
+    host = host_scene(spec, cfg)  # the geometry needs no occupancy grid
+    geom = jax.jit(object_geometry, static_argnums=2)(Scene(host.objects, host.surfaces, None),
+                                                      init_params(cfg), cfg.physics.n_directions)
+    np.testing.assert_allclose(np.asarray(geom.tip_over)[:2, 0], r + rho2 / h, atol=1e-4)
+    off = np.asarray(release(geom, 9.81, cfg.risk.length_softness_m).off_after_tip)[:2, 0]
+    assert off[0] > 0.9 and off[1] < 0.1, off
+    sim = SceneSim(spec, parse_field("wind_12", direction_deg=0.0, jitter_deg=0.0))
+    out = np.array([sim.trial([11, k]) for k in range(8)])  # [trial, fell / toppled, object]
+    fell, toppled = out[:, 0].sum(0), out[:, 1].sum(0)
+    assert np.all(fell + toppled >= 6), (fell, toppled)  # the wind topples it nearly always
+    assert fell[0] >= toppled[0] + 4 and fell[1] <= 1, (fell, toppled)
+
+
+def test_shelter_rays_are_mujocos_rays():
+    """The engine's five shelter rays per object and direction, cast against the scene's solids, against the
+    validator's own (``mj_ray`` at the settled pose, ``SceneSim.drag_coefficients``): the same exposure in
+    every one of the 16 directions for bottles, a turned box, a mug and a ball on a table beside a shelf,
+    some a few centimetres beside another's rays (which the grid's painting, dilated by up to a voxel,
+    had blocked)."""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    import jax
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.physics import directions
+    from fallrisk_jax.scene.device import Scene, host_scene
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import SceneSim, parse_field
+
+    furn = [{"name": "table", "type": "table", "pos": [0.0, 0.0], "size": [1.2, 0.8], "height": 0.75},
+            {"name": "shelf", "type": "shelf", "pos": [0.0, 0.75], "size": [0.8, 0.3, 1.2],
+             "boards": [0.05, 0.6, 1.2], "back": True}]
+    objs = [cup("b1", (0.1, 0.05), r=0.035, h=0.28), cup("b2", (-0.25, 0.11), r=0.03, h=0.25),
+            box("crate", [0.2, 0.12, 0.15], at=(0.3, -0.2), yaw_deg=30.0), cup("mug", (-0.1, -0.25)),
+            ball("ball", (0.45, 0.2), r=0.05),
+            box("book", [0.03, 0.2, 0.25], at=(0.13, 0.0), support="shelf/1")]
+    spec = parse_scene(scene_dict(objs, furn))
+    cfg = load_config(None)
+    D = cfg.physics.n_directions
+    host = host_scene(spec, cfg)
+    scene = Scene(host.objects, host.surfaces, None, host.solids)  # the rays need no occupancy grid
+    ours = np.asarray(jax.jit(lambda sc, pr: W.exposure(sc, object_geometry(sc, pr, D), cfg))(
+        scene, init_params(cfg)))
+    sim = SceneSim(spec, parse_field("wind_12"))
+    p = sim.field.params
+    u = np.asarray(directions(D))
+    for d in range(D):
+        dv = np.array([u[d, 0], u[d, 1], 0.0])
+        coef = sim.drag_coefficients(dv)
+        reach, p["ray_reach"] = p["ray_reach"], -1.0  # every ray clear: the bare drag
+        bare = sim.drag_coefficients(dv)
+        p["ray_reach"] = reach
+        np.testing.assert_allclose(ours[:, d], coef / bare, atol=1e-6, err_msg=f"direction {d}")
+    assert 0.0 < ours.mean() < 1.0 and np.any((ours > 0) & (ours < 1))  # some rays blocked, some not
+
+
+def test_an_object_scored_alone_keeps_its_shelter():
+    """``sensitivity.alone`` (the advice scores a moved object by itself): its shelter rays meet the others'
+    solids as in the whole room, never its own (which would block every ray from inside it)."""
+    import jax
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.fitting.sensitivity import alone
+    from fallrisk_jax.scene.device import build_scene
+    from fallrisk_jax.scene.spec import parse_scene
+
+    objs = [cup("a", (0.0, 0.0), r=0.04, h=0.25), cup("b", (-0.3, 0.02), r=0.05, h=0.3),
+            box("c", [0.1, 0.1, 0.2], at=(0.3, 0.0))]
+    cfg = load_config(None)
+    scene = build_scene(parse_scene(scene_dict(objs)), cfg)
+    D = cfg.physics.n_directions
+    expo = jax.jit(lambda sc: W.exposure(sc, object_geometry(sc, init_params(cfg), D), cfg))
+    whole = np.asarray(expo(scene))
+    assert whole[0, 0] < 1.0 and whole[0, D // 2] < 1.0  # b shelters a from -x, c from +x
+    for k in range(3):
+        np.testing.assert_allclose(np.asarray(expo(alone(scene, k)))[0], whole[k], atol=1e-6)

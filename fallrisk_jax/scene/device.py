@@ -81,6 +81,9 @@ class Scene(NamedTuple):
     objects: Objects
     surfaces: Surfaces
     grid: Grid
+    # the primitives the grid is painted from (the wind's shelter rays are cast against them exactly);
+    # None in a Scene built by hand without them
+    solids: Solids | None = None
 
 
 class Shapes(NamedTuple):
@@ -211,7 +214,7 @@ def to_device(host: HostScene) -> Scene:
     objects, surfaces, sol, origin, vs = jax.device_put(
         (host.objects, host.surfaces, host.solids, host.origin, host.voxel_size))
     occ, labels = _raster(host, sol, origin, vs)
-    return Scene(objects, surfaces, Grid(occ, labels, origin, vs))
+    return Scene(objects, surfaces, Grid(occ, labels, origin, vs), sol)
 
 
 def _raster(host: HostScene, solids=None, origin=None, voxel_size=None):
@@ -235,27 +238,29 @@ class StackedCodes(NamedTuple):
     codes: Array
     origin: Array
     voxel_size: Array
+    solids: Solids  # stacked: the wind's shelter rays are cast against them
 
 
 def stack_codes(hosts: list[HostScene]) -> StackedCodes:
     """Equally padded ``HostScene``s -> ``StackedCodes``: the tables in one transfer, each scene painted
     into its slot of one buffer (a chunk's padding copies too: cheaper than gathering them from one slot)."""
-    tables = jax.tree_util.tree_map(lambda *x: np.stack(x), *[(h.objects, h.surfaces) for h in hosts])
+    tables = jax.tree_util.tree_map(lambda *x: np.stack(x),
+                                    *[(h.objects, h.surfaces, h.solids) for h in hosts])
     origin = np.stack([h.origin for h in hosts])
     vs = np.stack([h.voxel_size for h in hosts])
-    (objects, surfaces), origin, vs = jax.device_put((tables, origin, vs))
+    (objects, surfaces, solids), origin, vs = jax.device_put((tables, origin, vs))
     codes = _zero_codes(len(hosts), hosts[0].dims)
     for i, h in enumerate(hosts):
         codes = _paint_slot(codes, np.int32(i), h.solids, h.origin, h.voxel_size, h.dims, h.window,
                             h.group if h.windows else None, h.windows or None)
-    return StackedCodes(objects, surfaces, codes, origin, vs)
+    return StackedCodes(objects, surfaces, codes, origin, vs, solids)
 
 
 def stacked_scene(s: StackedCodes) -> Scene:
     """The stacked ``Scene`` of ``StackedCodes`` (traceable: inside a jitted program the grids are computed
     where they are read)."""
     occ, labels = _grids(s.codes, s.origin.dtype)
-    return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size))
+    return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size), s.solids)
 
 
 def stack_to_device(hosts: list[HostScene]) -> Scene:
@@ -264,7 +269,7 @@ def stack_to_device(hosts: list[HostScene]) -> Scene:
     occupancy is rasterised alone (the one rasteriser: the grids are bit for bit those of ``build_scene``)."""
     s = stack_codes(hosts)
     occ, labels = _finish(s.codes, s.origin.dtype)
-    return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size))
+    return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size), s.solids)
 
 
 def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> HostScene:
