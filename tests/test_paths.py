@@ -339,11 +339,17 @@ def test_fast_flow_sums_equal_the_policy_form_and_its_gradient():
             v, fl, _ = flow_sums(cc, T, srcc, jnp.asarray(w), jnp.ones((1, 1, 1)), half, 1e-12, 1e-13)
             return jnp.sum(v * wv) + jnp.sum(fl[3] * wv)
 
+        # evaluated five times a sense: one jitted value-and-gradient program, not eager dispatch, and the
+        # finite differences read its values (one compile a sense, not two)
+        vg = jax.jit(jax.value_and_grad(f, argnums=(0, 1)), static_argnums=2)
         for half in (False, True):
-            gT, ga = jax.grad(f, argnums=(0, 1))(jnp.float64(0.15), jnp.float64(1.0), half)
+            def fv(T, a, half=half):
+                return vg(jnp.float64(T), jnp.float64(a), half)[0]
+
+            gT, ga = vg(jnp.float64(0.15), jnp.float64(1.0), half)[1]
             h = 1e-5
-            fdT = (f(0.15 + h, 1.0, half) - f(0.15 - h, 1.0, half)) / (2 * h)
-            fda = (f(0.15, 1.0 + h, half) - f(0.15, 1.0 - h, half)) / (2 * h)
+            fdT = (fv(0.15 + h, 1.0) - fv(0.15 - h, 1.0)) / (2 * h)
+            fda = (fv(0.15, 1.0 + h) - fv(0.15, 1.0 - h)) / (2 * h)
             assert abs(float(gT)) > 1e-3 and abs(float(ga)) > 1e-3
             np.testing.assert_allclose(float(gT), float(fdT), rtol=1e-4)
             np.testing.assert_allclose(float(ga), float(fda), rtol=1e-4)

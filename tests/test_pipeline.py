@@ -108,8 +108,12 @@ def test_gradients_match_finite_differences_float64():
         d = scene_dict(OBJS[:3], [TABLE, SHELF])
         scene = build_scene(parse_scene(d), cfg, dtype=jnp.float64)
         p = init_params(cfg, dtype=jnp.float64)
-        for key in ("risk_J", "p_fall"):
-            f = lambda prm, key=key: total_risk(prm, scene, cfg, ("earthquake", "wind"), key)  # noqa: E731
+        # one jitted program for both totals: check_grads calls f a few times (eager float64 dispatch compiles
+        # every op on its own), and the two keys share its forward and linearised compiles
+        both = jax.jit(lambda prm: jnp.stack([total_risk(prm, scene, cfg, ("earthquake", "wind"), key)
+                                              for key in ("risk_J", "p_fall")]))
+        for i in range(2):
+            f = lambda prm, i=i: both(prm)[i]  # noqa: E731
             g = jax.grad(f)(p)
             leaves = jax.tree_util.tree_leaves(g)
             assert all(np.isfinite(float(x)) for x in leaves)
@@ -128,7 +132,7 @@ def test_a_balls_risk_has_finite_differences_gradients(pga):
         scene = build_scene(parse_scene(scene_dict([ball("g", (0.45, 0.25), r=0.08)])), cfg,
                             dtype=jnp.float64)
         p = init_params(cfg, dtype=jnp.float64)
-        f = lambda prm: total_risk(prm, scene, cfg, ("earthquake", "wind"), "risk_J")  # noqa: E731
+        f = jax.jit(lambda prm: total_risk(prm, scene, cfg, ("earthquake", "wind"), "risk_J"))
         g = jax.grad(f)(p)
         assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
         for name in ("log_mass_scale", "log_pga_g", "log_wind_speed"):
