@@ -204,7 +204,8 @@ def test_params_read_matches_the_gradient():
         "wind_speed_ms",
         "hand_mass_kg",
     }
-    g = jax.jit(jax.grad(lambda p: jnp.sum(score(scene, p, cfg, ("earthquake",))["earthquake"].p_fall)))(params)
+    g = jax.jit(jax.grad(lambda p: jnp.sum(score(scene, p, cfg, ("earthquake",))["earthquake"].p_fall)))(
+        params)
     for name, (leaf, _, _) in PHYSICAL.items():
         if name not in read:
             assert float(getattr(g, leaf)) == 0.0, name
