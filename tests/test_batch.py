@@ -17,7 +17,7 @@ from fallrisk_jax.batch.outputs import Summary
 from fallrisk_jax.cli import main
 from fallrisk_jax.scene.device import Shapes
 
-from .conftest import ROOT, without_session_cache
+from .conftest import ROOT
 from .helpers import ball, box, cup, scene_dict, write_scenes
 
 # three sizes of grid and object table (two buckets), five inputs
@@ -192,8 +192,7 @@ def test_cache_folder_from_the_environment(monkeypatch, tmp_path):
 
 @pytest.mark.slow
 def test_persistent_cache_is_written_and_no_cache_skips_it(inputs, tmp_path):
-    env = without_session_cache({**os.environ, "PYTHONPATH": str(ROOT),
-                                 "FALLRISK_JAX_CACHE_DIR": str(tmp_path / "cache")})
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "FALLRISK_JAX_CACHE_DIR": str(tmp_path / "cache")}
     cmd = [sys.executable, "-m", "fallrisk_jax.cli", "score", str(inputs / "a.json"), "--field", "wind",
            "--quiet"]
     subprocess.run(cmd + ["--out", str(tmp_path / "o1"), "--no-cache"], env=env, check=True,

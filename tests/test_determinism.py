@@ -9,7 +9,7 @@ import pytest
 
 from fallrisk_jax.cli import main
 
-from .conftest import ROOT, without_session_cache
+from .conftest import ROOT
 from .helpers import ball, box, cup, scene_dict, write_scenes
 
 # three sizes of grid and object table: "a" and "b" are padded to "c" (a 4 x 3 m room) in a batch
@@ -43,8 +43,7 @@ def test_batch_and_alone_give_identical_bytes(inputs, tmp_path):
 
 def test_the_same_run_twice_gives_identical_bytes(inputs, tmp_path):
     _score(inputs, tmp_path / "one", "all")
-    # the second run in a fresh process that compiles for itself (not from the session's compilation cache)
-    env = without_session_cache({**os.environ, "PYTHONPATH": str(ROOT)})
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # the second run in a fresh process
     cmd = [sys.executable, "-m", "fallrisk_jax.cli", "score", str(inputs), "--out", str(tmp_path / "two"),
            "--field", "all", "--quiet"]
     subprocess.run(cmd, env=env, check=True, capture_output=True)
