@@ -18,7 +18,7 @@ from fallrisk_jax.cli import main
 from fallrisk_jax.scene.device import Shapes
 
 from .conftest import ROOT
-from .helpers import ball, box, cup, scene_dict, write_scenes
+from .helpers import TABLE, ball, box, cup, scene_dict, write_scenes
 
 # three sizes of grid and object table (two buckets), five inputs
 SCENES = {
@@ -214,3 +214,27 @@ def test_dask_local_cluster_gives_the_numbers_of_a_plain_run(inputs, alone, tmp_
         assert (tmp_path / "d" / k / "risk.json").read_bytes() == alone[k], k
     assert [r[0] for r in _summary(tmp_path / "d")[1:]] == [str(inputs / f"{k}.json") for k in sorted(SCENES)
                                                             for _ in SCENES[k]["objects"]]
+
+
+def test_inputs_with_one_key_stack_into_one_chunk(tmp_path):
+    """Two rooms alike but for their furniture's solid count (11 and 17: buckets 16 and 32): the scoring
+    program reads the solids (the wind's shelter rays), so the solids' count is part of the key; inputs with
+    one key have equal arrays and stack (``scene.device.stack_codes``), as the runner stacks a chunk."""
+    import jax
+    import numpy as np
+
+    from fallrisk_jax.batch.host import Settings, prepare
+    from fallrisk_jax.scene.device import stack_codes
+
+    def room(n_boards):
+        shelf = {"name": "shelf", "type": "shelf", "pos": [1.2, 1.0], "size": [0.8, 0.3, 1.8],
+                 "boards": [0.05 + 0.2 * i for i in range(n_boards)]}
+        return scene_dict([cup("c", (0.55, 0.35))], furniture=[TABLE, shelf], room={"size": [4.0, 3.0]})
+
+    write_scenes(tmp_path, {"few": room(2), "few2": room(3), "many": room(8)})
+    prep = {k: prepare(str(tmp_path / f"{k}.json"), Settings()) for k in ("few", "few2", "many")}
+    shapes = {k: [np.shape(x) for x in jax.tree_util.tree_leaves(p.host.solids)] for k, p in prep.items()}
+    assert shapes["few"] != shapes["many"]
+    assert prep["few"].key != prep["many"].key
+    assert prep["few"].key == prep["few2"].key and shapes["few"] == shapes["few2"]
+    assert stack_codes([prep["few"].host, prep["few2"].host]).solids.kind.shape[0] == 2

@@ -15,7 +15,7 @@ from fallrisk_jax.scene.device import Shapes
 K_MIN = 8  # objects: powers of two from 8
 NS_MIN = 16  # support surfaces: powers of two from 16
 P_MIN = 8  # half-planes per surface: powers of two from 8
-Q_MIN = 16  # occupancy solids (the rasteriser only): powers of two from 16
+Q_MIN = 16  # solids (the rasteriser and the wind's shelter rays): powers of two from 16
 # grid cells per axis, in units of grid.round_cells: about x1.5 / x1.33 steps (8 cells: 8, 16, 24, 32, 48,
 # 64, 96, 128, 192, ...), so a dimension is padded by at most half of itself
 GRID_STEPS = (1, 2, 3)
@@ -45,5 +45,6 @@ def bucket(own: Shapes, round_cells: int) -> Shapes:
 
 
 def score_key(s: Shapes) -> tuple:
-    """What the scoring program's compile depends on (the solids' count Q only enters the rasteriser)."""
-    return (s.K, s.Ns, s.P, s.grid)
+    """What the scoring program's compile depends on: every padded size, the solids' count ``Q`` too (the
+    wind's shelter rays are cast against the solids inside the program, ``engine.wind``)."""
+    return (s.K, s.Ns, s.P, s.Q, s.grid)
