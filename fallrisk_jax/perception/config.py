@@ -170,6 +170,12 @@ class PerceptionConfig:
     panel_thickness: float = 0.07  # m, a panel: thinner than this, wider than panel_width, taller than
     panel_width: float = 0.25  # m
     panel_height: float = 0.2  # m, panel_height
+    # a panel seen through depth noise (sensors known): its robust thickness (5-95 percentile across it) may
+    # be this many depth-noise sigmas (noise_k range^2 at its range) over panel_thickness; a point this many
+    # sigmas from a found panel's plane lies on it (furniture.on_panel)
+    panel_noise_sigmas: float = 4.0
+    panel_member_share: float = 0.8  # a component in a shelf with this share of its points on a panel's plane
+    panel_reach: float = 0.1  # m, ... along the panel's seen length continued by this, is part of that panel
     backrest_aspect: float = 0.25  # a backrest: thinner than this share of its width, wider and taller than
     backrest_width: float = 0.3  # m
     backrest_height: float = 0.3  # m

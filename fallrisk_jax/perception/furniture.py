@@ -126,12 +126,53 @@ def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
     return len(cells) / box < cfg.min_side_coverage
 
 
-def _is_panel(q: np.ndarray, z0: float, cfg: PerceptionConfig) -> bool:
-    """A thin vertical slab: a panel, or a backrest (wide, thin for its width, tall)."""
+def _is_panel(q: np.ndarray, z0: float, cfg: PerceptionConfig, noise: float = 0.0) -> bool:
+    """A thin vertical slab: a panel, or a backrest (wide, thin for its width, tall). ``noise``: the
+    depth-noise sigma (m) at the points' range (0: none known). Depth noise spreads a flat face along the
+    sight lines, so a panel seen from afar is as thick as its noise makes it: the slab's thickness is also
+    taken robustly (``_slab``: the 5-95 percentile spread across it) and allowed ``cfg.panel_noise_sigmas``
+    sigmas more."""
     e = _principal_extents(q)
     h = q[:, 2].max() - z0
-    return bool((e[0] < cfg.panel_thickness and e[1] > cfg.panel_width and h > cfg.panel_height) or
+    panel = e[0] < cfg.panel_thickness and e[1] > cfg.panel_width
+    if not panel and noise > 0 and len(q) >= 3:
+        _, _, half, thick = _slab(q)
+        panel = thick < cfg.panel_thickness + cfg.panel_noise_sigmas * noise and 2 * half > cfg.panel_width
+    return bool((panel and h > cfg.panel_height) or
                 (e[0] < cfg.backrest_aspect * e[1] and e[1] > cfg.backrest_width and h > cfg.backrest_height))
+
+
+def _slab(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The vertical slab of the points ``q`` [N, 3] (N >= 3): (centre xy [2], unit direction along it [2],
+    half-length (m, the 5-95 percentile spread along it, halved), thickness (m, the 5-95 percentile spread
+    across it))."""
+    xy = q[:, :2]
+    c = np.median(xy, axis=0)
+    _, vec = np.linalg.eigh(np.cov((xy - c).T))
+    u, n = vec[:, 1], vec[:, 0]
+    a, b = np.percentile((xy - c) @ u, [5.0, 95.0]), np.percentile((xy - c) @ n, [5.0, 95.0])
+    mid = c + 0.5 * (a[0] + a[1]) * u + 0.5 * (b[0] + b[1]) * n
+    return mid, u, 0.5 * float(a[1] - a[0]), float(b[1] - b[0])
+
+
+def on_panel(q: np.ndarray, lines: list, noise: float, cfg: PerceptionConfig) -> bool:
+    """Whether the points ``q`` lie on the plane of a panel found elsewhere in the shelf (``lines``: ``_slab``
+    of each panel, with its height range (z_lo, z_hi)): at least ``cfg.panel_member_share`` of them within
+    half the panel's thickness plus ``cfg.panel_noise_sigmas`` depth-noise sigmas (``noise``, m) of its mid
+    plane, along the panel's seen length continued by ``cfg.panel_reach`` (what stands in front of a panel
+    hides it, so a shelf's back is seen in pieces between the things on the board). A piece of the same back
+    or side panel, cut off by what stands in front of it, is furniture however small."""
+    if len(q) < 3:
+        return False
+    for mid, u, half, thick, z_lo, z_hi in lines:
+        d = q[:, :2] - mid
+        along = np.abs(d @ u) < half + cfg.panel_reach
+        across = np.abs(d @ np.array([-u[1], u[0]])) < 0.5 * thick + cfg.panel_noise_sigmas * noise
+        if z_hi < q[:, 2].min() - cfg.panel_reach or z_lo > q[:, 2].max() + cfg.panel_reach:
+            continue  # the panel's height range must reach the points' (the same shelf)
+        if np.mean(along & across) >= cfg.panel_member_share:
+            return True
+    return False
 
 
 def _edge_blocked(poly: np.ndarray, panel_xy: list, cfg: PerceptionConfig) -> np.ndarray:

@@ -16,10 +16,12 @@ from fallrisk_jax.perception.furniture import (
     _lift_onto_boards,
     _nothing_below,
     _resting_shape,
+    _slab,
     _sparse,
     _split_rim,
     _structure_tops,
     _wall_cells,
+    on_panel,
 )
 from fallrisk_jax.perception.geometry import _clusters, _edge_hugging, _min_area_rect, unique_cells
 from fallrisk_jax.perception.heightmap import _height_objects, _merge_fragments
@@ -124,6 +126,12 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     support_pt = np.zeros(nv, bool)
     objects_pts: list = []
     panels: list = [[] for _ in supports]
+    lines: list = []  # the panels found: (_slab of its points, z_lo, z_hi)
+
+    def noise(q):  # m, the depth-noise sigma at the points q (0: no sensor known)
+        if eyes is None or not len(eyes):
+            return 0.0
+        return cfg.noise_k * float(np.linalg.norm(eyes - q.mean(axis=0), axis=1).min()) ** 2
     z = p[:, 2]
     order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
     boards: list = []  # the supports done so far (higher ones): (index, height, hull, band)
@@ -179,7 +187,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 c = pts_l[lab_l == j]
                 q = p[c]
                 if len(c) < cfg.min_object_points or np.ptp(q[:, :2], axis=0).max() > cfg.max_object_extent \
-                        or _sparse(q, cfg) or _is_panel(q, supports[sj].z, cfg):
+                        or _sparse(q, cfg) or _is_panel(q, supports[sj].z, cfg, noise(q)):
                     taken[c] = True
                     continue
                 objects_pts.append((c, sj))
@@ -210,16 +218,17 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             # post) passes the board level
             through = head[si] < cfg.max_headroom and \
                 _below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > cfg.through_share
-            if _is_panel(q, r.z, cfg) or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece \
-                    or edge or through:
+            panel = _is_panel(q, r.z, cfg, noise(q))
+            if panel or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge or through:
                 if log.isEnabledFor(logging.DEBUG):
                     log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s "
                               "sparse %s wall %s edge %s through %s foot %.3f area %.3f", si, len(c),
                               np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(), q[:, 2].max(),
-                              _is_panel(q, r.z, cfg), ext, big, _sparse(q, cfg), wallpiece, edge, through,
+                              panel, ext, big, _sparse(q, cfg), wallpiece, edge, through,
                               foot, max(r.area, polygon_area(r.hull)))
-                if _is_panel(q, r.z, cfg):
+                if panel:
                     panels[si].append(q[:, :2])
+                    lines.append((*_slab(q), float(q[:, 2].min()), float(q[:, 2].max())))
                 taken[c] = True
                 continue
             # an object mostly outside the support is something else (a neighbouring piece of furniture),
@@ -285,8 +294,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         tall = bool(struct_top[0][main] > zmax + cfg.tall_structure_rise or
                     (struct_top[1][main] > cfg.tall_structure_extent
                      and ext < cfg.tall_structure_share * struct_top[1][main]))
-        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or _is_panel(q, 0.0, cfg) \
-                or _sparse(q, cfg) or tall:
+        if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or \
+                _is_panel(q, 0.0, cfg, noise(q)) or _sparse(q, cfg) or tall:
             in_obj[c] = True  # furniture
             continue
         under = False
@@ -308,6 +317,10 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             objects_pts.append((c, -1))
     is_floor = np.zeros(nv, bool)
     is_floor[cand[~in_obj[cand] & (np.abs(z[cand]) < band)]] = True
+    # in a shelf (a board above), a piece of a back or side panel found on some board, cut off by what stands
+    # in front of it: furniture (its points keep the furniture label)
+    objects_pts = [(c, si) for c, si in objects_pts if not (
+        si >= 0 and head[si] < cfg.max_headroom and on_panel(p[c], lines, noise(p[c]), cfg))]
     if eyes is not None and len(eyes):  # beyond the sensor's useful range the depth noise makes shapes up
         objects_pts = [(c, si) for c, si in objects_pts
                        if np.linalg.norm(eyes - p[c].mean(axis=0), axis=1).min() <= cfg.max_object_range]
