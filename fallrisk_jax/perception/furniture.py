@@ -155,27 +155,6 @@ def _slab(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     return mid, u, 0.5 * float(a[1] - a[0]), float(b[1] - b[0])
 
 
-def slab_continues(p: np.ndarray, q: np.ndarray, z_lo: float, z_hi: float, cfg: PerceptionConfig) -> float:
-    """Share of the ``cfg.obj_cell`` bins along the vertical slab of the points ``q`` (``_slab``) in which,
-    inside the same slab, scan points ``p`` lie between heights ``z_lo`` and ``z_hi`` (m): a panel goes on
-    past the board (below it, or above the board above), depth noise or not, where an object standing on the
-    board has the board's edge and empty space under it and the board above over it."""
-    if len(q) < 3:
-        return 0.0
-    mid, u, half, thick = _slab(q)
-    n = np.array([-u[1], u[0]])
-    r = half + 0.5 * thick
-    m = (p[:, 2] > z_lo) & (p[:, 2] < z_hi) & (np.abs(p[:, 0] - mid[0]) < r) & (np.abs(p[:, 1] - mid[1]) < r)
-    if not m.any():
-        return 0.0
-    d = p[m, :2] - mid
-    m2 = (np.abs(d @ u) <= half) & (np.abs(d @ n) <= 0.5 * thick)
-    tq = (q[:, :2] - mid) @ u
-    bins_q = np.unique(np.floor(tq[np.abs(tq) <= half] / cfg.obj_cell))
-    bins_p = np.unique(np.floor((d[m2] @ u) / cfg.obj_cell))
-    return float(np.isin(bins_q, bins_p).mean()) if len(bins_q) else 0.0
-
-
 def on_panel(q: np.ndarray, lines: list, noise: float, cfg: PerceptionConfig) -> bool:
     """Whether the points ``q`` lie on the plane of a panel found elsewhere in the shelf (``lines``: ``_slab``
     of each panel, with its height range (z_lo, z_hi)): at least ``cfg.panel_member_share`` of them within

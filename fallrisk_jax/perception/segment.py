@@ -22,7 +22,6 @@ from fallrisk_jax.perception.furniture import (
     _structure_tops,
     _wall_cells,
     on_panel,
-    slab_continues,
 )
 from fallrisk_jax.perception.geometry import _clusters, _edge_hugging, _min_area_rect, unique_cells
 from fallrisk_jax.perception.heightmap import _height_objects, _merge_fragments
@@ -194,11 +193,6 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 objects_pts.append((c, sj))
                 taken[c] = True
         in_obj = np.zeros(nv, bool)
-        # the scan's points that are not objects found on the boards above (searched before this one)
-        not_obj = np.ones(nv, bool)
-        for c, _ in objects_pts:
-            not_obj[c] = False
-        rest = p[not_obj]
         for c in comps:
             q = p[c]
             ext = np.ptp(q[:, :2], axis=0).max()
@@ -222,14 +216,8 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 (below_only and q[:, 2].max() - r.z < cfg.min_height_seen_from_below)
             # in a shelf (a board above), something the scan shows continuing under the board (a panel, a
             # post) passes the board level
-            # ... or, along its vertical slab, continuing above the board above (a back or side panel passes
-            # every board of the shelf; in bins along the slab, so that depth noise, which spreads a panel's
-            # points thin across many cells, does not hide it), not by what stands on that board
-            za = r.z + head[si] + cfg.board_thickness  # the board above
             through = head[si] < cfg.max_headroom and \
-                (_below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > cfg.through_share
-                 or slab_continues(rest, q, za + band + cfg.through_gap, za + cfg.below_depth, cfg)
-                 > cfg.through_share)
+                _below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > cfg.through_share
             panel = _is_panel(q, r.z, cfg, noise(q))
             if panel or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge or through:
                 if log.isEnabledFor(logging.DEBUG):
