@@ -59,27 +59,3 @@ def test_a_piece_of_a_found_panel_lies_on_it_and_a_thing_in_front_does_not():
     # the same plane far along it (another shelf against the same wall) is not this panel
     far = _noisy_panel(rng, 1.2, 1.35, 0.1, 0.38, sigma, n=200)
     assert not on_panel(far, lines, sigma, CFG)
-
-
-def _region(z: float, x0: float, x1: float, y0: float, y1: float, sigma: float = 0.003):
-    from fallrisk_jax.perception.supports import _Region
-
-    hull = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
-    return _Region(z, np.arange(100), (x1 - x0) * (y1 - y0), hull, max(x1 - x0, y1 - y0), sigma=sigma)
-
-
-def test_a_bottom_board_under_the_boards_of_its_shelf_is_a_support_and_a_low_mat_is_not():
-    from fallrisk_jax.perception.supports import select_supports
-
-    floor = _region(0.0, -3.0, 3.0, -3.0, 3.0)
-    bottom = _region(0.045, 0.0, 0.8, 0.0, 0.3)  # under min_support_height (5 cm)
-    board = _region(0.40, 0.0, 0.8, 0.0, 0.3)
-    mat = _region(0.045, 2.0, 2.8, 2.0, 2.3)  # as low and as large, nothing over it
-    noisy = _region(0.045, 0.0, 0.8, 0.0, 0.3, sigma=0.012)  # its band reaches down into the floor's
-    assert CFG.min_support_height > 0.045
-    def ids(regions):
-        return [id(r) for r in select_supports(regions, floor, CFG)]
-
-    assert ids([floor, bottom, board, mat]) == [id(bottom), id(board)]
-    assert ids([floor, noisy, board]) == [id(board)]
-    assert ids([floor, bottom, mat]) == []

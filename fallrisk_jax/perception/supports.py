@@ -210,25 +210,8 @@ def _top_board_outline(p: np.ndarray, supports: list, i: int, cfg: PerceptionCon
 
 def select_supports(regions: list, floor_region: _Region, cfg: PerceptionConfig) -> list:
     """The support surfaces: the horizontal regions other than the floor that are large and long enough and
-    above the floor by ``cfg.min_support_height``, lowest first (then largest first).
-
-    Lower down, a region is a support too when it is the bottom board of a stack of boards: clear of the
-    floor (its height band, ``max(cfg.plane_tol, cfg.band_sigmas sigma)``, above the floor's) and under a
-    board of the same furniture (a support over ``cfg.board_gap`` higher that overlaps it in xy, as
-    ``segment`` finds the board above). A shelf's bottom board may stand only a few centimetres above the
-    floor; a flat patch of floor noise or a mat has no board over it."""
-    big = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
-           and r.area >= cfg.min_support_area]
-    supports = [r for r in big if r.z > cfg.min_support_height]
-
-    def band(r):
-        return max(cfg.plane_tol, cfg.band_sigmas * r.sigma)
-
-    m = -cfg.board_overlap_margin
-    low = [r for r in big if r.z <= cfg.min_support_height and r.z - band(r) > band(floor_region)
-           and any(s.z > r.z + cfg.board_gap and (inside_convex(s.hull, r.hull, margin=m).any()
-                                                   or inside_convex(r.hull, s.hull, margin=m).any())
-                   for s in supports)]
-    supports = supports + low
+    above the floor by ``cfg.min_support_height``, lowest first (then largest first)."""
+    supports = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
+                and r.area >= cfg.min_support_area and r.z > cfg.min_support_height]
     supports.sort(key=lambda r: (r.z, -r.area))
     return supports
