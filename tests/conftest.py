@@ -25,3 +25,52 @@ def need_shared(sub: str = "") -> Path:
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     return need_shared()
+
+
+# ------------------------------------------------------------------------------------------ xdist scheduling
+# `make test` runs `-n auto --dist loadscope`: a module is one unit of work, so its module fixtures (a scene
+# built and scored once, one compile shared by its tests) are built on one worker. xdist hands the units out
+# largest first by their NUMBER of tests, which sends the slowest modules (a wheel build, fresh-process and
+# two-device subprocesses: one to four tests each, 30-60 s) last, and one worker finishes them while the
+# other idles. Instead the units go out by their measured cost (longest first, the classic LPT rule), and the
+# modules whose tests share no costly module fixture are split into one unit a test. Scheduling only: every
+# test runs, in its module's own order; a module missing here costs 0 and goes after those listed.
+# Costs: CPU seconds of each module in `make test` (tests' CPU with their subprocesses), rounded.
+MODULE_COST = {
+    "test_sharding.py": 120, "test_determinism.py": 105, "test_wheel.py": 56,
+}
+# no costly module fixture: each test is a unit of its own (two-device and fresh-process subprocesses)
+SPLIT_MODULES = {"test_sharding.py", "test_determinism.py"}
+
+
+def _module(nodeid: str) -> str:
+    return nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+
+
+def pytest_collection_modifyitems(config, items):
+    """Modules in decreasing cost (a stable sort: each module's tests keep their order)."""
+    items.sort(key=lambda it: -MODULE_COST.get(_module(it.nodeid), 0.0))
+
+
+try:
+    from xdist.scheduler import LoadScopeScheduling
+except ImportError:  # pragma: no cover - xdist is a dev dependency; without it there is nothing to schedule
+    LoadScopeScheduling = None
+
+if LoadScopeScheduling is not None:
+
+    class CostScopeScheduling(LoadScopeScheduling):
+        """``--dist loadscope`` with the units in collection order (cost order, above) and the modules in
+        SPLIT_MODULES split into one unit a test."""
+
+        def _split_scope(self, nodeid: str) -> str:
+            if _module(nodeid) in SPLIT_MODULES:
+                return nodeid
+            return super()._split_scope(nodeid)
+
+    @pytest.hookimpl(tryfirst=True)
+    def pytest_xdist_make_scheduler(config, log):
+        if config.getvalue("dist") != "loadscope":
+            return None
+        config.option.loadscopereorder = False  # keep the cost order of pytest_collection_modifyitems
+        return CostScopeScheduling(config, log)
