@@ -31,13 +31,25 @@ def shared_data() -> Path:
 # `make test` runs `-n auto --dist loadscope`: a module is one unit of work, so its module fixtures (a scene
 # built and scored once, one compile shared by its tests) are built on one worker. xdist hands the units out
 # largest first by their NUMBER of tests, which sends the slowest modules (a wheel build, fresh-process and
-# two-device subprocesses: one to four tests each, 30-60 s) last, and one worker finishes them while the
-# other idles. Instead the units go out by their measured cost (longest first, the classic LPT rule), and the
-# modules whose tests share no costly module fixture are split into one unit a test. Scheduling only: every
-# test runs, in its module's own order; a module missing here costs 0 and goes after those listed.
-# Costs: CPU seconds of each module in `make test` (tests' CPU with their subprocesses), rounded.
+# two-device subprocesses: one to four tests each, 30-60 s) last, where one worker can be left finishing
+# them while the other idles. Instead the units go out by their measured cost (longest first, the classic
+# LPT rule), and the modules whose tests share no costly module fixture are split into one unit a test.
+# Scheduling only: every test runs, in its module's own order; a module missing here costs 0 and goes after
+# those listed.
+# Costs: CPU seconds (user+sys, the tests' subprocesses included) of each module in one `make test` run
+# (-n 2 --dist loadscope, 694 tests, 1666 s in all); modules under 2 s are left out.
 MODULE_COST = {
-    "test_sharding.py": 120, "test_determinism.py": 105, "test_wheel.py": 56,
+    "test_pipeline.py": 151, "test_properties.py": 125, "test_sharding.py": 125, "test_batch.py": 124,
+    "test_determinism.py": 120, "test_paths.py": 116, "test_human.py": 97, "test_calibrate.py": 77,
+    "test_sensitivity.py": 67, "test_cli.py": 63, "test_stacks.py": 56, "test_perception.py": 47,
+    "test_sim.py": 43, "test_cli_fields.py": 42, "test_fields_risk.py": 41, "test_wheel.py": 39,
+    "test_wind_physics.py": 29, "test_calibrate_mujoco.py": 28, "test_physion_fit.py": 25,
+    "test_cli_output.py": 24, "test_validation.py": 24, "test_physics.py": 24, "test_ordered.py": 24,
+    "test_atomic.py": 24, "test_rankings.py": 23, "test_stacks_sim.py": 17, "test_cli_validate.py": 13,
+    "test_raster.py": 9, "test_fuzz_readers.py": 9, "test_risk_reference.py": 8, "test_quake_rocking.py": 6,
+    "test_api.py": 5, "test_human_sweeps.py": 5, "test_perception_stability.py": 4,
+    "test_perception_config.py": 4, "test_physics_shared.py": 4, "test_geom2d.py": 4, "test_viz.py": 4,
+    "test_perception_coverage.py": 3, "test_perception_resting.py": 3, "test_cli_errors.py": 2,
 }
 # no costly module fixture: each test is a unit of its own (two-device and fresh-process subprocesses)
 SPLIT_MODULES = {"test_sharding.py", "test_determinism.py"}
@@ -48,8 +60,10 @@ def _module(nodeid: str) -> str:
 
 
 def pytest_collection_modifyitems(config, items):
-    """Modules in decreasing cost (a stable sort: each module's tests keep their order)."""
-    items.sort(key=lambda it: -MODULE_COST.get(_module(it.nodeid), 0.0))
+    """On an xdist worker (whose collection order the scheduler below follows): modules in decreasing cost,
+    a stable sort, so each module's tests keep their order. A one-process run keeps pytest's order."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        items.sort(key=lambda it: -MODULE_COST.get(_module(it.nodeid), 0.0))
 
 
 try:
