@@ -123,16 +123,28 @@ def test_gradients_match_finite_differences_float64():
             check_grads(f, (p,), order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-3)
 
 
+BALL_CFG = load_config(None)  # the static config of both ball cases: earthquake.pga_g only starts Params
+
+
+@jax.jit
+def _ball_risk(prm, scene):
+    return total_risk(prm, scene, BALL_CFG, ("earthquake", "wind"), "risk_J")
+
+
 @pytest.mark.parametrize("pga", [0.012, 0.3])
 def test_a_balls_risk_has_finite_differences_gradients(pga):
     """A ball near a table corner under both quake branches (the pulse sum at 0.012 g, the Newmark cap at
-    0.3 g) and wind: gradients equal finite differences (float64) and the quake strength moves the risk."""
+    0.3 g) and wind: gradients equal finite differences (float64) and the quake strength moves the risk.
+    The strength is a Params leaf (init_params of a config with that pga_g), so both cases run one program."""
     with jax.enable_x64(True):
         cfg = load_config(None, {"earthquake.pga_g": pga})
         scene = build_scene(parse_scene(scene_dict([ball("g", (0.45, 0.25), r=0.08)])), cfg,
                             dtype=jnp.float64)
         p = init_params(cfg, dtype=jnp.float64)
-        f = jax.jit(lambda prm: total_risk(prm, scene, cfg, ("earthquake", "wind"), "risk_J"))
+        np.testing.assert_allclose(float(p.pga_g), pga, rtol=1e-12)
+
+        def f(prm):
+            return _ball_risk(prm, scene)
         g = jax.grad(f)(p)
         assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
         for name in ("log_mass_scale", "log_pga_g", "log_wind_speed"):
