@@ -53,6 +53,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine import fields as _fields
@@ -139,6 +140,65 @@ def _soft_box(q, lo, hi, ramp):
     return a * b
 
 
+# The limb kernel's support is a strip one step wide along the walking direction: only the cells of a few grid
+# lines through each object add to its sum. Walking directions w and w + 4 cross the same lines (|along| and
+# |perp| agree), so 4 line families cover the 8 directions. Family f: cell (i, j) = m (A, C) + t (B, D)
+# for the line index m and the position t along the line (``_FAMILY_LINES[f] = (A, B, C, D)``); an object at
+# fractional cell coordinates (qx, qy) (its cell's centre at integers) lies on line m = q_f = (qx, qy) .
+# ``_FAMILY_Q[f]``. The kernel is nonzero only where |along| < step * cell, i.e. |m - q_f| < 1 (straight) or
+# < 2 (diagonal): the lines round(q_f) + -3 .. 3 hold every such cell (with a margin for rounding).
+_FAMILY_LINES = np.array([(1, 0, 0, 1),     # w = 0, 4 (along x): lines of constant i, t = j
+                          (0, 1, 1, -1),    # w = 1, 5 (along x = y): lines of constant i + j, t = i
+                          (0, 1, 1, 0),     # w = 2, 6 (along y): lines of constant j, t = i
+                          (0, 1, 1, 1)],    # w = 3, 7 (along y = -x): lines of constant j - i, t = i
+                         dtype=np.int32)
+_FAMILY_Q = np.array([(1, 0), (1, 1), (0, 1), (-1, 1)], dtype=np.int32)
+_N_CAND = 3
+
+
+def _limb_passes(points: Array, half_width: Array, visits: Array, dirs: Array, origin: Array, cell: float,
+                 parts) -> list[Array]:
+    """``[K, 8]`` expected limb passes per trip for each ``(lateral [], reach, radius)`` of ``parts`` (see
+    ``limb_hits``): the direct sum over the cells of the kernel's support only (the lines of ``_FAMILY_LINES``
+    through each object), the geometry shared by the parts and by the walking directions w and w + 4."""
+    dtype = visits.dtype
+    X, Y = visits.shape
+    L = max(X, Y)
+    u, n, step = _walk_dirs(dtype)
+    fl = jnp.asarray(_FAMILY_LINES)
+    qx = lax.stop_gradient((points[:, 0] - origin[0]) / cell - 0.5)      # [K] fractional cell coordinates
+    qy = lax.stop_gradient((points[:, 1] - origin[1]) / cell - 0.5)
+    fq = _FAMILY_Q.astype(np.float32)
+    q = qx[:, None] * fq[None, :, 0] + qy[:, None] * fq[None, :, 1]       # [K, 4]
+    m = jnp.round(q).astype(jnp.int32)[:, :, None] + jnp.arange(-_N_CAND, _N_CAND + 1, dtype=jnp.int32)
+    m = m[..., None]                                                       # [K, 4, C, 1]
+    t = jnp.arange(L, dtype=jnp.int32)                                     # [L]
+    ii = m * fl[None, :, None, None, 0] + t * fl[None, :, None, None, 1]   # [K, 4, C, L]
+    jj = m * fl[None, :, None, None, 2] + t * fl[None, :, None, None, 3]
+    ok = (ii >= 0) & (ii < X) & (jj >= 0) & (jj < Y)
+    ic, jc = jnp.clip(ii, 0, X - 1), jnp.clip(jj, 0, Y - 1)
+    rx = points[:, 0, None, None, None] - (origin[0] + (ic.astype(dtype) + 0.5) * cell)
+    ry = points[:, 1, None, None, None] - (origin[1] + (jc.astype(dtype) + 0.5) * cell)
+    f = np.arange(4)
+    uf, nf = u[f][None, :, None, None], n[f][None, :, None, None]        # [1, 4, 1, 1, 2]
+    along = rx * uf[..., 0] + ry * uf[..., 1]
+    perp = rx * nf[..., 0] + ry * nf[..., 1]
+    lon = jnp.maximum(1.0 - jnp.abs(along) / (jnp.asarray(step[f], dtype)[None, :, None, None] * cell), 0.0)
+    wch = jnp.asarray(np.stack([f, f + 4], -1))[None, :, None, None, :]   # [1, 4, 1, 1, 2]: w, w + 4
+    flow = visits[ic[..., None], jc[..., None]] * dirs[ic[..., None], jc[..., None], wch]   # [K, 4, C, L, 2]
+    flow = jnp.where(ok[..., None], flow * lon[..., None], 0.0)
+    hw = jnp.stack([half_width[:, :4], half_width[:, 4:]], -1)[:, :, None, None, :]        # [K, 4, 1, 1, 2]
+    out = []
+    for lateral, reach, radius in parts:
+        r_eff = hw + radius
+        lo = lateral - r_eff
+        hi = lateral + reach + r_eff
+        lat = _soft_box(perp[..., None], lo, hi, cell) + _soft_box(-perp[..., None], lo, hi, cell)
+        s = jnp.sum(flow * lat, axis=(2, 3))                               # [K, 4, 2]
+        out.append(jnp.concatenate([s[..., 0], s[..., 1]], axis=1))        # [K, 8]
+    return out
+
+
 def limb_hits(points: Array, half_width: Array, visits: Array, dirs: Array, origin: Array, cell: float,
               lateral: Array, reach: float, radius: float) -> Array:
     """``[K, 8]`` expected passes of a limb (both sides) over each object per trip, by walking direction.
@@ -146,25 +206,7 @@ def limb_hits(points: Array, half_width: Array, visits: Array, dirs: Array, orig
     points [K, 2] object centres; half_width [K, 8] half the object's width across walking direction w;
     visits [X, Y], dirs [X, Y, 8] the primary field on cells of size ``cell`` from ``origin``.
     """
-    dtype = visits.dtype
-    X, Y = visits.shape
-    u, n, step = _walk_dirs(dtype)
-    cx = origin[0] + (jnp.arange(X, dtype=dtype) + 0.5) * cell
-    cy = origin[1] + (jnp.arange(Y, dtype=dtype) + 0.5) * cell
-    rx = points[:, 0, None, None] - cx[None, :, None]  # [K, X, 1]
-    ry = points[:, 1, None, None] - cy[None, None, :]  # [K, 1, Y]
-    flow = visits[..., None] * dirs  # [X, Y, 8]
-    out = []
-    for w in range(N_WALK):
-        along = rx * u[w, 0] + ry * u[w, 1]  # [K, X, Y]
-        perp = rx * n[w, 0] + ry * n[w, 1]
-        lon = jnp.maximum(1.0 - jnp.abs(along) / (step[w] * cell), 0.0)
-        r_eff = (half_width[:, w] + radius)[:, None, None]
-        lo = lateral - r_eff
-        hi = lateral + reach + r_eff
-        lat = _soft_box(perp, lo, hi, cell) + _soft_box(-perp, lo, hi, cell)
-        out.append(jnp.sum(flow[None, :, :, w] * lon * lat, axis=(1, 2)))
-    return jnp.stack(out, axis=1)
+    return _limb_passes(points, half_width, visits, dirs, origin, cell, [(lateral, reach, radius)])[0]
 
 
 def _height_hit(base, top, z_com, k: BodyKernel, pad: float):
@@ -187,18 +229,20 @@ def _swing_map(D: int) -> np.ndarray:
     return m
 
 
-def _limb_load(scene, geom, params, cfg, wg, vf, kernel: BodyKernel, m_limb, reach, radius, pad):
-    """(rate [K, D, S], W_trans [K, S], W_rot [K, S], above [K]) for one body part."""
+def _half_widths(geom, D: int) -> Array:
+    """``[K, 8]`` half the objects' widths across the 8 walking directions (from the D direction bins)."""
+    idx = np.arange(N_WALK) * D // N_WALK
+    if not np.all(idx * N_WALK == np.arange(N_WALK) * D):
+        return 0.5 * geom.width[:, np.round(np.arange(N_WALK) * D / N_WALK).astype(int) % D]
+    return 0.5 * geom.width[:, idx]
+
+
+def _limb_load(scene, geom, params, cfg, passes, kernel: BodyKernel, m_limb, pad):
+    """(rate [K, D, S], W_trans [K, S], W_rot [K, S], above [K]) for one body part from its ``passes``
+    [K, 8] (``limb_hits``)."""
     D = cfg.physics.n_directions
     dtype = geom.mass.dtype
     obj = scene.objects
-    idx = np.arange(N_WALK) * D // N_WALK
-    if not np.all(idx * N_WALK == np.arange(N_WALK) * D):
-        half_w = 0.5 * geom.width[:, np.round(np.arange(N_WALK) * D / N_WALK).astype(int) % D]
-    else:
-        half_w = 0.5 * geom.width[:, idx]
-    passes = limb_hits(obj.com[:, :2], half_w, vf.visits.astype(dtype), vf.directions.astype(dtype),
-                       wg.origin.astype(dtype), wg.cell, kernel.lateral_offset.astype(dtype), reach, radius)
     share, lever = _height_hit(obj.base_z, obj.base_z + geom.height, geom.z_com, kernel, pad)
     rate_dir = jnp.einsum("kw,j,wjd->kd", passes * share[:, None], kernel.swing_weights.astype(dtype),
                           jnp.asarray(_swing_map(D), dtype))
@@ -213,10 +257,15 @@ def _limb_load(scene, geom, params, cfg, wg, vf, kernel: BodyKernel, m_limb, rea
 def _load_from_primary(scene, geom, params, cfg, wg, vf) -> _fields.Load:
     h = cfg.human
     D = cfg.physics.n_directions
-    parts = [_limb_load(scene, geom, params, cfg, wg, vf, _BODY.hand, params.hand_mass, h.hand_reach_m,
-                        h.hand_radius_m, h.hand_band_pad_m),
-             _limb_load(scene, geom, params, cfg, wg, vf, _BODY.foot, params.foot_mass, h.foot_reach_m,
-                        h.foot_radius_m, h.foot_band_pad_m)]
+    dtype = geom.mass.dtype
+    # both limbs' passes in one direct sum (the kernel's support and geometry shared)
+    hand, foot = _limb_passes(
+        scene.objects.com[:, :2], _half_widths(geom, D), vf.visits.astype(dtype), vf.directions.astype(dtype),
+        wg.origin.astype(dtype), wg.cell,
+        [(_BODY.hand.lateral_offset.astype(dtype), h.hand_reach_m, h.hand_radius_m),
+         (_BODY.foot.lateral_offset.astype(dtype), h.foot_reach_m, h.foot_radius_m)])
+    parts = [_limb_load(scene, geom, params, cfg, hand, _BODY.hand, params.hand_mass, h.hand_band_pad_m),
+             _limb_load(scene, geom, params, cfg, foot, _BODY.foot, params.foot_mass, h.foot_band_pad_m)]
     rate = jnp.concatenate([p[0] for p in parts], axis=2)  # [K, D, S]
     w_t = jnp.concatenate([p[1] for p in parts], axis=1)  # [K, S]
     w_r = jnp.concatenate([p[2] for p in parts], axis=1)
