@@ -18,8 +18,9 @@ Pipeline
    derived from real motion capture), and a swinging limb reaches up to ``*_reach_m`` further out. An object
    is hit when its footprint (half its width across ``u_w``, plus the limb radius) overlaps that lateral band;
    along the line a triangular kernel of half-width one step counts each pass once. This is the convolution of
-   the visit field with the limb kernel, evaluated exactly at each object (a direct sum over cells on device,
-   which is cheaper than a full-grid FFT for tens of objects). It is zero wherever no walkable cell lies
+   the visit field with the limb kernel, evaluated exactly at each object (a direct sum on device over the
+   kernel's support only: the few grid lines through the object across which a limb passes, ``_limb_passes``;
+   cheaper than a full-grid FFT for tens of objects). It is zero wherever no walkable cell lies
    within ``lateral_offset + reach + r_limb + half width`` (+ half a cell of kernel softness): the centre of a
    large table is out of reach. Heights: a limb hits an object only when its height band (the mocap 5-95 %
    band, padded by ``*_band_pad_m``) overlaps the object's vertical extent; the share of the band that does is
