@@ -239,3 +239,90 @@ def test_an_object_scored_alone_keeps_its_shelter():
     assert whole[0, 0] < 1.0 and whole[0, D // 2] < 1.0  # b shelters a from -x, c from +x
     for k in range(3):
         np.testing.assert_allclose(np.asarray(expo(alone(scene, k)))[0], whole[k], atol=1e-6)
+
+
+def _derive_roll():
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import derive_wind_roll as d  # noqa: PLC0415
+    finally:
+        sys.path.remove(str(SCRIPTS))
+    return d
+
+
+def test_a_lying_cylinder_rolls_off_its_open_sides_by_the_roll_table():
+    """``wind.lying_roll_off`` against its closed form on hand-made edges (16 directions): toward ``u_d``
+    the rolling sides are ``d +- 4``; both open at 0.03 and 0.12 m: ``S(0.03) + S(0.12)`` over one (both
+    sides open), one open: ``2 S(0.03)`` (``Release.roll_off`` then halves it), none (walls, or the floor's
+    edgeless sides): 0. The table is a per-sense survival: 1/2 at 0, falling, and above 0 (no hard cut) even
+    1.5 m away."""
+    from types import SimpleNamespace
+
+    D = 16
+    s = np.full((3, D), 0.5, np.float32)
+    wall = np.zeros((3, D), bool)
+    s[0, 4], s[0, 12] = 0.03, 0.12  # object 0, toward d = 0: both sides open
+    s[1, 4], wall[1, 12] = 0.03, True  # object 1: the -90 deg side is a wall
+    wall[2, 4] = True
+    s[2, 12] = 1e9  # object 2: a wall and the floor's unbounded side
+    geom = SimpleNamespace(s_exit=jnp.asarray(s), wall=jnp.asarray(wall))
+    ag = np.asarray(W.lying_roll_off(geom))
+    S = lambda y: float(W.roll_survival(jnp.asarray(y, jnp.float32)))  # noqa: E731
+    assert ag[0, 0] == pytest.approx(S(0.03) + S(0.12), rel=1e-5)
+    assert ag[1, 0] == pytest.approx(min(2 * S(0.03), 1.0), rel=1e-5)
+    assert ag[2, 0] == 0.0
+    sv = np.asarray(W.roll_survival(jnp.linspace(0.0, 1.5, 31)))
+    assert sv[0] == pytest.approx(0.5) and np.all(np.diff(sv) <= 0) and sv[-1] > 0.0
+
+
+@pytest.mark.slow
+def test_the_roll_table_is_the_validators_lying_cylinders():
+    """The stored roll table (``data/wind_roll.json``) against a fresh run of its own experiment on the
+    validator (another seed, 4 cylinders, 10 trials): of the cylinders the reference wind toppled, the share
+    that drifted more than 0.04 m across the wind, and more than 0.1 m, within the Wilson 99 % interval of the
+    fresh count of the table's ``2 S(y)``."""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    from fallrisk_jax.fitting.metrics import wilson
+
+    d = _derive_roll()
+    e = np.abs(d.excursions(2, 10, seed=7, workers=1))
+    assert len(e) >= 12, len(e)  # the cylinders topple in most trials
+    for y in (0.04, 0.1):
+        lo, hi = wilson(int(np.sum(e > y)), len(e), z=2.576)
+        assert lo <= 2 * float(W.roll_survival(jnp.asarray(y))) <= hi, (y, np.mean(e > y), len(e))
+
+
+@pytest.mark.slow
+def test_a_bottle_toppled_along_an_edge_rolls_off_it_as_often_as_the_engine_says():
+    """Two bottles on two large boards, the reference wind toward +x (+-15 deg, the reference's given
+    direction) toppling them along a board edge that runs 0.045 m and 0.25 m beside them (+y; every other
+    edge far): lying on its side each drifts across the wind and rolls off that edge (a fall) as ``P(topple)
+    x S(s)`` says (``wind.lying_roll_off``). MuJoCo, 16 trials: the near bottle's falls within the Wilson 95 %
+    interval (widened by 0.05) of the engine's p_fall, the far one's at most one; the engine gives the far one
+    under 0.02 and, before the wind had any agitation, gave both 0. (Without the jitter, a heading along the
+    bottle's own axes, MuJoCo's toppled bottle stays on its line: the drift is the reference's, at headings
+    that do not line up with the body.)"""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.fitting.metrics import wilson
+    from fallrisk_jax.scene.device import build_scene
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import SceneSim, parse_field
+
+    r, H, gaps = 0.0305, 0.307, (0.045, 0.25)
+    boards = [{"name": f"b{i}", "type": "box", "pos": [0.0, 2.0 * i], "size": [1.5, 1.5, 1.0]}
+              for i in range(len(gaps))]
+    spec = parse_scene(scene_dict([cup(f"bottle{i}", (0.0, 0.75 - g), f"b{i}", r=r, h=H)
+                                   for i, g in enumerate(gaps)], boards))
+    cfg = load_config(None, {"wind.direction_deg": 0.0})
+    out = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("wind",))["wind"]
+    engine = np.asarray(out.p_fall)[:2]
+    assert engine[1] < 0.02 and engine[0] > 0.1, engine
+    sim = SceneSim(spec, parse_field("wind_12", direction_deg=0.0))
+    res = np.array([sim.trial([13, k]) for k in range(16)])  # [trial, fell / toppled, object]
+    fell = res[:, 0].sum(0)
+    lo, hi = wilson(int(fell[0]), 16)
+    assert lo - 0.05 <= engine[0] <= hi + 0.05, (fell, engine)
+    assert fell[1] <= 1, (fell, engine)

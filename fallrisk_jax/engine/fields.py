@@ -24,7 +24,8 @@ plug in by registering a function in ``FIELDS``.
 * ``wind``: the reference wind (``engine.wind``): drag on the area the five upwind shelter rays leave
   exposed; a block tips (at the gust's effective peak for its rocking rate) or slides (as a Coulomb block
   under the reference gusts), whichever its force thresholds put first; tables derived from the validator's
-  gust process (``data/gust_tables.json``).
+  gust process (``data/gust_tables.json``). A toppled cylinder drifts across the wind on its side and can
+  roll off an open side (the Load's agitation, ``data/wind_roll.json``).
 """
 from __future__ import annotations
 
@@ -52,6 +53,7 @@ from fallrisk_jax.engine.wind import (  # noqa: F401 (direction_weights, exposur
     wind_load,
     wind_tau,
 )
+from fallrisk_jax.engine.wind import lying_roll_off as wind_roll_off
 from fallrisk_jax.scene.device import FAR, Scene
 
 Array = jax.Array
@@ -67,8 +69,9 @@ class Load(NamedTuple):
     agitation: [], [K] or [K, D]: does the disturbance go on shaking an object after it toppled toward u_d
              far enough to roll it off? Times ``Release.roll_off`` (the share of its rolling sides that are
              open) it is the probability that a toppled cylinder rolls off (the earthquake:
-             ``lying_roll_off``, from the distribution of the rest of the quake's displacement; 0: a gust
-             along the axis of a fallen bottle, a single blow; 1: it rolls off whichever side is open).
+             ``lying_roll_off``, from the distribution of the rest of the quake's displacement; the wind:
+             ``wind.lying_roll_off``, from the drift of the validator's toppled cylinders across the wind;
+             0: a single blow; 1: it rolls off whichever side is open).
     common:  are the samples scene-wide events (sample ``(d, s)`` is the same quake or gust at every object,
              with the same weight)? Then an object resting on another falls with it in the very sample that
              drops its support (``risk.carry``); otherwise (the human field's per-object hits) the two falls
@@ -222,7 +225,7 @@ def lying_roll_off(geom: Geometry, params: Params, cfg: Config) -> Array:
 def wind(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> Load:
     """The reference wind (``engine.wind``): each gust sample in the sliding and in the tipping mode."""
     weight, w_slide, w_tip = wind_load(scene, geom, params, cfg)
-    return Load(weight, w_slide, w_tip, common=True)
+    return Load(weight, w_slide, w_tip, wind_roll_off(geom), common=True)
 
 
 FieldFn = Callable[[Scene, Geometry, Params, Config], Load]

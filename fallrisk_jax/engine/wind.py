@@ -22,6 +22,12 @@ something within 1 m removing a fifth of the drag. The closed forms here follow 
 * Sliding: a Coulomb block under the reference gusts travels ``A Psi(c)`` (``A = F_mean / m``, ``c^2 = mu g /
   A``; the same tables), a ball ``5/7`` of it against its rolling resistance; worth ``mu m g`` per metre
   against the sliding barrier ``mu m g s``.
+* A toppled cylinder (``Release.roll_off``): lying on its side with its axis about along the wind, it rolls
+  freely (the reference's cylinders have no rolling friction) and drifts across the wind for the rest of the
+  trial; it rolls off an open side at +-90 deg with the probability that its drift in that sense beats the
+  side's edge distance (``lying_roll_off``, the Load's ``agitation``; the drift's distribution measured on
+  the validator: ``data/wind_roll.json``, ``scripts/derive_wind_roll.py``). Before, the wind had no
+  agitation: a cylinder toppled toward a wall, or along an edge, stayed exactly where it landed.
 
 Each object's gust sample ``s`` is the quantile ``(s + 1/2) / n_speed`` of its distribution (the same level at
 every object: a strong gust is strong everywhere); the risk indicator compares them with the barriers at the
@@ -42,10 +48,11 @@ from fallrisk_jax.engine.ordered import ordered_mean
 from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import Geometry, barriers, directions, safe_sqrt
 from fallrisk_jax.errors import InputError
-from fallrisk_jax.scene.device import BOX, SPHERE, Scene, Solids
+from fallrisk_jax.scene.device import BOX, FAR, SPHERE, Scene, Solids
 
 Array = jax.Array
 TABLES = Path(__file__).resolve().parents[1] / "data" / "gust_tables.json"
+ROLL = Path(__file__).resolve().parents[1] / "data" / "wind_roll.json"
 # the reference gust process the tables were derived for, as config keys (``tables_for`` checks them)
 PROCESS_KEYS = {"duration": "duration_s", "gust": "gust_frac", "tau": "gust_time_s"}
 
@@ -240,6 +247,38 @@ def exposure(scene: Scene, geom: Geometry, cfg: Config) -> Array:
         return jax.vmap(per_dir)(u, half_w)
 
     return jax.vmap(one)(obj.com, 0.5 * geom.width, 0.5 * geom.height, jnp.arange(K))
+
+
+def roll_survival(y: Array) -> Array:
+    """``P(excursion in one sense > y)`` (``y`` in m) of a cylinder the reference wind toppled
+    (``data/wind_roll.json``, ``scripts/derive_wind_roll.py``): its log interpolated linearly in ``y`` and,
+    past the table, extrapolated along its last (exponential) slope; held at ``y <= 0``."""
+    d = _load(str(ROLL))
+    ys, p = np.asarray(d["roll_y"]), np.asarray(d["roll"])
+    logp = np.log(p)
+    slope = (logp[-1] - logp[-2]) / (ys[-1] - ys[-2])
+    yc = jnp.maximum(y, 0.0)
+    inside = jnp.interp(yc, jnp.asarray(ys, y.dtype), jnp.asarray(logp, y.dtype))
+    beyond = logp[-1] + slope * (yc - ys[-1])
+    return jnp.exp(jnp.where(yc > ys[-1], beyond, inside))
+
+
+def lying_roll_off(geom: Geometry) -> Array:
+    """``[K, D]``: the wind's ``Load.agitation``: the probability that a cylinder toppled toward ``u_d``
+    rolls off one of its open rolling sides (``+-90 deg``, no wall, not the floor), over the share of open
+    sides ``Release.roll_off`` already counts (their product is that probability).
+
+    Lying on its side with its axis about along the wind, it rolls freely (no rolling friction in the
+    reference) and drifts across the wind for the rest of the trial; it leaves toward a side with the
+    probability that the excursion in that sense beats the side's edge distance ``s_exit``
+    (``roll_survival``, measured on the validator), the two sides' shares adding up. The earthquake's
+    counterpart is ``fields.lying_roll_off``."""
+    D = geom.s_exit.shape[1]
+    open_ = (1.0 - geom.wall.astype(geom.s_exit.dtype)) * (geom.s_exit < 0.5 * FAR)
+    p_side = open_ * roll_survival(jnp.where(open_ > 0, geom.s_exit, 0.0))
+    n_open = jnp.roll(open_, -(D // 4), axis=1) + jnp.roll(open_, D // 4, axis=1)
+    p = jnp.minimum(jnp.roll(p_side, -(D // 4), axis=1) + jnp.roll(p_side, D // 4, axis=1), 1.0)
+    return jnp.where(n_open > 0, jnp.minimum(p / jnp.maximum(0.5 * n_open, 1e-9), 1.0), 0.0)
 
 
 def wind_load(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> tuple[Array, Array, Array]:
