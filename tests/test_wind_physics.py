@@ -251,26 +251,36 @@ def _derive_roll():
 
 
 def test_a_lying_cylinder_rolls_off_its_open_sides_by_the_roll_table():
-    """``wind.lying_roll_off`` against its closed form on hand-made edges (16 directions): toward ``u_d``
-    the rolling sides are ``d +- 4``; both open at 0.03 and 0.12 m: ``S(0.03) + S(0.12)`` over one (both
-    sides open), one open: ``2 S(0.03)`` (``Release.roll_off`` then halves it), none (walls, or the floor's
-    edgeless sides): 0. The table is a per-sense survival: 1/2 at 0, falling, and above 0 (no hard cut) even
-    1.5 m away."""
+    """``wind.lying_roll_off`` against its closed form on a square support of half-side 0.3 m (16
+    directions; its ``s_exit`` points lie on the square, corners included, so the outline is the square).
+    Toppled toward ``u_0`` (+x) a cylinder lies ``d + h`` = 0.2 m ahead and rolls along +-y: both edges 0.3 m
+    away wherever it stood along x, so ``2 S(0.3)`` over the two open sides, even for one standing 0.05 m
+    from the edge behind it (it rolls from where it lies, not toward that edge); the +y edge a wall: ``S(0.3)``
+    over one open side; the floor (no edges): 0. The table is a per-sense survival: 1/2 at 0, falling, and
+    above 0 (no hard cut) even 1.5 m away."""
     from types import SimpleNamespace
 
-    D = 16
-    s = np.full((3, D), 0.5, np.float32)
-    wall = np.zeros((3, D), bool)
-    s[0, 4], s[0, 12] = 0.03, 0.12  # object 0, toward d = 0: both sides open
-    s[1, 4], wall[1, 12] = 0.03, True  # object 1: the -90 deg side is a wall
-    wall[2, 4] = True
-    s[2, 12] = 1e9  # object 2: a wall and the floor's unbounded side
-    geom = SimpleNamespace(s_exit=jnp.asarray(s), wall=jnp.asarray(wall))
+    D, a = 16, 0.3
+    ang = 2 * np.pi * np.arange(D) / D
+    u = np.stack([np.cos(ang), np.sin(ang)], -1)
+
+    def exits(cx):  # distance from (cx, 0) inside the square |x|, |y| <= a to its outline along each u_k
+        with np.errstate(divide="ignore"):
+            tx = np.where(u[:, 0] > 0, (a - cx) / u[:, 0], np.where(u[:, 0] < 0, (-a - cx) / u[:, 0], np.inf))
+            ty = np.where(u[:, 1] != 0, a / np.abs(u[:, 1]), np.inf)
+        return np.minimum(tx, ty)
+
+    s = np.stack([exits(0.0), exits(-0.25), exits(0.0), np.full(D, 1e9)]).astype(np.float32)
+    wall = np.zeros((4, D), bool)
+    wall[2, 3:6] = True  # object 2: the +y side (directions 3-5) is a wall
+    geom = SimpleNamespace(s_exit=jnp.asarray(s), wall=jnp.asarray(wall),
+                           d_tip=jnp.full((4, D), 0.03, jnp.float32), h=jnp.full((4,), 0.17, jnp.float32))
     ag = np.asarray(W.lying_roll_off(geom))
-    S = lambda y: float(W.roll_survival(jnp.asarray(y, jnp.float32)))  # noqa: E731
-    assert ag[0, 0] == pytest.approx(S(0.03) + S(0.12), rel=1e-5)
-    assert ag[1, 0] == pytest.approx(min(2 * S(0.03), 1.0), rel=1e-5)
-    assert ag[2, 0] == 0.0
+    S = float(W.roll_survival(jnp.asarray(a, jnp.float32)))
+    assert ag[0, 0] == pytest.approx(2 * S, rel=1e-4)
+    assert ag[1, 0] == pytest.approx(2 * S, rel=1e-4)  # stood 0.05 m from the -x edge
+    assert ag[2, 0] == pytest.approx(2 * S, rel=1e-4)  # S(0.3) over Release.roll_off's 1/2
+    assert ag[3, 0] == 0.0
     sv = np.asarray(W.roll_survival(jnp.linspace(0.0, 1.5, 31)))
     assert sv[0] == pytest.approx(0.5) and np.all(np.diff(sv) <= 0) and sv[-1] > 0.0
 

@@ -270,14 +270,51 @@ def lying_roll_off(geom: Geometry) -> Array:
 
     Lying on its side with its axis about along the wind, it rolls freely (no rolling friction in the
     reference) and drifts across the wind for the rest of the trial; it leaves toward a side with the
-    probability that the excursion in that sense beats the side's edge distance ``s_exit``
-    (``roll_survival``, measured on the validator), the two sides' shares adding up. The earthquake's
-    counterpart is ``fields.lying_roll_off``."""
-    D = geom.s_exit.shape[1]
-    open_ = (1.0 - geom.wall.astype(geom.s_exit.dtype)) * (geom.s_exit < 0.5 * FAR)
-    p_side = open_ * roll_survival(jnp.where(open_ > 0, geom.s_exit, 0.0))
+    probability that the excursion in that sense beats that side's edge distance (``roll_survival``,
+    measured on the validator), the two sides' shares adding up. The roll starts where it lies: its centre
+    ``d + h`` along ``u_d`` from where it stood (no farther than the support's edge or wall that way), so the
+    edge distance is measured from there, across ``u_d``, to the support's outline (the polygon through the
+    ``D`` points ``s_exit u_k``; an edge is open where neither end is a wall): a bottle toppled away from an
+    edge beside it rolls away from that edge too. The earthquake's counterpart is ``fields.lying_roll_off``.
+    """
+    s, wall = geom.s_exit, geom.wall
+    K, D = s.shape
+    dt = s.dtype
+    ang = 2.0 * jnp.pi * jnp.arange(D, dtype=dt) / D
+    u = jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)  # [D, 2]
+    bounded = s < 0.5 * FAR
+    open_ = (1.0 - wall.astype(dt)) * bounded  # [K, D]
+    b = jnp.where(bounded, s, 0.0)[..., None] * u  # [K, D, 2] outline points
+    e = jnp.roll(b, -1, axis=1) - b  # [K, D, 2] outline edges k -> k + 1
+    edge_open = open_ * jnp.roll(open_, -1, axis=1)  # [K, D]
+    lie = jnp.minimum(geom.d_tip + geom.h[:, None], jnp.where(bounded, s, 0.0))  # [K, D] where its centre lies
+    p0 = lie[..., None] * u  # [K, D, 2]
+
+    def cross(a, c):
+        return a[..., 0] * c[..., 1] - a[..., 1] * c[..., 0]
+
+    def side(v):  # v [D, 2]: the rolling direction for each toppling direction
+        rel = b[:, None, :, :] - p0[:, :, None, :]  # [K, D(topple), D(edge), 2]
+        ee = e[:, None, :, :]
+        vv = v[None, :, None, :]
+        den = cross(vv, ee)
+        ok = jnp.abs(den) > 1e-12
+        den = jnp.where(ok, den, 1.0)
+        t = cross(rel, ee) / den
+        w = cross(rel, vv) / den
+        hit = ok & (t > 0.0) & (w >= 0.0) & (w <= 1.0) & (jnp.sum(ee * ee, -1) > 0.0)
+        t = jnp.where(hit, t, jnp.inf)
+        k = jnp.argmin(t, axis=-1)  # [K, D] the edge it meets first
+        t_hit = jnp.take_along_axis(t, k[..., None], -1)[..., 0]
+        is_open = jnp.take_along_axis(jnp.broadcast_to(edge_open[:, None, :], t.shape), k[..., None],
+                                      -1)[..., 0] * jnp.isfinite(t_hit)
+        return is_open, is_open * roll_survival(jnp.where(is_open > 0, t_hit, 0.0))  # [K, D]
+
+    _, p_l = side(jnp.roll(u, -(D // 4), axis=0))  # rolling toward u_{d + D/4}
+    _, p_r = side(jnp.roll(u, D // 4, axis=0))
+    p = jnp.minimum(p_l + p_r, 1.0)
+    # over Release.roll_off's share of open sides (its sides at +-90 deg seen from where it stood)
     n_open = jnp.roll(open_, -(D // 4), axis=1) + jnp.roll(open_, D // 4, axis=1)
-    p = jnp.minimum(jnp.roll(p_side, -(D // 4), axis=1) + jnp.roll(p_side, D // 4, axis=1), 1.0)
     return jnp.where(n_open > 0, jnp.minimum(p / jnp.maximum(0.5 * n_open, 1e-9), 1.0), 0.0)
 
 
