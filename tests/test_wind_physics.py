@@ -255,7 +255,7 @@ def test_a_lying_cylinder_rolls_off_its_open_sides_by_the_roll_table():
     directions; its ``s_exit`` points lie on the square, corners included, so the outline is the square).
     Toppled toward ``u_0`` (+x) a cylinder lies ``d + h`` = 0.2 m ahead and rolls along +-y: both edges 0.3 m
     away wherever it stood along x, so ``2 S(0.3)`` over the two open sides, even for one standing 0.05 m
-    from the edge behind it (it rolls from where it lies, not toward that edge); the +y edge a wall: ``S(0.3)``
+    from the edge behind it (it rolls from where it lies); the +y edge a wall: ``S(0.3)``
     over one open side; the floor (no edges): 0. The table is a per-sense survival: 1/2 at 0, falling, and
     above 0 (no hard cut) even 1.5 m away."""
     from types import SimpleNamespace

@@ -287,7 +287,7 @@ def lying_roll_off(geom: Geometry) -> Array:
     b = jnp.where(bounded, s, 0.0)[..., None] * u  # [K, D, 2] outline points
     e = jnp.roll(b, -1, axis=1) - b  # [K, D, 2] outline edges k -> k + 1
     edge_open = open_ * jnp.roll(open_, -1, axis=1)  # [K, D]
-    lie = jnp.minimum(geom.d_tip + geom.h[:, None], jnp.where(bounded, s, 0.0))  # [K, D] where its centre lies
+    lie = jnp.minimum(geom.d_tip + geom.h[:, None], jnp.where(bounded, s, 0.0))  # [K, D] its centre lying
     p0 = lie[..., None] * u  # [K, D, 2]
 
     def cross(a, c):
