@@ -273,9 +273,11 @@ def test_a_lying_cylinder_rolls_off_its_open_sides_by_the_roll_table():
     s = np.stack([exits(0.0), exits(-0.25), exits(0.0), np.full(D, 1e9)]).astype(np.float32)
     wall = np.zeros((4, D), bool)
     wall[2, 3:6] = True  # object 2: the +y side (directions 3-5) is a wall
-    geom = SimpleNamespace(s_exit=jnp.asarray(s), wall=jnp.asarray(wall),
-                           d_tip=jnp.full((4, D), 0.03, jnp.float32), h=jnp.full((4,), 0.17, jnp.float32))
-    ag = np.asarray(W.lying_roll_off(geom))
+    import jax
+
+    roll = jax.jit(lambda s, w, d, h: W.lying_roll_off(SimpleNamespace(s_exit=s, wall=w, d_tip=d, h=h)))
+    ag = np.asarray(roll(jnp.asarray(s), jnp.asarray(wall), jnp.full((4, D), 0.03, jnp.float32),
+                         jnp.full((4,), 0.17, jnp.float32)))
     S = float(W.roll_survival(jnp.asarray(a, jnp.float32)))
     assert ag[0, 0] == pytest.approx(2 * S, rel=1e-4)
     assert ag[1, 0] == pytest.approx(2 * S, rel=1e-4)  # stood 0.05 m from the -x edge
