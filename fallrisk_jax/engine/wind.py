@@ -302,7 +302,9 @@ def lying_roll_off(geom: Geometry) -> Array:
         den = jnp.where(ok, den, 1.0)
         t = cross(rel, ee) / den
         w = cross(rel, vv) / den
-        hit = ok & (t > 0.0) & (w >= 0.0) & (w <= 1.0) & (jnp.sum(ee * ee, -1) > 0.0)
+        # past 0.1 mm: a cylinder lying against a wall starts on the outline, whose own edge there must not
+        # count (t ~ 0 either side of 0 by rounding, jitted or not); a ray through a vertex meets both edges
+        hit = ok & (t > 1e-4) & (w >= -1e-6) & (w <= 1.0 + 1e-6) & (jnp.sum(ee * ee, -1) > 0.0)
         t = jnp.where(hit, t, jnp.inf)
         k = jnp.argmin(t, axis=-1)  # [K, D] the edge it meets first
         t_hit = jnp.take_along_axis(t, k[..., None], -1)[..., 0]
