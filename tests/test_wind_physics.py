@@ -239,3 +239,102 @@ def test_an_object_scored_alone_keeps_its_shelter():
     assert whole[0, 0] < 1.0 and whole[0, D // 2] < 1.0  # b shelters a from -x, c from +x
     for k in range(3):
         np.testing.assert_allclose(np.asarray(expo(alone(scene, k)))[0], whole[k], atol=1e-6)
+
+
+def _derive_roll():
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import derive_wind_roll as d  # noqa: PLC0415
+    finally:
+        sys.path.remove(str(SCRIPTS))
+    return d
+
+
+def test_a_lying_cylinder_rolls_off_its_open_sides_by_the_roll_table():
+    """``wind.lying_roll_off`` against its closed form on a square support of half-side 0.3 m (16
+    directions; its ``s_exit`` points lie on the square, corners included, so the outline is the square).
+    Toppled toward ``u_0`` (+x) a cylinder lies ``d + h`` = 0.2 m ahead and rolls along +-y: both edges 0.3 m
+    away wherever it stood along x, so ``2 S(0.3)`` over the two open sides, even for one standing 0.05 m
+    from the edge behind it (it rolls from where it lies); the +y edge a wall: ``S(0.3)``
+    over one open side; the floor (no edges): 0. The table is a per-sense survival: 1/2 at 0, falling, and
+    above 0 (no hard cut) even 1.5 m away."""
+    from types import SimpleNamespace
+
+    D, a = 16, 0.3
+    ang = 2 * np.pi * np.arange(D) / D
+    u = np.stack([np.cos(ang), np.sin(ang)], -1)
+
+    def exits(cx):  # distance from (cx, 0) inside the square |x|, |y| <= a to its outline along each u_k
+        with np.errstate(divide="ignore"):
+            tx = np.where(u[:, 0] > 0, (a - cx) / u[:, 0], np.where(u[:, 0] < 0, (-a - cx) / u[:, 0], np.inf))
+            ty = np.where(u[:, 1] != 0, a / np.abs(u[:, 1]), np.inf)
+        return np.minimum(tx, ty)
+
+    s = np.stack([exits(0.0), exits(-0.25), exits(0.0), np.full(D, 1e9)]).astype(np.float32)
+    wall = np.zeros((4, D), bool)
+    wall[2, 3:6] = True  # object 2: the +y side (directions 3-5) is a wall
+    import jax
+
+    roll = jax.jit(lambda s, w, d, h: W.lying_roll_off(SimpleNamespace(s_exit=s, wall=w, d_tip=d, h=h)))
+    ag = np.asarray(roll(jnp.asarray(s), jnp.asarray(wall), jnp.full((4, D), 0.03, jnp.float32),
+                         jnp.full((4,), 0.17, jnp.float32)))
+    S = float(W.roll_survival(jnp.asarray(a, jnp.float32)))
+    assert ag[0, 0] == pytest.approx(2 * S, rel=1e-4)
+    assert ag[1, 0] == pytest.approx(2 * S, rel=1e-4)  # stood 0.05 m from the -x edge
+    assert ag[2, 0] == pytest.approx(2 * S, rel=1e-4)  # S(0.3) over Release.roll_off's 1/2
+    assert ag[3, 0] == 0.0
+    sv = np.asarray(W.roll_survival(jnp.linspace(0.0, 1.5, 31)))
+    assert sv[0] == pytest.approx(0.5) and np.all(np.diff(sv) <= 0) and sv[-1] > 0.0
+
+
+@pytest.mark.slow
+def test_the_roll_table_is_the_validators_lying_cylinders():
+    """The stored roll table (``data/wind_roll.json``) against a fresh run of its own experiment on the
+    validator (another seed, 4 cylinders, 10 trials): of the cylinders the reference wind toppled, the share
+    that drifted more than 0.04 m across the wind, and more than 0.1 m, within the Wilson 99 % interval of the
+    fresh count of the table's ``2 S(y)``."""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    from fallrisk_jax.fitting.metrics import wilson
+
+    d = _derive_roll()
+    e = np.abs(d.excursions(2, 10, seed=7, workers=1))
+    assert len(e) >= 12, len(e)  # the cylinders topple in most trials
+    for y in (0.04, 0.1):
+        lo, hi = wilson(int(np.sum(e > y)), len(e), z=2.576)
+        assert lo <= 2 * float(W.roll_survival(jnp.asarray(y))) <= hi, (y, np.mean(e > y), len(e))
+
+
+@pytest.mark.slow
+def test_a_bottle_toppled_along_an_edge_rolls_off_it_as_often_as_the_engine_says():
+    """Two bottles on two large boards, the reference wind toward +x (+-15 deg, the reference's given
+    direction) toppling them along a board edge that runs 0.045 m and 0.25 m beside them (+y; every other
+    edge far): lying on its side each drifts across the wind and rolls off that edge (a fall) as ``P(topple)
+    x S(s)`` says (``wind.lying_roll_off``). MuJoCo, 16 trials: the near bottle's falls within the Wilson 95 %
+    interval (widened by 0.05) of the engine's p_fall, the far one's at most one; the engine gives the far one
+    under 0.02 and, before the wind had any agitation, gave both 0. (Without the jitter, a heading along the
+    bottle's own axes, MuJoCo's toppled bottle stays on its line: the drift is the reference's, at headings
+    that do not line up with the body.)"""
+    pytest.importorskip("mujoco", reason="the validator needs the optional extra 'sim' (mujoco)")
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import score_jit
+    from fallrisk_jax.fitting.metrics import wilson
+    from fallrisk_jax.scene.device import build_scene
+    from fallrisk_jax.scene.spec import parse_scene
+    from fallrisk_jax.validate.sim import SceneSim, parse_field
+
+    r, H, gaps = 0.0305, 0.307, (0.045, 0.25)
+    boards = [{"name": f"b{i}", "type": "box", "pos": [0.0, 2.0 * i], "size": [1.5, 1.5, 1.0]}
+              for i in range(len(gaps))]
+    spec = parse_scene(scene_dict([cup(f"bottle{i}", (0.0, 0.75 - g), f"b{i}", r=r, h=H)
+                                   for i, g in enumerate(gaps)], boards))
+    cfg = load_config(None, {"wind.direction_deg": 0.0})
+    out = score_jit(build_scene(spec, cfg), init_params(cfg), cfg, ("wind",))["wind"]
+    engine = np.asarray(out.p_fall)[:2]
+    assert engine[1] < 0.02 and engine[0] > 0.1, engine
+    sim = SceneSim(spec, parse_field("wind_12", direction_deg=0.0))
+    res = np.array([sim.trial([13, k]) for k in range(16)])  # [trial, fell / toppled, object]
+    fell = res[:, 0].sum(0)
+    lo, hi = wilson(int(fell[0]), 16)
+    assert lo - 0.05 <= engine[0] <= hi + 0.05, (fell, engine)
+    assert fell[1] <= 1, (fell, engine)
