@@ -16,13 +16,19 @@ from .helpers import ball, box, cup, run, scene_dict
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
-def _derive():
+def _script(name: str):
+    """A derivation script under scripts/ imported as a module (its reference functions, not its CLI)."""
+    import importlib
+
     sys.path.insert(0, str(SCRIPTS))
     try:
-        import derive_wind_tables as d  # noqa: PLC0415
+        return importlib.import_module(name)
     finally:
         sys.path.remove(str(SCRIPTS))
-    return d
+
+
+def _derive():
+    return _script("derive_wind_tables")
 
 
 def test_gust_tables_are_the_reference_process():
@@ -242,12 +248,7 @@ def test_an_object_scored_alone_keeps_its_shelter():
 
 
 def _derive_roll():
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        import derive_wind_roll as d  # noqa: PLC0415
-    finally:
-        sys.path.remove(str(SCRIPTS))
-    return d
+    return _script("derive_wind_roll")
 
 
 def test_a_lying_cylinder_rolls_off_its_open_sides_by_the_roll_table():
