@@ -42,6 +42,7 @@ from fallrisk_jax.engine.params import Params
 from fallrisk_jax.engine.physics import (
     Geometry,
     barriers,
+    per_open_side,
     pulse_excess_velocity,
     rocking_pulse_ratio,
     safe_sqrt,
@@ -216,9 +217,7 @@ def lying_roll_off(geom: Geometry, params: Params, cfg: Config) -> Array:
     t0 = (1.0 - params.roll_after_share) * QUAKE_RECORD_S
     open_ = (1.0 - geom.wall.astype(scale.dtype)) * (geom.s_exit < 0.5 * FAR)
     p_side = open_ * roll_survival(geom.s_exit / scale, t0)
-    n_open = jnp.roll(open_, -(D // 4), axis=1) + jnp.roll(open_, D // 4, axis=1)
-    p = jnp.minimum(jnp.roll(p_side, -(D // 4), axis=1) + jnp.roll(p_side, D // 4, axis=1), 1.0)
-    return jnp.where(n_open > 0, jnp.minimum(p / jnp.maximum(0.5 * n_open, 1e-9), 1.0), 0.0)
+    return per_open_side(jnp.roll(p_side, -(D // 4), axis=1) + jnp.roll(p_side, D // 4, axis=1), open_)
 
 
 # ------------------------------------------------------------------------------------------------ wind

@@ -48,6 +48,17 @@ def directions(n: int, dtype=jnp.float32) -> Array:
     return jnp.stack([jnp.cos(t), jnp.sin(t)], axis=-1)
 
 
+def per_open_side(p: Array, open_: Array) -> Array:
+    """``[K, D]``: a toppled cylinder's chance ``p`` (both rolling sides' shares summed, capped at 1) of
+    rolling off a side, as a ``Load.agitation``: over the share of its two rolling sides (``+-90 deg`` of
+    ``u_d``) that are open (``open_ [K, D]`` in [0, 1]), which ``Release.roll_off`` already multiplies in; 0
+    with no open side. The earthquake's and the wind's ``lying_roll_off`` both end here."""
+    D = open_.shape[1]
+    n_open = jnp.roll(open_, -(D // 4), axis=1) + jnp.roll(open_, D // 4, axis=1)
+    p = jnp.minimum(p, 1.0)
+    return jnp.where(n_open > 0, jnp.minimum(p / jnp.maximum(0.5 * n_open, 1e-9), 1.0), 0.0)
+
+
 # ------------------------------------------------------------------------------------------------ impacts
 def impact_work(m_limb: Array, speed: Array, m_obj: Array, lever: Array, inertia: Array,
                 restitution: Array) -> tuple[Array, Array]:

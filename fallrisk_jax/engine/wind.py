@@ -46,7 +46,7 @@ import numpy as np
 from fallrisk_jax.config import Config
 from fallrisk_jax.engine.ordered import ordered_mean
 from fallrisk_jax.engine.params import Params
-from fallrisk_jax.engine.physics import Geometry, barriers, directions, safe_sqrt
+from fallrisk_jax.engine.physics import Geometry, barriers, directions, per_open_side, safe_sqrt
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.scene.device import BOX, FAR, SPHERE, Scene, Solids
 
@@ -278,10 +278,9 @@ def lying_roll_off(geom: Geometry) -> Array:
     edge beside it rolls away from that edge too. The earthquake's counterpart is ``fields.lying_roll_off``.
     """
     s, wall = geom.s_exit, geom.wall
-    K, D = s.shape
+    D = s.shape[1]
     dt = s.dtype
-    ang = 2.0 * jnp.pi * jnp.arange(D, dtype=dt) / D
-    u = jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)  # [D, 2]
+    u = directions(D, dt)  # [D, 2]
     bounded = s < 0.5 * FAR
     open_ = (1.0 - wall.astype(dt)) * bounded  # [K, D]
     b = jnp.where(bounded, s, 0.0)[..., None] * u  # [K, D, 2] outline points
@@ -310,14 +309,10 @@ def lying_roll_off(geom: Geometry) -> Array:
         t_hit = jnp.take_along_axis(t, k[..., None], -1)[..., 0]
         is_open = jnp.take_along_axis(jnp.broadcast_to(edge_open[:, None, :], t.shape), k[..., None],
                                       -1)[..., 0] * jnp.isfinite(t_hit)
-        return is_open, is_open * roll_survival(jnp.where(is_open > 0, t_hit, 0.0))  # [K, D]
+        return is_open * roll_survival(jnp.where(is_open > 0, t_hit, 0.0))  # [K, D]
 
-    _, p_l = side(jnp.roll(u, -(D // 4), axis=0))  # rolling toward u_{d + D/4}
-    _, p_r = side(jnp.roll(u, D // 4, axis=0))
-    p = jnp.minimum(p_l + p_r, 1.0)
-    # over Release.roll_off's share of open sides (its sides at +-90 deg seen from where it stood)
-    n_open = jnp.roll(open_, -(D // 4), axis=1) + jnp.roll(open_, D // 4, axis=1)
-    return jnp.where(n_open > 0, jnp.minimum(p / jnp.maximum(0.5 * n_open, 1e-9), 1.0), 0.0)
+    p = side(jnp.roll(u, -(D // 4), axis=0)) + side(jnp.roll(u, D // 4, axis=0))  # toward u_{d +- D/4}
+    return per_open_side(p, open_)
 
 
 def wind_load(scene: Scene, geom: Geometry, params: Params, cfg: Config) -> tuple[Array, Array, Array]:

@@ -20,6 +20,7 @@ from fallrisk_jax.perception.geometry import (
     _replace,
     _simplify_convex,
     _to_input_list,
+    depth_noise,
 )
 from fallrisk_jax.perception.segment import UNSEEN_SUPPORT
 from fallrisk_jax.scene.spec import FLOOR, Furniture, ObjectSpec, Solid, Surface
@@ -246,8 +247,7 @@ def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: Sc
         else:
             z_base = 0.0 if si < 0 else supports[si].z
             sid = FLOOR if si < 0 else sup_ids[si]
-        noise = cfg.noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1))) \
-            if eyes is not None and len(eyes) else 0.0
+        noise = depth_noise(q, eyes, cfg.noise_k)
         view = _view_direction(q, eyes, tree_all, cfg)
         vol, com, foot, top = _complete(q, z_base, view, cfg.column, top_radius=cfg.top_radius, noise=noise)
         cx, cy, sx, sy, yaw = _min_area_rect(foot)

@@ -13,6 +13,14 @@ from fallrisk_jax.geom2d import boundary_distance
 from fallrisk_jax.scene.spec import Surface
 
 
+def depth_noise(q: np.ndarray, eyes: np.ndarray | None, noise_k: float) -> float:
+    """The depth-noise sigma (m) at the points ``q`` [N, 3]: ``noise_k x range^2`` from the nearest known
+    sensor (``eyes`` [E, 3]) to their mean; 0 when no sensor is known."""
+    if eyes is None or not len(eyes):
+        return 0.0
+    return noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1)))
+
+
 def _find(parent, x):
     """Union-find root of ``x`` in the forest ``parent`` (list or int array, edited in place: path
     halving)."""

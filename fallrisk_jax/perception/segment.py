@@ -23,7 +23,13 @@ from fallrisk_jax.perception.furniture import (
     _wall_cells,
     on_panel,
 )
-from fallrisk_jax.perception.geometry import _clusters, _edge_hugging, _min_area_rect, unique_cells
+from fallrisk_jax.perception.geometry import (
+    _clusters,
+    _edge_hugging,
+    _min_area_rect,
+    depth_noise,
+    unique_cells,
+)
 from fallrisk_jax.perception.heightmap import _height_objects, _merge_fragments
 from fallrisk_jax.perception.supports import _top_board_outline
 
@@ -129,9 +135,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     lines: list = []  # the panels found: (_slab of its points, z_lo, z_hi)
 
     def noise(q):  # m, the depth-noise sigma at the points q (0: no sensor known)
-        if eyes is None or not len(eyes):
-            return 0.0
-        return cfg.noise_k * float(np.linalg.norm(eyes - q.mean(axis=0), axis=1).min()) ** 2
+        return depth_noise(q, eyes, cfg.noise_k)
     z = p[:, 2]
     order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
     boards: list = []  # the supports done so far (higher ones): (index, height, hull, band)
