@@ -45,7 +45,11 @@ class PerceptionConfig:
     support_search: float = 0.12
     max_headroom: float = 2.5  # m
     min_floor_area: float = 0.3  # m^2
-    floor_visible_area: float = 1.5  # m^2: a smaller lowest surface triggers the "no floor visible" warning
+    floor_visible_area: float = 1.5  # m^2: a smaller lowest surface is the floor only by its structure ...
+    floor_eye_min: float = 0.2  # m, ... (gravity._floor_by_structure): a known sensor above it from this ...
+    floor_eye_max: float = 3.0  # m, ... to this (heights a sensor is carried at: a robot's base to overhead)
+    #                              and furniture standing on it (a structure from it up to a support); else
+    #                              the "no floor visible" warning
     cluster_radius: float = 0.022  # m, Euclidean clustering
     min_object_points: int = 15  # downsampled points
     min_object_extent: float = 0.04  # m, a smaller footprint is noise or a leg
@@ -89,6 +93,17 @@ class PerceptionConfig:
     below_floor_depth: float = 0.05  # m, points this far under the floor ...
     max_below_floor_share: float = 0.03  # ... more than this share of them: it is not the floor (a warning)
     # horizontal regions (supports.py)
+    # seen from above or below (supports.view_side): a region is seen from above when this share of its points
+    # have normals that, oriented toward a known sensor, face up (a sensor above them) ...
+    seen_above_share: float = 0.5
+    # ... else it is a ceiling or an underside, a support (a board's unseen top) only when something is seen
+    # resting on it: points higher than its band and this many depth-noise sigmas (4: a one-sided Gaussian
+    # false alarm of 3e-5 per point) ...
+    rest_noise_sigmas: float = 4.0
+    past_edge_share: float = 0.5  # ... with this share seen past its edge (the sight line from a sensor below
+    #                               meets its plane outside its outline: not through a ceiling's recess)
+    ceiling_height: float = 2.3  # m, no sensor known: a region this high with nothing resting on it is a
+    #                              ceiling (a tall wardrobe's top is 2.0-2.2 m, a room's ceiling 2.4 m up)
     height_bin: float = 0.005  # m, bins of the height histogram of upward-facing points
     max_height_peaks: int = 60  # at most this many histogram peaks are taken as surfaces
     min_peak_count: float = 4.0  # a smoothed histogram peak under this many points ends the search

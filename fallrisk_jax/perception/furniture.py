@@ -349,7 +349,8 @@ def support_surfaces(p: np.ndarray, supports: list, panels: list, to_input: np.n
                      floor_friction: float) -> tuple[list, list, list]:
     """(surfaces: the floor then one per support, support ids, the supports' report entries (input frame)).
     A support's polygon is its hull simplified to ``cfg.max_support_vertices``; edges along panels are
-    blocked."""
+    blocked. A support seen from below (``supports.view_side``: the underside of a board, what rests on its
+    unseen top seen past its edge) is reported ``"seen": false``."""
     surfaces: list[Surface] = [Surface(FLOOR, FLOOR, 0.0, rect_polygon(0, 0, 2 * FLOOR_HALF_EXTENT,
                                                                        2 * FLOOR_HALF_EXTENT, 0.0),
                                        np.zeros(4, bool), (0.0, 0.0, 0.0), floor_friction, unbounded=True)]
@@ -366,7 +367,8 @@ def support_surfaces(p: np.ndarray, supports: list, panels: list, to_input: np.n
         o3 = np.concatenate([outl, np.full((len(outl), 1), r.z)], axis=1)
         info_supports.append({"id": sid, "height_above_floor": round(float(r.z), 4),
                               "area_m2": round(float(r.area), 4),
-                              "outline": _to_input_list(o3, to_input), "owner": None, "seen": True})
+                              "outline": _to_input_list(o3, to_input), "owner": None,
+                              "seen": getattr(r, "seen_from", "above") != "below"})
     return surfaces, sup_ids, info_supports
 
 

@@ -13,8 +13,9 @@ from scipy.spatial import cKDTree
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.perception.clean import Cleaned, voxel_downsample
 from fallrisk_jax.perception.config import PerceptionConfig
+from fallrisk_jax.perception.geometry import _clusters
 from fallrisk_jax.perception.io import PointCloud
-from fallrisk_jax.perception.supports import _horizontal_regions, _Region
+from fallrisk_jax.perception.supports import _horizontal_regions, _Region, view_side
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ class Frame(NamedTuple):
     floor_visible: bool
     floor_warning: str | None  # the "no floor visible" warning, when the floor is not visible
     eyes: np.ndarray | None  # [E, 3] sensor positions in the engine frame, when known
+    seen_up: np.ndarray | None = None  # [M] bool: the voxel's normal, oriented toward a known sensor, is up
 
 
 def normals(cl: Cleaned, cfg: PerceptionConfig) -> Normals:
@@ -101,21 +103,74 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
         m = (np.abs(p[:, 2] - z_floor) < zt) & (up_mask | in_floor)
         z_floor = float(np.median(p[m, 2]))
     below = float(np.mean(p[:, 2] < z_floor - cfg.below_floor_depth))
-    if floor_region.area < cfg.floor_visible_area or below > cfg.max_below_floor_share:
-        floor_visible = False
-        warnings.append(f"{src}: no floor visible; using the lowest large horizontal surface "
-                        f"({floor_region.area:.2f} m^2) as the floor, heights are relative to it")
-        floor_warning = warnings[-1]
-        log.warning(floor_warning)
     # engine frame: rotate up to z, floor at 0
     t_vec = np.array([0.0, 0.0, z_floor])
     p = p - t_vec
     for r in regions:
         r.z -= z_floor
-    eyes = None
+    eyes = seen_up = None
     if cl.cloud.viewpoints is not None and len(cl.cloud.viewpoints):
-        eyes = (np.asarray(cl.cloud.viewpoints, float) * cl.scale) @ R.T - t_vec
-    return Frame(R, t_vec, p, up_mask, regions, floor_region, floor_visible, floor_warning, eyes)
+        vp = np.asarray(cl.cloud.viewpoints, float) * cl.scale
+        eyes = vp @ R.T - t_vec
+        seen_up = seen_from_above(vox, nrm, up, vp)
+    view_side(p, regions, seen_up, eyes, cfg)
+    fband = max(cfg.plane_tol, cfg.band_sigmas * floor_region.sigma)
+    big_enough = floor_region.area >= cfg.floor_visible_area
+    if below > cfg.max_below_floor_share or not (
+            big_enough or _floor_by_structure(p, floor_region, regions, eyes, fband, cfg)):
+        floor_visible = False
+        warnings.append(f"{src}: no floor visible; using the lowest large horizontal surface "
+                        f"({floor_region.area:.2f} m^2) as the floor, heights are relative to it")
+        floor_warning = warnings[-1]
+        log.warning(floor_warning)
+    return Frame(R, t_vec, p, up_mask, regions, floor_region, floor_visible, floor_warning, eyes, seen_up)
+
+
+def seen_from_above(pts: np.ndarray, nrm: np.ndarray, up: np.ndarray, eyes: np.ndarray) -> np.ndarray:
+    """[N] bool: the normal ``nrm`` [N, 3] of each point ``pts`` [N, 3], oriented toward one of the sensors
+    ``eyes`` [E, 3] (the side of the surface a sensor can see), faces up (``up`` [3]) for some sensor. For a
+    horizontal surface: some sensor is above it. All in one frame (metres)."""
+    d = nrm @ up
+    out = np.zeros(len(pts), bool)
+    for e in np.asarray(eyes, float).reshape(-1, 3):
+        out |= np.einsum("ij,ij->i", nrm, e - pts) * d > 0
+    return out
+
+
+def _floor_by_structure(p: np.ndarray, floor: _Region, regions: list, eyes: np.ndarray | None, band: float,
+                        cfg: PerceptionConfig) -> bool:
+    """Whether the lowest large horizontal surface ``floor`` is the floor by its structure, whatever its seen
+    area (engine frame, floor at 0): at least ``cfg.min_floor_area``, a known sensor above it at a height a
+    sensor is carried at (``cfg.floor_eye_min``-``cfg.floor_eye_max``), and furniture standing on it: a
+    support seen from above (``supports.view_side``) whose points belong to a connected structure
+    (``cfg.structure_cell`` grid, gaps under ``cfg.structure_gap`` bridged, as ``furniture._structure_tops``)
+    reaching down to the surface's band (within ``band`` + ``cfg.structure_gap``). A table top seen alone
+    (nothing below it seen) has nothing standing on it that carries a support."""
+    from fallrisk_jax.perception.clean import voxel_downsample
+
+    if floor.area < cfg.min_floor_area or eyes is None or not len(eyes):
+        return False
+    if not ((eyes[:, 2] >= cfg.floor_eye_min) & (eyes[:, 2] <= cfg.floor_eye_max)).any():
+        return False
+    sups = [r for r in regions if r is not floor and r.seen_from == "above" and r.z > cfg.min_support_height
+            and r.area >= cfg.min_support_area]
+    if not sups:
+        return False
+    m = np.flatnonzero((p[:, 2] > band) & (p[:, 2] < max(r.z for r in sups) + band))
+    if len(m) == 0:
+        return False
+    cen, inv = voxel_downsample(p[m], cfg.structure_cell)
+    lab = _clusters(cen, cfg.structure_gap)
+    low = np.full(lab.max() + 1, np.inf)
+    np.minimum.at(low, lab, cen[:, 2])
+    plab = -np.ones(len(p), np.int64)
+    plab[m] = lab[inv]
+    for r in sups:
+        ls = plab[r.idx]
+        ls = np.unique(ls[ls >= 0])
+        if len(ls) and float(low[ls].min()) < band + cfg.structure_gap:
+            return True
+    return False
 
 
 def _normals(pts: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:

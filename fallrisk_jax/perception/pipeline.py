@@ -114,6 +114,11 @@ def perceive_from_frame(cl: Cleaned, fr: Frame, timings: dict, cfg=None) -> tupl
         parts.info_supports[k]["seen"] = False
         cl.warnings.append(f"{cl.src}: {parts.sup_ids[k]} at {supports[k].z:.2f} m above the floor is a "
                            f"board the scan does not show (seen edge-on), inferred under what rests on it")
+    for k, r in enumerate(supports):  # a board seen from below: its top is inferred (supports.view_side)
+        if getattr(r, "seen_from", "above") == "below":
+            cl.warnings.append(f"{cl.src}: {parts.sup_ids[k]} at {r.z:.2f} m above the floor is seen from "
+                               f"below only (its underside); its top, inferred from what rests on it, is "
+                               f"not seen")
     lab_v[support_pt] = FURNITURE_LABEL
     objects = complete_objects(p, supports, objects_pts, parts, panels, fr.eyes, to_input, lab_v, cl.warnings,
                                cl.src, cfg, density, friction)

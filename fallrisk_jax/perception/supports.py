@@ -10,7 +10,14 @@ import numpy as np
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import inside_convex
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _cell_stats, _hull, _min_area_rect, unique_cells
+from fallrisk_jax.perception.geometry import (
+    _cell_stats,
+    _clusters,
+    _hull,
+    _min_area_rect,
+    depth_noise,
+    unique_cells,
+)
 
 log = logging.getLogger(__name__)
 
@@ -25,6 +32,9 @@ class _Region:
     sigma: float = 0.003  # measured spread (1.4826 MAD) of its inlier heights
     ref: np.ndarray | None = None  # the inliers of its own height band (before merging), for the noise map
     noise_cap: float = math.inf  # m, the most depth noise can spread its heights (inf: no sensor known)
+    seen_from: str = "unknown"  # "above": a sensor saw its top face; "below": its underside only (a ceiling,
+    #                             a table's underside, a board above every sensor); "unknown": no sensor known
+    carries: bool = False  # something rests on it (``view_side``): a cluster seen above it past its edge
 
 
 def _noise_cap(noise: np.ndarray | None, idx: np.ndarray, cfg: PerceptionConfig) -> float:
@@ -208,10 +218,74 @@ def _top_board_outline(p: np.ndarray, supports: list, i: int, cfg: PerceptionCon
     return _hull(np.concatenate([r.hull] + low))
 
 
+def view_side(p: np.ndarray, regions: list, seen_up: np.ndarray | None, eyes: np.ndarray | None,
+              cfg: PerceptionConfig) -> None:
+    """Set each region's ``seen_from`` and ``carries`` (in place; engine frame ``p`` [M, 3], ``eyes`` [E, 3]).
+
+    A support is a surface seen from above. A horizontal surface faces the sensor that saw it, so its points'
+    normals, oriented toward that sensor, face up exactly when the sensor is above it: ``seen_up`` [M] (bool,
+    ``gravity.seen_from_above``) says so per point, for some known sensor. A region is seen from above when at
+    least ``cfg.seen_above_share`` of its points are, else from below: a ceiling, a table's underside seen
+    from a low sensor, a board above every sensor.
+
+    A surface seen from below is not a support itself; it is the underside of a board whose top the scan does
+    not show when something is seen resting on that top (``carries``): a cluster (``cfg.cluster_radius``) of
+    at least ``cfg.min_object_points`` points over the region's outline, higher than its band and
+    ``cfg.rest_noise_sigmas`` depth-noise sigmas at its range (``geometry.depth_noise``), and seen past the
+    board's edge: the sight line from a sensor below to most of its points (``cfg.past_edge_share``) meets
+    the board's plane outside the board's outline. What is seen through the plane inside the outline (a
+    ceiling's recessed lights, a ceiling's depth noise) is not on it. Without a known sensor (``seen_up``
+    None) a region is "unknown"; ``carries`` is then the same
+    cluster test without the sight lines."""
+    known = seen_up is not None and eyes is not None and len(eyes) > 0
+    for r in regions:
+        if known:
+            r.seen_from = "above" if float(np.mean(seen_up[r.idx])) >= cfg.seen_above_share else "below"
+        else:
+            r.seen_from = "unknown"
+        if r.seen_from == "above":
+            r.carries = True
+            continue
+        band = max(cfg.plane_tol, cfg.band_sigmas * r.sigma)
+        noise = depth_noise(p[r.idx], eyes if known else None, cfg.noise_k)
+        lo = r.z + max(band, cfg.rest_noise_sigmas * noise)
+        z = p[:, 2]
+        cand = np.flatnonzero((z > lo) & (z < r.z + cfg.max_headroom))
+        cand = cand[inside_convex(r.hull, p[cand, :2], margin=0.0)]
+        r.carries = False
+        if len(cand) < cfg.min_object_points:
+            continue
+        lab = _clusters(p[cand], cfg.cluster_radius)
+        for j in np.flatnonzero(np.bincount(lab) >= cfg.min_object_points):
+            q = p[cand[lab == j]]
+            if not known:
+                r.carries = True
+                break
+            past = np.zeros(len(q), bool)
+            for e in eyes[eyes[:, 2] < r.z]:  # the sight line from e to q meets the board's plane at x
+                t = (r.z - e[2]) / np.maximum(q[:, 2] - e[2], 1e-9)
+                x = e[:2] + t[:, None] * (q[:, :2] - e[:2])
+                past |= ~inside_convex(r.hull, x, margin=0.0)
+            if float(np.mean(past)) >= cfg.past_edge_share:
+                r.carries = True
+                break
+
+
 def select_supports(regions: list, floor_region: _Region, cfg: PerceptionConfig) -> list:
     """The support surfaces: the horizontal regions other than the floor that are large and long enough and
-    above the floor by ``cfg.min_support_height``, lowest first (then largest first)."""
+    above the floor by ``cfg.min_support_height``, lowest first (then largest first), and seen from above
+    (``view_side``). A region seen from below is the underside of a board: a support (its top, which the scan
+    does not show: reported ``"seen": false``) only when something is seen resting on it (``carries``); a
+    ceiling or a bare table's underside is none. Without a known sensor, a region higher than
+    ``cfg.ceiling_height`` with nothing resting on it is taken for a ceiling."""
+    def kept(r):
+        if r.seen_from == "below":
+            return r.carries
+        if r.seen_from == "unknown" and r.z > cfg.ceiling_height:
+            return r.carries
+        return True
+
     supports = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
-                and r.area >= cfg.min_support_area and r.z > cfg.min_support_height]
+                and r.area >= cfg.min_support_area and r.z > cfg.min_support_height and kept(r)]
     supports.sort(key=lambda r: (r.z, -r.area))
     return supports

@@ -1,0 +1,138 @@
+"""Surfaces seen from above or below, depth noise on a far floor, the floor found by its structure: the real
+scans with surfaces added as their sensor would see them.
+
+Every synthesized surface here comes from the sensor model, not from a recording: points of a plane, each
+on the sight line from the scan's own sensor (its VIEWPOINT: the camera at the origin of the camera frame),
+moved along that line by the scan's depth noise (sigma = perception.noise_k x range^2, the PrimeSense /
+Kinect model the renderer of the dev rooms uses too). Open3D estimates their normals as it does the scan's;
+oriented toward the sensor they face it, i.e. down for a plane above the sensor.
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fallrisk_jax.perception import PerceptionConfig
+from fallrisk_jax.perception.io import PointCloud, load_input
+from fallrisk_jax.perception.pipeline import frame_stages, perceive
+from fallrisk_jax.perception.supports import select_supports
+
+ROOT = Path(__file__).resolve().parents[1]
+SCANS = ROOT.parent / "shared" / "data" / "scans"
+needs_scans = pytest.mark.skipif(not SCANS.exists(), reason="needs ../shared/data/scans (real scans)")
+
+
+def _as_seen(cloud: PointCloud, pe: np.ndarray, cfg: PerceptionConfig, seed: int = 0,
+             unit: np.ndarray | None = None) -> PointCloud:
+    """``cloud`` with the engine-frame points ``pe`` [N, 3] added as its sensor would see them: each moved
+    along its sight line from the sensor by Gaussian depth noise of sigma ``cfg.noise_k`` x range^2 (``unit``
+    [N]: the standard normal draws, when the caller correlates them; else independent), then mapped to the
+    cloud's input frame (the frame of a first perception pass)."""
+    cl, fr, _ = frame_stages(cloud, cfg)
+    eye = fr.eyes[0]
+    d = pe - eye
+    r = np.linalg.norm(d, axis=1, keepdims=True)
+    if unit is None:
+        unit = np.random.default_rng(seed).normal(0.0, 1.0, len(pe))
+    noisy = eye + d / r * (r + unit[:, None] * cfg.noise_k * r ** 2)
+    pin = (noisy + fr.t_vec) @ fr.R / cl.scale  # p_e = R p_in - t
+    cols = None
+    if cloud.colors is not None:
+        cols = np.concatenate([cloud.colors, np.full((len(pin), 3), 0.8)])
+    return PointCloud(np.concatenate([cloud.points, pin]), cols, cloud.source, cloud.kind, cloud.units, 1.0,
+                      cloud.frame_hint, cloud.viewpoints)
+
+
+def _forward(fr) -> np.ndarray:
+    """The camera's viewing direction in the engine frame, horizontal, unit [2] (camera frame: +z ahead)."""
+    f = fr.R @ np.array([0.0, 0.0, 1.0])
+    return f[:2] / np.linalg.norm(f[:2])
+
+
+def _plane(fr, z: float, along: tuple, across: float, step: float) -> np.ndarray:
+    """A horizontal plane at height ``z`` (engine frame) ahead of the sensor: ``along`` (from, to) m from it
+    along the viewing direction, +-``across`` m across, on a ``step`` grid."""
+    f = _forward(fr)
+    n = np.array([-f[1], f[0]])
+    a, b = np.meshgrid(np.arange(along[0], along[1], step), np.arange(-across, across, step))
+    xy = fr.eyes[0][:2] + a.reshape(-1, 1) * f + b.reshape(-1, 1) * n
+    return np.column_stack([xy, np.full(len(xy), z)])
+
+
+def _supports(cloud, cfg):
+    _, fr, _ = frame_stages(cloud, cfg)
+    return fr, select_supports(fr.regions, fr.floor_region, cfg)
+
+
+@needs_scans
+def test_a_ceiling_seen_from_below_is_no_support():
+    """The TUM desk frame (sensor 1.77 m above the floor) with a ceiling at 2.6 m, 0.3-3.5 m ahead of the
+    sensor and 2 m to each side, synthesized from the sensor model (module docstring): its normals, oriented
+    toward the sensor, face down. The scan gains no support and keeps every one it had (at the same height;
+    the ceiling's normals join the vote for up, which moves the small ones' areas by up to 15%); the control
+    (every region taken as seen from above) shows the ceiling is a region large enough to be a support."""
+    cfg = PerceptionConfig()
+    cloud = load_input(SCANS / "tum_desk")
+    fr0, before = _supports(cloud, cfg)
+    ceiling = _plane(fr0, 2.6, (0.3, 3.5), 2.0, 0.03)
+    roof = _as_seen(cloud, ceiling, cfg)
+    fr, after = _supports(roof, cfg)
+    same = all(abs(a.z - b.z) < 0.005 and abs(a.area - b.area) < 0.2 * b.area + 0.01
+               for a, b in zip(after, before, strict=True))
+    assert len(after) == len(before) and same, \
+        [(round(r.z, 3), round(r.area, 3)) for r in after + before]
+    high = [r for r in fr.regions if r.z > 2.4]
+    assert high and all(r.seen_from == "below" and not r.carries for r in high), high
+    assert any(r.z > 2.4 for r in _as_if_seen_from_above(fr, cfg))
+
+
+def _as_if_seen_from_above(fr, cfg):
+    """The control: the supports when every region is taken as seen from above."""
+    import dataclasses
+
+    regs = [r if r is fr.floor_region else dataclasses.replace(r, seen_from="above") for r in fr.regions]
+    return select_supports(regs, fr.floor_region, cfg)
+
+
+@needs_scans
+def test_a_table_underside_seen_from_a_low_sensor_is_no_support():
+    """The milk carton and bottles on a carpet (sensor 0.47 m above the floor) with the underside of a
+    1.0 x 0.6 m table top at 0.75 m, 1.0-1.6 m ahead (synthesized from the sensor model, module docstring):
+    seen from below, with nothing seen resting on it, it is no support (the scan has none); as a region seen
+    from above (the control) it would be one."""
+    cfg = PerceptionConfig()
+    cloud = load_input(SCANS / "pcl_milk_carton_bottles_on_carpet.pcd")
+    fr0, before = _supports(cloud, cfg)
+    board = _plane(fr0, 0.75, (1.0, 1.6), 0.5, 0.01)
+    under = _as_seen(cloud, board, cfg, seed=1)
+    fr, after = _supports(under, cfg)
+    assert len(after) == len(before) == 0, [(round(r.z, 3), r.seen_from) for r in after]
+    assert any(abs(r.z - 0.75) < 0.03 and r.seen_from == "below" for r in fr.regions)
+    ctrl = _as_if_seen_from_above(fr, cfg)
+    assert any(abs(r.z - 0.75) < 0.03 for r in ctrl), [round(r.z, 3) for r in ctrl]
+
+
+@needs_scans
+def test_boxes_on_a_cabinet_above_the_sensor_rest_on_its_unseen_top():
+    """office1: the sensor is 1.35 m above the floor, the cabinet's top at ~2.1 m above it; the scan shows the
+    top board's underside (seen from below) and the boxes above it, seen past its front edge. The support is
+    the board's top, which the scan does not show (``seen`` false), and the boxes rest on it."""
+    spec, seg = perceive(load_input(SCANS / "pcl_office1_boxes_on_cabinet.pcd"))
+    top = [s for s in spec.info["supports"] if 1.9 < s["height_above_floor"] < 2.3]
+    assert len(top) == 1 and top[0]["seen"] is False, spec.info["supports"]
+    on = [o for o in spec.objects if o.support == top[0]["id"]]
+    assert on, [(o.name, o.support) for o in spec.objects]
+    assert all(s["seen"] for s in spec.info["supports"] if s is not top[0])
+    assert any("seen from below" in w for w in seg.warnings), seg.warnings
+
+
+@needs_scans
+def test_the_floor_is_found_by_its_structure_whatever_its_seen_area():
+    """The laser scan of a table (lms400): 1.39 m^2 of floor seen (under ``floor_visible_area``), the sensor
+    1.18 m above it and the table standing on it: the floor is visible. The stereo mug scan shows a table top
+    only (0.18 m^2, nothing below it): no floor."""
+    table, _ = perceive(load_input(SCANS / "pcl_table_scene_lms400_1cm.pcd"))
+    assert table.info["floor"]["area_m2"] < PerceptionConfig().floor_visible_area
+    assert table.info["floor"]["visible"] and table.info["floor"]["warning"] is None, table.info["floor"]
+    mug, _ = perceive(load_input(SCANS / "pcl_table_scene_mug_stereo.pcd"))
+    assert not mug.info["floor"]["visible"], mug.info["floor"]
