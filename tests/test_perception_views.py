@@ -127,6 +127,38 @@ def test_boxes_on_a_cabinet_above_the_sensor_rest_on_its_unseen_top():
 
 
 @needs_scans
+def test_a_far_floor_seen_through_depth_noise_makes_no_objects():
+    """The floor bottles scan (sensor 0.80 m above the floor) with the floor continued 4-6 m from the sensor,
+    +-25 deg about the viewing direction, sampled as a 640-pixel, 57 deg wide depth camera samples it (one
+    sight line every 1.6 mrad), synthesized from the sensor model (module docstring: sigma 2.4-5.4 cm there).
+    A structured-light or stereo sensor matches a window of pixels (9 x 9 on the PrimeSense) for each depth,
+    so its noise is correlated over such a window: here one draw per block of 8 x 8 sight lines. At most two
+    flat "objects" on that floor (without the depth-noise rise test: 3, 1.3-1.4 cm high), and the bottles
+    stay on the near floor."""
+    cfg = PerceptionConfig()
+    cloud = load_input(SCANS / "pcl_floor_bottles_chair.pcd")
+    _, fr0, _ = frame_stages(cloud, cfg)
+    eye = fr0.eyes[0]
+    h = eye[2]
+    step = np.radians(57.0) / 640
+    dep = np.arange(np.arcsin(h / 6.0), np.arcsin(h / 4.0), step)  # depression angles of the sight lines
+    az = np.arange(-np.radians(25.0), np.radians(25.0), step)
+    f = _forward(fr0)
+    dist = h / np.tan(dep)  # horizontal distance where each sight line meets the floor
+    dd, aa = np.meshgrid(dist, np.arctan2(f[1], f[0]) + az)
+    far = np.column_stack([eye[0] + (dd * np.cos(aa)).ravel(), eye[1] + (dd * np.sin(aa)).ravel(),
+                           np.zeros(dd.size)])
+    ia, idp = np.meshgrid(np.arange(len(az)) // 8, np.arange(len(dep)) // 8, indexing="ij")
+    blocks = np.random.default_rng(2).normal(0.0, 1.0, (ia.max() + 1, idp.max() + 1))
+    spec, _ = perceive(_as_seen(cloud, far, cfg, unit=blocks[ia, idp].ravel()))
+    rng_ = [float(np.linalg.norm(spec.to_input(np.array(o.com))[0])) for o in spec.objects]
+    far_objs = [o for o, r in zip(spec.objects, rng_, strict=True) if o.support == "floor" and r > 3.8]
+    assert len(far_objs) <= 2, [(o.center, o.size) for o in far_objs]
+    near = [o for o, r in zip(spec.objects, rng_, strict=True) if o.support == "floor" and r < 3.0]
+    assert len(near) >= 2, [(o.center, o.size) for o in spec.objects]
+
+
+@needs_scans
 def test_the_floor_is_found_by_its_structure_whatever_its_seen_area():
     """The laser scan of a table (lms400): 1.39 m^2 of floor seen (under ``floor_visible_area``), the sensor
     1.18 m above it and the table standing on it: the floor is visible. The stereo mug scan shows a table top

@@ -162,6 +162,9 @@ class PerceptionConfig:
     raise_tall_points: int = 3  # ... holding this many points
     split_rel: float = 0.35  # neighbouring tops may also differ by this share of the lower one's height
     gap_dz_share: float = 0.5  # across an unseen cell, tops within this share of split_dz join
+    rise_sigmas: float = 3.0  # an object's top (90th percentile) rises this many height sigmas of the depth
+    #                           noise at its range (heightmap.height_noise) above its support (one-sided
+    #                           Gaussian test, false alarm 0.13%)
     object_significance: float = 8.0  # mean height x sqrt(points) at least this many noise sigmas
     min_top_heights: float = 1.5  # the top at least this many min_object_height above the support
     support_band_sigmas: float = 2.0  # points within max(min_object_height, this many sigmas): the support's

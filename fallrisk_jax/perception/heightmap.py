@@ -35,14 +35,34 @@ def _local_sigma(xy: np.ndarray, ref_xy: np.ndarray, ref_z: np.ndarray, z0: floa
     return sig[cKDTree(cen).query(xy)[1]]
 
 
+def height_noise(q: np.ndarray, eyes: np.ndarray, noise_k: float) -> np.ndarray:
+    """[N] sigma (m) of the heights of the points ``q`` [N, 3] (engine frame, z up) from the depth noise of
+    the nearest sensor (``eyes`` [E, 3]): the depth noise ``noise_k`` x range^2 (``geometry.depth_noise``)
+    lies along the sight line, so a height carries its vertical share, |dz| / range of it: ``noise_k`` x
+    range x |dz|. A floor seen at a grazing angle from 5 m is noisy in depth (3.8 cm) and little in height
+    (0.6 cm from 0.8 m up)."""
+    d = q[:, None, :] - np.asarray(eyes, float)[None]
+    r2 = np.sum(d ** 2, axis=2)
+    k = np.argmin(r2, axis=1)
+    rows = np.arange(len(q))
+    return noise_k * np.sqrt(r2[rows, k]) * np.abs(d[rows, k, 2])
+
+
 def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, ref: np.ndarray,
-                    cfg: PerceptionConfig):
+                    cfg: PerceptionConfig, eyes: np.ndarray | None = None):
     """Objects on one support from a height map of the points ``idx`` above it.
 
-    A ``cfg.obj_cell`` cell is raised when its median height exceeds the support by more than the measured
-    noise of the support's own points (MAD per block, divided by sqrt(points in the cell)) and at least
-    ``cfg.min_object_height``. Raised cells are grouped 8-connected; neighbouring cells join only when their
-    tops (90th percentile) differ by less than ``cfg.split_dz`` (touching objects of different heights,
+    The noise of a point's height is the measured spread of the support's own points (MAD per block), and
+    where the sensors are known (``eyes`` [E, 3], engine frame) at least the depth noise at the point's range
+    as it moves a height (``height_noise``): the support's inliers are a height band at most
+    ``cfg.peak_band_max`` wide, so far from the sensor, where the noise is wider than the band, their spread
+    understates it. A ``cfg.obj_cell`` cell is raised when its median height exceeds the support by more than
+    that noise (divided by sqrt(points in the cell)) and at least ``cfg.min_object_height``. A component is
+    an object only when its top (90th percentile of its heights) rises above the support by more than
+    ``cfg.rise_sigmas`` of those sigmas: a one-sided Gaussian height test (3 sigmas: a false alarm rate of
+    0.13%), so that the depth noise of a far floor does not make flat objects. Raised cells are grouped
+    8-connected; neighbouring cells join only when their tops (90th percentile) differ by less than
+    ``cfg.split_dz`` (touching objects of different heights,
     stacks, split). Returns a list of point-index arrays (one per component, all points of its cells).
     """
 
@@ -50,6 +70,10 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         return []
     xy, z = p[idx, :2], p[idx, 2]
     sig = _local_sigma(xy, p[ref, :2], p[ref, 2], z0, cfg.noise_block, sigma0, cfg.noise_block_points)
+    model = np.zeros(len(idx))
+    if eyes is not None and len(eyes):
+        model = height_noise(p[idx], eyes, cfg.noise_k)
+        sig = np.maximum(sig, model)
     keys, inv, cnt, med, p90 = _cell_stats(xy, z, cfg.obj_cell)
     sig_c = np.zeros(len(keys))
     np.maximum.at(sig_c, inv, sig)
@@ -111,6 +135,8 @@ def _height_objects(p: np.ndarray, idx: np.ndarray, z0: float, sigma0: float, re
         if (q[:, 2].mean() - z0) * math.sqrt(len(c)) < cfg.object_significance * s_m or \
                 hgt < cfg.min_top_heights * cfg.min_object_height:
             continue
+        if float(np.percentile(q[:, 2], 90)) - z0 <= cfg.rise_sigmas * float(np.median(model[members])):
+            continue  # within the depth noise at its range: the support's noise
         # points at the support's own height in the border cells belong to the support (not for thin objects,
         # whose points reach down into the support's noise band); a component reaching high with too few
         # points above that band is the support's noise and a few stray points (depth noise scatters a

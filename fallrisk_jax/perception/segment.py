@@ -179,7 +179,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                            head[si] if head[si] < cfg.max_headroom else None, cfg)
         if head[si] < cfg.max_headroom:
             wall |= _high_rim(p, cand, r, r.z + head[si] - cfg.high_rim_gap, cfg.obj_cell, cfg.rim_width)
-        comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg), r.z, cfg)
+        comps = _merge_fragments(p, _height_objects(p, cand[~wall], r.z, r.sigma, r.ref, cfg, eyes), r.z, cfg)
         comps = _split_rim(p, comps, r.hull, cfg)
         comps, lifted, faces = _lift_onto_boards(p, comps, r.z, boards, cfg)
         for c in faces:  # the front or side of the furniture holding the board
@@ -274,7 +274,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     floor_sigma = floor.sigma
     band = max(cfg.plane_tol, cfg.band_sigmas * floor_sigma)
     cand = np.flatnonzero(~taken & (z > -band) & (z < cfg.max_headroom))
-    comps = _height_objects(p, cand, 0.0, floor_sigma, floor.ref, cfg)
+    comps = _height_objects(p, cand, 0.0, floor_sigma, floor.ref, cfg, eyes)
     in_obj = np.zeros(nv, bool)
     struct_top = _structure_tops(p, band, cfg) if comps else None
     for c in comps:
