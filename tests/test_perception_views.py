@@ -1,11 +1,12 @@
 """Surfaces seen from above or below, depth noise on a far floor, the floor found by its structure: the real
 scans with surfaces added as their sensor would see them.
 
-Every synthesized surface here comes from the sensor model, not from a recording: points of a plane, each
-on the sight line from the scan's own sensor (its VIEWPOINT: the camera at the origin of the camera frame),
-moved along that line by the scan's depth noise (sigma = perception.noise_k x range^2, the PrimeSense /
-Kinect model the renderer of the dev rooms uses too). Open3D estimates their normals as it does the scan's;
-oriented toward the sensor they face it, i.e. down for a plane above the sensor.
+Every surface added to a real scan here is synthesized from the sensor model, not recorded: points of a
+plane, each on the sight line from the scan's own sensor (its VIEWPOINT: the camera at the origin of the
+camera frame), moved along that line by the scan's depth noise (sigma = perception.noise_k x range^2, the
+PrimeSense / Kinect model the renderer of the dev rooms uses too). Open3D estimates their normals as it does
+the scan's; oriented toward the sensor they face it, i.e. down for a plane above the sensor. The last tests
+are synthetic scenes checked against closed forms (sight lines, the noise's vertical share) and structure.
 """
 from pathlib import Path
 
@@ -168,3 +169,84 @@ def test_the_floor_is_found_by_its_structure_whatever_its_seen_area():
     assert table.info["floor"]["visible"] and table.info["floor"]["warning"] is None, table.info["floor"]
     mug, _ = perceive(load_input(SCANS / "pcl_table_scene_mug_stereo.pcd"))
     assert not mug.info["floor"]["visible"], mug.info["floor"]
+
+
+def _grid(x0, x1, y0, y1, z, step=0.01):
+    x, y = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
+    return np.column_stack([x.ravel(), y.ravel(), np.full(x.size, z)])
+
+
+def _view_side_of(plane: np.ndarray, rest: np.ndarray, eye: np.ndarray):
+    """The region of the horizontal points ``plane`` (unoriented normals: +-z at random, as Open3D gives them)
+    with the points ``rest`` beside it, classified by ``view_side`` for the sensor at ``eye``."""
+    from fallrisk_jax.perception.geometry import _hull, _min_area_rect
+    from fallrisk_jax.perception.gravity import seen_from_above
+    from fallrisk_jax.perception.supports import _Region, view_side
+
+    cfg = PerceptionConfig()
+    p = np.concatenate([plane, rest])
+    sign = np.random.default_rng(0).choice([-1.0, 1.0], len(p))
+    nrm = np.zeros((len(p), 3))
+    nrm[:, 2] = sign
+    idx = np.arange(len(plane))
+    _, _, sx, sy, _ = _min_area_rect(plane[:, :2])
+    reg = _Region(float(plane[0, 2]), idx, sx * sy, _hull(plane[:, :2]), max(sx, sy), 0.002)
+    eyes = eye[None]
+    view_side(p, [reg], seen_from_above(p, nrm, np.array([0.0, 0.0, 1.0]), eyes), eyes, cfg)
+    return reg
+
+
+def test_a_box_on_a_board_above_the_sensor_is_seen_past_its_edge_a_ceilings_recess_through_it():
+    """Sight lines, in closed form (sensor at 1.5 m): a board at 2.0 m, 1.0-1.4 m ahead, seen from below, with
+    a box's front face (1.1 m ahead, 2.1-2.3 m high) above it: the sight lines to the face meet the board's
+    plane 0.69-0.92 m ahead, in front of the board: something rests on it. A ceiling at 2.6 m (0.5-2.5 m
+    ahead) with a recessed light 6 cm above it (1.35-1.65 m ahead): the sight lines to the light meet the
+    ceiling's plane 1.28-1.56 m ahead, inside it: seen through a hole, not resting on it. Seen from a sensor
+    at 2.5 m, the board is seen from above."""
+    eye = np.array([0.0, 0.0, 1.5])
+    board = _grid(-0.5, 0.5, 1.0, 1.4, 2.0)
+    x, z = np.meshgrid(np.arange(-0.1, 0.1, 0.01), np.arange(2.1, 2.3, 0.01))
+    face = np.column_stack([x.ravel(), np.full(x.size, 1.1), z.ravel()])
+    reg = _view_side_of(board, face, eye)
+    assert reg.seen_from == "below" and reg.carries
+    bare = _view_side_of(board, np.zeros((0, 3)), eye)
+    assert bare.seen_from == "below" and not bare.carries
+    ceiling = _grid(-1.0, 1.0, 0.5, 2.5, 2.6, 0.02)
+    light = _grid(-0.15, 0.15, 1.35, 1.65, 2.66)
+    reg = _view_side_of(ceiling, light, eye)
+    assert reg.seen_from == "below" and not reg.carries
+    assert _view_side_of(board, face, np.array([0.0, 0.0, 2.5])).seen_from == "above"
+
+
+def test_height_noise_is_the_vertical_share_of_the_depth_noise():
+    """``heightmap.height_noise``: the depth noise noise_k r^2 along the sight line, times |dz| / r (its
+    vertical share): a point 4 m ahead and 3 m below the sensor (r = 5 m) has 0.0015 x 25 x 3 / 5 m; a point
+    level with the sensor has none; the nearest sensor counts."""
+    from fallrisk_jax.perception.heightmap import height_noise
+
+    q = np.array([[4.0, 0.0, 0.0], [0.0, 5.0, 3.0], [0.3, 0.4, 3.0]])
+    s = height_noise(q, np.array([[0.0, 0.0, 3.0], [0.0, 0.0, 10.0]]), 0.0015)
+    np.testing.assert_allclose(s, [0.0015 * 25 * 3 / 5, 0.0, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("legs", [True, False])
+def test_a_small_floor_is_the_floor_when_furniture_stands_on_it(legs):
+    """A 1.1 x 1.1 m lowest surface (1.21 m^2, under ``floor_visible_area``) seen from a sensor 1.2 m above
+    it, with a 0.6 x 0.6 m table top at 0.7 m: on four legs reaching the surface, the table stands on it and
+    it is the floor; held up by nothing the scan shows, nothing stands on it: "no floor visible"."""
+    rng = np.random.default_rng(0)
+    plane = _grid(-0.55, 0.55, -0.55, 0.55, 0.0)
+    top = _grid(-0.3, 0.3, -0.3, 0.3, 0.7)
+    parts = [plane, top]
+    if legs:
+        z = np.arange(0.0, 0.7, 0.01)
+        for cx in (-0.27, 0.27):
+            for cy in (-0.27, 0.27):
+                a = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
+                ring = np.column_stack([cx + 0.025 * np.cos(a), cy + 0.025 * np.sin(a)])
+                parts.append(np.column_stack([np.repeat(ring, len(z), axis=0), np.tile(z, len(ring))]))
+    pts = np.concatenate(parts) + rng.normal(0.0, 0.001, (sum(len(x) for x in parts), 3))
+    eye = np.array([[0.0, -1.2, 1.2]])
+    spec, _ = perceive(PointCloud(pts, frame_hint="z_up", viewpoints=eye))
+    assert spec.info["floor"]["area_m2"] < PerceptionConfig().floor_visible_area
+    assert spec.info["floor"]["visible"] is legs, spec.info["floor"]

@@ -235,24 +235,25 @@ def view_side(p: np.ndarray, regions: list, seen_up: np.ndarray | None, eyes: np
     board's edge: the sight line from a sensor below to most of its points (``cfg.past_edge_share``) meets
     the board's plane outside the board's outline. What is seen through the plane inside the outline (a
     ceiling's recessed lights, a ceiling's depth noise) is not on it. Without a known sensor (``seen_up``
-    None) a region is "unknown"; ``carries`` is then the same
-    cluster test without the sight lines."""
+    None) a region is "unknown"; ``carries`` is then the same cluster test without the sight lines, made only
+    above ``cfg.ceiling_height`` (the only place ``select_supports`` asks). Regions too small to be supports
+    are not tested (``carries`` False unless seen from above)."""
     known = seen_up is not None and eyes is not None and len(eyes) > 0
     for r in regions:
         if known:
             r.seen_from = "above" if float(np.mean(seen_up[r.idx])) >= cfg.seen_above_share else "below"
         else:
             r.seen_from = "unknown"
-        if r.seen_from == "above":
-            r.carries = True
-            continue
+        r.carries = r.seen_from == "above"
+        if r.carries or r.area < cfg.min_support_area or r.extent < cfg.min_support_extent or \
+                (not known and r.z <= cfg.ceiling_height):
+            continue  # no support either way, or (no sensor) low enough: select_supports does not ask
         band = max(cfg.plane_tol, cfg.band_sigmas * r.sigma)
         noise = depth_noise(p[r.idx], eyes if known else None, cfg.noise_k)
         lo = r.z + max(band, cfg.rest_noise_sigmas * noise)
         z = p[:, 2]
         cand = np.flatnonzero((z > lo) & (z < r.z + cfg.max_headroom))
         cand = cand[inside_convex(r.hull, p[cand, :2], margin=0.0)]
-        r.carries = False
         if len(cand) < cfg.min_object_points:
             continue
         lab = _clusters(p[cand], cfg.cluster_radius)
