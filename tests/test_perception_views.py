@@ -250,3 +250,29 @@ def test_a_small_floor_is_the_floor_when_furniture_stands_on_it(legs):
     spec, _ = perceive(PointCloud(pts, frame_hint="z_up", viewpoints=eye))
     assert spec.info["floor"]["area_m2"] < PerceptionConfig().floor_visible_area
     assert spec.info["floor"]["visible"] is legs, spec.info["floor"]
+
+
+def test_without_a_sensor_a_bare_surface_above_ceiling_height_is_a_ceiling():
+    """No sensor known (a z-up cloud without viewpoints): normals cannot be oriented, so a surface higher than
+    ``ceiling_height`` (2.3 m) with nothing resting on it is taken for a ceiling; a table top at 0.7 m and a
+    wardrobe top at 2.1 m stay supports, and a board at 2.5 m carrying a box does too."""
+    rng = np.random.default_rng(0)
+    floor = _grid(-1.5, 1.5, -1.5, 1.5, 0.0, 0.02)
+    table = _grid(-1.2, -0.4, -1.2, -0.6, 0.7)
+    wardrobe = _grid(0.5, 1.3, 0.9, 1.4, 2.1)
+    ceiling = _grid(-1.5, 1.5, -1.5, 0.5, 2.6, 0.02)
+    parts = [floor, table, wardrobe, ceiling]
+    cfg = PerceptionConfig()
+    pts = np.concatenate(parts) + rng.normal(0.0, 0.001, (sum(len(x) for x in parts), 3))
+    _, fr, _ = frame_stages(PointCloud(pts, frame_hint="z_up"), cfg)
+    sup = select_supports(fr.regions, fr.floor_region, cfg)
+    assert [round(r.z, 1) for r in sup] == [0.7, 2.1], [(round(r.z, 3), r.seen_from) for r in sup]
+    assert all(r.seen_from == "unknown" for r in fr.regions)
+    board = _grid(-1.0, 0.0, 0.8, 1.3, 2.5)
+    x, y = np.meshgrid(np.arange(-0.6, -0.4, 0.01), np.arange(0.95, 1.15, 0.01))
+    box = np.concatenate([np.column_stack([x.ravel(), y.ravel(), np.full(x.size, z)]) for z in (2.6, 2.7)])
+    pts2 = np.concatenate([pts, board, box])
+    _, fr2, _ = frame_stages(PointCloud(pts2, frame_hint="z_up"), cfg)
+    sup2 = select_supports(fr2.regions, fr2.floor_region, cfg)
+    assert any(abs(r.z - 2.5) < 0.02 for r in sup2), [round(r.z, 3) for r in sup2]
+    assert not any(r.z > 2.55 for r in sup2), [round(r.z, 3) for r in sup2]
