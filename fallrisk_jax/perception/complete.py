@@ -213,6 +213,20 @@ def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None
     return np.array([s[0] / n, s[1] / n, float(top_seen)])
 
 
+def _stack_base(p: np.ndarray, objects_pts: list, k: int, z_support: float, cfg: PerceptionConfig) -> float:
+    """Where object ``k``'s columns start: its support's height ``z_support``, or the top (95th percentile of
+    its heights) of another object on the same support whose top it rests on (``stability._on_top_of``: a
+    box on a box; ``stacks`` then re-bases it there)."""
+    from fallrisk_jax.perception.stability import _on_top_of  # stability imports this module
+
+    idx, si = objects_pts[k]
+    qa = p[idx]
+    for j, (jdx, sj) in enumerate(objects_pts):
+        if j != k and sj == si and _on_top_of(qa, p[jdx], cfg):
+            return max(z_support, float(np.percentile(p[jdx, 2], 95)))
+    return z_support
+
+
 def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: SceneParts, panels: list,
                      eyes: np.ndarray | None, to_input: np.ndarray, lab_v: np.ndarray, warnings: list,
                      src: str, cfg: PerceptionConfig, density: float, friction: float) -> list:
@@ -245,7 +259,7 @@ def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: Sc
                             f"lowest seen point, {z_base:.2f} m above the floor")
             log.warning(warnings[-1])
         else:
-            z_base = 0.0 if si < 0 else supports[si].z
+            z_base = _stack_base(p, objects_pts, k, 0.0 if si < 0 else supports[si].z, cfg)
             sid = FLOOR if si < 0 else sup_ids[si]
         noise = depth_noise(q, eyes, cfg.noise_k)
         view = _view_direction(q, eyes, tree_all, cfg)

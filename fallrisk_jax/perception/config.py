@@ -137,6 +137,15 @@ class PerceptionConfig:
     #                              where it may be split (0: no splitting) ...
     stab_union_fill: float = 0.75  # ... when its footprint fills under this share of its smallest rectangle
     #                               and both parts stand alone
+    # an upward face inside a segment, below its top (a flat level of its obj_cell cell tops, split_dz or
+    # more under the rest, at least split_min_cells cells, robust spread at most split_face_spread): a
+    # convex object lies under each of its faces, so the segment is two objects, side by side or stacked
+    # (stability.split_nonconvex), when the parts stand; a face with split_cavity_share of its cells inside
+    # the higher part's outline is a cavity (a mug's inside), not a top
+    split_min_cells: int = 6
+    split_face_spread: float = 0.006  # m
+    split_cavity_share: float = 0.5
+    split_depth: int = 2  # the parts are split again this many times at most (three boxes stacked; 0: off)
     # object search on a support (heightmap.py)
     noise_block: float = 0.15  # m, xy blocks of the support's noise map (robust spread of its heights) ...
     noise_block_points: int = 8  # ... measured where a block holds this many of its points

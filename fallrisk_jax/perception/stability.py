@@ -179,6 +179,14 @@ class _Judge:
                 return True
         return False
 
+    def view(self, c: np.ndarray) -> np.ndarray | None:
+        """The sensors' view direction of the points ``c`` (``complete._view_direction``)."""
+        if self.tree is None and self.eyes is not None and len(self.eyes) > 1:
+            if "tree" not in self.shared:
+                self.shared["tree"] = cKDTree(self.p)
+            self.tree = self.shared["tree"]
+        return _view_direction(self.p[c], self.eyes, self.tree, self.cfg)
+
     def __call__(self, c: np.ndarray) -> Stance:
         key = (len(c), int(c.min()), int(c.max()), int(c.sum()))
         if key not in self.cache:
@@ -282,11 +290,122 @@ def split_implausible(p: np.ndarray, segs: list, judge: _Judge, cfg: PerceptionC
     return out
 
 
+def _cell_tops(q: np.ndarray, cfg: PerceptionConfig) -> tuple:
+    """(cell index per point [N], highest point per cell [C], points per cell [C]) on the ``cfg.obj_cell``
+    xy grid."""
+    cells, inv, cnt = unique_cells(np.floor(q[:, :2] / cfg.obj_cell).astype(np.int64), return_inverse=True,
+                                   return_counts=True)
+    inv = inv.ravel()
+    top = np.full(len(cells), -np.inf)
+    np.maximum.at(top, inv, q[:, 2])
+    return inv, top, cnt
+
+
+def _ledge(q: np.ndarray, cfg: PerceptionConfig) -> tuple | None:
+    """(level z, [C] bool low cells, cell index per point, cell tops) of an upward face inside the points
+    ``q`` below their top: the tops of the ``cfg.obj_cell`` cells holding at least ``cfg.raise_tall_points``
+    points (depth noise scatters single points) split in two by the best 1-D two-means threshold, at least
+    ``cfg.split_min_cells`` cells each, the two levels more than ``cfg.split_dz`` apart and the lower one flat
+    (robust spread of its tops at most ``cfg.split_face_spread``) and a face: at least ``cfg.split_min_cells``
+    of its cells hold half their points within ``cfg.split_face_spread`` of their top (a side's top edge, cut
+    off where something hides it, holds the side's points below). None without one."""
+    inv, top, cnt = _cell_tops(q, cfg)
+    ok = np.flatnonzero(cnt >= cfg.raise_tall_points)
+    n, k = len(ok), cfg.split_min_cells
+    if n < 2 * k:
+        return None
+    order = ok[np.argsort(top[ok])]
+    s = top[order]
+    cs, cs2 = np.cumsum(s), np.cumsum(s * s)
+    t = np.arange(k, n - k + 1)  # within-class sums of squares of s[:t] and s[t:]
+    ss = (cs2[t - 1] - cs[t - 1] ** 2 / t) + (cs2[-1] - cs2[t - 1]) - (cs[-1] - cs[t - 1]) ** 2 / (n - t)
+    b = int(t[np.argmin(ss)])
+    lo = float(np.median(s[:b]))
+    if float(np.median(s[b:])) - lo <= cfg.split_dz or \
+            1.4826 * float(np.median(np.abs(s[:b] - lo))) > cfg.split_face_spread:
+        return None
+    low = np.zeros(len(top), bool)
+    low[order[:b]] = True
+    # a face, not the top edge of a side that something hides higher up: the cell's points lie at its top
+    near = np.bincount(inv, weights=np.abs(q[:, 2] - top[inv]) <= cfg.split_face_spread, minlength=len(top))
+    if int((low & (near >= 0.5 * cnt)).sum()) < k:
+        return None
+    return lo, low, inv, top
+
+
+def split_nonconvex(p: np.ndarray, segs: list, judge: _Judge, cfg: PerceptionConfig, depth: int = 0) -> list:
+    """The segments with an upward face below their top split there into two objects (see below).
+
+    A convex solid lies wholly under the plane of each of its faces, so an upward face (``_ledge``: a flat
+    level of the segment's cell tops, lower than the rest by more than ``cfg.split_dz``) with part of the
+    segment higher up means two objects that clustering joined, or one non-convex one. It is split when the
+    higher part (the cells over the face's level + ``cfg.split_dz`` / 2):
+    - reaches down to the support (its lowest points within ``cfg.stab_contact_height`` of it): two objects
+      side by side, each standing alone on the support (``Stance.stands``); the points go with their cells;
+    - or does not: a stack, the higher part resting on the lower one's top face: its points above the face
+      are one object, whose centre of mass (completed from the face up) lies ``cfg.stab_min_margin`` inside
+      the outline of the rest (which rests as the whole did), and the face lies beside it, not under it (under
+      ``cfg.split_cavity_share`` of the face's cells inside the higher part's outline: a mug's inside bottom
+      is a cavity, not a top to stand on).
+    Each part holds at least ``cfg.piece_factor * cfg.min_object_points`` points; the parts are split again
+    (three boxes stacked), ``cfg.split_depth`` times at most; ``cfg.split_depth = 0`` turns it off."""
+    if cfg.split_depth <= depth:
+        return list(segs)
+    out = []
+    minp = cfg.piece_factor * cfg.min_object_points
+    for c in segs:
+        q = p[c]
+        led = _ledge(q, cfg) if len(c) >= 2 * minp else None
+        parts = None
+        if led is not None:
+            lo, low, inv, top = led
+            high_cell = top > lo + 0.5 * cfg.split_dz
+            hi = high_cell[inv]
+            if min(hi.sum(), (~hi).sum()) < minp:
+                pass
+            elif float(np.percentile(q[hi, 2], 2)) < judge.z0 + cfg.stab_contact_height:  # side by side
+                if judge(c[hi]).stands(cfg) and judge(c[~hi]).stands(cfg):
+                    parts = [c[~hi], c[hi]]
+            else:  # stacked: the higher part rests on the face
+                up = q[:, 2] > lo + 0.5 * cfg.split_dz
+                if min(up.sum(), (~up).sum()) >= minp:
+                    parts = _stack_parts(p, c, up, lo, low, inv, judge, cfg)
+        if parts is None:
+            out.append(c)
+            continue
+        log.debug("stability: split a segment of %d points at an upward face %.3f m up into %d + %d", len(c),
+                  led[0] - judge.z0, len(parts[0]), len(parts[1]))
+        out += split_nonconvex(p, parts, judge, cfg, depth + 1)
+    return out
+
+
+def _stack_parts(p: np.ndarray, c: np.ndarray, up: np.ndarray, lo: float, low: np.ndarray, inv: np.ndarray,
+                 judge: _Judge, cfg: PerceptionConfig) -> list | None:
+    """[lower, upper] point indices when the points ``c[up]`` rest on the face at ``lo`` of the others
+    (``split_nonconvex``), else None."""
+    q = p[c]
+    try:
+        upper_hull = _hull(q[up, :2])
+        rest_hull = _hull(q[~up, :2])
+    except Exception:
+        return None
+    face = np.zeros(len(q), bool)
+    face[low[inv] & ~up] = True
+    face_xy = q[face, :2]
+    if len(face_xy) == 0 or inside_convex(upper_hull, face_xy, margin=0.0).mean() >= cfg.split_cavity_share:
+        return None
+    com = _complete(q[up], lo, judge.view(c[up]), cfg.column, top_radius=cfg.top_radius)[1]
+    if footprint_margin(rest_hull, com[:2], cfg.stab_directions) < cfg.stab_min_margin:
+        return None
+    return [c[~up], c[up]]
+
+
 def regroup(p: np.ndarray, objects_pts: list, supports: list, eyes: np.ndarray | None,
             cfg: PerceptionConfig) -> list:
     """Objects [(point indices, support index)] after the stability merge and split, support by support
     (the floor is index -1 at height 0; objects on a support the scan does not show, < -1, are kept)."""
-    if cfg.stab_min_margin <= 0 and cfg.stab_contact_points <= 0 and cfg.stab_neck_share <= 0:
+    if cfg.stab_min_margin <= 0 and cfg.stab_contact_points <= 0 and cfg.stab_neck_share <= 0 and \
+            cfg.split_depth <= 0:
         return list(objects_pts)
     tree = cKDTree(p) if eyes is not None and len(eyes) > 1 else None
     first = np.full(len(p), len(objects_pts), np.int64)  # the input's order, kept where nothing changed
@@ -299,5 +418,6 @@ def regroup(p: np.ndarray, objects_pts: list, supports: list, eyes: np.ndarray |
         judge = _Judge(p, z0, eyes, tree, cfg, shared)
         segs = [c for c, s in objects_pts if s == si]
         segs = split_implausible(p, merge_unstable(p, segs, judge, cfg), judge, cfg)
+        segs = split_nonconvex(p, segs, judge, cfg)
         out += [(c, si) for c in segs]
     return sorted(out, key=lambda o: (int(first[o[0]].min()), int(o[0].min())))
