@@ -1,7 +1,8 @@
 """Stage 4c (perception.stability): segments grouped by whether they could stand alone, judged with the
 engine's own geometry. Closed forms for the margin and the tipping rise, synthetic segments (a slab leaning on
 a box, two touching boxes, two boxes clustering joined), and a rendered room of ../shared/data/oracle_dev2
-against its per-point labels."""
+against its per-point labels; an upward face inside a segment (stacked or side-by-side boxes, a pot's inside)
+on synthetic boxes and on a real mOSD scan of stacked boxes against its per-point labels."""
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -17,11 +18,14 @@ from fallrisk_jax.perception.stability import (
     footprint_margin,
     merge_unstable,
     split_implausible,
+    split_nonconvex,
     stance,
     tip_height,
 )
 
-DEV2 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "oracle_dev2"
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DEV2 = DATA / "oracle_dev2"
+OSD = DATA / "labelled" / "osd_learn"
 CFG = PerceptionConfig()
 STRICT = replace(CFG, stab_min_margin=0.01)  # the centre-of-mass test (the default)
 LOOSE = replace(CFG, stab_min_margin=0.0)  # only the touch test: floating segments merge
@@ -144,6 +148,109 @@ def test_two_boxes_joined_at_a_neck_are_split_and_a_single_box_is_not():
     flat = np.unique(np.concatenate([_box(0.0, 0.15, 0.0, 0.15, 0.0, 0.01),
                                      _box(0.15, 0.30, 0.10, 0.25, 0.0, 0.01)]).round(6), axis=0)
     assert len(split_implausible(flat, [np.arange(len(flat))], _Judge(flat, 0.0, None, None, CFG), CFG)) == 1
+
+
+def _hide_under(pts, x0, x1, y0, y1, z):
+    """``pts`` without its points at height ``z`` inside [x0, x1] x [y0, y1] (a top face hidden by what stands
+    on it)."""
+    m = (np.abs(pts[:, 2] - z) < 1e-6) & (pts[:, 0] > x0) & (pts[:, 0] < x1) & (pts[:, 1] > y0) & \
+        (pts[:, 1] < y1)
+    return pts[~m]
+
+
+def _labelled(*parts):
+    """(points, [N] part index) of the union of point sets, duplicates (shared faces) dropped."""
+    lab = np.concatenate([np.full(len(q), i) for i, q in enumerate(parts)])
+    pts, first = np.unique(np.concatenate(parts).round(6), axis=0, return_index=True)
+    return pts, lab[first]
+
+
+def _purity(segs, lab):
+    """Per segment, (its majority part, the share of its points in that part), sorted by part."""
+    out = []
+    for c in segs:
+        v, n = np.unique(lab[c], return_counts=True)
+        out.append((int(v[np.argmax(n)]), float(n.max() / n.sum())))
+    return sorted(out)
+
+
+def test_a_box_on_a_box_beside_its_top_face_is_split_into_two_and_three_stacked_into_three():
+    step = 0.01  # the pipeline's voxel
+    low = _hide_under(_box(0.0, 0.24, 0.0, 0.18, 0.0, 0.06, step), 0.02, 0.14, 0.02, 0.16, 0.06)
+    up = _box(0.02, 0.14, 0.02, 0.16, 0.06, 0.13, step)  # on the lower box's top, which shows beside it
+    p, lab = _labelled(low, up)
+    judge = _Judge(p, 0.0, RIGHT, None, CFG)
+    out = split_nonconvex(p, [np.arange(len(p))], judge, CFG)
+    assert len(out) == 2
+    pur = _purity(out, lab)
+    assert [m for m, _ in pur] == [0, 1] and min(sh for _, sh in pur) >= 0.85
+    # the upper part is all above the face: it rests on the lower box's top, not on the support
+    upper = next(c for c in out if lab[c].mean() > 0.5)
+    assert p[upper, 2].min() > 0.06
+    off = replace(CFG, split_depth=0)
+    assert len(split_nonconvex(p, [np.arange(len(p))], judge, off)) == 1
+    # a third box on the second one's top
+    up2 = _hide_under(up, 0.04, 0.10, 0.04, 0.12, 0.13)
+    top = _box(0.04, 0.10, 0.04, 0.12, 0.13, 0.19, step)
+    p3, lab3 = _labelled(low, up2, top)
+    out3 = split_nonconvex(p3, [np.arange(len(p3))], _Judge(p3, 0.0, RIGHT, None, CFG), CFG)
+    pur3 = _purity(out3, lab3)
+    assert [m for m, _ in pur3] == [0, 1, 2] and min(sh for _, sh in pur3) >= 0.8
+
+
+def test_touching_boxes_of_different_heights_are_split_and_a_box_or_a_pot_is_not():
+    step = 0.01
+    tall = _box(0.0, 0.14, 0.0, 0.14, 0.0, 0.25, step)
+    short = _box(0.15, 0.30, 0.0, 0.14, 0.0, 0.15, step)  # 1 cm apart: one segment for the clustering
+    p, lab = _labelled(tall, short)
+    out = split_nonconvex(p, [np.arange(len(p))], _Judge(p, 0.0, RIGHT, None, CFG), CFG)
+    pur = _purity(out, lab)
+    assert [m for m, _ in pur] == [0, 1] and min(sh for _, sh in pur) >= 0.8  # the cells along the seam
+    for q in (_box(0.0, 0.3, 0.0, 0.15, 0.0, 0.12, step), tall):  # convex: no face under its top
+        assert len(split_nonconvex(q, [np.arange(len(q))], _Judge(q, 0.0, RIGHT, None, CFG), CFG)) == 1
+    # a pot: its inside bottom is an upward face under its rim, but inside the rim's outline (a cavity);
+    # without that test its bottom and its wall would each stand as an object
+    th = np.linspace(0.0, 2 * np.pi, 100, endpoint=False)
+    zz = np.arange(0.0, 0.1201, step)
+    wall = np.stack([np.repeat(0.08 * np.cos(th), len(zz)), np.repeat(0.08 * np.sin(th), len(zz)),
+                     np.tile(zz, len(th))], axis=1)
+    g = np.arange(-0.075, 0.0751, step)
+    gx, gy = np.meshgrid(g, g)
+    inside = np.hypot(gx, gy).ravel() < 0.075
+    bottom = np.stack([gx.ravel()[inside], gy.ravel()[inside], np.full(inside.sum(), 0.008)], axis=1)
+    pot = np.concatenate([wall, bottom])
+    assert len(split_nonconvex(pot, [np.arange(len(pot))], _Judge(pot, 0.0, RIGHT, None, CFG), CFG)) == 1
+    no_cavity = replace(CFG, split_cavity_share=1.01)
+    assert len(split_nonconvex(pot, [np.arange(len(pot))], _Judge(pot, 0.0, RIGHT, None, no_cavity),
+                               no_cavity)) == 2
+
+
+@pytest.mark.skipif(not (OSD / "learn17_labels.npz").exists(),
+                    reason="needs ../shared/data/labelled/osd_learn")
+def test_on_a_real_scan_two_stacked_boxes_are_two_objects_the_upper_resting_on_the_lower():
+    """mOSD learn17 (Kinect, stacked boxes): the clustering joins the two boxes; the face split makes one
+    object of each box's labelled points (IoU >= 0.5), the upper one supported by the lower one."""
+    from fallrisk_jax.perception import perceive
+    from fallrisk_jax.perception.io import _o3d_cloud, load_input
+
+    cloud = load_input(OSD / "learn17.pcd")
+    lab = np.load(OSD / "learn17_labels.npz")["label"].astype(np.int64)
+    raw = np.asarray(_o3d_cloud(OSD / "learn17.pcd")[0], float)  # the organised cloud, NaN included
+    lab = lab[np.isfinite(raw).all(axis=1)]  # the reader drops the invalid points
+    assert len(lab) == len(np.asarray(cloud.points))
+    gt = np.where(lab >= 20, lab // 10, -1)
+    spec, seg = perceive(cloud)
+    pred = np.asarray(seg.labels)
+    best = []
+    for g in np.unique(gt[gt >= 0]):
+        m = gt == g
+        ious = [float((m & (pred == k)).sum() / (m | (pred == k)).sum()) for k in range(len(spec.objects))]
+        best.append((int(np.argmax(ious)), max(ious)))
+    assert len(best) == 2 and all(iou >= 0.5 for _, iou in best)
+    (ka, _), (kb, _) = best
+    assert ka != kb  # two objects, not one
+    a, b = spec.objects[ka], spec.objects[kb]
+    assert {a.support, b.support} in ({"floor", a.name}, {"floor", b.name})  # one rests on the other
 
 
 def test_stability_settings_are_checked():

@@ -338,15 +338,16 @@ def split_nonconvex(p: np.ndarray, segs: list, judge: _Judge, cfg: PerceptionCon
 
     A convex solid lies wholly under the plane of each of its faces, so an upward face (``_ledge``: a flat
     level of the segment's cell tops, lower than the rest by more than ``cfg.split_dz``) with part of the
-    segment higher up means two objects that clustering joined, or one non-convex one. It is split when the
-    higher part (the cells over the face's level + ``cfg.split_dz`` / 2):
-    - reaches down to the support (its lowest points within ``cfg.stab_contact_height`` of it): two objects
-      side by side, each standing alone on the support (``Stance.stands``); the points go with their cells;
-    - or does not: a stack, the higher part resting on the lower one's top face: its points above the face
-      are one object, whose centre of mass (completed from the face up) lies ``cfg.stab_min_margin`` inside
-      the outline of the rest (which rests as the whole did), and the face lies beside it, not under it (under
-      ``cfg.split_cavity_share`` of the face's cells inside the higher part's outline: a mug's inside bottom
-      is a cavity, not a top to stand on).
+    segment higher up means two objects that clustering joined, or one non-convex one. A face under the
+    higher part (the cells whose tops are over the face's level + ``cfg.split_dz`` / 2), with at least
+    ``cfg.split_cavity_share`` of its points inside that part's outline, is a cavity (a mug's inside bottom)
+    and is left alone. Otherwise, when the higher part
+    - reaches down to the support (its lowest points within ``cfg.stab_contact_height`` of it), it is two
+      objects side by side, each standing alone on the support (``Stance.stands``); points go with their cell;
+    - does not, it is a stack: the higher part's points more than 2 ``cfg.split_face_spread`` above the face
+      rest on the lower one's top face, and are an object of their own when their centre of mass (completed
+      from the face up) lies ``cfg.stab_min_margin`` inside the outline of the rest (which rests as the whole
+      did).
     Each part holds at least ``cfg.piece_factor * cfg.min_object_points`` points; the parts are split again
     (three boxes stacked), ``cfg.split_depth`` times at most; ``cfg.split_depth = 0`` turns it off."""
     if cfg.split_depth <= depth:
@@ -359,17 +360,18 @@ def split_nonconvex(p: np.ndarray, segs: list, judge: _Judge, cfg: PerceptionCon
         parts = None
         if led is not None:
             lo, low, inv, top = led
-            high_cell = top > lo + 0.5 * cfg.split_dz
-            hi = high_cell[inv]
-            if min(hi.sum(), (~hi).sum()) < minp:
+            hi = (top > lo + 0.5 * cfg.split_dz)[inv]
+            face = low[inv] & (np.abs(q[:, 2] - lo) <= cfg.split_face_spread)
+            if min(hi.sum(), (~hi).sum()) < minp or _cavity(q[hi, :2], q[face, :2], cfg):
                 pass
             elif float(np.percentile(q[hi, 2], 2)) < judge.z0 + cfg.stab_contact_height:  # side by side
                 if judge(c[hi]).stands(cfg) and judge(c[~hi]).stands(cfg):
                     parts = [c[~hi], c[hi]]
             else:  # stacked: the higher part rests on the face
-                up = q[:, 2] > lo + 0.5 * cfg.split_dz
-                if min(up.sum(), (~up).sum()) >= minp:
-                    parts = _stack_parts(p, c, up, lo, low, inv, judge, cfg)
+                up = hi & (q[:, 2] > lo + 2.0 * cfg.split_face_spread)
+                if min(up.sum(), (~up).sum()) >= minp and \
+                        _rests_on(q[up], q[~up], lo, judge.view(c[up]), cfg):
+                    parts = [c[~up], c[up]]
         if parts is None:
             out.append(c)
             continue
@@ -379,25 +381,26 @@ def split_nonconvex(p: np.ndarray, segs: list, judge: _Judge, cfg: PerceptionCon
     return out
 
 
-def _stack_parts(p: np.ndarray, c: np.ndarray, up: np.ndarray, lo: float, low: np.ndarray, inv: np.ndarray,
-                 judge: _Judge, cfg: PerceptionConfig) -> list | None:
-    """[lower, upper] point indices when the points ``c[up]`` rest on the face at ``lo`` of the others
-    (``split_nonconvex``), else None."""
-    q = p[c]
+def _cavity(high_xy: np.ndarray, face_xy: np.ndarray, cfg: PerceptionConfig) -> bool:
+    """Whether ``cfg.split_cavity_share`` of the face's points ``face_xy`` lie inside the outline of the
+    higher part's ``high_xy`` (or there is no face or outline)."""
     try:
-        upper_hull = _hull(q[up, :2])
-        rest_hull = _hull(q[~up, :2])
+        return len(face_xy) == 0 or \
+            inside_convex(_hull(high_xy), face_xy, margin=0.0).mean() >= cfg.split_cavity_share
+    except Exception:  # the higher part on a line: no outline
+        return True
+
+
+def _rests_on(upper: np.ndarray, rest: np.ndarray, z_face: float, view: np.ndarray | None,
+              cfg: PerceptionConfig) -> bool:
+    """Whether the points ``upper``, completed from the face at ``z_face`` up, have their centre of mass
+    ``cfg.stab_min_margin`` inside the outline of the points ``rest`` (``footprint_margin``)."""
+    try:
+        poly = _hull(rest[:, :2])
     except Exception:
-        return None
-    face = np.zeros(len(q), bool)
-    face[low[inv] & ~up] = True
-    face_xy = q[face, :2]
-    if len(face_xy) == 0 or inside_convex(upper_hull, face_xy, margin=0.0).mean() >= cfg.split_cavity_share:
-        return None
-    com = _complete(q[up], lo, judge.view(c[up]), cfg.column, top_radius=cfg.top_radius)[1]
-    if footprint_margin(rest_hull, com[:2], cfg.stab_directions) < cfg.stab_min_margin:
-        return None
-    return [c[~up], c[up]]
+        return False
+    com = _complete(upper, z_face, view, cfg.column, top_radius=cfg.top_radius)[1]
+    return footprint_margin(poly, com[:2], cfg.stab_directions) >= cfg.stab_min_margin
 
 
 def regroup(p: np.ndarray, objects_pts: list, supports: list, eyes: np.ndarray | None,
