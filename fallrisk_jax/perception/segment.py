@@ -26,7 +26,6 @@ from fallrisk_jax.perception.furniture import (
 from fallrisk_jax.perception.geometry import (
     _clusters,
     _edge_hugging,
-    _hull,
     _min_area_rect,
     depth_noise,
     unique_cells,
@@ -141,24 +140,16 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
     order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
     boards: list = []  # the supports done so far (higher ones): (index, height, hull, band)
     head = []
-    column: list = []  # per support, the boards of its shelf column (it and those over or under it)
-
-    def overlaps(s, r):
-        m = cfg.board_overlap_margin
-        return inside_convex(s.hull, r.hull, margin=-m).any() or \
-            inside_convex(r.hull, s.hull, margin=-m).any() or \
-            inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2], margin=m).any()
-
     for _i, r in enumerate(supports):
         hz = cfg.max_headroom
-        col_i = [r.hull]
         for s in supports:
-            if abs(s.z - r.z) > cfg.board_gap and overlaps(s, r):
-                col_i.append(s.hull)
-                if s.z > r.z:
-                    hz = min(hz, s.z - r.z - cfg.board_thickness)  # below the board above (thickness + noise)
+            m = cfg.board_overlap_margin
+            if s.z > r.z + cfg.board_gap and (inside_convex(s.hull, r.hull, margin=-m).any()
+                                     or inside_convex(r.hull, s.hull, margin=-m).any()
+                                     or inside_convex(r.hull, p[s.idx[:: max(1, len(s.idx) // 300)], :2],
+                                                       margin=cfg.board_overlap_margin).any()):
+                hz = min(hz, s.z - r.z - cfg.board_thickness)  # below the board above (thickness + noise)
         head.append(hz)
-        column.append(_hull(np.concatenate(col_i)))
     outline = [_top_board_outline(p, supports, i, cfg) if head[i] >= cfg.max_headroom else r.hull
                for i, r in enumerate(supports)]
     for si in order:
@@ -174,9 +165,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
         # an open top (nothing above it: a table, a counter) is rectangular more often than not: an object
         # hiding a whole corner of it lies within the rectangle of the seen outline even where it is beyond
         # the search margin of the outline (in a shelf the panels bound the boards)
-        # in a shelf the boards share their side panels: a board spans its column's outline where the objects
-        # on it hide it
-        rect = rect_polygon(*_min_area_rect(r.hull)) if head[si] >= cfg.max_headroom else column[si]
+        rect = rect_polygon(*_min_area_rect(r.hull)) if head[si] >= cfg.max_headroom else r.hull
         in_search = inside_convex(outline[si], p[cand, :2], margin=-cfg.support_search) | \
             inside_convex(rect, p[cand, :2], margin=-cfg.support_margin)
         cand = cand[in_search]
