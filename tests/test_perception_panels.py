@@ -1,16 +1,11 @@
 """Shelf panels seen through depth noise: a back or side panel is a vertical slab whose thickness is its own
 plus what the sensor's depth noise spreads along the sight lines (``furniture._is_panel`` with ``noise``), and
 a piece of a found panel's plane, cut off by what stands in front of it, lies on that panel
-(``furniture.on_panel``); compact objects and things standing in front of the panel do not. A thin box seen
-end-on is not sparse as its sensor sees it (``furniture._sparse`` across the sight line), a panel seen through
-gaps is, also on a real mOSD scan against its labels."""
-from pathlib import Path
-
+(``furniture.on_panel``); compact objects and things standing in front of the panel do not."""
 import numpy as np
-import pytest
 
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.furniture import _is_panel, _slab, _sparse, on_panel
+from fallrisk_jax.perception.furniture import _is_panel, _slab, on_panel
 
 CFG = PerceptionConfig()
 
@@ -64,50 +59,3 @@ def test_a_piece_of_a_found_panel_lies_on_it_and_a_thing_in_front_does_not():
     # the same plane far along it (another shelf against the same wall) is not this panel
     far = _noisy_panel(rng, 1.2, 1.35, 0.1, 0.38, sigma, n=200)
     assert not on_panel(far, lines, sigma, CFG)
-
-
-def _grid(a0, a1, b0, b1, step=0.01):
-    a, b = np.meshgrid(np.arange(a0, a1 + 1e-9, step), np.arange(b0, b1 + 1e-9, step))
-    return a.ravel(), b.ravel()
-
-
-def test_a_thin_box_seen_end_on_is_not_sparse_as_its_sensor_sees_it_and_a_panel_through_gaps_is():
-    # a box 6 cm wide (x), 12 cm deep (y, along the sight line) and 21 cm tall, seen from the front (-y):
-    # its front face and its top; its longest horizontal axis runs along the sight line, where the side view
-    # sees the front face as one column of cells and the top as one row
-    x, z = _grid(0.03, 0.09, 0.0, 0.21)
-    front = np.stack([x, np.full(x.size, 0.485), z], 1)
-    x, y = _grid(0.03, 0.09, 0.485, 0.605)
-    top = np.stack([x, y, np.full(x.size, 0.21)], 1)
-    box = np.concatenate([front, top])
-    assert _sparse(box, CFG)  # from the side, along its longest axis
-    assert not _sparse(box, CFG, np.array([1.0, 0.0]))  # across the sight line: its face covers its outline
-    # a panel 40 cm wide seen through the gaps between things in front of it: three 2 cm stripes
-    x, z = _grid(0.0, 0.4, 0.0, 0.4)
-    keep = (x % 0.2) < 0.02
-    panel = np.stack([x[keep], np.full(keep.sum(), 0.5), z[keep]], 1)
-    assert _sparse(panel, CFG) and _sparse(panel, CFG, np.array([1.0, 0.0]))
-
-
-OSD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "labelled" / "osd_learn"
-
-
-@pytest.mark.skipif(not (OSD / "learn29_labels.npz").exists(),
-                    reason="needs ../shared/data/labelled/osd_learn")
-def test_on_a_real_scan_a_thin_box_seen_end_on_is_an_object():
-    """mOSD learn29 (Kinect, occluded objects): a box 6 cm wide and 21 cm tall stands end-on in front of a
-    flat box; each true object has a reported object with point IoU >= 0.5 (the thin one was furniture)."""
-    from fallrisk_jax.perception import perceive
-    from fallrisk_jax.perception.io import _o3d_cloud, load_input
-
-    cloud = load_input(OSD / "learn29.pcd")
-    lab = np.load(OSD / "learn29_labels.npz")["label"].astype(np.int64)
-    lab = lab[np.isfinite(np.asarray(_o3d_cloud(OSD / "learn29.pcd")[0], float)).all(axis=1)]
-    assert len(lab) == len(np.asarray(cloud.points))
-    gt = np.where(lab >= 20, lab // 10, -1)
-    spec, seg = perceive(cloud)
-    pred = np.asarray(seg.labels)
-    for g in np.unique(gt[gt >= 0]):
-        m = gt == g
-        iou = max(float((m & (pred == k)).sum() / (m | (pred == k)).sum()) for k in range(len(spec.objects)))
-        assert iou >= 0.5, (g, iou)

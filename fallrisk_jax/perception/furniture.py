@@ -111,18 +111,16 @@ def _below_share(p: np.ndarray, q: np.ndarray, z0: float, band: float, cs: float
     return _cells_with_points_between(p, q, z0 - depth, z0 - band - cfg.below_gap, cs)
 
 
-def _sparse(q: np.ndarray, cfg: PerceptionConfig, across: np.ndarray | None = None) -> bool:
+def _sparse(q: np.ndarray, cfg: PerceptionConfig) -> bool:
     """Too few points for its extent: seen from the side (the vertical plane through its longest horizontal
-    axis, or along the unit xy ``across`` when given), an object's surface covers most of its bounding box;
-    fragments of panels, legs and backrests seen through gaps between other things cover little of theirs."""
+    axis), an object's surface covers most of its bounding box; fragments of panels, legs and backrests seen
+    through gaps between other things cover little of theirs."""
     cs = cfg.voxel
     xy = q[:, :2] - q[:, :2].mean(axis=0)
     if len(q) < 3:
         return True
-    if across is None:
-        _, vec = np.linalg.eigh(np.cov(xy.T))
-        across = vec[:, 1]
-    u = xy @ np.asarray(across, float)
+    _, vec = np.linalg.eigh(np.cov(xy.T))
+    u = xy @ vec[:, 1]
     cells = np.unique(np.stack([np.floor(u / cs), np.floor(q[:, 2] / cs)], axis=1), axis=0)
     box = (np.ptp(u) / cs + 1.0) * (np.ptp(q[:, 2]) / cs + 1.0)
     return len(cells) / box < cfg.min_side_coverage

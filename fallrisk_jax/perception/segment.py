@@ -136,15 +136,6 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
 
     def noise(q):  # m, the depth-noise sigma at the points q (0: no sensor known)
         return depth_noise(q, eyes, cfg.noise_k)
-
-    def sparse(q):  # sparse from the side, and also as the nearest sensor sees it (across its sight line)
-        if not _sparse(q, cfg):
-            return False
-        if eyes is None or len(eyes) == 0:
-            return True
-        v = q.mean(axis=0)[:2] - eyes[np.argmin(np.linalg.norm(eyes - q.mean(axis=0), axis=1)), :2]
-        n = float(np.linalg.norm(v))
-        return n < 1e-6 or _sparse(q, cfg, np.array([-v[1], v[0]]) / n)
     z = p[:, 2]
     order = sorted(range(len(supports)), key=lambda i: -supports[i].z)
     boards: list = []  # the supports done so far (higher ones): (index, height, hull, band)
@@ -200,7 +191,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                 c = pts_l[lab_l == j]
                 q = p[c]
                 if len(c) < cfg.min_object_points or np.ptp(q[:, :2], axis=0).max() > cfg.max_object_extent \
-                        or sparse(q) or _is_panel(q, supports[sj].z, cfg, noise(q)):
+                        or _sparse(q, cfg) or _is_panel(q, supports[sj].z, cfg, noise(q)):
                     taken[c] = True
                     continue
                 objects_pts.append((c, sj))
@@ -232,12 +223,12 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
             through = head[si] < cfg.max_headroom and \
                 _below_share(p, q, r.z, band + cfg.through_gap, cfg.obj_cell, cfg) > cfg.through_share
             panel = _is_panel(q, r.z, cfg, noise(q))
-            if panel or ext > cfg.max_object_extent or big or sparse(q) or wallpiece or edge or through:
+            if panel or ext > cfg.max_object_extent or big or _sparse(q, cfg) or wallpiece or edge or through:
                 if log.isEnabledFor(logging.DEBUG):
                     log.debug("furniture on support %d: n %d xy %s z %.3f-%.3f panel %s ext %.2f big %s "
                               "sparse %s wall %s edge %s through %s foot %.3f area %.3f", si, len(c),
                               np.round(q[:, :2].mean(axis=0), 2), q[:, 2].min(), q[:, 2].max(),
-                              panel, ext, big, sparse(q), wallpiece, edge, through,
+                              panel, ext, big, _sparse(q, cfg), wallpiece, edge, through,
                               foot, max(r.area, polygon_area(r.hull)))
                 if panel:
                     panels[si].append(q[:, :2])
@@ -308,7 +299,7 @@ def _segment(p: np.ndarray, supports: list, floor, cfg: PerceptionConfig, eyes: 
                     (struct_top[1][main] > cfg.tall_structure_extent
                      and ext < cfg.tall_structure_share * struct_top[1][main]))
         if ext > cfg.max_object_extent or zmax > cfg.max_floor_object_height or \
-                _is_panel(q, 0.0, cfg, noise(q)) or sparse(q) or tall:
+                _is_panel(q, 0.0, cfg, noise(q)) or _sparse(q, cfg) or tall:
             in_obj[c] = True  # furniture
             continue
         under = False
