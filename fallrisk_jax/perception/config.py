@@ -137,11 +137,13 @@ class PerceptionConfig:
     #                              where it may be split (0: no splitting) ...
     stab_union_fill: float = 0.75  # ... when its footprint fills under this share of its smallest rectangle
     #                               and both parts stand alone
-    # an upward face inside a segment, below its top (a flat level of its obj_cell cell tops, split_dz or
-    # more under the rest, at least split_min_cells cells, robust spread at most split_face_spread): a
-    # convex object lies under each of its faces, so the segment is two objects, side by side or stacked
-    # (stability.split_nonconvex), when the parts stand; a face with split_cavity_share of its cells inside
-    # the higher part's outline is a cavity (a mug's inside), not a top
+    # an upward face inside a segment, below its top (stability.split_nonconvex): a flat level of its obj_cell
+    # cell tops (cells of raise_tall_points or more), split_dz or more under the rest, of at least
+    # split_min_cells cells holding half their points within split_face_spread of their top, its tops' robust
+    # spread at most split_face_spread: a convex object lies under each of its faces, so the segment is two
+    # objects, side by side or stacked (the upper part: its points 2 split_face_spread over the face), when
+    # the parts stand; a face with split_cavity_share of its points inside the higher part's outline is a
+    # cavity (a pot's inside bottom), not a top
     split_min_cells: int = 6
     split_face_spread: float = 0.006  # m
     split_cavity_share: float = 0.5

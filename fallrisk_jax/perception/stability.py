@@ -27,8 +27,15 @@ the segments on each support are judged with the engine's own mechanics (``engin
   of its smallest rectangle), is two objects (touching objects that clustering joined). A thin segment (under
   ``cfg.thin_height``: a magazine, a sheet) is plausible in any outline and is not split.
 
+- **split at an upward face** (``split_nonconvex``): a convex solid lies under the plane of each of its faces,
+  so a flat upward face inside a segment below its top (``_ledge``, not inside the higher part's outline: a
+  cavity) means two objects: side by side (the higher part reaches the support; both must stand) or stacked
+  (the higher part's completed centre of mass over the lower part's outline); ``complete`` then starts a
+  stacked object's columns at the top it rests on.
+
 ``cfg.stab_min_margin = 0`` merges only segments that do not touch their support, and with
-``cfg.stab_contact_points = 0`` as well nothing is merged; ``cfg.stab_neck_share = 0`` turns the split off.
+``cfg.stab_contact_points = 0`` as well nothing is merged; ``cfg.stab_neck_share = 0`` turns the neck split
+off, ``cfg.split_depth = 0`` the face split.
 """
 from __future__ import annotations
 
