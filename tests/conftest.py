@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
 # no persistent compilation cache in tests (it would carry state between runs and into the user's cache
-# folder); tests/test_batch.py turns it on in a temporary folder where it tests it. Subprocesses inherit this.
+# folder; subprocesses inherit this). Where a test's subprocesses score what its own process has just scored,
+# ``persistent_cache`` below turns it on in one temporary folder of the session; tests/test_batch.py also
+# tests the cache itself in a folder of its own.
 os.environ["FALLRISK_JAX_CACHE_DIR"] = "off"
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,6 +28,47 @@ def need_shared(sub: str = "") -> Path:
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     return need_shared()
+
+
+# ------------------------------------------------------------------------- persistent compilation cache
+# A test whose subprocesses (a fresh process, Dask workers) score what this process has just scored turns
+# JAX's persistent compilation cache on in one temporary folder of the session: this process's `fallrisk
+# score` runs (``batch.cache.enable`` reads FALLRISK_JAX_CACHE_DIR) write their compiled programs there and
+# the subprocesses, which inherit the variable, load them instead of compiling them again. A hit is still a
+# real run of the program in the subprocess: it parses, builds, traces and lowers for itself, and the cache
+# key is a hash of that lowered program (and of the compile options and the backend), so a subprocess whose
+# program differs in any way misses and compiles its own. Off again (this process's JAX included) after.
+
+
+@pytest.fixture(scope="session")
+def compile_cache_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("jax_cache")
+
+
+@contextmanager
+def persistent_cache(folder: Path):
+    """FALLRISK_JAX_CACHE_DIR=folder inside; after it, the variable as it was and JAX's cache off."""
+    import jax
+    from jax._src import compilation_cache
+
+    from fallrisk_jax.batch.cache import ENV
+
+    min_s = jax.config.jax_persistent_cache_min_compile_time_secs
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(ENV, str(folder))
+        try:
+            yield folder
+        finally:
+            jax.config.update("jax_compilation_cache_dir", None)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
+            compilation_cache.reset_cache()
+
+
+@pytest.fixture
+def compile_cache(compile_cache_dir):
+    """The persistent compilation cache on for one test (see ``persistent_cache``)."""
+    with persistent_cache(compile_cache_dir) as folder:
+        yield folder
 
 
 # ------------------------------------------------------------------------------------------ xdist scheduling

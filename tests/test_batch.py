@@ -17,7 +17,7 @@ from fallrisk_jax.batch.outputs import Summary
 from fallrisk_jax.cli import main
 from fallrisk_jax.scene.device import Shapes
 
-from .conftest import ROOT
+from .conftest import ROOT, persistent_cache
 from .helpers import TABLE, ball, box, cup, scene_dict, write_scenes
 
 # three sizes of grid and object table (two buckets), five inputs
@@ -30,6 +30,14 @@ SCENES = {
     "e": scene_dict([ball("h", (0.5, 0.3), r=0.08)], room={"size": [3.5, 3.2]}),
 }
 FIELDS = "earthquake,wind"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compile_cache(compile_cache_dir):
+    """The persistent compilation cache on for the module: the Dask workers (new processes) load the chunk
+    programs that the in-process streams before them compiled (``conftest.persistent_cache``)."""
+    with persistent_cache(compile_cache_dir):
+        yield
 
 
 @pytest.fixture(scope="module")
