@@ -63,7 +63,8 @@ def test_wheel_installs_and_runs_demo(tmp_path):
     assert "Requires-Python: >=3.11" in meta and "License-Expression: MIT" in meta
 
     venv = tmp_path / "venv"
-    _run([sys.executable, "-m", "venv", venv], timeout=300)
+    # without pip of its own (bootstrapping it costs ~4 CPU s): this interpreter's pip installs into it
+    _run([sys.executable, "-m", "venv", "--without-pip", venv], timeout=300)
     vpy = venv / "bin" / "python"
     # the dependencies come from this interpreter's site-packages (appended after the venv's own, so the
     # installed wheel wins over any editable install of the repo there)
@@ -73,7 +74,8 @@ def test_wheel_installs_and_runs_demo(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
     # --ignore-installed: the test env's own fallrisk_jax (an editable install) is visible through the .pth;
     # install beside it without touching it
-    _run([vpy, "-m", "pip", "install", "--no-deps", "--ignore-installed", "-q", whl], env=env, timeout=300)
+    _run([sys.executable, "-m", "pip", "--python", vpy, "install", "--no-deps", "--ignore-installed", "-q",
+          whl], env=env, timeout=300)
 
     away = tmp_path / "elsewhere"
     away.mkdir()
