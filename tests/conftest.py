@@ -81,12 +81,15 @@ def compile_cache(compile_cache_dir):
 # Scheduling only: every test runs, in its module's own order; a module missing here costs 0 and goes after
 # those listed.
 # Costs: CPU seconds (user+sys, the tests' subprocesses included) of each module in one `make test` run
-# (-n 2 --dist loadscope, 694 tests, 1666 s in all); modules under 2 s are left out.
+# (-n 2 --dist loadscope, 694 tests, 1666 s in all); modules under 2 s are left out. test_batch,
+# test_determinism and test_wheel since scaled by their measured before/after ratio (the same tests, -n 0,
+# one after the other on one machine): the persistent cache of their subprocesses (test_batch 151 -> 88,
+# test_determinism 100 -> 86) and a venv without pip of its own (test_wheel 34.5 -> 32.1).
 MODULE_COST = {
-    "test_pipeline.py": 151, "test_properties.py": 125, "test_sharding.py": 125, "test_batch.py": 124,
-    "test_determinism.py": 120, "test_paths.py": 116, "test_human.py": 97, "test_calibrate.py": 77,
+    "test_pipeline.py": 151, "test_properties.py": 125, "test_sharding.py": 125, "test_paths.py": 116,
+    "test_determinism.py": 103, "test_human.py": 97, "test_calibrate.py": 77, "test_batch.py": 72,
     "test_sensitivity.py": 67, "test_cli.py": 63, "test_stacks.py": 56, "test_perception.py": 47,
-    "test_sim.py": 43, "test_cli_fields.py": 42, "test_fields_risk.py": 41, "test_wheel.py": 39,
+    "test_sim.py": 43, "test_cli_fields.py": 42, "test_fields_risk.py": 41, "test_wheel.py": 36,
     "test_wind_physics.py": 29, "test_calibrate_mujoco.py": 28, "test_physion_fit.py": 25,
     "test_cli_output.py": 24, "test_validation.py": 24, "test_physics.py": 24, "test_ordered.py": 24,
     "test_atomic.py": 24, "test_rankings.py": 23, "test_stacks_sim.py": 17, "test_cli_validate.py": 13,
