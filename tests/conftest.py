@@ -83,11 +83,12 @@ def compile_cache(compile_cache_dir):
 # Costs: CPU seconds (user+sys, the tests' subprocesses included) of each module in one `make test` run
 # (-n 2 --dist loadscope, 694 tests, 1666 s in all); modules under 2 s are left out. test_batch,
 # test_determinism and test_wheel since scaled by their measured before/after ratio (the same tests, -n 0,
-# one after the other on one machine): the persistent cache of their subprocesses (test_batch 151 -> 88,
-# test_determinism 100 -> 86) and a venv without pip of its own (test_wheel 34.5 -> 32.1).
+# one after the other on one machine): the persistent cache of their subprocesses (test_batch 151 -> 88:
+# its five scoring tests 137.6 -> 74.6,
+# test_determinism 75.7 -> 68.8) and a venv without pip of its own (test_wheel 34.5 -> 32.1).
 MODULE_COST = {
     "test_pipeline.py": 151, "test_properties.py": 125, "test_sharding.py": 125, "test_paths.py": 116,
-    "test_determinism.py": 103, "test_human.py": 97, "test_calibrate.py": 77, "test_batch.py": 72,
+    "test_determinism.py": 109, "test_human.py": 97, "test_calibrate.py": 77, "test_batch.py": 72,
     "test_sensitivity.py": 67, "test_cli.py": 63, "test_stacks.py": 56, "test_perception.py": 47,
     "test_sim.py": 43, "test_cli_fields.py": 42, "test_fields_risk.py": 41, "test_wheel.py": 36,
     "test_wind_physics.py": 29, "test_calibrate_mujoco.py": 28, "test_physion_fit.py": 25,
