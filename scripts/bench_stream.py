@@ -147,14 +147,15 @@ def stage_times(a) -> None:
     from fallrisk_jax.batch.host import Settings, config_of
     from fallrisk_jax.batch.outputs import _csv, summary_rows
     from fallrisk_jax.engine.params import init_params
-    from fallrisk_jax.engine.pipeline import score_stacked
+    from fallrisk_jax.engine.pipeline import reads_grid, score_batch, score_stacked
     from fallrisk_jax.engine.risk import FieldRisk
     from fallrisk_jax.inputs import read_input
     from fallrisk_jax.report.atomic import dumps_json, write_json_atomic
     from fallrisk_jax.report.risk_json import build_report
-    from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_codes
+    from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_codes, stack_tables
 
     fields = tuple(a.fields.split(","))
+    grid = reads_grid(fields)  # else the grids are not painted (the runner's path: batch.stream.Scorer)
     cfg = config_of(Settings(None, (("grid.voxel_size_m", str(a.voxel)),)))
     params = init_params(cfg)
     phys = jax.device_get(params)
@@ -174,13 +175,18 @@ def stage_times(a) -> None:
 
         def prep(spec):
             sh = bucket(needed_shapes(spec, cfg), cfg.grid.round_cells)
-            return host_scene(spec, cfg, sh), score_key(sh)
+            return host_scene(spec, cfg, sh, raster=grid), score_key(sh, grid)
 
         def split(host, j):
             return {f: FieldRisk(*(x[j] for x in host[f])) for f in fields}
 
         def score(sc):  # the runner's path on one device (batch.stream.Scorer)
+            if not grid:
+                return jax.block_until_ready(score_batch(sc, params, cfg, fields))
             return jax.block_until_ready(score_stacked(sc, params, cfg, fields))
+
+        def stack(hs):
+            return jax.block_until_ready(stack_codes(hs) if grid else stack_tables(hs))
 
         for rep in range(2):  # the first pass compiles; the second is timed (fresh files, as a new --out)
             t.clear()
@@ -196,7 +202,7 @@ def stage_times(a) -> None:
             for idx in chunks:
                 hs = [hosts[i][0] for i in idx]
                 hs += [hs[0]] * (a.batch_size - len(hs))
-                sc = clock("stack_codes", lambda hs: jax.block_until_ready(stack_codes(hs)), hs)
+                sc = clock("stack", stack, hs)
                 host = clock("device_get", jax.device_get, clock("score_batch", score, sc))
                 for j, i in enumerate(idx):
                     results[i] = clock("split", split, host, j)

@@ -238,3 +238,42 @@ def test_inputs_with_one_key_stack_into_one_chunk(tmp_path):
     assert prep["few"].key != prep["many"].key
     assert prep["few"].key == prep["few2"].key and shapes["few"] == shapes["few2"]
     assert stack_codes([prep["few"].host, prep["few2"].host]).solids.kind.shape[0] == 2
+
+
+def test_earthquake_and_wind_never_read_the_grids():
+    """The runner scores fields that never read the voxel grids without painting any
+    (``engine.pipeline.GRIDLESS_FIELDS``, ``scene.device.stack_tables``: one empty cell a scene; the bytes
+    against scoring alone: ``test_stream_gives_the_bytes_of_scoring_each_alone``): their numbers are bit for
+    bit the same when the grids are replaced by noise; any other field reads the grids."""
+    import jax
+    import numpy as np
+
+    from fallrisk_jax.config import load_config
+    from fallrisk_jax.engine.params import init_params
+    from fallrisk_jax.engine.pipeline import GRIDLESS_FIELDS, reads_grid, score_jit
+    from fallrisk_jax.scene.device import build_scene
+    from fallrisk_jax.scene.spec import parse_scene
+
+    from .helpers import SHAPES
+
+    cfg = load_config(None, {})
+    shelf = {"name": "shelf", "type": "shelf", "pos": [1.2, 1.0], "size": [0.8, 0.3, 1.8],
+             "boards": [0.05, 0.6, 1.2]}
+    d = scene_dict([box("bx", (0.1, 0.1, 0.3), (-0.5, 0.3)), cup("c", (0.5, -0.3)),
+                    cup("s", (0.1, 0.0), support="shelf/1")], furniture=[TABLE, shelf],
+                   room={"size": [4.0, 3.0]})
+    scene = build_scene(parse_scene(d), cfg, SHAPES)
+    assert int(np.sum(np.asarray(scene.grid.occupancy))) > 0
+    rng = np.random.default_rng(0)
+    shape = scene.grid.labels.shape
+    noisy = scene._replace(grid=scene.grid._replace(
+        occupancy=jax.numpy.asarray(rng.integers(0, 2, shape), scene.grid.occupancy.dtype),
+        labels=jax.numpy.asarray(rng.integers(-1, 12, shape), scene.grid.labels.dtype)))
+    fields = tuple(sorted(GRIDLESS_FIELDS))
+    params = init_params(cfg)
+    want, got = (jax.device_get(score_jit(s, params, cfg, fields)) for s in (scene, noisy))
+    for f in fields:
+        for name, a, b in zip(want[f]._fields, want[f], got[f], strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"{f}.{name}")
+    assert float(np.max(want["wind"].p_fall[:3])) > 0
+    assert not reads_grid(fields) and reads_grid(("earthquake", "human"))

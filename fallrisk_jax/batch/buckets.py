@@ -44,7 +44,9 @@ def bucket(own: Shapes, round_cells: int) -> Shapes:
                   grid=tuple(grid_size(c, round_cells) for c in own.grid))
 
 
-def score_key(s: Shapes) -> tuple:
+def score_key(s: Shapes, grid: bool = True) -> tuple:
     """What the scoring program's compile depends on: every padded size, the solids' count ``Q`` too (the
-    wind's shelter rays are cast against the solids inside the program, ``engine.wind``)."""
-    return (s.K, s.Ns, s.P, s.Q, s.grid)
+    wind's shelter rays are cast against the solids inside the program, ``engine.wind``); the grid's only
+    when the fields read it (``grid``: ``engine.pipeline.reads_grid``; without it the grids are not painted,
+    ``scene.device.stack_tables``, and scenes of any grid size share a program)."""
+    return (s.K, s.Ns, s.P, s.Q, s.grid) if grid else (s.K, s.Ns, s.P, s.Q)

@@ -18,6 +18,7 @@ class Settings:
     config: str | None = None
     sets: tuple[tuple[str, str], ...] = ()
     keep_cloud: bool = False  # --figures: the scan's cloud and segmentation travel back for the figures
+    grid: bool = True  # the fields read the voxel grids (``engine.pipeline.reads_grid``): plan their painting
 
 
 class SegSummary(NamedTuple):
@@ -69,10 +70,10 @@ def prepare(path: str, settings: Settings) -> Prepared | Failed:
         cfg = config_of(settings)
         spec, cloud, seg, warns = read_input(Path(path), cfg)
         shapes = bucket(needed_shapes(spec, cfg), cfg.grid.round_cells)
-        host = host_scene(spec, cfg, shapes)
+        host = host_scene(spec, cfg, shapes, raster=settings.grid)
         if seg is not None and not settings.keep_cloud:
             seg, cloud = SegSummary(list(seg.n_points), list(seg.seen_fraction)), None
-        return Prepared(path, spec, host, score_key(shapes), cloud, seg, tuple(warns))
+        return Prepared(path, spec, host, score_key(shapes, settings.grid), cloud, seg, tuple(warns))
     except Exception as e:  # noqa: BLE001 - any failure of one input is that input's failure
         return Failed(path, one_line(e))
 

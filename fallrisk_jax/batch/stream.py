@@ -3,10 +3,14 @@
 by default: on 2 cores, 96 warm rooms took 9.7 s with one thread, 10.9 s inline and 21.8 s with one spawned
 process, whose start and pickling cost more than it saved; ``--pool process`` for many cores or heavy
 perception); each prepared input joins the bucket of its padded shape (``batch.buckets``), and a bucket that
-holds ``batch_size`` inputs is painted into one grid buffer (``scene.device.stack_codes``) and scored in one
-program (``engine.pipeline.score_stacked``, which computes the grids only where the fields read them; with
-several devices the stacked scenes go to ``score_batch``, sharded), a bucket's last, partial chunk filled
-with copies of its first scene, so every bucket compiles one program. While the device
+holds ``batch_size`` inputs is scored in one program, a bucket's last, partial chunk filled with copies of
+its first scene, so every bucket compiles one program. When no field reads the voxel grids (earthquake and
+wind: ``engine.pipeline.reads_grid``) none is painted: the chunk's tables are stacked
+(``scene.device.stack_tables``) and scored by ``score_batch``, and the grid's size is no part of the
+bucket (10 buckets of 1,000 dev rooms became 5 programs, and the painting was a fifth of the host's time).
+Otherwise the chunk is painted into one grid buffer (``scene.device.stack_codes``) and scored by
+``engine.pipeline.score_stacked``, which computes the grids only where the fields read them (with several
+devices the stacked scenes go to ``score_batch``, sharded). While the device
 scores one chunk the host writes the previous one, and at most a few chunks of inputs are in memory at any
 time, however many inputs there are. Each input's ``risk.json`` is byte-identical to scoring it alone,
 whatever the batch size (padding is masked, and the engine's sums run in a fixed order,
@@ -57,8 +61,8 @@ class Options:
     progress: bool = False
     no_cache: bool = False  # (Dask workers) leave the persistent compilation cache off
 
-    def settings(self) -> Settings:
-        return Settings(self.config, self.sets, keep_cloud=self.figures)
+    def settings(self, grid: bool = True) -> Settings:
+        return Settings(self.config, self.sets, keep_cloud=self.figures, grid=grid)
 
 
 def target(out: str | Path, path: str | Path) -> Path:
@@ -114,9 +118,12 @@ class Scorer:
     """Stacks one bucket's chunk, scores every variant (async on the device), then collects host results."""
 
     def __init__(self, vs, batch_size: int):
+        from fallrisk_jax.engine.pipeline import reads_grid
+
         self.vs = vs
         self.batch_size = batch_size
         self.human = [v for v in vs if "human" in v.fields]
+        self.grid = any(reads_grid(v.fields) for v in vs)  # else no grid is painted (stack_tables)
 
     def dispatch(self, items: list[Prepared], on_fail: Callable[[str, str], None]):
         import jax
@@ -124,7 +131,7 @@ class Scorer:
         from fallrisk_jax.batch.host import one_line
         from fallrisk_jax.engine.fields import get_field
         from fallrisk_jax.engine.pipeline import score_batch, score_stacked
-        from fallrisk_jax.scene.device import stack_codes, stack_to_device, to_device
+        from fallrisk_jax.scene.device import stack_codes, stack_tables, stack_to_device, to_device
 
         kept = []
         for it in items:
@@ -141,6 +148,9 @@ class Scorer:
             return None
         hosts = [it.host for it in kept]
         hosts += [hosts[0]] * (self.batch_size - len(hosts))  # one program a bucket
+        if not self.grid:  # no field reads the grids: the tables alone (sharded over several devices)
+            stacked = stack_tables(hosts)
+            return kept, [score_batch(stacked, v.params, v.cfg, tuple(v.fields)) for v in self.vs]
         if len(jax.devices()) == 1:  # the grids computed inside the scoring program, where they are read
             stacked = stack_codes(hosts)
             for v in self.vs:
@@ -258,7 +268,8 @@ def run_stream(paths: list[Path], opts: Options, on_done: Callable[[str, list], 
         pending = new
 
     try:
-        for r in _prepared(paths, opts.settings(), pool, window=2 * B + 2 * PER_TASK * max(1, opts.jobs)):
+        window = 2 * B + 2 * PER_TASK * max(1, opts.jobs)
+        for r in _prepared(paths, opts.settings(scorer.grid), pool, window=window):
             if isinstance(r, Failed):
                 fail(r.path, r.error)
                 continue

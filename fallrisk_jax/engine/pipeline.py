@@ -22,6 +22,16 @@ from fallrisk_jax.engine.risk import FieldRisk, evaluate
 from fallrisk_jax.engine.sharding import batch_size, map_sharded
 from fallrisk_jax.scene.device import Scene
 
+# the fields whose loads never read the scene's voxel grids (occupancy, labels; the wind casts its shelter
+# rays against ``scene.solids``): a batch scored only under these needs no grid painted (``batch.stream``;
+# ``tests/test_batch.py`` checks it on the traced program). Any other field (human, a plugin) reads them.
+GRIDLESS_FIELDS = frozenset({"earthquake", "wind"})
+
+
+def reads_grid(fields: Sequence[str]) -> bool:
+    """Whether scoring ``fields`` reads the scene's occupancy or label grid."""
+    return any(f not in GRIDLESS_FIELDS for f in fields)
+
 
 def score(scene: Scene, params: Params, cfg: Config, fields: tuple[str, ...] = ("earthquake", "wind")
           ) -> dict[str, FieldRisk]:

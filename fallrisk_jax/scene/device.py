@@ -197,11 +197,29 @@ class HostScene(NamedTuple):
     origin: np.ndarray  # [3]
     voxel_size: np.ndarray  # []
     dims: tuple[int, int, int]
-    window: tuple[int, int, int]  # cells any solid fits in (``raster_window``), a static size
+    # cells any solid fits in (``raster_window``), a static size; None: not planned yet (``host_scene`` with
+    # ``raster=False``: the painting is planned where the grid is painted, ``raster_plan``)
+    window: tuple[int, int, int] | None
     # the solids painted in groups (``raster_groups``): group g's solids in ``windows[g]`` cells; empty: all
     # in ``window``
     windows: tuple[tuple[int, int, int], ...] = ()
     group: np.ndarray | None = None  # [Q] int32 each solid's group
+
+
+def raster_plan(host: HostScene, voxel_size: float | None = None
+                ) -> tuple[tuple[int, int, int], np.ndarray | None, tuple[tuple[int, int, int], ...] | None]:
+    """``(window, group, windows)`` the rasteriser paints ``host``'s solids with (``raster_window``,
+    ``raster_groups``; ``group`` and ``windows`` None: every solid in ``window``), planned now when
+    ``host_scene`` left it out (for ``voxel_size`` metres: default the scene's own, as the device holds
+    it)."""
+    if host.window is None:
+        q = int(np.sum(host.solids.valid))  # valid solids come first
+        half = np.asarray(host.solids.half)[:q]
+        vs = float(host.voxel_size) if voxel_size is None else voxel_size
+        windows, group = raster_groups(half, vs, host.dims)
+        group = np.concatenate([group, np.zeros(len(host.solids.valid) - q, np.int32)])
+        return raster_window(half, vs, host.dims), group, windows
+    return host.window, host.group if host.windows else None, host.windows or None
 
 
 def build_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> Scene:
@@ -221,10 +239,10 @@ def _raster(host: HostScene, solids=None, origin=None, voxel_size=None):
     """``occupancy_from_solids`` of a ``HostScene``: in its window groups when it has them."""
     solids, origin = (host.solids, host.origin) if solids is None else (solids, origin)
     voxel_size = host.voxel_size if voxel_size is None else voxel_size
-    if host.windows:
-        return occupancy_from_solids(solids, origin, voxel_size, host.dims, host.window, host.group,
-                                     host.windows)
-    return occupancy_from_solids(solids, origin, voxel_size, host.dims, host.window)
+    window, group, windows = raster_plan(host)
+    if windows:
+        return occupancy_from_solids(solids, origin, voxel_size, host.dims, window, group, windows)
+    return occupancy_from_solids(solids, origin, voxel_size, host.dims, window)
 
 
 class StackedCodes(NamedTuple):
@@ -251,8 +269,7 @@ def stack_codes(hosts: list[HostScene]) -> StackedCodes:
     (objects, surfaces, solids), origin, vs = jax.device_put((tables, origin, vs))
     codes = _zero_codes(len(hosts), hosts[0].dims)
     for i, h in enumerate(hosts):
-        codes = _paint_slot(codes, np.int32(i), h.solids, h.origin, h.voxel_size, h.dims, h.window,
-                            h.group if h.windows else None, h.windows or None)
+        codes = _paint_slot(codes, np.int32(i), h.solids, h.origin, h.voxel_size, h.dims, *raster_plan(h))
     return StackedCodes(objects, surfaces, codes, origin, vs, solids)
 
 
@@ -261,6 +278,21 @@ def stacked_scene(s: StackedCodes) -> Scene:
     where they are read)."""
     occ, labels = _grids(s.codes, s.origin.dtype)
     return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size), s.solids)
+
+
+def stack_tables(hosts: list[HostScene]) -> Scene:
+    """``HostScene``s with equal tables (objects, surfaces, solids: ``batch.buckets.score_key`` without the
+    grid) -> one stacked device ``Scene`` without grids, in one transfer, for fields that never read the
+    grids (``engine.pipeline.reads_grid``): the occupancy and labels are one empty cell a scene (nothing is
+    painted; the scenes' grid sizes may differ), origin and voxel size are each scene's own."""
+    tables = jax.tree_util.tree_map(lambda *x: np.stack(x),
+                                    *[(h.objects, h.surfaces, h.solids) for h in hosts])
+    origin = np.stack([h.origin for h in hosts])
+    vs = np.stack([h.voxel_size for h in hosts])
+    occ = np.zeros((len(hosts), 1, 1, 1), origin.dtype)
+    labels = np.full((len(hosts), 1, 1, 1), EMPTY, np.int32)
+    objects, surfaces, solids, grid = jax.device_put((*tables, Grid(occ, labels, origin, vs)))
+    return Scene(objects, surfaces, grid, solids)
 
 
 def stack_to_device(hosts: list[HostScene]) -> Scene:
@@ -272,8 +304,11 @@ def stack_to_device(hosts: list[HostScene]) -> Scene:
     return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size), s.solids)
 
 
-def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32) -> HostScene:
-    """The host half of ``build_scene``: every array padded to ``shapes`` (numpy, ``dtype``)."""
+def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype=jnp.float32,
+               raster: bool = True) -> HostScene:
+    """The host half of ``build_scene``: every array padded to ``shapes`` (numpy, ``dtype``). With
+    ``raster=False`` the rasteriser's windows are not planned (``window`` None): for a scene whose grids
+    may never be painted (``stack_tables``); ``to_device`` and ``stack_codes`` plan them when they paint."""
     own = needed_shapes(spec, cfg)
     shapes = own if shapes is None else shapes
     check_cells(shapes.grid, cfg, f"scene {spec.name!r} padded for its batch")
@@ -365,7 +400,9 @@ def host_scene(spec: SceneSpec, cfg: Config, shapes: Shapes | None = None, dtype
                              .astype(np.int32)),
     )
     lo, _ = grid_bounds(spec, cfg)
-    windows, group = raster_groups(sol.half[:q], cfg.grid.voxel_size_m, shapes.grid)
-    return HostScene(objects, surfaces, sol, np.asarray(lo, dtype), np.asarray(cfg.grid.voxel_size_m, dtype),
-                     tuple(shapes.grid), raster_window(sol.half[:q], cfg.grid.voxel_size_m, shapes.grid),
-                     windows, np.concatenate([group, np.zeros(Q - q, np.int32)]))
+    host = HostScene(objects, surfaces, sol, np.asarray(lo, dtype), np.asarray(cfg.grid.voxel_size_m, dtype),
+                     tuple(shapes.grid), None)
+    if not raster:
+        return host
+    window, group, windows = raster_plan(host, cfg.grid.voxel_size_m)
+    return host._replace(window=window, windows=windows or (), group=group)
