@@ -9,6 +9,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fallrisk_jax.report.atomic import (
     TMP_PREFIX,
@@ -165,3 +167,20 @@ def test_disk_full_midway_keeps_the_previous_report(tmp_path, monkeypatch):
                  "--set", "wind.speed_ms=30"]) == 2
     monkeypatch.undo()
     assert (out / "risk.json").read_bytes() == old and _leftovers(out) == []
+
+
+_leaf = (st.none() | st.booleans() | st.integers(-10**30, 10**30) | st.text(max_size=6)
+         | st.floats(allow_nan=True, allow_infinity=True, width=64))
+_doc = st.recursive(_leaf, lambda inner: st.lists(inner, max_size=4) | st.tuples(inner, inner)
+                    | st.dictionaries(st.text(max_size=5), inner, max_size=4), max_leaves=30)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(_doc, st.sampled_from([1, 2, 4]))
+def test_dumps_json_is_the_text_of_json_dumps(doc, indent):
+    """``dumps_json`` writes the outputs' JSON with its own encoder (faster than ``json.dumps``' pure-Python
+    one with an indent): the same text, for any nesting, key order, string (non-ASCII, escapes) and float
+    (NaN, infinities, subnormals, -0.0)."""
+    want = json.dumps(doc, indent=indent, sort_keys=True) + "\n"
+    assert dumps_json(doc, indent=indent, digits=None) == want
+    assert dumps_json({1: [doc]}, digits=None) == json.dumps({1: [doc]}, indent=1, sort_keys=True) + "\n"

@@ -15,6 +15,7 @@ import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from json.encoder import encode_basestring_ascii
 from pathlib import Path
 
 TMP_PREFIX = ".tmp_"
@@ -72,10 +73,81 @@ def round_floats(obj, digits: int = SIG_DIGITS):
     return obj
 
 
+class _Other(Exception):
+    """A value ``_indented`` leaves to ``json.dumps`` (a non-string key, a type JSON converts otherwise)."""
+
+
+_INF = float("inf")
+
+
+def _float(x: float) -> str:
+    if x != x:
+        return "NaN"
+    if x == _INF:
+        return "Infinity"
+    return "-Infinity" if x == -_INF else float.__repr__(x)
+
+
+def _indented(o, pad: str, step: str, out: list[str]) -> None:
+    """Append to ``out`` the text ``json.dumps(o, indent=len(step), sort_keys=True)`` gives, for ``o`` at
+    the indentation ``pad`` (a newline and its spaces). ``json.dumps`` with an indent runs its pure-Python
+    encoder, a generator per container: this is the same text at half its time (a streamed room's
+    risk.json: 0.6 -> 0.3 ms; ``tests/test_atomic.py`` checks it against ``json.dumps`` on random
+    documents). Raises ``_Other`` where it would differ."""
+    t = type(o)
+    if t is str:
+        out.append(encode_basestring_ascii(o))
+    elif t is float:
+        out.append(_float(o))
+    elif t is int:
+        out.append(int.__repr__(o))
+    elif o is None:
+        out.append("null")
+    elif o is True:
+        out.append("true")
+    elif o is False:
+        out.append("false")
+    elif t is dict:
+        if not o:
+            out.append("{}")
+            return
+        inner = pad + step
+        sep = "{" + inner
+        for k in sorted(o):
+            if type(k) is not str:
+                raise _Other
+            out.append(sep)
+            out.append(encode_basestring_ascii(k))
+            out.append(": ")
+            _indented(o[k], inner, step, out)
+            sep = "," + inner
+        out.append(pad + "}")
+    elif t is list or t is tuple:
+        if not o:
+            out.append("[]")
+            return
+        inner = pad + step
+        sep = "[" + inner
+        for v in o:
+            out.append(sep)
+            _indented(v, inner, step, out)
+            sep = "," + inner
+        out.append(pad + "]")
+    else:
+        raise _Other
+
+
 def dumps_json(data, indent: int | None = 1, digits: int | None = SIG_DIGITS) -> str:
     """The one JSON text format of the outputs: sorted keys, floats at ``digits`` significant digits
     (``None``: full precision, for params.json), trailing newline."""
     data = data if digits is None else round_floats(data, digits)
+    if indent is not None and indent > 0:  # json.dumps' own text, faster (``_indented``)
+        out: list[str] = []
+        try:
+            _indented(data, "\n", " " * indent, out)
+            return "".join(out) + "\n"
+        except _Other:
+            pass
     return json.dumps(data, indent=indent, sort_keys=True) + "\n"
 
 
