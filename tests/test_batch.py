@@ -277,3 +277,37 @@ def test_earthquake_and_wind_never_read_the_grids():
             np.testing.assert_array_equal(a, b, err_msg=f"{f}.{name}")
     assert float(np.max(want["wind"].p_fall[:3])) > 0
     assert not reads_grid(fields) and reads_grid(("earthquake", "human"))
+
+
+def test_without_grids_one_chunk_takes_any_solid_count(tmp_path):
+    """With no field reading the grids (earthquake, wind) the key leaves out the grid and the solids' count
+    (``buckets.score_key``): the rooms of ``test_inputs_with_one_key_stack_into_one_chunk`` (11 and 23
+    solids, buckets 16 and 32; grids of two sizes) share a chunk, whose solids are padded to its largest
+    count (``scene.device.stack_tables``) with exactly the rows ``host_scene`` pads a larger bucket with."""
+    import jax
+    import numpy as np
+
+    from fallrisk_jax.batch.host import Settings, config_of, prepare
+    from fallrisk_jax.scene.device import host_scene, needed_shapes, stack_tables
+
+    def room(n_boards, size):
+        shelf = {"name": "shelf", "type": "shelf", "pos": [1.2, 1.0], "size": [0.8, 0.3, 1.8],
+                 "boards": [0.05 + 0.2 * i for i in range(n_boards)]}
+        return scene_dict([cup("c", (0.55, 0.35))], furniture=[TABLE, shelf], room={"size": size})
+
+    write_scenes(tmp_path, {"few": room(2, [4.0, 3.0]), "many": room(8, [6.0, 3.0])})
+    st = Settings(grid=False)
+    cfg = config_of(st)
+    few, many = (prepare(str(tmp_path / f"{k}.json"), st) for k in ("few", "many"))
+    assert few.host.dims != many.host.dims and len(few.host.solids.valid) < len(many.host.solids.valid)
+    assert few.key == many.key
+    scene = jax.device_get(stack_tables([few.host, many.host]))
+    Q = len(many.host.solids.valid)
+    wide = host_scene(few.spec, cfg, buckets.bucket(needed_shapes(few.spec, cfg), cfg.grid.round_cells)
+                      ._replace(Q=Q), raster=False)
+    for name, got, want in zip(wide.solids._fields, scene.solids, wide.solids, strict=True):
+        assert got.shape[1:] == want.shape and got.dtype == want.dtype, name
+        np.testing.assert_array_equal(got[0], want, err_msg=name)
+        np.testing.assert_array_equal(got[1], many.host.solids[wide.solids._fields.index(name)], err_msg=name)
+    for got, want in zip(scene.objects, few.host.objects, strict=True):
+        np.testing.assert_array_equal(got[0], want)

@@ -45,8 +45,15 @@ def bucket(own: Shapes, round_cells: int) -> Shapes:
 
 
 def score_key(s: Shapes, grid: bool = True) -> tuple:
-    """What the scoring program's compile depends on: every padded size, the solids' count ``Q`` too (the
-    wind's shelter rays are cast against the solids inside the program, ``engine.wind``); the grid's only
-    when the fields read it (``grid``: ``engine.pipeline.reads_grid``; without it the grids are not painted,
-    ``scene.device.stack_tables``, and scenes of any grid size share a program)."""
-    return (s.K, s.Ns, s.P, s.Q, s.grid) if grid else (s.K, s.Ns, s.P, s.Q)
+    """The inputs stacked into one chunk share this: every padded size the scoring program's compile
+    depends on, the solids' count ``Q`` too (the wind's shelter rays are cast against the solids inside the
+    program, ``engine.wind``), and the grid's.
+
+    Without ``grid`` (no field reads the grids: ``engine.pipeline.reads_grid``) nothing is painted, and the
+    numbers depend on no padding (the human field's, drawn over the padded grid, would): the key is the
+    object and surface tables' sizes, scenes of any grid size share a chunk, and a chunk's solids are
+    padded to its largest ``Q`` (``scene.device.stack_tables``). A stream then compiles a program per
+    object count and the few ``Q`` its chunks reach (1,000 dev rooms: 2 programs rather than 10; a scoring
+    program's trace, lowering and load from the persistent cache cost ~1 s of CPU, padding ``Q`` from 16 to
+    64 ~0.2 ms a room)."""
+    return (s.K, s.Ns, s.P, s.Q, s.grid) if grid else (s.K, s.Ns, s.P)

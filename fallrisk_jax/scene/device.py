@@ -280,13 +280,23 @@ def stacked_scene(s: StackedCodes) -> Scene:
     return Scene(s.objects, s.surfaces, Grid(occ, labels, s.origin, s.voxel_size), s.solids)
 
 
+def _pad_solids(s: Solids, Q: int) -> Solids:
+    """``s`` padded to ``Q`` rows as ``host_scene`` pads them (zeros: not valid)."""
+    n = len(s.valid)
+    if n == Q:
+        return s
+    return Solids(*(np.concatenate([x, np.zeros((Q - n,) + x.shape[1:], x.dtype)]) for x in s))
+
+
 def stack_tables(hosts: list[HostScene]) -> Scene:
-    """``HostScene``s with equal tables (objects, surfaces, solids: ``batch.buckets.score_key`` without the
-    grid) -> one stacked device ``Scene`` without grids, in one transfer, for fields that never read the
-    grids (``engine.pipeline.reads_grid``): the occupancy and labels are one empty cell a scene (nothing is
-    painted; the scenes' grid sizes may differ), origin and voxel size are each scene's own."""
+    """``HostScene``s with equal object and surface tables (``batch.buckets.score_key`` without the grid)
+    -> one stacked device ``Scene`` without grids, in one transfer, for fields that never read the grids
+    (``engine.pipeline.reads_grid``): the solids padded to the largest count among them, the occupancy and
+    labels one empty cell a scene (nothing is painted; the scenes' grid sizes may differ), origin and voxel
+    size each scene's own."""
+    Q = max(len(h.solids.valid) for h in hosts)
     tables = jax.tree_util.tree_map(lambda *x: np.stack(x),
-                                    *[(h.objects, h.surfaces, h.solids) for h in hosts])
+                                    *[(h.objects, h.surfaces, _pad_solids(h.solids, Q)) for h in hosts])
     origin = np.stack([h.origin for h in hosts])
     vs = np.stack([h.voxel_size for h in hosts])
     occ = np.zeros((len(hosts), 1, 1, 1), origin.dtype)
