@@ -146,8 +146,6 @@ def _floor_by_structure(p: np.ndarray, floor: _Region, regions: list, eyes: np.n
     (``cfg.structure_cell`` grid, gaps under ``cfg.structure_gap`` bridged, as ``furniture._structure_tops``)
     reaching down to the surface's band (within ``band`` + ``cfg.structure_gap``). A table top seen alone
     (nothing below it seen) has nothing standing on it that carries a support."""
-    from fallrisk_jax.perception.clean import voxel_downsample
-
     if floor.area < cfg.min_floor_area or eyes is None or not len(eyes):
         return False
     if not ((eyes[:, 2] >= cfg.floor_eye_min) & (eyes[:, 2] <= cfg.floor_eye_max)).any():

@@ -46,6 +46,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
+from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import halfplanes, inside_convex
 from fallrisk_jax.perception.complete import _complete, _view_direction, hidden_extrusion
 from fallrisk_jax.perception.config import PerceptionConfig
@@ -117,7 +118,7 @@ def stance(q: np.ndarray, z0: float, view: np.ndarray | None, cfg: PerceptionCon
     foot = hidden_extrusion(q[:, :2], view, 0.0, low[:, :2])
     try:
         poly = _hull(foot)
-    except Exception:  # a footprint on a line: no area to stand on
+    except InputError:  # a footprint on a line: no area to stand on
         return Stance(0.0, 0.0, len(low), tuple(map(float, com)))
     m = footprint_margin(poly, com[:2], cfg.stab_directions)
     return Stance(m, tip_height(m, float(com[2] - z0)), len(low), tuple(map(float, com)))
@@ -143,7 +144,7 @@ def _on_top_of(qa: np.ndarray, qb: np.ndarray, cfg: PerceptionConfig) -> bool:
         return False
     try:
         return bool(inside_convex(_hull(qb[:, :2]), qa[:, :2].mean(axis=0)[None], margin=0.0)[0])
-    except Exception:
+    except InputError:  # an outline on a line
         return False
 
 
@@ -394,7 +395,7 @@ def _cavity(high_xy: np.ndarray, face_xy: np.ndarray, cfg: PerceptionConfig) -> 
     try:
         return len(face_xy) == 0 or \
             inside_convex(_hull(high_xy), face_xy, margin=0.0).mean() >= cfg.split_cavity_share
-    except Exception:  # the higher part on a line: no outline
+    except InputError:  # the higher part on a line: no outline
         return True
 
 
@@ -404,7 +405,7 @@ def _rests_on(upper: np.ndarray, rest: np.ndarray, z_face: float, view: np.ndarr
     ``cfg.stab_min_margin`` inside the outline of the points ``rest`` (``footprint_margin``)."""
     try:
         poly = _hull(rest[:, :2])
-    except Exception:
+    except InputError:  # an outline on a line
         return False
     com = _complete(upper, z_face, view, cfg.column, top_radius=cfg.top_radius)[1]
     return footprint_margin(poly, com[:2], cfg.stab_directions) >= cfg.stab_min_margin
