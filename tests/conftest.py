@@ -31,7 +31,7 @@ def shared_data() -> Path:
 
 
 # ------------------------------------------------------------------------- persistent compilation cache
-# A test whose subprocesses (a fresh process, Dask workers) score what this process has just scored turns
+# A test whose subprocesses (Dask workers) score what this process has just scored turns
 # JAX's persistent compilation cache on in one temporary folder of the session: this process's `fallrisk
 # score` runs (``batch.cache.enable`` reads FALLRISK_JAX_CACHE_DIR) write their compiled programs there and
 # the subprocesses, which inherit the variable, load them instead of compiling them again. A hit is still a
@@ -64,13 +64,6 @@ def persistent_cache(folder: Path):
             compilation_cache.reset_cache()
 
 
-@pytest.fixture
-def compile_cache(compile_cache_dir):
-    """The persistent compilation cache on for one test (see ``persistent_cache``)."""
-    with persistent_cache(compile_cache_dir) as folder:
-        yield folder
-
-
 # ------------------------------------------------------------------------------------------ xdist scheduling
 # `make test` runs `-n auto --dist loadscope`: a module is one unit of work, so its module fixtures (a scene
 # built and scored once, one compile shared by its tests) are built on one worker. xdist hands the units out
@@ -83,12 +76,12 @@ def compile_cache(compile_cache_dir):
 # Costs: CPU seconds (user+sys, the tests' subprocesses included) of each module in one `make test` run
 # (-n 2 --dist loadscope, 694 tests, 1666 s in all); modules under 2 s are left out. test_batch,
 # test_determinism and test_wheel since scaled by their measured before/after ratio (the same tests, -n 0,
-# one after the other on one machine): the persistent cache of their subprocesses (test_batch 151 -> 88:
-# its five scoring tests 137.6 -> 74.6,
-# test_determinism 75.7 -> 68.8) and a venv without pip of its own (test_wheel 34.5 -> 32.1).
+# one after the other on one machine): the persistent cache of test_batch's subprocesses (151 -> 88: its
+# five scoring tests 137.6 -> 74.6) and a venv without pip of its own (test_wheel 34.5 -> 32.1).
+# test_determinism's fresh process compiles for itself (a cache hit would hide a compile that differs).
 MODULE_COST = {
     "test_pipeline.py": 151, "test_properties.py": 125, "test_sharding.py": 125, "test_paths.py": 116,
-    "test_determinism.py": 109, "test_human.py": 97, "test_calibrate.py": 77, "test_batch.py": 72,
+    "test_determinism.py": 120, "test_human.py": 97, "test_calibrate.py": 77, "test_batch.py": 72,
     "test_sensitivity.py": 67, "test_cli.py": 63, "test_stacks.py": 56, "test_perception.py": 47,
     "test_sim.py": 43, "test_cli_fields.py": 42, "test_fields_risk.py": 41, "test_wheel.py": 36,
     "test_wind_physics.py": 29, "test_calibrate_mujoco.py": 28, "test_physion_fit.py": 25,

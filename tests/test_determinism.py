@@ -41,12 +41,11 @@ def test_batch_and_alone_give_identical_bytes(inputs, tmp_path):
         assert (tmp_path / "alone" / k / "risk.json").read_bytes() == b, f"{k}: batch and alone differ"
 
 
-def test_the_same_run_twice_gives_identical_bytes(inputs, tmp_path, compile_cache):
-    # the second run in a fresh process: it reads, builds, traces and lowers for itself, and loads the
-    # compiled programs of the first from the persistent cache only where its own lowered programs hash
-    # the same (conftest.persistent_cache)
+def test_the_same_run_twice_gives_identical_bytes(inputs, tmp_path):
+    # the second run in a fresh process that compiles every program again (no persistent cache: a cache hit
+    # would load the first run's executables and hide a compile that differs from one process to the next)
     _score(inputs, tmp_path / "one", "all")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}  # the second run in a fresh process
     cmd = [sys.executable, "-m", "fallrisk_jax.cli", "score", str(inputs), "--out", str(tmp_path / "two"),
            "--field", "all", "--quiet"]
     subprocess.run(cmd, env=env, check=True, capture_output=True)

@@ -299,17 +299,26 @@ def _nothing_below(p: np.ndarray, q: np.ndarray, band: float, base: float, cs: f
     return _cells_with_points_between(p, q, band + 0.01, base - 0.03, cs) < share
 
 
-def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
-    """Connected structures above the floor band on a 3 cm grid (gaps under 4.5 cm bridged): the top height
-    and the xy extent of each, and each point's structure (-1: in the floor band or above
-    ``cfg.max_headroom``)."""
-    m = np.flatnonzero((p[:, 2] > band) & (p[:, 2] < cfg.max_headroom))
+def structures(p: np.ndarray, band: float, z_max: float, cfg: PerceptionConfig):
+    """Connected structures of the points ``p`` [N, 3] (engine frame) between the floor band and ``z_max``
+    (m), on the ``cfg.structure_cell`` grid with gaps under ``cfg.structure_gap`` bridged: (each point's
+    structure [N] (-1: outside), the occupied cells' centres [C, 3], each cell's structure [C])."""
+    m = np.flatnonzero((p[:, 2] > band) & (p[:, 2] < z_max))
     lab = -np.ones(len(p), np.int64)
     if len(m) == 0:
-        return np.zeros(1), lab
+        return lab, np.zeros((0, 3)), np.zeros(0, np.int64)
     cen, inv = voxel_downsample(p[m], cfg.structure_cell)
     cl = _clusters(cen, cfg.structure_gap)
-    k = cl.max() + 1
+    lab[m] = cl[inv]
+    return lab, cen, cl
+
+
+def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
+    """``structures`` up to ``cfg.max_headroom``: the top height and the xy extent of each (index -1, no
+    structure: -inf and 0), and each point's structure (-1: in the floor band or above
+    ``cfg.max_headroom``)."""
+    lab, cen, cl = structures(p, band, cfg.max_headroom, cfg)
+    k = int(cl.max()) + 1 if len(cl) else 0
     top = np.full(k + 1, -np.inf)  # index -1 (no structure) -> -inf, extent 0
     np.maximum.at(top, cl, cen[:, 2])
     lo = np.full((k + 1, 2), np.inf)
@@ -318,7 +327,6 @@ def _structure_tops(p: np.ndarray, band: float, cfg: PerceptionConfig):
         np.minimum.at(lo[:, a], cl, cen[:, a])
         np.maximum.at(hi[:, a], cl, cen[:, a])
     ext = np.where(np.isfinite(lo).all(axis=1), (hi - lo).max(axis=1), 0.0)
-    lab[m] = cl[inv]
     return top, ext, lab
 
 

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.perception.clean import Cleaned, voxel_downsample
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _clusters
+from fallrisk_jax.perception.furniture import structures
 from fallrisk_jax.perception.io import PointCloud
 from fallrisk_jax.perception.supports import _horizontal_regions, _Region, view_side
 
@@ -143,7 +143,7 @@ def _floor_by_structure(p: np.ndarray, floor: _Region, regions: list, eyes: np.n
     area (engine frame, floor at 0): at least ``cfg.min_floor_area``, a known sensor above it at a height a
     sensor is carried at (``cfg.floor_eye_min``-``cfg.floor_eye_max``), and furniture standing on it: a
     support seen from above (``supports.view_side``) whose points belong to a connected structure
-    (``cfg.structure_cell`` grid, gaps under ``cfg.structure_gap`` bridged, as ``furniture._structure_tops``)
+    (``cfg.structure_cell`` grid, gaps under ``cfg.structure_gap`` bridged: ``furniture.structures``)
     reaching down to the surface's band (within ``band`` + ``cfg.structure_gap``). A table top seen alone
     (nothing below it seen) has nothing standing on it that carries a support."""
     if floor.area < cfg.min_floor_area or eyes is None or not len(eyes):
@@ -154,15 +154,11 @@ def _floor_by_structure(p: np.ndarray, floor: _Region, regions: list, eyes: np.n
             and r.area >= cfg.min_support_area]
     if not sups:
         return False
-    m = np.flatnonzero((p[:, 2] > band) & (p[:, 2] < max(r.z for r in sups) + band))
-    if len(m) == 0:
+    plab, cen, lab = structures(p, band, max(r.z for r in sups) + band, cfg)
+    if len(lab) == 0:
         return False
-    cen, inv = voxel_downsample(p[m], cfg.structure_cell)
-    lab = _clusters(cen, cfg.structure_gap)
-    low = np.full(lab.max() + 1, np.inf)
+    low = np.full(lab.max() + 1, np.inf)  # each structure's lowest cell
     np.minimum.at(low, lab, cen[:, 2])
-    plab = -np.ones(len(p), np.int64)
-    plab[m] = lab[inv]
     for r in sups:
         ls = plab[r.idx]
         ls = np.unique(ls[ls >= 0])
