@@ -9,6 +9,17 @@ from scipy.sparse.csgraph import dijkstra
 
 from fallrisk_jax.human import paths as P
 
+# The grid helpers the checks call on concrete arrays, jitted: run eagerly, each of their ~30-120 ops compiled
+# on its own for every grid shape and dtype (direction_costs, stratified_sources, the field normalisation,
+# the half-trip sums' wrapper); jitted they are one program a shape, the same ops on the same values. Where
+# eager evaluation is what a test checks (``test_vmap_equals_loop_and_jit_equals_nojit``'s ``disable_jit``)
+# it stays eager; ``P.soft_distances`` stays eager too (jitted, it would compile its solver again instead of
+# calling the jitted ``soft_distances_from_costs`` program of that shape).
+direction_costs = jax.jit(P.direction_costs)
+field_from_flows = jax.jit(P._field_from_flows)
+half_trip_sums = jax.jit(P._half_trip_sums, static_argnames=("tol", "lin_rtol"))
+stratified_sources = jax.jit(P.stratified_sources, static_argnums=2)
+
 
 def _room(X=12, Y=14):
     walk = np.ones((X, Y), bool)
@@ -18,7 +29,7 @@ def _room(X=12, Y=14):
 
 
 def _graph(walk, cost):
-    c = np.asarray(P.direction_costs(jnp.asarray(walk), jnp.asarray(cost, jnp.float32)), np.float64)
+    c = np.asarray(direction_costs(jnp.asarray(walk), jnp.asarray(cost, jnp.float32)), np.float64)
     X, Y = walk.shape
     rows, cols, w = [], [], []
     for k, (dx, dy) in enumerate(P.OFFSETS):
@@ -81,7 +92,7 @@ def test_low_temperature_matches_tie_averaged_exact_visits():
     walk = _room()
     ref = _tie_averaged_visits(walk)
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
-    lam, inflow, V, g = P.edge_flows(P.direction_costs(grid.walk, grid.cost), _all_sources(walk), 0.03)
+    lam, inflow, V, g = P.edge_flows(direction_costs(grid.walk, grid.cost), _all_sources(walk), 0.03)
     soft = np.asarray(lam.sum(0)) / float(g.sum())
     corr = np.corrcoef(soft[walk], ref[walk])[0, 1]
     assert corr >= 0.99, corr
@@ -92,7 +103,7 @@ def test_low_temperature_matches_tie_averaged_exact_visits():
 def test_flows_equal_gradient_and_closed_form():
     walk = _room(8, 9)
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
-    c = P.direction_costs(grid.walk, grid.cost)
+    c = direction_costs(grid.walk, grid.cost)
     T = 0.2
     src = _all_sources(walk)
     lam, inflow, V, g = P.edge_flows(c, src, T)
@@ -123,9 +134,9 @@ def test_symmetric_totals_and_directions():
     n = 20
     corr = np.zeros((n, 5), bool)
     corr[:, 2] = True
-    lam, inflow, _, g = P.edge_flows(P.direction_costs(jnp.asarray(corr), jnp.ones(corr.shape)),
+    lam, inflow, _, g = P.edge_flows(direction_costs(jnp.asarray(corr), jnp.ones(corr.shape)),
                                      np.argwhere(corr), 0.05)
-    fc = P._field_from_flows(lam.sum(0), inflow.sum(0), g.sum())
+    fc = field_from_flows(lam.sum(0), inflow.sum(0), g.sum())
     np.testing.assert_allclose(np.asarray(fc.directions)[5:15, 2, 0], 0.5, atol=1e-4)
     # visits per trip in a corridor of n cells: mean |s - t| + 1 over all pairs = (n^2 - 1) / (3 n) + 1
     assert abs(float(fc.visits.sum()) - ((n * n - 1) / (3 * n) + 1)) < 1e-2
@@ -138,7 +149,7 @@ def test_doorway_and_convex_corners_visited_more():
     walk[15, 7:9] = True                 # doorway between two rooms
     walk[5:9, 5:10] = False              # a table in room 1
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
-    lam, _, _, g = P.edge_flows(P.direction_costs(grid.walk, grid.cost), np.argwhere(walk), 0.1)
+    lam, _, _, g = P.edge_flows(direction_costs(grid.walk, grid.cost), np.argwhere(walk), 0.1)
     v = np.asarray(lam.sum(0)) / float(g.sum())
     open_space = np.median(v[walk])
     door = v[15, 7:9].mean()
@@ -153,10 +164,10 @@ def test_disconnected_parts_paths_stay_within_part():
     walk = np.ones((10, 10), bool)
     walk[:, 5] = False
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape), 0.1)
-    lam, _, V, g = P.edge_flows(P.direction_costs(grid.walk, grid.cost), np.array([[2, 2]]), 0.1)
+    lam, _, V, g = P.edge_flows(direction_costs(grid.walk, grid.cost), np.array([[2, 2]]), 0.1)
     assert np.all(np.asarray(lam)[0][:, 6:] == 0)
     assert np.all(np.asarray(g)[0][:, 6:] == 0) and np.all(np.asarray(V)[0][:, 6:] > P.BIG / 2)
-    lam, _, _, g = P.edge_flows(P.direction_costs(grid.walk, grid.cost), np.array([[2, 2], [7, 7]]), 0.1)
+    lam, _, _, g = P.edge_flows(direction_costs(grid.walk, grid.cost), np.array([[2, 2], [7, 7]]), 0.1)
     assert (np.isfinite(np.asarray(lam)).all() and float(lam[1][:, 6:].sum()) > 0
             and float(lam[1][:, :5].sum()) == 0)
 
@@ -197,7 +208,7 @@ def test_gradients_wrt_T_and_cost_scale_match_finite_differences():
 def test_T_scaling_identity():
     # V_T(c) = T * V_1(c / T)
     walk, src = _fd_setup()
-    c = P.direction_costs(jnp.asarray(walk), jnp.ones(walk.shape))
+    c = direction_costs(jnp.asarray(walk), jnp.ones(walk.shape))
     V1 = P.soft_distances_from_costs(c, src, 0.25)
     V2 = 0.25 * P.soft_distances_from_costs(c / 0.25, src, 1.0)
     m = np.asarray(V1) < P.BIG / 2
@@ -216,7 +227,7 @@ def test_vmap_equals_loop_and_jit_equals_nojit():
     np.testing.assert_allclose(np.asarray(batch), np.asarray(loop), rtol=1e-5, atol=1e-3)
     tiny = np.ones((4, 3), bool)
     tiny[1, 1] = False
-    c = P.direction_costs(jnp.asarray(tiny), jnp.ones(tiny.shape))
+    c = direction_costs(jnp.asarray(tiny), jnp.ones(tiny.shape))
     s = np.array([[0, 0], [3, 2]])
     jitted = P.edge_flows(c, s, 0.1)
     with jax.disable_jit():
@@ -228,7 +239,7 @@ def test_vmap_equals_loop_and_jit_equals_nojit():
 def test_estimators_agree_with_all_pairs():
     walk = _room()
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
-    lam, _, _, g = P.edge_flows(P.direction_costs(grid.walk, grid.cost), _all_sources(walk), 0.1)
+    lam, _, _, g = P.edge_flows(direction_costs(grid.walk, grid.cost), _all_sources(walk), 0.1)
     full = np.asarray(lam.sum(0)) / float(g.sum())
     fs = P.primary_field(grid, jax.random.PRNGKey(0), T=0.1, n_sources=16, chunk=8)
     fp = P.primary_field(grid, jax.random.PRNGKey(0), T=0.1, estimator="pairs", n_pairs=200, chunk=50)
@@ -245,12 +256,12 @@ def test_half_trip_estimator_over_all_sources_is_the_all_pairs_field():
     # the s -> s trips or the endpoint swap would change the totals, a one-sided weighting the shape
     walk = _room()
     grid = P.FloorGrid(jnp.asarray(walk), jnp.ones(walk.shape, jnp.float32), 0.1)
-    c = P.direction_costs(grid.walk, grid.cost)
+    c = direction_costs(grid.walk, grid.cost)
     src = _all_sources(walk)
     lam, inflow, _, g = P.edge_flows(c, src, 0.1)
-    full = P._field_from_flows(lam.sum(0), inflow.sum(0), g.sum())
-    vs, fs, n = P._half_trip_sums(c, jnp.asarray(src), jnp.ones(len(src)), 0.1, 1e-4, 2e-6)
-    half = P._field_from_flows(vs, fs, n)
+    full = field_from_flows(lam.sum(0), inflow.sum(0), g.sum())
+    vs, fs, n = half_trip_sums(c, jnp.asarray(src), jnp.ones(len(src)), 0.1, tol=1e-4, lin_rtol=2e-6)
+    half = field_from_flows(vs, fs, n)
     a, b = np.asarray(half.visits)[walk], np.asarray(full.visits)[walk]
     assert abs(float(n) - float(g.sum())) < 0.5
     assert np.corrcoef(a, b)[0, 1] > 0.9999
@@ -267,7 +278,7 @@ def test_device_hard_distances_equal_scipy_dijkstra():
         walk = rng.random((X, Y)) > p
         cost = (1.0 + rng.random((X, Y))).astype(np.float32)
         src = np.argwhere(walk)[rng.choice(int(walk.sum()), 6, replace=False)]
-        c = P.direction_costs(jnp.asarray(walk), jnp.asarray(cost))
+        c = direction_costs(jnp.asarray(walk), jnp.asarray(cost))
         D = np.asarray(jax.jit(P.hard_distances)(c, src))
         ref = dijkstra(P.grid_graph(c), indices=src[:, 0] * Y + src[:, 1]).reshape(D.shape)
         m = np.isfinite(ref)
@@ -304,8 +315,8 @@ def test_sources_ignore_padding():
     walk = _room()
     padded = np.zeros((20, 25), bool)
     padded[:walk.shape[0], :walk.shape[1]] = walk
-    a = P.stratified_sources(jnp.asarray(walk), jax.random.PRNGKey(5), 16)
-    b = P.stratified_sources(jnp.asarray(padded), jax.random.PRNGKey(5), 16)
+    a = stratified_sources(jnp.asarray(walk), jax.random.PRNGKey(5), 16)
+    b = stratified_sources(jnp.asarray(padded), jax.random.PRNGKey(5), 16)
     for u, v in zip(a, b, strict=True):
         np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
     src, w = (np.asarray(x) for x in a)
@@ -323,11 +334,11 @@ def test_fast_flow_sums_equal_the_policy_form_and_its_gradient():
     w = np.linspace(1.0, 2.0, len(src))
     cost = np.linspace(1.0, 1.4, walk.size).reshape(walk.shape)
     with jax.enable_x64(True):
-        c = P.direction_costs(jnp.asarray(walk), jnp.asarray(cost))
+        c = direction_costs(jnp.asarray(walk), jnp.asarray(cost))
         srcc = P._source_costs(walk.shape, jnp.asarray(src), jnp.float64)
         lam, inflow, _, g = P.edge_flows(c, src, 0.15, tol=1e-10, lin_rtol=1e-12)
-        vis, infl, trips = flow_sums(c, jnp.float64(0.15), srcc, jnp.asarray(w), jnp.ones((1, 1, 1)), False,
-                                     1e-10, 1e-12)
+        vis, infl, trips = jax.jit(flow_sums, static_argnums=(5, 6, 7))(
+            c, jnp.float64(0.15), srcc, jnp.asarray(w), jnp.ones((1, 1, 1)), False, 1e-10, 1e-12)
         np.testing.assert_allclose(np.asarray(vis), np.einsum("s,sxy->xy", w, lam), rtol=1e-8, atol=1e-12)
         np.testing.assert_allclose(np.asarray(infl), np.einsum("s,skxy->kxy", w, inflow), rtol=1e-8,
                                    atol=1e-12)
