@@ -79,9 +79,16 @@ def persistent_cache(folder: Path):
 # one after the other on one machine): the persistent cache of test_batch's subprocesses (151 -> 88: its
 # five scoring tests 137.6 -> 74.6) and a venv without pip of its own (test_wheel 34.5 -> 32.1).
 # test_determinism's fresh process compiles for itself (a cache hit would hide a compile that differs).
+# Since scaled again the same way (-n 0, per-test CPU, compile counts from jax_log_compiles, load 10-15):
+# test_pipeline's shared programs (jit == no-jit, float64 gradients, report masses: those tests 120 -> ~67 s
+# at equal load), test_properties' jit == no-jit after test_pipeline's in their group (~30 -> 2.6 s, no
+# compile), test_paths' jitted grid helpers (791 -> 276 compiles, its changed tests ~-16 s), and
+# test_determinism's scene-alone test in test_batch's unit (40.1 -> 11.1 s after test_batch's `alone`);
+# "module::test" entries are single tests of a split module that joined a group (conftest.GROUPS).
 MODULE_COST = {
-    "test_pipeline.py": 151, "test_properties.py": 125, "test_sharding.py": 125, "test_paths.py": 116,
-    "test_determinism.py": 120, "test_human.py": 97, "test_calibrate.py": 77, "test_batch.py": 72,
+    "test_pipeline.py": 101, "test_properties.py": 98, "test_sharding.py": 125, "test_paths.py": 102,
+    "test_determinism.py": 96, "test_human.py": 97, "test_calibrate.py": 77, "test_batch.py": 72,
+    "test_determinism.py::test_batch_and_alone_give_identical_bytes": 9,
     "test_sensitivity.py": 67, "test_cli.py": 63, "test_stacks.py": 56, "test_perception.py": 47,
     "test_sim.py": 43, "test_cli_fields.py": 42, "test_fields_risk.py": 41, "test_wheel.py": 36,
     "test_wind_physics.py": 29, "test_calibrate_mujoco.py": 28, "test_physion_fit.py": 25,
@@ -94,17 +101,47 @@ MODULE_COST = {
 }
 # no costly module fixture: each test is a unit of its own (two-device and fresh-process subprocesses)
 SPLIT_MODULES = {"test_sharding.py", "test_determinism.py"}
+# modules (or single tests: "module::test") that compile the same programs run in one unit (one process), so
+# each program is compiled once there: the op-by-op jit == no-jit checks of test_pipeline and test_properties
+# score scenes of one padded shape (helpers.SHAPES), ~600 single-op programs that the second finds compiled;
+# test_determinism's scene-alone runs are test_batch's `alone` fixture's (the same inputs, config and fields)
+GROUPS = {"test_pipeline.py": "engine", "test_properties.py": "engine",
+          "test_batch.py": "batch", "test_determinism.py::test_batch_and_alone_give_identical_bytes": "batch"}
 
 
 def _module(nodeid: str) -> str:
     return nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
 
 
+def _unit(nodeid: str) -> str:
+    """The xdist unit of a test (or of a MODULE_COST key): its group, itself (a split module), its module."""
+    m = _module(nodeid)
+    test = nodeid.split("::")[1].split("[")[0] if "::" in nodeid else ""
+    group = GROUPS.get(f"{m}::{test}", GROUPS.get(m))
+    if group is not None:
+        return f"group:{group}"
+    return nodeid if m in SPLIT_MODULES else m
+
+
+def _cost(nodeid: str) -> float:
+    """The cost that orders a test's unit: its group's (the sum of its members' MODULE_COST entries), else its
+    module's."""
+    unit = _unit(nodeid)
+    if unit.startswith("group:"):
+        return sum(c for k, c in MODULE_COST.items() if _unit(k) == unit)
+    return MODULE_COST.get(_module(nodeid), 0.0)
+
+
 def pytest_collection_modifyitems(config, items):
-    """On an xdist worker (whose collection order the scheduler below follows): modules in decreasing cost,
-    a stable sort, so each module's tests keep their order. A one-process run keeps pytest's order."""
+    """On an xdist worker (whose collection order the scheduler below follows): units (a module, a test of a
+    split module, a group) in decreasing cost, a stable sort, so each unit's tests keep their order and a
+    group's are contiguous. A one-process run keeps pytest's order."""
+    def order(nodeid: str) -> tuple[float, str]:
+        unit = _unit(nodeid)
+        return -_cost(nodeid), unit if unit.startswith("group:") else _module(nodeid)
+
     if os.environ.get("PYTEST_XDIST_WORKER"):
-        items.sort(key=lambda it: -MODULE_COST.get(_module(it.nodeid), 0.0))
+        items.sort(key=lambda it: order(it.nodeid))
 
 
 try:
@@ -115,13 +152,11 @@ except ImportError:  # pragma: no cover - xdist is a dev dependency; without it 
 if LoadScopeScheduling is not None:
 
     class CostScopeScheduling(LoadScopeScheduling):
-        """``--dist loadscope`` with the units in collection order (cost order, above) and the modules in
-        SPLIT_MODULES split into one unit a test."""
+        """``--dist loadscope`` with the units in collection order (cost order, above), the modules in
+        SPLIT_MODULES split into one unit a test and those in GROUPS joined into one unit a group."""
 
         def _split_scope(self, nodeid: str) -> str:
-            if _module(nodeid) in SPLIT_MODULES:
-                return nodeid
-            return super()._split_scope(nodeid)
+            return _unit(nodeid)
 
     @pytest.hookimpl(tryfirst=True)
     def pytest_xdist_make_scheduler(config, log):

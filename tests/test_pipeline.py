@@ -14,7 +14,7 @@ from fallrisk_jax.engine.pipeline import score, score_batch, score_jit, stack_sc
 from fallrisk_jax.scene.device import build_scene, common_shapes, needed_shapes
 from fallrisk_jax.scene.spec import parse_scene
 
-from .helpers import ball, box, cup, scene_dict
+from .helpers import SHAPES, ball, box, cup, scene_dict
 
 SHELF = {"name": "shelf", "type": "shelf", "pos": [1.2, 0.9], "yaw_deg": 30, "size": [0.8, 0.3, 1.6],
          "boards": [0.05, 0.8, 1.6], "back": True}
@@ -42,10 +42,15 @@ def _close(a, b, rtol=1e-4, atol=1e-6):
 
 
 def test_jit_equals_no_jit():
-    cfg = load_config(None, {"grid.voxel_size_m": 0.1, **SETS})
+    # padded to helpers.SHAPES under the default static config, as tests/test_properties.py's jit == no-jit
+    # property (the same xdist unit, conftest.GROUPS): the ~600 single-op programs of the op-by-op run, and
+    # the jitted one, are compiled once for both tests (the padding rows are compared too). The quake
+    # strength is a Params leaf (init_params of a config with it; the fields read params.pga_g)
+    cfg = load_config(None)
     d = scene_dict(OBJS[:2] + OBJS[3:5], [TABLE])
-    scene = _scene(d, cfg)
-    p = init_params(cfg)
+    scene = build_scene(parse_scene(d), cfg, SHAPES)
+    p = init_params(load_config(None, SETS))
+    np.testing.assert_allclose(float(p.pga_g), SETS["earthquake.pga_g"], rtol=1e-6)
     a = _as_np(score_jit(scene, p, cfg, ("earthquake", "wind")))
     with jax.disable_jit():
         b = _as_np(score(scene, p, cfg, ("earthquake", "wind")))
@@ -102,18 +107,31 @@ def test_translating_or_turning_the_scene_leaves_risk_unchanged(dx, dy, turn):
     assert a["earthquake"]["p_fall"].max() > 0.01 and a["wind"]["p_fall"].max() > 0.01
 
 
+# The float64 gradient checks below (a scene of three objects; a ball by a table corner at two quake
+# strengths) run one jitted program: both totals of a scene under one static config (earthquake.pga_g only
+# starts Params; the fields read params.pga_g, so each case's strength is its Params leaf, init_params of a
+# config with it), and both scenes padded to one shape (GRAD_SHAPES; padding rows score nothing).
+# check_grads calls it a few times (eager float64 dispatch would compile every op on its own); the grads of
+# either total and every case's evaluations share its forward and linearised compiles.
+GRAD_CFG = load_config(None)
+GRAD_SCENE = scene_dict(OBJS[:3], [TABLE, SHELF])
+BALL_SCENE = scene_dict([ball("g", (0.45, 0.25), r=0.08)])
+GRAD_SHAPES = common_shapes([needed_shapes(parse_scene(d), GRAD_CFG) for d in (GRAD_SCENE, BALL_SCENE)])
+
+
+@jax.jit
+def _both_totals(prm, scene):
+    return jnp.stack([total_risk(prm, scene, GRAD_CFG, ("earthquake", "wind"), key)
+                      for key in ("risk_J", "p_fall")])
+
+
 def test_gradients_match_finite_differences_float64():
     with jax.enable_x64(True):
-        cfg = load_config(None, SETS)
-        d = scene_dict(OBJS[:3], [TABLE, SHELF])
-        scene = build_scene(parse_scene(d), cfg, dtype=jnp.float64)
-        p = init_params(cfg, dtype=jnp.float64)
-        # one jitted program for both totals: check_grads calls f a few times (eager float64 dispatch compiles
-        # every op on its own), and the two keys share its forward and linearised compiles
-        both = jax.jit(lambda prm: jnp.stack([total_risk(prm, scene, cfg, ("earthquake", "wind"), key)
-                                              for key in ("risk_J", "p_fall")]))
+        scene = build_scene(parse_scene(GRAD_SCENE), GRAD_CFG, GRAD_SHAPES, dtype=jnp.float64)
+        p = init_params(load_config(None, SETS), dtype=jnp.float64)
+        np.testing.assert_allclose(float(p.pga_g), SETS["earthquake.pga_g"], rtol=1e-12)
         for i in range(2):
-            f = lambda prm, i=i: both(prm)[i]  # noqa: E731
+            f = lambda prm, i=i: _both_totals(prm, scene)[i]  # noqa: E731
             g = jax.grad(f)(p)
             leaves = jax.tree_util.tree_leaves(g)
             assert all(np.isfinite(float(x)) for x in leaves)
@@ -123,28 +141,20 @@ def test_gradients_match_finite_differences_float64():
             check_grads(f, (p,), order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-3)
 
 
-BALL_CFG = load_config(None)  # the static config of both ball cases: earthquake.pga_g only starts Params
-
-
-@jax.jit
-def _ball_risk(prm, scene):
-    return total_risk(prm, scene, BALL_CFG, ("earthquake", "wind"), "risk_J")
-
-
 @pytest.mark.parametrize("pga", [0.012, 0.3])
 def test_a_balls_risk_has_finite_differences_gradients(pga):
     """A ball near a table corner under both quake branches (the pulse sum at 0.012 g, the Newmark cap at
     0.3 g) and wind: gradients equal finite differences (float64) and the quake strength moves the risk.
-    The strength is a Params leaf (init_params of a config with that pga_g), so both cases run one program."""
+    The strength is a Params leaf (init_params of a config with that pga_g), so both cases (and the test
+    above) run one program."""
     with jax.enable_x64(True):
         cfg = load_config(None, {"earthquake.pga_g": pga})
-        scene = build_scene(parse_scene(scene_dict([ball("g", (0.45, 0.25), r=0.08)])), cfg,
-                            dtype=jnp.float64)
+        scene = build_scene(parse_scene(BALL_SCENE), GRAD_CFG, GRAD_SHAPES, dtype=jnp.float64)
         p = init_params(cfg, dtype=jnp.float64)
         np.testing.assert_allclose(float(p.pga_g), pga, rtol=1e-12)
 
         def f(prm):
-            return _ball_risk(prm, scene)
+            return _both_totals(prm, scene)[0]  # risk_J
         g = jax.grad(f)(p)
         assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
         for name in ("log_mass_scale", "log_pga_g", "log_wind_speed"):
@@ -182,7 +192,7 @@ def test_the_reports_masses_and_field_strengths_are_the_engines():
                     box("heavy", [0.1, 0.2, 0.3], at=(-0.3, 0.1), mass=2.5),
                     ball("ball", (0.0, 0.25), r=0.05, density=300.0)], defaults={"density": 900.0})
     spec = parse_scene(d)
-    scene = build_scene(spec, cfg)
+    scene = build_scene(spec, cfg, SHAPES)  # test_properties' padded shape: its compiled score_jit program
     params = from_physical({"mass_scale": 1.7, "pga_g": 0.45, "wind_speed_ms": 9.0}, base=init_params(cfg))
     res = score_jit(scene, params, cfg, ("earthquake", "wind"))
     rep = build_report(spec, res, params, cfg)

@@ -140,7 +140,8 @@ def test_padding_to_more_objects_changes_nothing(d):
 def test_jit_equals_no_jit(d, p):
     spec, scene = build(d)
     a = as_np(score_jit(scene, p, CFG, FIELDS))
-    b = as_np(score(scene, p, CFG, FIELDS))  # op by op, not traced
+    with jax.disable_jit():  # op by op, not traced (control flow too), as tests/test_pipeline.py's
+        b = as_np(score(scene, p, CFG, FIELDS))
     assert_same(a, b, SHAPES.K, rtol=2e-4, atol=1e-5, what="jit")
 
 
