@@ -23,6 +23,7 @@ from fallrisk_jax.perception.geometry import (
     depth_noise,
 )
 from fallrisk_jax.perception.segment import UNSEEN_SUPPORT
+from fallrisk_jax.perception.shapes import cylinder
 from fallrisk_jax.scene.spec import FLOOR, Furniture, ObjectSpec, Solid, Surface
 
 log = logging.getLogger(__name__)
@@ -50,8 +51,22 @@ def hidden_extrusion(xy: np.ndarray, view_dir: np.ndarray | None, noise: float,
     return pts
 
 
+def trim_footprint(xy: np.ndarray, pct: float) -> np.ndarray:
+    """[N] bool: the points ``xy`` [N, 2] within the ``pct``-th to ``100 - pct``-th percentiles of their
+    projections on both axes of their smallest rectangle. The hull of points scattered along the rays by
+    the depth noise reaches about sqrt(2 ln N) sigmas past the surface (3.7 sigmas for 1,000 points); the
+    percentiles of a face's points reach under 2 sigmas past it (0 keeps all)."""
+    if pct <= 0 or len(xy) < 20:
+        return np.ones(len(xy), bool)
+    _, _, _, _, yaw = _min_area_rect(xy)
+    c, s = math.cos(yaw), math.sin(yaw)
+    loc = xy @ np.array([[c, -s], [s, c]])
+    lo, hi = np.percentile(loc, [pct, 100.0 - pct], axis=0)
+    return np.all((loc >= lo) & (loc <= hi), axis=1)
+
+
 def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col: float,
-              top_radius: float = 0.02, noise: float = 0.0):
+              top_radius: float = 0.02, noise: float = 0.0, trim: float = 0.0):
     """Fill an object's footprint in columns from ``z_base`` to its observed top.
 
     ``view_dir``: the horizontal direction the sensor(s) that saw the object looked along (unit xy), or None;
@@ -59,12 +74,16 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
     (round/boxy objects). A column's top is the highest point within ``top_radius`` of it (a wall seen from
     the side leaves a few points per column at random heights, whose maximum underestimates the top).
 
+    ``trim`` (percent): the footprint's hull is taken over the points ``trim_footprint`` keeps (the depth
+    noise's tails trimmed).
+
     Returns (volume m^3, com [3], footprint xy points [M, 2], top z).
     """
     from scipy import ndimage
 
     xy = p_obj[:, :2]
-    foot = hidden_extrusion(xy, view_dir, noise, xy)
+    core = xy[trim_footprint(xy, trim)]
+    foot = hidden_extrusion(core, view_dir, noise, core)
     try:
         hull = _hull(foot)
     except InputError:
@@ -263,7 +282,8 @@ def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: Sc
             sid = FLOOR if si < 0 else sup_ids[si]
         noise = depth_noise(q, eyes, cfg.noise_k)
         view = _view_direction(q, eyes, tree_all, cfg)
-        vol, com, foot, top = _complete(q, z_base, view, cfg.column, top_radius=cfg.top_radius, noise=noise)
+        vol, com, foot, top = _complete(q, z_base, view, cfg.column, top_radius=cfg.top_radius, noise=noise,
+                                        trim=cfg.foot_trim_pct)
         cx, cy, sx, sy, yaw = _min_area_rect(foot)
         hz = top - z_base
         name = f"object_{k}"
@@ -272,7 +292,14 @@ def complete_objects(p: np.ndarray, supports: list, objects_pts: list, parts: Sc
         # an object at rest has its centre of mass over its support: where the seen outline misses it (the
         # object hides the board's corner or back), the support reaches under it
         reach_under = partial(_reach_under, surfaces, si, panels[si] if si >= 0 else [], foot, cfg=cfg)
-        reach_under(com, 0.5 * min(sx, sy))
+        cyl = cylinder(q, z_base, noise, cfg)
+        if cyl is not None:  # an upright cylinder: its axis and radius from the visible arc (shapes.py)
+            bx, by, br, _ = cyl
+            c = (bx, by, z_base + hz / 2)
+            obj = ObjectSpec(name, "cylinder", (2 * br, 2 * br, hz), c, c, 0.0, sid, math.pi * br * br * hz,
+                             density, None, friction, cfg.cyl_cd, "scan")
+            com = np.array(c)
+        reach_under(com, 0.5 * min(obj.size[0], obj.size[1]))
         ball = _ball(q, z_base, view, noise, np.asarray(surfaces[1 + si].polygon) if si >= 0 else None, cfg)
         if ball is not None:  # the whole sphere, seen side and hidden side: its volume and centre of mass
             bx, by, br = ball

@@ -14,7 +14,7 @@ from fallrisk_jax.errors import InputError
 # fields that must be > 0 (sizes of grids and cells, radii, counts); the others must be finite and >= 0
 _POSITIVE = ("voxel", "normal_voxel", "normal_radius", "normal_nn", "grid", "obj_cell", "cluster_radius",
              "min_object_points", "column", "max_support_vertices", "seen_step", "rest_bin",
-             "stab_directions")
+             "stab_directions", "cyl_min_points")
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,13 @@ class PerceptionConfig:
     split_face_spread: float = 0.006  # m
     split_cavity_share: float = 0.5
     split_depth: int = 2  # the parts are split again this many times at most (three boxes stacked; 0: off)
+    # pieces of one occluded object (occlusion.py): two segments on a support at most occl_max_gap apart (m;
+    # 0: off) whose gap every sensor's sight line finds hidden (at least occl_shadow_share of it by something
+    # else than the two: a nearer segment), with at most occl_hull_points other points inside the convex
+    # hull of their points (one convex solid), are one object
+    occl_max_gap: float = 0.1  # m
+    occl_shadow_share: float = 0.5
+    occl_hull_points: int = 3
     # object search on a support (heightmap.py)
     noise_block: float = 0.15  # m, xy blocks of the support's noise map (robust spread of its heights) ...
     noise_block_points: int = 8  # ... measured where a block holds this many of its points
@@ -255,6 +262,9 @@ class PerceptionConfig:
     leg_share: float = 0.5  # ... (this share of its points within support_search of the outline)
     # completion (complete.py)
     top_radius: float = 0.02  # m, a column's top is the highest point within this
+    # percent: an object's footprint is the hull of its points within this percentile of either end of their
+    # smallest rectangle's axes (the depth noise's tails trimmed: complete.trim_footprint; 0: all points)
+    foot_trim_pct: float = 2.0
     view_clearance: float = 0.04  # m, the sight line stops this far (plus half its width) short of an object
     view_min_gap: float = 0.05  # m, ... checked for blocking points when longer than this ...
     view_start: float = 0.3  # m, ... from this far from the sensor ...
@@ -265,6 +275,14 @@ class PerceptionConfig:
     seen_radius: float = 0.02  # m, a surface sample this close to one of the object's points was seen
     seen_step: float = 0.01  # m, spacing of the surface samples
     cd: float = 1.05  # drag coefficient of a scanned object completed as a box
+    # upright cylinders (shapes.cylinder): a circle fitted to the xy of an object's side points (over its base
+    # and under its top by cyl_top_gap, and 2 depth-noise sigmas under the top) ...
+    cyl_top_gap: float = 0.01  # m
+    cyl_min_points: int = 30  # ... at least this many of them (downsampled points) ...
+    cyl_fit_rounds: int = 2  # ... refitted this many times to those within 2.5 robust sigmas of it ...
+    cyl_min_arc_deg: float = 90.0  # deg, ... covering at least this much of the circle ...
+    #                               and fitting them no worse than a rectangle: an upright cylinder
+    cyl_cd: float = 0.9  # drag coefficient of an upright cylinder (a finite one, across its axis)
     up_hint: str = "auto"  # the up direction (input frame): "auto" (estimate it) or "x,y,z", e.g. "0,0,1"
 
     def __post_init__(self):

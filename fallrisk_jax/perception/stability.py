@@ -51,6 +51,7 @@ from fallrisk_jax.geom2d import halfplanes, inside_convex
 from fallrisk_jax.perception.complete import _complete, _view_direction, hidden_extrusion
 from fallrisk_jax.perception.config import PerceptionConfig
 from fallrisk_jax.perception.geometry import _hull, _min_area_rect, unique_cells
+from fallrisk_jax.perception.occlusion import join_occluded
 
 log = logging.getLogger(__name__)
 
@@ -416,7 +417,7 @@ def regroup(p: np.ndarray, objects_pts: list, supports: list, eyes: np.ndarray |
     """Objects [(point indices, support index)] after the stability merge and split, support by support
     (the floor is index -1 at height 0; objects on a support the scan does not show, < -1, are kept)."""
     if cfg.stab_min_margin <= 0 and cfg.stab_contact_points <= 0 and cfg.stab_neck_share <= 0 and \
-            cfg.split_depth <= 0:
+            cfg.split_depth <= 0 and cfg.occl_max_gap <= 0:
         return list(objects_pts)
     tree = cKDTree(p) if eyes is not None and len(eyes) > 1 else None
     first = np.full(len(p), len(objects_pts), np.int64)  # the input's order, kept where nothing changed
@@ -430,5 +431,6 @@ def regroup(p: np.ndarray, objects_pts: list, supports: list, eyes: np.ndarray |
         segs = [c for c, s in objects_pts if s == si]
         segs = split_implausible(p, merge_unstable(p, segs, judge, cfg), judge, cfg)
         segs = split_nonconvex(p, segs, judge, cfg)
+        segs = join_occluded(p, segs, z0, eyes, cfg)
         out += [(c, si) for c in segs]
     return sorted(out, key=lambda o: (int(first[o[0]].min()), int(o[0].min())))
