@@ -426,8 +426,9 @@ def _ball_box_cylinder_on_a_table(seed=0):
 def test_a_ball_on_a_table_is_completed_as_a_sphere_and_a_box_and_a_cylinder_are_not():
     """The ball's near half (seen from one side and above, with depth noise) becomes a sphere resting on the
     table: radius and centre within 1 cm, volume and centre of mass the sphere's; the box and the cylinder of
-    about the same size beside it stay boxes (measured: the ball's fit r 0.2000 m, RMS 0.012 r; the box's and
-    the cylinder's best resting spheres RMS 0.134 r and 0.120 r, over the 0.08 r limit)."""
+    about the same size beside it are not spheres (measured: the ball's fit r 0.2000 m, RMS 0.012 r; the box's
+    and the cylinder's best resting spheres RMS 0.134 r and 0.120 r, over the 0.08 r limit): the box stays a
+    box, the cylinder is an upright cylinder of its radius (shapes.cylinder, from its visible arc)."""
     cloud, (ball_c, r), box_c, cyl_c = _ball_box_cylinder_on_a_table()
     spec, _ = perceive(cloud)
     assert len(spec.objects) == 3, [(o.center, o.size) for o in spec.objects]
@@ -440,7 +441,8 @@ def test_a_ball_on_a_table_is_completed_as_a_sphere_and_a_box_and_a_cylinder_are
     assert ball.com == ball.center and ball.yaw == 0.0
     np.testing.assert_allclose(ball.volume, 4.0 / 3.0 * np.pi * (ball.size[0] / 2) ** 3, rtol=1e-6)
     assert abs(ball.center[2] - ball.size[2] / 2 - 0.72) < 0.005  # it rests on the table top
-    assert box.shape == "box" and cyl.shape == "box", (box, cyl)
+    assert box.shape == "box" and cyl.shape == "cylinder", (box, cyl)
+    assert abs(cyl.size[0] / 2 - 0.15) < 0.01 and cyl.size[0] == cyl.size[1], cyl.size
     np.testing.assert_allclose(box.com[:2], box_c[:2], atol=0.03)
     np.testing.assert_allclose(cyl.com[:2], cyl_c, atol=0.03)
 
