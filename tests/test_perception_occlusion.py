@@ -100,6 +100,7 @@ def test_something_between_them_is_not_hidden_inside_one_solid():
     assert len(join_occluded(p, segs, 0.0, EYE[None], CFG)) == 3
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (OSD / "learn29.pcd").exists(), reason="needs ../shared/data/labelled/osd_learn")
 @pytest.mark.parametrize("name", ["learn29", "learn31"])
 def test_osd_occluded_object_is_one(name):

@@ -88,6 +88,7 @@ def test_trimmed_footprint_is_closer_to_the_box():
     assert trim_footprint(xy, 0.0).all()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (DEV / "scans" / "scene_01.ply").exists(), reason="needs ../shared/data/oracle_dev")
 def test_rendered_cylinders_radii():
     """dev scene_01 (mugs, bottles, cubes): the scene's cylinders found are mostly reported as cylinders,
