@@ -223,6 +223,12 @@ class PerceptionConfig:
     hidden_top_pad: float = 0.06  # m, a hidden top is the object's footprint rectangle grown by this
     structure_cell: float = 0.03  # m, structures above the floor: cells of this ...
     structure_gap: float = 0.045  # m, ... joined across gaps under this
+    # a support its objects hide (covered.py): a patch of upward-facing points too small for a support, on a
+    # structure standing on the floor, with something resting on it, is a support as large as the
+    # structure's cells from this far under it up to its band (the furniture's extent at that height; 0: off)
+    covered_slab: float = 0.06  # m
+    covered_base_band: float = 0.05  # m, what rests on it has its lowest points this close over its band
+    covered_depth: float = 0.2  # m, the structure reaches the floor or this far under the patch (foot hidden)
     furniture_overlap: float = 0.05  # m, supports overlapping by this in xy are one piece of furniture
     colour_min_chroma: float = 0.06  # flat objects by colour: chromaticity this far off the support's hue ...
     colour_min_area: float = 0.01  # m^2, ... a footprint of at least this ...

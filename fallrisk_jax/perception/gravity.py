@@ -42,6 +42,7 @@ class Frame(NamedTuple):
     floor_warning: str | None  # the "no floor visible" warning, when the floor is not visible
     eyes: np.ndarray | None  # [E, 3] sensor positions in the engine frame, when known
     seen_up: np.ndarray | None = None  # [M] bool: the voxel's normal, oriented toward a known sensor, is up
+    patches: tuple = ()  # [_Region] upward-facing regions too small for a support (covered.covered_supports)
 
 
 def normals(cl: Cleaned, cfg: PerceptionConfig) -> Normals:
@@ -76,7 +77,8 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
         R = _rotation_to_z(up)
         p = vox @ R.T
         up_mask = np.abs(nrm @ up) > cos_h
-        regions = _horizontal_regions(p, up_mask, cfg, sigma if sigma.any() else None)
+        patches: list = []
+        regions = _horizontal_regions(p, up_mask, cfg, sigma if sigma.any() else None, patches)
         big = [r for r in regions if r.area >= cfg.min_floor_area]
         if not big and regions:  # nothing floor-sized: fall back on the largest horizontal surface
             big = [max(regions, key=lambda r: r.area)]
@@ -106,7 +108,7 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
     # engine frame: rotate up to z, floor at 0
     t_vec = np.array([0.0, 0.0, z_floor])
     p = p - t_vec
-    for r in regions:
+    for r in regions + patches:
         r.z -= z_floor
     eyes = seen_up = None
     if cl.cloud.viewpoints is not None and len(cl.cloud.viewpoints):
@@ -114,6 +116,9 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
         eyes = vp @ R.T - t_vec
         seen_up = seen_from_above(vox, nrm, up, vp)
     view_side(p, regions, seen_up, eyes, cfg)
+    for r in patches:  # which side a sensor saw them from (view_side's first test; too small to carry)
+        r.seen_from = "unknown" if seen_up is None or eyes is None or not len(eyes) else (
+            "above" if float(np.mean(seen_up[r.idx])) >= cfg.seen_above_share else "below")
     fband = max(cfg.plane_tol, cfg.band_sigmas * floor_region.sigma)
     big_enough = floor_region.area >= cfg.floor_visible_area
     if below > cfg.max_below_floor_share or not (
@@ -123,7 +128,8 @@ def gravity_and_floor(cl: Cleaned, nr: Normals, cfg: PerceptionConfig) -> Frame:
                         f"({floor_region.area:.2f} m^2) as the floor, heights are relative to it")
         floor_warning = warnings[-1]
         log.warning(floor_warning)
-    return Frame(R, t_vec, p, up_mask, regions, floor_region, floor_visible, floor_warning, eyes, seen_up)
+    return Frame(R, t_vec, p, up_mask, regions, floor_region, floor_visible, floor_warning, eyes, seen_up,
+                 tuple(patches))
 
 
 def seen_from_above(pts: np.ndarray, nrm: np.ndarray, up: np.ndarray, eyes: np.ndarray) -> np.ndarray:

@@ -42,6 +42,7 @@ from fallrisk_jax.perception.clean import Cleaned, clean
 from fallrisk_jax.perception.complete import complete_objects
 from fallrisk_jax.perception.config import PerceptionConfig
 from fallrisk_jax.perception.coverage import seen_fraction
+from fallrisk_jax.perception.covered import covered_supports
 from fallrisk_jax.perception.furniture import scene_parts
 from fallrisk_jax.perception.geometry import _stem, _to_input_list
 from fallrisk_jax.perception.gravity import Frame, gravity_and_floor, normals
@@ -99,6 +100,8 @@ def perceive_from_frame(cl: Cleaned, fr: Frame, timings: dict, cfg=None) -> tupl
     t1 = time.perf_counter()
     p = fr.p
     supports = select_supports(fr.regions, fr.floor_region, cfg)
+    covered = covered_supports(p, fr.patches, fr.regions, supports, fr.floor_region, fr.eyes, cfg)
+    supports = sorted(supports + covered, key=lambda r: (r.z, -r.area))
     lab_v = np.full(len(p), FURNITURE_LABEL, np.int64)
     objects_pts, support_pt, is_floor, panels = _segment(p, supports, fr.floor_region, cfg, fr.eyes, cl.col_v)
     lab_v[is_floor] = FLOOR_LABEL
@@ -114,6 +117,11 @@ def perceive_from_frame(cl: Cleaned, fr: Frame, timings: dict, cfg=None) -> tupl
         parts.info_supports[k]["seen"] = False
         cl.warnings.append(f"{cl.src}: {parts.sup_ids[k]} at {supports[k].z:.2f} m above the floor is a "
                            f"board the scan does not show (seen edge-on), inferred under what rests on it")
+    for k, r in enumerate(supports):  # a support its objects hide (covered.py)
+        if r.covered:
+            cl.warnings.append(f"{cl.src}: {parts.sup_ids[k]} at {r.z:.2f} m above the floor is mostly "
+                               f"hidden by what rests on it; its extent is inferred from the furniture "
+                               f"under it")
     for k, r in enumerate(supports):  # a board seen from below: its top is inferred (supports.view_side)
         if getattr(r, "seen_from", "above") == "below":
             cl.warnings.append(f"{cl.src}: {parts.sup_ids[k]} at {r.z:.2f} m above the floor is seen from "

@@ -35,6 +35,7 @@ class _Region:
     seen_from: str = "unknown"  # "above": a sensor saw its top face; "below": its underside only (a ceiling,
     #                             a table's underside, a board above every sensor); "unknown": no sensor known
     carries: bool = False  # something rests on it (``view_side``): a cluster seen above it past its edge
+    covered: bool = False  # inferred from a small seen patch, its structure and what rests on it (covered.py)
 
 
 def _noise_cap(noise: np.ndarray | None, idx: np.ndarray, cfg: PerceptionConfig) -> float:
@@ -58,7 +59,7 @@ def _spread(z: np.ndarray, z0: float, cap: float, cfg: PerceptionConfig) -> floa
 
 
 def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfig,
-                        noise: np.ndarray | None = None) -> list[_Region]:
+                        noise: np.ndarray | None = None, patches: list | None = None) -> list[_Region]:
     """Large flat upward-facing regions (engine frame ``p``).
 
     Peaks of the height histogram of upward-facing points; each peak's band half-width follows the measured
@@ -117,7 +118,7 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfi
             if n_pts[r] < min_pts:
                 continue
             area = float(n_cells[r]) * cell_area
-            if area < cfg.min_support_area:
+            if area < cfg.min_support_area and patches is None:
                 continue
             ri = sel[lab == r]
             try:
@@ -130,7 +131,10 @@ def _horizontal_regions(p: np.ndarray, up_mask: np.ndarray, cfg: PerceptionConfi
             reg.noise_cap = _noise_cap(noise, ri, cfg)
             reg.sigma = _spread(z[ri], zr, reg.noise_cap, cfg)
             reg.ref = ri
-            out.append(reg)
+            if patches is not None and area < cfg.min_support_area:
+                patches.append(reg)
+            else:
+                out.append(reg)
     return [_lower_layer(p, r, cfg) for r in _merge_regions(p, out, cfg)]
 
 
