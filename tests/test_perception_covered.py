@@ -63,6 +63,7 @@ def test_no_covered_seat_without_a_structure_carrying_it():
     assert not _seat(spec), spec.info["supports"]  # nothing under it reaches the floor
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (DEV2 / "scans" / "scene_05.ply").exists(), reason="needs ../shared/data/oracle_dev2")
 def test_rendered_room_book_on_a_chair_whose_seat_it_hides():
     """oracle_dev2 scene_05: a 0.23 x 0.21 m book on a 0.42 x 0.45 m chair seat at 0.447 m, whose top the

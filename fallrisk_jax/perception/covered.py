@@ -17,7 +17,8 @@ structure's cells from ``cfg.covered_slab`` under the patch up to ``cfg.covered_
 (the seat's or the top's edges, the legs' tops under it, the bases of what stands on it), as large and long
 as any support must be. A patch seen from below only, over a support already found or a large surface seen
 from above (the top of an object standing on it: a book on a shelf's bottom board, too low for a support),
-less than ``cfg.board_gap`` under one (its edge), or on a vertical face passing its level (``_passing``) is
+less than ``cfg.board_gap`` under one (its edge), whose extent overlaps a surface at its height (that
+surface's own hidden part), or on a vertical face passing its level (``_passing``) is
 none.
 """
 from __future__ import annotations
@@ -82,6 +83,7 @@ def covered_supports(p: np.ndarray, patches, regions: list, supports: list, floo
                inside_convex(s.hull, xy, margin=-cfg.support_search).mean() > 0.5 for s in surfaces + out):
             log.debug("patch at %.3f: on or at a support", r.z)
             continue
+
         if _passing(p, r, b, cfg) >= cfg.through_share:
             log.debug("patch at %.3f: on a face passing its level", r.z)
             continue
@@ -109,6 +111,12 @@ def covered_supports(p: np.ndarray, patches, regions: list, supports: list, floo
             continue
         _, _, sx, sy, _ = _min_area_rect(allxy)
         area = float(polygon_area(hull))
+        # overlapping a surface at its height: that surface's own hidden part (a cabinet top under a globe)
+        if any(abs(s.z - r.z) < _band(s, cfg) + b and (inside_convex(s.hull, hull, margin=0.0).any() or
+                                                        inside_convex(hull, s.hull, margin=0.0).any())
+               for s in surfaces + out):
+            log.debug("patch at %.3f: part of a surface at its height", r.z)
+            continue
         if area < cfg.min_support_area or max(sx, sy) < cfg.min_support_extent:
             log.debug("patch at %.3f: the structure's extent there %.3f m^2, %.2f m", r.z, area, max(sx, sy))
             continue

@@ -99,7 +99,7 @@ def perceive_from_frame(cl: Cleaned, fr: Frame, timings: dict, cfg=None) -> tupl
     t0 = time.perf_counter() - sum(timings.values())
     t1 = time.perf_counter()
     p = fr.p
-    supports = select_supports(fr.regions, fr.floor_region, cfg)
+    supports = select_supports(fr.regions, fr.floor_region, cfg, p)
     covered = covered_supports(p, fr.patches, fr.regions, supports, fr.floor_region, fr.eyes, cfg)
     supports = sorted(supports + covered, key=lambda r: (r.z, -r.area))
     lab_v = np.full(len(p), FURNITURE_LABEL, np.int64)

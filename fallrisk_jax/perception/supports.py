@@ -276,7 +276,8 @@ def view_side(p: np.ndarray, regions: list, seen_up: np.ndarray | None, eyes: np
                 break
 
 
-def select_supports(regions: list, floor_region: _Region, cfg: PerceptionConfig) -> list:
+def select_supports(regions: list, floor_region: _Region, cfg: PerceptionConfig,
+                    p: np.ndarray | None = None) -> list:
     """The support surfaces: the horizontal regions other than the floor that are large and long enough and
     above the floor by ``cfg.min_support_height``, lowest first (then largest first), and seen from above
     (``view_side``). A region seen from below is the underside of a board: a support (its top, which the scan
@@ -290,7 +291,37 @@ def select_supports(regions: list, floor_region: _Region, cfg: PerceptionConfig)
             return r.carries
         return True
 
-    supports = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
-                and r.area >= cfg.min_support_area and r.z > cfg.min_support_height and kept(r)]
+    big = [r for r in regions if r is not floor_region and r.extent >= cfg.min_support_extent
+           and r.area >= cfg.min_support_area and kept(r)]
+    supports = [r for r in big if r.z > cfg.min_support_height]
+
+    def band(r):
+        return max(cfg.plane_tol, cfg.band_sigmas * r.sigma)
+
+    m = -cfg.board_overlap_margin
+    for r in big:
+        if r.z > cfg.min_support_height or r.z - band(r) <= band(floor_region):
+            continue
+        above = [s for s in supports if s.z > r.z + cfg.board_gap and (
+            inside_convex(s.hull, r.hull, margin=m).any() or inside_convex(r.hull, s.hull, margin=m).any())]
+        if not above:
+            continue
+        if p is not None:  # the board lies between the panels that bound the boards above: not the floor
+            out = _hull(np.concatenate([s.hull for s in above]))  # noise beside the shelf in its band
+            keep = r.idx[inside_convex(out, p[r.idx, :2], margin=m)]
+            if len(keep) < cfg.min_region_points:
+                continue
+            try:
+                hull = _hull(p[keep, :2])
+            except InputError:
+                continue
+            _, _, sx, sy, _ = _min_area_rect(p[keep, :2])
+            cells = unique_cells(np.floor(p[keep, :2] / cfg.grid).astype(np.int64))
+            r = _Region(r.z, keep, len(cells) * cfg.grid ** 2, hull, max(sx, sy), sigma=r.sigma,
+                        ref=keep if r.ref is None else np.intersect1d(r.ref, keep), noise_cap=r.noise_cap,
+                        seen_from=r.seen_from, carries=r.carries)
+            if r.area < cfg.min_support_area or r.extent < cfg.min_support_extent:
+                continue
+        supports.append(r)
     supports.sort(key=lambda r: (r.z, -r.area))
     return supports
