@@ -193,9 +193,15 @@ def stratified_sources(walk, key, n_sources):
     by = ((jnp.arange(Y) - y0) * ky) // ny
     block = jnp.where(walk, bx[:, None] * ky + by[None, :], -1).reshape(-1)   # -1: not walkable
     score = jnp.where(block >= 0, _cell_gumbel(key, X, Y).reshape(-1), -jnp.inf)
-    member = block[None, :] == jnp.arange(n)[:, None]                # [n, N]
-    idx = jnp.argmax(jnp.where(member, score[None, :], -jnp.inf), axis=1)
-    weights = jnp.sum(member, axis=1)
+    # per block: the first cell of the highest score (segment reductions over the cells, O(X Y), instead of
+    # an [n, X Y] membership table; -1 and the blocks past n fall outside the segments and are dropped)
+    seg = jnp.where(block >= 0, block, n)
+    top = jax.ops.segment_max(score, seg, num_segments=n + 1)[:n]
+    cells = jnp.arange(X * Y, dtype=jnp.int32)
+    first = jnp.where((seg < n) & (score == top[jnp.minimum(seg, n - 1)]), cells, X * Y)
+    idx = jax.ops.segment_min(first, seg, num_segments=n + 1)[:n]
+    weights = jax.ops.segment_sum(jnp.ones_like(seg), seg, num_segments=n + 1)[:n]
+    idx = jnp.where(weights > 0, idx, 0)                             # an empty block: cell 0, weight 0
     return jnp.stack([idx // Y, idx % Y], axis=1), weights
 
 
