@@ -117,6 +117,37 @@ def _round(xp, coefs, update):
     return _sweep_pair(_sweep_pair(xp, coefs, update, 0), coefs, update, 1)
 
 
+def _sweep_one(xp, coefs, update, axis, forward):
+    """One sweep of the lines 1 .. L along ``axis`` (``forward``) or L .. 1, in place (``lax.fori_loop``);
+    ``update(axis, i, xp, coefs, n, forward)``."""
+    nd = xp.ndim
+    la, ca = (nd - 3, nd - 2) if axis == 0 else (nd - 2, nd - 3)
+    L, n = xp.shape[la] - 2, xp.shape[ca] - 2
+
+    def body(j, xp):
+        i = j + 1 if forward else L - j
+        new = update(axis, i, xp, coefs, n, forward)
+        zero = jnp.zeros_like(i)
+        start = [zero] * nd
+        start[la] = i
+        start[ca] = zero + 1
+        return lax.dynamic_update_slice(xp, new.astype(xp.dtype), start)
+
+    return lax.fori_loop(0, L, body, xp)
+
+
+def _update_minplus_upwind(axis, i, xp, a, n, forward):
+    """Min-plus update of line i from the already swept neighbouring line only: the three directions whose
+    step advances along the sweep (``x(v) = min(x(v), x(v - d_k) + a_k(v))``, k with d_k's component across
+    the lines = +1 forward, -1 backward)."""
+    x = _line(xp, axis, i, 0, 0, n)
+    for k, (dx, dy) in enumerate(OFFSETS):
+        dl, da = _offsets(axis, -dx, -dy)
+        if dl == (-1 if forward else 1):
+            x = jnp.minimum(x, _line(xp, axis, i, dl, da, n) + _line(a[k], axis, i, 0, 0, n))
+    return x
+
+
 def _pred_terms(axis, i, xp, a, n, combine):
     """``[combine(x(v - d_k), a_k(v)) for k]`` over the interior of line i."""
     out = []
@@ -167,14 +198,27 @@ def _update_linear_t(axis, i, xp, coefs, n):
 # --------------------------------------------------------------------------------------------- solvers
 def minplus_lines(a, b, max_rounds=1000):
     """Least fixed point of x = min(b, min_k x(v - d_k) + a_k) (padded line layout; b's padding inf): exact
-    shortest-path distances. Rounds until nothing changes (at most ``max_rounds``)."""
+    shortest-path distances. Rounds until nothing changes (at most ``max_rounds``).
+
+    Each sweep relaxes only the three upwind directions (fast-sweeping style: the +x sweep the steps with
+    dx = +1 from the line it has just updated, and so on; every direction is in two of the four sweeps).
+    The other terms of a full update read values the sweep has not changed since they were last relaxed,
+    so the fixed point is the same, and bit for bit: a float min-plus fixed point is the minimum over the
+    paths of each path's left-to-right float sum, whatever the order of the relaxations. 3 of 8 terms a
+    cell, no right-hand side read."""
+    def rnd(x):
+        for axis in (0, 1):
+            for fwd in (True, False):
+                x = _sweep_one(x, a, _update_minplus_upwind, axis, fwd)
+        return x
+
     def cond(s):
         it, _, changed = s
         return changed & (it < max_rounds)
 
     def body(s):
         it, x, _ = s
-        xn = _round(x, (a, b), _update_minplus)
+        xn = rnd(x)
         return it + 1, xn, jnp.any(xn != x)
 
     return lax.while_loop(cond, body, (jnp.int32(0), b, jnp.bool_(True)))[1]
