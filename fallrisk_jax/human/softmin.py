@@ -117,7 +117,7 @@ def _exp_system(r, cl, bl, T, reach, tol, max_rounds, limit):
         return jnp.where(jnp.all(new < limit), e, 0.0)      # past the limit (or inf / nan): stop now
 
     E, _ = linear_lines(A, bp, pad_interior(reach.astype(dtype), 0.0), err, tol, max_rounds)
-    fits = jnp.bool_(True) if limit is None else jnp.all(jnp.less(E, limit))
+    fits = jnp.bool_(True) if limit is None else jnp.all(E < limit)
     return A, bp, E, fits
 
 
