@@ -80,25 +80,31 @@ def _jacobi(V, c, T, srcc):
 # E(v) = exp(-(V(v) - r(v)) / T) obeys the linear system E = b + A E with
 # A_k(v) = exp(-(r(v - d_k) + c_k(v) - r(v)) / T), b(v) = exp(-(srcc(v) - r(v)) / T): the sweeps need no exp.
 # The reference only scales the unknowns (Gauss-Seidel iterates are the same for any r); it keeps E in range.
-# The reference is the hard distances D themselves: the soft-min of a cell's terms is at most their minimum,
-# so E = 1 (V = D) is a lower bound of the solution, from which the rounds grow E monotonically. Relative to
-# D, E at a cell is the weight of all the paths that reach it, relative to the shortest one: about
-# exp(0.5 D / T) on a room (D in step costs; e^41 on the dev rooms, e^45 on a 64 x 64 grid), within float32,
-# but e^102 on a 128 x 128 grid, past it. Where the rounds take E beyond ``_E_LIMIT`` (2^80; the flow solve
-# of ``flows.py`` divides by E, so it keeps a wide margin below the float32 maximum, 2^128) the system is
-# solved again relative to one log-domain soft-min round from D (``sweep.softmin_lines``, 9 exp per cell and
-# sweep: a round that already carries most of the path entropy and is an upper bound, so E starts at 1 and
-# stays O(1)). That second solve sits in a ``while_loop`` that runs only when the first overflowed: a room
-# that fits never pays for it, a batch (``vmap``) only when one of its rooms does not fit.
-_E_LIMIT = 2.0 ** 80
+# The reference is the result of one log-domain round (``sweep.softmin_rounds``, 9 exp per cell and sweep)
+# from the hard distances D: relative to D itself the tied shortest paths of a 128 x 128 grid weigh e^86, at
+# the float32 limit. That round already carries most of the path entropy and is an upper bound, so E starts
+# at 1, grows monotonically and stays O(1) while the remaining rounds converge.
 
 
-def _exp_system(r, cl, bl, T, reach, tol, max_rounds, limit):
-    """(A, b, E, fits): the exp-domain system relative to the reference ``r`` [X, Y, S] (big off the
-    reachable set) and its solution by rounds from E = 1; ``limit``: the rounds stop as soon as some E
-    reaches it (``fits`` False; None: no limit)."""
-    dtype = r.dtype
+def soft_system(c, T, srcc, tol, max_rounds):
+    """The soft distances from per-direction costs ``c`` [8, X, Y] and the source term ``srcc`` [S, X, Y],
+    in the padded line layout (``sweep.to_lines``) of the solvers: returns ``(V, A, b, E, reach)``.
+
+    V [X, Y, S] the soft distances (BIG off the reachable set); A (a tuple of the 8 directions' [X + 2,
+    Y + 2, S]) and b the exp-domain system E = b + A E relative to the reference r (zero off the reachable
+    set and on the padding), E its solution (padded, 0 on the padding), reach [X, Y, S]. Hard distances by
+    min-plus sweeps, one log-domain round from them for r, then exp-domain rounds until no V changes by more
+    than tol (at most max_rounds).
+    No gradient (``_soft_solve`` adds the implicit one)."""
+    dtype = c.dtype
     big = jnp.asarray(BIG, dtype)
+    cl = to_lines(jnp.minimum(c, big)[:, None], jnp.inf)                  # [8, Xp, Yp, 1], shared
+    bl = to_lines(jnp.minimum(srcc, big), jnp.inf)
+    D = minplus_lines(cl, bl)
+    reach = interior(D) < BIG / 2
+    r = softmin_lines(cl, bl, D, T)                # D: BIG off the reachable set, inf on the padding
+    r = jnp.where(reach, interior(r), big)
+
     # A_k computed directly in the padded layout (0 on the padding, where r is big), one array a direction:
     # no stacked or padded copy; the column sweeps read the same arrays in place (no transposed grid's)
     X, Y = r.shape[-3], r.shape[-2]
@@ -109,45 +115,12 @@ def _exp_system(r, cl, bl, T, reach, tol, max_rounds, limit):
         for k, (dx, dy) in enumerate((int(o[0]), int(o[1])) for o in OFFSETS))
     bp = jnp.where(rp < big, jnp.exp(-jnp.minimum(bl - rp, big) / T), 0.0)
     tiny = jnp.asarray(1e-30, dtype)
+    huge = jnp.asarray(jnp.finfo(dtype).max / 16, dtype)
 
     def err(new, old):            # max |dV| = T max |d log E| (E grows monotonically from a lower bound)
-        e = T * jnp.max(jnp.abs(new - old) / jnp.maximum(new, tiny))
-        if limit is None:
-            return e
-        return jnp.where(jnp.all(new < limit), e, 0.0)      # past the limit (or inf / nan): stop now
+        return T * jnp.max(jnp.abs(new - old) / jnp.maximum(new, tiny))
 
     E, _ = linear_lines(A, bp, pad_interior(reach.astype(dtype), 0.0), err, tol, max_rounds)
-    fits = jnp.bool_(True) if limit is None else jnp.all(E < limit)
-    return A, bp, E, fits
-
-
-def soft_system(c, T, srcc, tol, max_rounds):
-    """The soft distances from per-direction costs ``c`` [8, X, Y] and the source term ``srcc`` [S, X, Y],
-    in the padded line layout (``sweep.to_lines``) of the solvers: returns ``(V, A, b, E, reach)``.
-
-    V [X, Y, S] the soft distances (BIG off the reachable set); A (a tuple of the 8 directions' [X + 2,
-    Y + 2, S]) and b the exp-domain system E = b + A E relative to the reference r (zero off the reachable
-    set and on the padding), E its solution (padded, 0 on the padding), reach [X, Y, S]. Hard distances by
-    min-plus sweeps, then exp-domain rounds relative to them until no V changes by more than tol (at most
-    max_rounds); where E would leave the float32 range, the same relative to one log-domain round from the
-    hard distances (see above).
-    No gradient (``_soft_solve`` adds the implicit one)."""
-    dtype = c.dtype
-    big = jnp.asarray(BIG, dtype)
-    cl = to_lines(jnp.minimum(c, big)[:, None], jnp.inf)                  # [8, Xp, Yp, 1], shared
-    bl = to_lines(jnp.minimum(srcc, big), jnp.inf)
-    D = minplus_lines(cl, bl)
-    reach = interior(D) < BIG / 2
-    rD = jnp.where(reach, interior(D), big)
-    first = (rD,) + _exp_system(rD, cl, bl, T, reach, tol, max_rounds, jnp.asarray(_E_LIMIT, dtype))
-
-    def again(state):             # relative to one log-domain round from D (D: inf on the padding)
-        r = jnp.where(reach, interior(softmin_lines(cl, bl, D, T)), big)
-        return (r,) + _exp_system(r, cl, bl, T, reach, tol, max_rounds, None)
-
-    r, A, bp, E, _ = lax.while_loop(lambda s: ~s[-1], again, first)
-    tiny = jnp.asarray(1e-30, dtype)
-    huge = jnp.asarray(jnp.finfo(dtype).max / 16, dtype)
     V = jnp.where(reach, r - T * jnp.log(jnp.clip(interior(E), tiny, huge)), big)
     return V, A, bp, E, reach
 
