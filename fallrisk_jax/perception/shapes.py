@@ -62,6 +62,12 @@ def arc_span_deg(xy: np.ndarray, cx: float, cy: float) -> float:
     return float(360.0 - gaps.max())
 
 
+def layer_share(z: np.ndarray, width: float) -> float:
+    """The largest share of the heights ``z`` [N] (m) within one slab ``width`` (m) thick."""
+    zs = np.sort(z)
+    return float(np.max(np.searchsorted(zs, zs + width, side="right") - np.arange(len(zs))) / len(zs))
+
+
 def rect_spread(xy: np.ndarray, step_deg: float = 3.0) -> float:
     """The robust spread (m) of the points ``xy`` [N, 2] about the sides of the rectangle that fits them best
     (over yaws ``step_deg`` apart; the sides at the 2nd and 98th percentiles along each axis): a box's side
@@ -90,6 +96,9 @@ def cylinder(q: np.ndarray, z_base: float, noise: float, cfg: PerceptionConfig) 
     sides (``rect_spread``; the depth noise adds to both alike, so the comparison needs no noise model), and
     the arc's chord, 2 r sin(min(span, 180 deg) / 2), is no wider than the points (their 2nd-98th percentile
     extent along x or y, plus 4 noise sigmas and a voxel).
+    No more than ``cfg.cyl_max_layer`` of the side points may lie in one horizontal slab 2 noise sigmas and a
+    voxel thick (``layer_share``): an upright cylinder's side spreads over the band's heights, while a flat
+    face inside the band (the top of a low object in a segment that reaches higher) is one layer.
     ``noise`` (m): the depth-noise sigma at the object's range (the side band's top is kept 2 sigmas under
     its top)."""
     if len(q) < cfg.cyl_min_points:
@@ -114,7 +123,10 @@ def cylinder(q: np.ndarray, z_base: float, noise: float, cfg: PerceptionConfig) 
     cx, cy, r, res = fit
     spread = _robust_sigma(res)
     span = arc_span_deg(xy, cx, cy)
-    stats = {"r": r, "spread": spread, "span": span, "n": len(xy), "rect": rect_spread(xy)}
+    stats = {"r": r, "spread": spread, "span": span, "n": len(xy), "rect": rect_spread(xy),
+             "layer": layer_share(side[:, 2], 2.0 * noise + cfg.voxel)}
+    if stats["layer"] > cfg.cyl_max_layer:  # the side band is mostly one flat face: a low object's top
+        return None
     if not 2.0 * cfg.voxel < r < 0.5 * cfg.max_object_extent:
         return None
     if span < cfg.cyl_min_arc_deg or spread > stats["rect"]:
