@@ -82,26 +82,10 @@ def test_trimmed_footprint_is_closer_to_the_box():
         [np.c_[np.full(n, x), rng.uniform(-.1, .1, n)] for x in (-.05, .05)]
     xy = np.concatenate(sides) + rng.normal(0, 0.01, (4 * n, 2))
     _, _, ax, ay, _ = _min_area_rect(xy)
-    _, _, tx, ty, _ = _min_area_rect(xy[trim_footprint(xy, CFG.foot_trim_pct, 0.01)])
+    _, _, tx, ty, _ = _min_area_rect(xy[trim_footprint(xy, 2.0)])
     assert min(ax, ay) > 0.1 + 0.05 and max(ax, ay) > 0.2 + 0.05
     assert 0.1 < min(tx, ty) < 0.1 + 0.04 and 0.2 < max(tx, ty) < 0.2 + 0.04
     assert trim_footprint(xy, 0.0).all()
-
-
-def test_trim_moves_an_end_no_further_than_the_noise_explains():
-    """A 10 x 20 cm top face seen densely on one half (1,000 points) and sparsely on the other (15), 2 mm
-    noise: the percentile alone cuts the sparse half away (its 98th percentile lies in the dense half);
-    capped, an end moves in by at most sqrt(2 ln N) sigmas, so every sparse point further in is kept."""
-    rng = np.random.default_rng(5)
-    xy = np.r_[np.c_[rng.uniform(-.05, 0, 1000), rng.uniform(-.1, .1, 1000)],
-               np.c_[rng.uniform(0, .05, 15), rng.uniform(-.1, .1, 15)]]
-    xy += rng.normal(0, 0.002, xy.shape)
-    reach = math.sqrt(2 * math.log(len(xy))) * 0.002
-    sparse = np.arange(len(xy)) >= 1000
-    kept = trim_footprint(xy, CFG.foot_trim_pct, 0.002)
-    inner = sparse & (xy[:, 0] < xy[:, 0].max() - reach - 0.002) & (np.abs(xy[:, 1]) < 0.1 - reach - 0.004)
-    assert inner.sum() >= 8 and kept[inner].all()
-    assert trim_footprint(xy, CFG.foot_trim_pct)[sparse].sum() < 5  # the old, uncapped trim: the half lost
 
 
 def test_one_flat_layer_is_not_a_cylinders_side():

@@ -51,22 +51,19 @@ def hidden_extrusion(xy: np.ndarray, view_dir: np.ndarray | None, noise: float,
     return pts
 
 
-def trim_footprint(xy: np.ndarray, pct: float, noise: float = math.inf) -> np.ndarray:
+def trim_footprint(xy: np.ndarray, pct: float) -> np.ndarray:
     """[N] bool: the points ``xy`` [N, 2] within the ``pct``-th to ``100 - pct``-th percentiles of their
     projections on both axes of their smallest rectangle. The hull of points scattered along the rays by
     the depth noise reaches about sqrt(2 ln N) sigmas past the surface (3.7 sigmas for 1,000 points); the
-    percentiles of a face's points reach under 2 sigmas past it (0 keeps all). Each end moves in by no more
-    than the noise can explain, sqrt(2 ln N) ``noise`` sigmas (m): where a side is seen by few points the
-    percentile lies well inside the true face, and trimming there would cut the object, not the noise."""
+    percentiles of a face's points reach under 2 sigmas past it (0 keeps all). Off by default
+    (``PerceptionConfig.foot_trim_pct``): measured in the README, it ranks the rendered rooms better but
+    cuts the sparsely seen half of a partly hidden object."""
     if pct <= 0 or len(xy) < 20:
         return np.ones(len(xy), bool)
     _, _, _, _, yaw = _min_area_rect(xy)
     c, s = math.cos(yaw), math.sin(yaw)
     loc = xy @ np.array([[c, -s], [s, c]])
     lo, hi = np.percentile(loc, [pct, 100.0 - pct], axis=0)
-    reach = math.sqrt(2.0 * math.log(len(xy))) * noise
-    lo = np.minimum(lo, loc.min(axis=0) + reach)
-    hi = np.maximum(hi, loc.max(axis=0) - reach)
     return np.all((loc >= lo) & (loc <= hi), axis=1)
 
 
@@ -87,7 +84,7 @@ def _complete(p_obj: np.ndarray, z_base: float, view_dir: np.ndarray | None, col
     from scipy import ndimage
 
     xy = p_obj[:, :2]
-    core = xy[trim_footprint(xy, trim, noise)]
+    core = xy[trim_footprint(xy, trim)]
     foot = hidden_extrusion(core, view_dir, noise, core)
     try:
         hull = _hull(foot)

@@ -270,7 +270,7 @@ class PerceptionConfig:
     top_radius: float = 0.02  # m, a column's top is the highest point within this
     # percent: an object's footprint is the hull of its points within this percentile of either end of their
     # smallest rectangle's axes (the depth noise's tails trimmed: complete.trim_footprint; 0: all points)
-    foot_trim_pct: float = 2.0
+    foot_trim_pct: float = 0.0  # 0: off (2 on dev: scan Spearman .730 -> .739, a partly hidden book lost)
     view_clearance: float = 0.04  # m, the sight line stops this far (plus half its width) short of an object
     view_min_gap: float = 0.05  # m, ... checked for blocking points when longer than this ...
     view_start: float = 0.3  # m, ... from this far from the sensor ...
