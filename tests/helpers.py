@@ -58,3 +58,21 @@ def run(d, fields=("earthquake", "wind"), sets=None, cfg=None, shapes=SHAPES):
     res = {o.name: {f: (float(out[f].p_fall[i]), float(out[f].risk_J[i])) for f in fields}
            for i, o in enumerate(spec.objects)}
     return res, spec, scene, cfg, params
+
+
+def perceived_nearest(scan_dir, scene: str, name: str):
+    """Perceive a rendered room's scan (``scan_dir/scene.ply``) and find the reported object nearest to
+    ``name``'s settled pose (``scene_views.json``): ``(spec, segmentation, k, distance m, [3] com, [3] true)``
+    in the input frame, the benchmark's matching (tests/test_perception_boards.py, _covered.py)."""
+    import numpy as np
+
+    from fallrisk_jax.perception import perceive
+    from fallrisk_jax.perception.io import load_input
+
+    spec, seg = perceive(load_input(scan_dir / f"{scene}.ply"))
+    views = json.loads((scan_dir / f"{scene}_views.json").read_text())
+    true = np.asarray(views["settled_poses"][name]["pos"], float)
+    to_input = np.asarray(spec.to_input_frame)
+    com = np.array([np.r_[o.com, 1.0] @ to_input.T for o in spec.objects])[:, :3]
+    k = int(np.argmin(np.linalg.norm(com - true, axis=1)))
+    return spec, seg, k, float(np.linalg.norm(com[k] - true)), com[k], true

@@ -57,17 +57,9 @@ def test_rendered_room_book_on_a_bottom_board():
     """oracle_dev2 scene_08: a 0.23 x 0.25 x 0.04 m book lying on shelf_2's bottom board, 0.046 m above the
     floor (under min_support_height). It is found on a support at the board's height, its centre within the
     benchmark's 8 cm of its settled pose (before: lost, its board taken for part of the floor)."""
-    import json
+    from tests.helpers import perceived_nearest
 
-    from fallrisk_jax.perception import perceive
-    from fallrisk_jax.perception.io import load_input
-
-    spec, _ = perceive(load_input(DEV2 / "scans" / "scene_08.ply"))
-    views = json.loads((DEV2 / "scans" / "scene_08_views.json").read_text())
-    true = np.asarray(views["settled_poses"]["book_1"]["pos"], float)
-    to_input = np.asarray(spec.to_input_frame)
-    com = np.array([np.r_[o.com, 1.0] @ to_input.T for o in spec.objects])[:, :3]
-    k = int(np.argmin(np.linalg.norm(com - true, axis=1)))
-    assert np.linalg.norm(com[k] - true) < 0.08, (com[k], true)
+    spec, _, k, dist, com, true = perceived_nearest(DEV2 / "scans", "scene_08", "book_1")
+    assert dist < 0.08, (com, true)
     sup = next(s for s in spec.info["supports"] if s["id"] == spec.objects[k].support)
     assert abs(sup["height_above_floor"] - 0.046) < 0.015, sup

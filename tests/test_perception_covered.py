@@ -75,19 +75,15 @@ def test_rendered_room_book_on_a_chair_whose_seat_it_hides():
 
     from fallrisk_jax.geom2d import inside_convex
     from fallrisk_jax.perception.geometry import _hull
-    from fallrisk_jax.perception.io import load_input
+    from tests.helpers import perceived_nearest
 
-    spec, seg = perceive(load_input(DEV2 / "scans" / "scene_05.ply"))
-    views = json.loads((DEV2 / "scans" / "scene_05_views.json").read_text())
+    spec, seg, k, dist, com, true = perceived_nearest(DEV2 / "scans", "scene_05", "book_2")
     raw = json.loads((DEV2 / "scenes" / "scene_05.json").read_text())
     chair = next(f for f in raw["furniture"] if f["type"] == "chair")
-    true = np.asarray(views["settled_poses"]["book_2"]["pos"], float)
-    to_input = np.asarray(spec.to_input_frame)
-    com = np.array([np.r_[o.com, 1.0] @ to_input.T for o in spec.objects])[:, :3]
-    k = int(np.argmin(np.linalg.norm(com - true, axis=1)))
-    assert np.linalg.norm(com[k] - true) < 0.08, (com[k], true)
+    assert dist < 0.08, (com, true)
     sup = next(s for s in spec.info["supports"] if s["id"] == spec.objects[k].support)
     assert abs(sup["height_above_floor"] - chair["seat_height"]) < 0.02, sup
     poly = np.asarray(next(s for s in spec.surfaces if s.id == sup["id"]).polygon, float)  # engine frame
+    to_input = np.asarray(spec.to_input_frame)
     poly_in = (np.c_[poly, np.full(len(poly), sup["height_above_floor"]), np.ones(len(poly))] @ to_input.T)
     assert inside_convex(_hull(poly_in[:, :2]), np.asarray(chair["pos"], float)[None], margin=0.0)[0]
