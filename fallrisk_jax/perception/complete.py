@@ -21,6 +21,7 @@ from fallrisk_jax.perception.geometry import (
     _simplify_convex,
     _to_input_list,
     depth_noise,
+    sight_blocked,
 )
 from fallrisk_jax.perception.segment import UNSEEN_SUPPORT
 from fallrisk_jax.perception.shapes import cylinder
@@ -216,12 +217,9 @@ def _view_direction(q: np.ndarray, eyes: np.ndarray | None, tree: cKDTree | None
         if L < 1e-6 or h < 1e-6:
             continue
         stop = r + 3.0 * noise_k * L ** 2  # the object's own points scatter along the ray by the depth noise
-        if len(eyes) > 1 and tree is not None and stop + cfg.view_min_gap < L:
-            t = np.arange(cfg.view_start, L - stop, cfg.view_step)
-            if len(t):
-                d, _ = tree.query(e + t[:, None] * (v / L), distance_upper_bound=cfg.view_block_radius)
-                if np.isfinite(d).any():
-                    continue
+        if len(eyes) > 1 and tree is not None and stop + cfg.view_min_gap < L and sight_blocked(
+                e, c[None], tree, stop, cfg.view_start, cfg.view_step, cfg.view_block_radius)[0]:
+            continue
         dirs.append(v[:2] / h)
         top_z.append(e[2])
     if not dirs:

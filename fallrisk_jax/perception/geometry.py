@@ -21,6 +21,25 @@ def depth_noise(q: np.ndarray, eyes: np.ndarray | None, noise_k: float) -> float
     return noise_k * float(np.min(np.sum((eyes - q.mean(axis=0)) ** 2, axis=1)))
 
 
+def sight_blocked(eye: np.ndarray, targets: np.ndarray, tree: cKDTree, stop, start: float, step: float,
+                  radius: float) -> np.ndarray:
+    """[M] bool: the sight line from ``eye`` [3] to each of ``targets`` [M, 3] passes a point of ``tree``
+    within ``radius`` (m), marched from ``start`` m from the eye to ``stop`` (m, scalar or [M]) short of the
+    target in steps of ``step`` m. The one sight-line test of perception (complete._view_direction: did a
+    sensor see an object; occlusion.shadowed: is a gap hidden from every sensor)."""
+    v = targets - eye
+    L = np.linalg.norm(v, axis=1)
+    end = L - np.broadcast_to(np.asarray(stop, float), L.shape)
+    hit = np.zeros(len(targets), bool)
+    for t in np.arange(start, float(end.max(initial=start)), step):
+        live = ~hit & (t < end)
+        if not live.any():
+            continue
+        d, _ = tree.query(eye + (t / L[live])[:, None] * v[live], distance_upper_bound=radius)
+        hit[np.flatnonzero(live)[np.isfinite(d)]] = True
+    return hit
+
+
 def _find(parent, x):
     """Union-find root of ``x`` in the forest ``parent`` (list or int array, edited in place: path
     halving)."""

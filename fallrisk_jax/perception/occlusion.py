@@ -28,7 +28,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 from fallrisk_jax.errors import InputError
 from fallrisk_jax.geom2d import inside_convex
 from fallrisk_jax.perception.config import PerceptionConfig
-from fallrisk_jax.perception.geometry import _hull
+from fallrisk_jax.perception.geometry import _hull, sight_blocked
 
 log = logging.getLogger(__name__)
 
@@ -66,19 +66,8 @@ def shadowed(samples: np.ndarray, eyes: np.ndarray, others: cKDTree, cfg: Percep
     sight line hides it), in steps of ``cfg.view_step``."""
     out = np.ones(len(samples), bool)
     for e in eyes:
-        v = samples - e
-        L = np.linalg.norm(v, axis=1)
-        hit = np.zeros(len(samples), bool)
-        t_max = float(L.max())
-        for t in np.arange(cfg.view_start, t_max, cfg.view_step):
-            live = ~hit & (t < L - cfg.view_block_radius)
-            if not live.any():
-                continue
-            pts = e + (t / L[live])[:, None] * v[live]
-            d, _ = others.query(pts, distance_upper_bound=cfg.view_block_radius)
-            idx = np.flatnonzero(live)
-            hit[idx[np.isfinite(d)]] = True
-        out &= hit
+        out &= sight_blocked(e, samples, others, cfg.view_block_radius, cfg.view_start, cfg.view_step,
+                             cfg.view_block_radius)
     return out
 
 
